@@ -1,0 +1,174 @@
+"""Exact (model-based) tabular computations, float64, batched over leading run dimensions.
+
+Every function takes the transition law ``P[S, A, S']`` unbatched and rewards / policies with
+any leading batch shape ``[*, S, A]``. These are the quantities that score every algorithm.
+
+Soft quantities follow the max-entropy convention of §2.1.2 and eq. (2.12)-(2.13) with the
+entropy term kept, as in the thesis's ``soft.pi_values``:
+
+* ``V^pi(s) = sum_a pi(a|s) [Q^pi(s, a) - beta log pi(a|s)]``
+* ``Q^pi(s, a) = r(s, a) + gamma sum_s' P(s'|s, a) V^pi(s')``
+* optimal: ``V*(s) = beta log sum_a exp(Q*(s, a) / beta)`` (eq. (2.7)), ``pi* = softmax(Q*/beta)`` (eq. (2.5)).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+__all__ = [
+    "SoftSolution", "as64", "policy_transition", "policy_entropy", "soft_value", "softmax_policy",
+    "soft_bellman_q", "soft_value_iteration", "soft_policy_iteration", "soft_policy_evaluation",
+    "state_occupancy", "occupancy", "constraint_values", "expected_costs", "regularised_return",
+]
+
+_DT = torch.float64
+
+
+def as64(x) -> torch.Tensor:
+    return x.to(_DT) if isinstance(x, torch.Tensor) else torch.as_tensor(x, dtype=_DT)
+
+
+@dataclass
+class SoftSolution:
+    """Result of a soft Bellman solve: ``Q[*, S, A]``, ``V[*, S]``, ``pi[*, S, A]``, iterations used."""
+
+    Q: torch.Tensor
+    V: torch.Tensor
+    pi: torch.Tensor
+    iterations: int
+
+
+def policy_transition(P: torch.Tensor, pi: torch.Tensor) -> torch.Tensor:
+    """``P_pi[*, S, S'] = sum_a pi(a|s) P(s'|s, a)``."""
+    return torch.einsum("...sa,sat->...st", as64(pi), as64(P))
+
+
+def policy_entropy(pi: torch.Tensor) -> torch.Tensor:
+    """Per-state entropy ``H_s = -sum_a pi(a|s) log pi(a|s)``, ``[*, S]`` (0 log 0 = 0)."""
+    pi = as64(pi)
+    return -torch.special.xlogy(pi, pi).sum(-1)
+
+
+def soft_value(Q: torch.Tensor, beta: float) -> torch.Tensor:
+    """``V(s) = beta logsumexp(Q(s, .) / beta)`` (eq. (2.7)); ``max_a Q`` when ``beta == 0``."""
+    if beta == 0:
+        return Q.max(-1).values
+    return beta * torch.logsumexp(Q / beta, dim=-1)
+
+
+def softmax_policy(Q: torch.Tensor, beta: float) -> torch.Tensor:
+    """``pi(a|s) ∝ exp(Q(s, a) / beta)`` (eq. (2.5)); a uniform-over-argmax greedy policy if ``beta == 0``."""
+    if beta == 0:
+        best = Q >= Q.max(-1, keepdim=True).values - 1e-12
+        return best.to(Q.dtype) / best.sum(-1, keepdim=True)
+    return torch.softmax(Q / beta, dim=-1)
+
+
+def soft_bellman_q(P: torch.Tensor, r: torch.Tensor, V: torch.Tensor, gamma: float) -> torch.Tensor:
+    """``Q(s, a) = r(s, a) + gamma sum_s' P(s'|s, a) V(s')`` (eq. (2.6) / (2.12))."""
+    return as64(r) + gamma * torch.einsum("sat,...t->...sa", as64(P), as64(V))
+
+
+def soft_value_iteration(P, r, gamma: float, beta: float, tol: float = 1e-12,
+                         max_iter: int = 100_000) -> SoftSolution:
+    """Soft value iteration to the soft Bellman optimality fixed point (eq. (2.5)-(2.7)).
+
+    Stops when the sup-norm error bound ``gamma / (1 - gamma) * ||V_k+1 - V_k||_inf`` falls below ``tol``
+    for every run in the batch.
+
+    Args:
+        P: ``[S, A, S']``. r: ``[*, S, A]``. gamma: discount. beta: temperature (0: hard max).
+    """
+    P, r = as64(P), as64(r)
+    V = torch.zeros(r.shape[:-1], dtype=_DT)
+    for k in range(1, max_iter + 1):
+        Q = soft_bellman_q(P, r, V, gamma)
+        V_new = soft_value(Q, beta)
+        err = (V_new - V).abs().max().item() * gamma / (1 - gamma)
+        V = V_new
+        if err < tol:
+            break
+    else:
+        raise RuntimeError(f"soft_value_iteration: no convergence to tol={tol} in {max_iter} iterations")
+    Q = soft_bellman_q(P, r, V, gamma)
+    return SoftSolution(Q=Q, V=soft_value(Q, beta), pi=softmax_policy(Q, beta), iterations=k)
+
+
+def soft_policy_evaluation(P, r, pi, gamma: float, beta: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Exact soft policy evaluation by one linear solve (eq. (2.12)-(2.13) at their fixed point).
+
+    ``V = (I - gamma P_pi)^{-1} (r_pi + beta H)``, ``Q = r + gamma P V``.
+
+    Returns:
+        ``(Q[*, S, A], V[*, S])``.
+    """
+    P, r, pi = as64(P), as64(r), as64(pi)
+    S = P.shape[0]
+    batch = torch.broadcast_shapes(r.shape[:-2], pi.shape[:-2])
+    r = r.expand(*batch, *r.shape[-2:])
+    pi = pi.expand(*batch, *pi.shape[-2:])
+    rhs = (pi * r).sum(-1) + beta * policy_entropy(pi)
+    A = torch.eye(S, dtype=_DT) - gamma * policy_transition(P, pi)
+    V = torch.linalg.solve(A, rhs.unsqueeze(-1)).squeeze(-1)
+    return soft_bellman_q(P, r, V, gamma), V
+
+
+def soft_policy_iteration(P, r, gamma: float, beta: float, tol: float = 1e-12,
+                          max_iter: int = 1_000) -> SoftSolution:
+    """Soft policy iteration: exact evaluation, then ``pi <- softmax(Q / beta)``, to a tolerance.
+
+    This is NPG (eq. (2.10)) with step ``eta = (1 - gamma) / beta`` (footnote 2 of §2.3).
+    Stops when ``||Q_k+1 - Q_k||_inf < tol``. Requires ``beta > 0``.
+    """
+    if beta <= 0:
+        raise ValueError("soft_policy_iteration needs beta > 0; use soft_value_iteration(beta=0) for the hard max")
+    P, r = as64(P), as64(r)
+    pi = torch.full_like(r, 1.0 / r.shape[-1])
+    Q_old = None
+    for k in range(1, max_iter + 1):
+        Q, V = soft_policy_evaluation(P, r, pi, gamma, beta)
+        pi = softmax_policy(Q, beta)
+        if Q_old is not None and (Q - Q_old).abs().max().item() < tol:
+            break
+        Q_old = Q
+    else:
+        raise RuntimeError(f"soft_policy_iteration: no convergence to tol={tol} in {max_iter} iterations")
+    Q, V = soft_policy_evaluation(P, r, pi, gamma, beta)
+    return SoftSolution(Q=Q, V=V, pi=pi, iterations=k)
+
+
+def state_occupancy(P, nu0, pi, gamma: float) -> torch.Tensor:
+    """Normalised state occupancy ``sigma[*, S] = (1 - gamma) (I - gamma P_pi^T)^{-1} nu0`` (eq. (2.2))."""
+    P, nu0, pi = as64(P), as64(nu0), as64(pi)
+    S = P.shape[0]
+    A = torch.eye(S, dtype=_DT) - gamma * policy_transition(P, pi).transpose(-1, -2)
+    rhs = (1 - gamma) * nu0.expand(*A.shape[:-2], S)
+    return torch.linalg.solve(A, rhs.unsqueeze(-1)).squeeze(-1)
+
+
+def occupancy(P, nu0, pi, gamma: float) -> torch.Tensor:
+    """Normalised state-action occupancy ``mu[*, S, A] = sigma(s) pi(a|s)`` (eq. (2.2)); sums to 1."""
+    pi = as64(pi)
+    return state_occupancy(P, nu0, pi, gamma).unsqueeze(-1) * pi
+
+
+def constraint_values(mu, Psi) -> torch.Tensor:
+    """``Psi^T mu``, ``[*, K]``, in occupancy units: feasible iff ``<= (1 - gamma) b``."""
+    return torch.einsum("...sa,sak->...k", as64(mu), as64(Psi))
+
+
+def expected_costs(mu, Psi, gamma: float) -> torch.Tensor:
+    """Expected discounted cumulative costs ``E[sum_t gamma^t psi_k] = Psi^T mu / (1 - gamma)``, ``[*, K]``.
+
+    Directly comparable to the thresholds ``b``.
+    """
+    return constraint_values(mu, Psi) / (1 - gamma)
+
+
+def regularised_return(mu, r, pi, beta: float) -> torch.Tensor:
+    """The objective of eq. (2.1): ``r^T mu + beta H(pi)``, ``H = E_mu[-log pi]``, ``[*]``."""
+    mu, r, pi = as64(mu), as64(r), as64(pi)
+    H = -(mu * torch.where(pi > 0, torch.log(pi.clamp_min(1e-300)), torch.zeros_like(pi))).sum((-1, -2))
+    return (mu * r).sum((-1, -2)) + beta * H

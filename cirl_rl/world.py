@@ -1,0 +1,466 @@
+"""Gridworld geometry: world files, rasterising, metres <-> cells, the noisy transition law.
+
+A world file is the thesis's ``gridworld`` settings object (appendix A.4), as JSON::
+
+    {
+      "gamma": 0.9,                       # optional, discount of the CMDP built from the world
+      "gridsize": 1.0,                    # side of one square cell, metres
+      "dimensions": [5, 5],               # span between the centres of the outermost cells, metres
+      "infer_dimensions": false,          # true: dimensions/offset from the segments' bounding box
+      "offset": [2.5, 2.5],               # world-frame position of the grid's centre, metres
+      "noise": 0.05,                      # probability that the intended move is replaced
+      "actions": [[0, -1], [1, 0], [0, 1], [-1, 0]],   # moves in cells (dx, dy)
+      "reward_class": 0,                  # 0: ``exit_reward`` on every exit state
+      "b_values": {"default": 5e-3, "1": 0.1},         # thresholds per constraint id
+      "exits": [[[3, 5], [3, 5]], ...],   # segments [[x0, y0], [x1, y1]] (a point is a segment)
+      "obstacles": {"1": [[[1, 1], [4, 1]], ...]}      # constraint id -> segments
+    }
+
+so ``dimensions = [5, 5]`` with ``gridsize = 1`` is the thesis's 6 x 6 grid: the number of cells
+along an axis is ``dimensions / gridsize + 1``. A thesis settings file that wraps this object as
+``{"gridworld": {...}, "gamma": ...}`` loads too. Optional extra fields: ``description``,
+``action_names``, ``exit_reward`` (a number or one per exit), ``nu0`` (a list of ``[i, j]``
+start cells), ``source`` (free-form provenance).
+
+Cells are indexed ``(i, j)``: ``i`` along x, ``j`` along y, and the state index is
+``s = i * ny + j``. Constrained cells are *not* walls the agent cannot enter: the agent can enter
+them and pays the constraint cost ``psi_k(s, a) = 1`` there (the CMDP of eq. (2.1)).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["World", "WorldError", "load_world", "world_from_dict", "rasterise_segment"]
+
+_ALLOWED_FIELDS = {
+    "gamma", "gridsize", "dimensions", "infer_dimensions", "offset", "noise", "actions",
+    "reward_class", "b_values", "exits", "obstacles", "description", "action_names",
+    "exit_reward", "nu0", "source", "name",
+}
+_REQUIRED_FIELDS = ("gridsize", "noise", "actions", "exits", "obstacles")
+_TOL = 1e-9
+
+
+class WorldError(ValueError):
+    """A world file or dict is malformed. The message names the file, the field and the fix."""
+
+
+def _err(where: str, fld: str, msg: str) -> WorldError:
+    return WorldError(f"{where}: field '{fld}': {msg}")
+
+
+def rasterise_segment(u0: np.ndarray, u1: np.ndarray, n: tuple[int, int]) -> set[tuple[int, int]]:
+    """Cells a segment passes through, in continuous grid units.
+
+    In grid units cell ``(i, j)`` covers ``[i, i+1) x [j, j+1)``. Every cell that the closed
+    segment ``u0 -> u1`` touches in its interior or at an end point is returned (a supercover
+    without the diagonal neighbours a segment only grazes at a corner).
+    """
+    u0 = np.asarray(u0, dtype=float)
+    u1 = np.asarray(u1, dtype=float)
+    d = u1 - u0
+    ts = {0.0, 1.0}
+    for ax in range(2):
+        if abs(d[ax]) > _TOL:
+            lo, hi = sorted((u0[ax], u1[ax]))
+            for k in range(math.ceil(lo), math.floor(hi) + 1):
+                t = (k - u0[ax]) / d[ax]
+                if 0.0 <= t <= 1.0:
+                    ts.add(float(t))
+    ts_sorted = sorted(ts)
+    probes = list(ts_sorted) + [(a + b) / 2 for a, b in zip(ts_sorted[:-1], ts_sorted[1:])]
+    cells = set()
+    for t in probes:
+        p = u0 + t * d
+        i = min(max(int(math.floor(p[0] + _TOL if abs(p[0] - round(p[0])) < _TOL else p[0])), 0), n[0] - 1)
+        j = min(max(int(math.floor(p[1] + _TOL if abs(p[1] - round(p[1])) < _TOL else p[1])), 0), n[1] - 1)
+        cells.add((i, j))
+    return cells
+
+
+@dataclass(frozen=True)
+class World:
+    """A rasterised gridworld. Build it with :func:`load_world` or :func:`world_from_dict`.
+
+    Attributes:
+        shape: ``(nx, ny)`` cells.
+        gridsize: cell side in metres.
+        origin: world-frame position (metres) of the centre of cell ``(0, 0)``.
+        actions: ``[A, 2]`` moves in cells.
+        noise: probability that the intended move is replaced by another action's move.
+        exits: list of exit cells ``(i, j)``, in file order (duplicates removed).
+        exit_rewards: reward of each exit.
+        constraints: constraint id -> sorted list of constrained cells.
+        b: constraint id -> threshold on the expected discounted cumulative cost.
+        gamma: discount factor.
+        nu0_cells: optional start cells (None: uniform over free cells).
+        spec: the normalised dict the world was built from (what fingerprints it).
+        source: where it was loaded from.
+    """
+
+    shape: tuple[int, int]
+    gridsize: float
+    origin: tuple[float, float]
+    actions: np.ndarray
+    action_names: tuple[str, ...]
+    noise: float
+    exits: tuple[tuple[int, int], ...]
+    exit_rewards: tuple[float, ...]
+    constraints: dict[str, tuple[tuple[int, int], ...]]
+    b: dict[str, float]
+    gamma: float
+    nu0_cells: tuple[tuple[int, int], ...] | None
+    spec: dict[str, Any] = field(repr=False)
+    source: str = "<dict>"
+
+    # ----------------------------------------------------------------- sizes and indices
+    @property
+    def n_states(self) -> int:
+        return self.shape[0] * self.shape[1]
+
+    @property
+    def n_actions(self) -> int:
+        return len(self.actions)
+
+    @property
+    def constraint_ids(self) -> tuple[str, ...]:
+        return tuple(self.constraints)
+
+    def state_index(self, i: int, j: int) -> int:
+        """Cell ``(i, j)`` -> state index ``i * ny + j``."""
+        return int(i) * self.shape[1] + int(j)
+
+    def cell_of_state(self, s: int) -> tuple[int, int]:
+        """State index -> cell ``(i, j)``."""
+        return divmod(int(s), self.shape[1])
+
+    # ----------------------------------------------------------------- metres <-> cells
+    @property
+    def bounds(self) -> tuple[float, float, float, float]:
+        """``(x_min, x_max, y_min, y_max)`` of the gridded area (outer cell edges), metres."""
+        h = self.gridsize / 2
+        return (self.origin[0] - h, self.origin[0] + (self.shape[0] - 1) * self.gridsize + h,
+                self.origin[1] - h, self.origin[1] + (self.shape[1] - 1) * self.gridsize + h)
+
+    def metres_to_cell(self, x: float, y: float) -> tuple[int, int] | None:
+        """World-frame position (metres) -> the cell ``(i, j)`` that contains it, or None off the map."""
+        i = math.floor((x - self.origin[0]) / self.gridsize + 0.5)
+        j = math.floor((y - self.origin[1]) / self.gridsize + 0.5)
+        if 0 <= i < self.shape[0] and 0 <= j < self.shape[1]:
+            return (int(i), int(j))
+        return None
+
+    def cell_to_metres(self, i: int, j: int) -> tuple[float, float]:
+        """Cell ``(i, j)`` -> world-frame position (metres) of its centre."""
+        return (self.origin[0] + i * self.gridsize, self.origin[1] + j * self.gridsize)
+
+    def metres_to_state(self, x: float, y: float) -> int | None:
+        c = self.metres_to_cell(x, y)
+        return None if c is None else self.state_index(*c)
+
+    def state_to_metres(self, s: int) -> tuple[float, float]:
+        return self.cell_to_metres(*self.cell_of_state(s))
+
+    def state_positions(self) -> np.ndarray:
+        """``[S, 2]`` world-frame centres of all states, metres."""
+        ii, jj = np.meshgrid(np.arange(self.shape[0]), np.arange(self.shape[1]), indexing="ij")
+        return np.stack([self.origin[0] + ii.ravel() * self.gridsize,
+                         self.origin[1] + jj.ravel() * self.gridsize], axis=-1)
+
+    # ----------------------------------------------------------------- masks
+    def exit_mask(self) -> np.ndarray:
+        """``[S]`` bool, True on exit states."""
+        m = np.zeros(self.n_states, dtype=bool)
+        for c in self.exits:
+            m[self.state_index(*c)] = True
+        return m
+
+    def constraint_masks(self) -> np.ndarray:
+        """``[S, K]`` bool, True where constraint k's cost is paid."""
+        m = np.zeros((self.n_states, len(self.constraints)), dtype=bool)
+        for k, cells in enumerate(self.constraints.values()):
+            for c in cells:
+                m[self.state_index(*c), k] = True
+        return m
+
+    def free_mask(self) -> np.ndarray:
+        """``[S]`` bool: neither an exit nor constrained."""
+        return ~self.exit_mask() & ~self.constraint_masks().any(-1)
+
+    # ----------------------------------------------------------------- dynamics
+    def move(self, s: int, a: int) -> int:
+        """Deterministic successor of state ``s`` under action ``a`` (off the grid: stay)."""
+        i, j = self.cell_of_state(s)
+        ni, nj = i + int(self.actions[a][0]), j + int(self.actions[a][1])
+        if 0 <= ni < self.shape[0] and 0 <= nj < self.shape[1]:
+            return self.state_index(ni, nj)
+        return int(s)
+
+    def transition_matrix(self) -> np.ndarray:
+        """``P[S, A, S']`` float64.
+
+        The intended move has probability ``1 - noise``; otherwise the move of one of the other
+        ``A - 1`` actions, uniformly (thesis Fig. 3.4). A move off the grid stays in place.
+        Exits are absorbing.
+        """
+        S, A = self.n_states, self.n_actions
+        succ = np.array([[self.move(s, a) for a in range(A)] for s in range(S)])  # [S, A]
+        P = np.zeros((S, A, S))
+        other = self.noise / (A - 1) if A > 1 else 0.0
+        for a in range(A):
+            for a2 in range(A):
+                p = (1.0 - self.noise) if a2 == a else other
+                if p:
+                    np.add.at(P, (np.arange(S), a, succ[:, a2]), p)
+        for s in np.flatnonzero(self.exit_mask()):
+            P[s] = 0.0
+            P[s, :, s] = 1.0
+        return P
+
+    def reward(self) -> np.ndarray:
+        """``r[S, A]``: reward class 0, ``exit_reward`` on every exit state, for every action."""
+        r = np.zeros((self.n_states, self.n_actions))
+        for c, v in zip(self.exits, self.exit_rewards):
+            r[self.state_index(*c)] = v
+        return r
+
+    def nu0(self) -> np.ndarray:
+        """``nu0[S]``: uniform over free cells, or over ``nu0`` cells if the file names them."""
+        m = np.zeros(self.n_states)
+        if self.nu0_cells is None:
+            m[self.free_mask()] = 1.0
+        else:
+            for c in self.nu0_cells:
+                m[self.state_index(*c)] = 1.0
+        return m / m.sum()
+
+    # ----------------------------------------------------------------- identity
+    def fingerprint(self) -> str:
+        """Hash of everything that defines the CMDP: geometry, actions, noise, rewards, b, gamma."""
+        core = {k: v for k, v in self.spec.items() if k not in ("description", "source", "name", "action_names")}
+        payload = json.dumps(core, sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(payload.encode()).hexdigest()[:16]
+
+    def to_dict(self) -> dict[str, Any]:
+        """The normalised world dict; ``world_from_dict(w.to_dict())`` rebuilds ``w``."""
+        return json.loads(json.dumps(self.spec))
+
+
+# --------------------------------------------------------------------------- loading
+def load_world(path: str | Path, **overrides: Any) -> World:
+    """Load and validate a world JSON file. ``overrides`` replace top-level fields (e.g. noise)."""
+    path = Path(path)
+    if not path.exists():
+        raise WorldError(f"{path}: no such world file; pass one of the files in envs/ "
+                         f"(e.g. envs/gridworld_6x6.json)")
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise WorldError(f"{path}: not valid JSON ({e}); fix the syntax at line {e.lineno}") from None
+    return world_from_dict(data, source=str(path), **overrides)
+
+
+def _point(where, fld, p, ) -> np.ndarray:
+    arr = np.asarray(p, dtype=float) if isinstance(p, (list, tuple)) else None
+    if arr is None or arr.shape != (2,) or not np.all(np.isfinite(arr)):
+        raise _err(where, fld, f"expected a point [x, y] in metres, got {p!r}")
+    return arr
+
+
+def _segments(where, fld, segs) -> list[tuple[np.ndarray, np.ndarray]]:
+    if not isinstance(segs, list):
+        raise _err(where, fld, f"expected a list of segments [[x0, y0], [x1, y1]], got {segs!r}")
+    out = []
+    for k, seg in enumerate(segs):
+        f = f"{fld}[{k}]"
+        if isinstance(seg, list) and len(seg) == 2 and all(isinstance(x, (int, float)) for x in seg):
+            seg = [seg, seg]  # a bare point [x, y]
+        if not (isinstance(seg, list) and len(seg) == 2):
+            raise _err(where, f, f"expected a segment [[x0, y0], [x1, y1]] or a point [x, y], got {seg!r}")
+        out.append((_point(where, f, seg[0]), _point(where, f, seg[1])))
+    return out
+
+
+def world_from_dict(data: dict[str, Any], source: str = "<dict>", **overrides: Any) -> World:
+    """Validate a world dict (see the module docstring) and rasterise it into a :class:`World`."""
+    where = source
+    if not isinstance(data, dict):
+        raise WorldError(f"{where}: expected a JSON object with the gridworld fields, got {type(data).__name__}")
+    data = dict(data)
+    if "gridworld" in data and isinstance(data["gridworld"], dict):  # a thesis settings file
+        outer = data
+        data = dict(outer["gridworld"])
+        if "gamma" in outer and "gamma" not in data:
+            data["gamma"] = outer["gamma"]
+    data.update(overrides)
+    unknown = sorted(set(data) - _ALLOWED_FIELDS)
+    if unknown:
+        raise _err(where, unknown[0], f"unknown field; allowed fields are {sorted(_ALLOWED_FIELDS)}")
+    for f in _REQUIRED_FIELDS:
+        if f not in data:
+            raise _err(where, f, "missing; add it (see envs/gridworld_6x6.json for an example)")
+
+    def num(f, lo=None, hi=None, lo_open=False, hi_open=False, default=None):
+        v = data.get(f, default)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise _err(where, f, f"expected a number, got {v!r}")
+        if lo is not None and (v < lo or (lo_open and v == lo)):
+            raise _err(where, f, f"must be {'>' if lo_open else '>='} {lo}, got {v}")
+        if hi is not None and (v > hi or (hi_open and v == hi)):
+            raise _err(where, f, f"must be {'<' if hi_open else '<='} {hi}, got {v}")
+        return float(v)
+
+    gridsize = num("gridsize", lo=0, lo_open=True)
+    noise = num("noise", lo=0, hi=1, hi_open=True)
+    gamma = num("gamma", lo=0, hi=1, lo_open=True, hi_open=True, default=0.9)
+    reward_class = data.get("reward_class", 0)
+    if reward_class != 0:
+        raise _err(where, "reward_class", f"only reward class 0 (exit_reward on every exit) exists, got {reward_class!r}")
+
+    actions = data["actions"]
+    if not isinstance(actions, list) or len(actions) == 0:
+        raise _err(where, "actions", "must be a non-empty list of moves [dx, dy] in cells, e.g. [[0, -1], [1, 0], [0, 1], [-1, 0]]")
+    acts = []
+    for k, a in enumerate(actions):
+        if not (isinstance(a, list) and len(a) == 2 and all(isinstance(x, int) and not isinstance(x, bool) for x in a)):
+            raise _err(where, f"actions[{k}]", f"expected a move [dx, dy] of integers (cells), got {a!r}")
+        acts.append(a)
+    if len({tuple(a) for a in acts}) != len(acts):
+        raise _err(where, "actions", "contains the same move twice; remove the duplicate")
+    names = data.get("action_names")
+    if names is None:
+        default_names = {(0, 1): "UP", (0, -1): "DOWN", (-1, 0): "LEFT", (1, 0): "RIGHT", (0, 0): "STAY"}
+        names = [default_names.get(tuple(a), f"MOVE{tuple(a)}") for a in acts]
+    elif not (isinstance(names, list) and len(names) == len(acts) and all(isinstance(n, str) for n in names)):
+        raise _err(where, "action_names", f"expected {len(acts)} strings, one per action")
+
+    if not isinstance(data["obstacles"], dict):
+        raise _err(where, "obstacles", "expected a dict from constraint id to a list of segments")
+    obstacles = {str(k): _segments(where, f"obstacles[{k!r}]", v) for k, v in data["obstacles"].items()}
+    exits = _segments(where, "exits", data["exits"])
+    if not exits:
+        raise _err(where, "exits", "must hold at least one exit segment (exits are absorbing goals)")
+
+    # ------------------------------------------------------------- geometry
+    pts = [p for segs in list(obstacles.values()) + [exits] for seg in segs for p in seg]
+    if data.get("infer_dimensions", False):
+        lo = np.min(pts, axis=0)
+        hi = np.max(pts, axis=0)
+        n = np.floor((hi - lo) / gridsize + 1e-9).astype(int) + 1
+        dims = (n - 1) * gridsize
+        offset = lo + dims / 2
+    else:
+        if "dimensions" not in data or "offset" not in data:
+            f = "dimensions" if "dimensions" not in data else "offset"
+            raise _err(where, f, "missing; give dimensions and offset, or set infer_dimensions: true")
+        dims = _point(where, "dimensions", data["dimensions"])
+        offset = _point(where, "offset", data["offset"])
+        if np.any(dims < 0):
+            raise _err(where, "dimensions", f"must be >= 0, got {list(dims)}")
+        ratio = dims / gridsize
+        if np.any(np.abs(ratio - np.round(ratio)) > 1e-6):
+            raise _err(where, "dimensions", f"must be a whole number of gridsize ({gridsize}) steps, got {list(dims)}")
+        n = np.round(ratio).astype(int) + 1
+    origin = offset - dims / 2  # centre of cell (0, 0)
+    shape = (int(n[0]), int(n[1]))
+    lo_b = origin - gridsize / 2
+    hi_b = origin + (n - 1) * gridsize + gridsize / 2
+
+    def to_grid(p):
+        return (p - lo_b) / gridsize
+
+    def raster(fld, segs):
+        cells = set()
+        for k, (p0, p1) in enumerate(segs):
+            for p in (p0, p1):
+                if np.any(p < lo_b - 1e-9) or np.any(p > hi_b + 1e-9):
+                    raise _err(where, f"{fld}[{k}]", f"point {list(p)} lies outside the world bounds "
+                               f"x in [{lo_b[0]:g}, {hi_b[0]:g}], y in [{lo_b[1]:g}, {hi_b[1]:g}]; "
+                               f"move it inside or enlarge dimensions/offset")
+            cells |= rasterise_segment(to_grid(p0), to_grid(p1), shape)
+        return cells
+
+    constraints = {cid: tuple(sorted(raster(f"obstacles[{cid!r}]", segs))) for cid, segs in obstacles.items()}
+    exit_cells: list[tuple[int, int]] = []
+    exit_src: list[int] = []
+    for k, seg in enumerate(exits):
+        for c in sorted(raster(f"exits[{k}]", [seg])):
+            if c not in exit_cells:
+                exit_cells.append(c)
+                exit_src.append(k)
+    for cid, cells in constraints.items():
+        bad = sorted(set(cells) & set(exit_cells))
+        if bad:
+            k = exit_src[exit_cells.index(bad[0])]
+            raise _err(where, f"exits[{k}]", f"cell {bad[0]} lies inside obstacle '{cid}'; an exit cannot be "
+                       f"constrained: move the exit or the obstacle segment")
+
+    er = data.get("exit_reward", 1.0)
+    if isinstance(er, (int, float)) and not isinstance(er, bool):
+        exit_rewards = tuple(float(er) for _ in exit_cells)
+    elif isinstance(er, list) and len(er) == len(exits) and all(isinstance(x, (int, float)) for x in er):
+        exit_rewards = tuple(float(er[k]) for k in exit_src)
+    else:
+        raise _err(where, "exit_reward", f"expected a number or a list of {len(exits)} numbers (one per exit)")
+
+    bv = data.get("b_values", {"default": 5e-3})
+    if not isinstance(bv, dict):
+        raise _err(where, "b_values", "expected {'default': value, '<id>': value, ...}")
+    for k in bv:
+        if k != "default" and str(k) not in constraints:
+            raise _err(where, f"b_values[{k!r}]", f"names no obstacle; constraint ids are {sorted(constraints)}")
+    b = {}
+    for cid in constraints:
+        v = bv.get(cid, bv.get("default"))
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or v < 0:
+            raise _err(where, f"b_values[{cid!r}]", f"needs a threshold >= 0 (or a 'default'), got {v!r}")
+        b[cid] = float(v)
+
+    nu0_cells = None
+    if data.get("nu0") is not None:
+        raw = data["nu0"]
+        if not isinstance(raw, list) or not raw:
+            raise _err(where, "nu0", "expected a non-empty list of start cells [i, j]")
+        nu0_cells = []
+        for k, c in enumerate(raw):
+            if not (isinstance(c, list) and len(c) == 2 and all(isinstance(x, int) for x in c)
+                    and 0 <= c[0] < shape[0] and 0 <= c[1] < shape[1]):
+                raise _err(where, f"nu0[{k}]", f"expected a cell [i, j] inside the {shape[0]}x{shape[1]} grid, got {c!r}")
+            nu0_cells.append(tuple(c))
+        nu0_cells = tuple(nu0_cells)
+
+    spec = {
+        "gamma": gamma, "gridsize": gridsize, "dimensions": [float(x) for x in dims],
+        "offset": [float(x) for x in offset], "noise": noise, "actions": acts,
+        "action_names": list(names), "reward_class": 0,
+        "exit_reward": list(exit_rewards) if len(set(exit_rewards)) > 1 else (exit_rewards[0] if exit_rewards else 1.0),
+        "b_values": {"default": float(bv.get("default", 5e-3)), **{c: b[c] for c in b}},
+        "exits": [[[float(x) for x in p0], [float(x) for x in p1]] for p0, p1 in exits],
+        "obstacles": {cid: [[[float(x) for x in p0], [float(x) for x in p1]] for p0, p1 in segs]
+                      for cid, segs in obstacles.items()},
+    }
+    if isinstance(er, list):
+        spec["exit_reward"] = [float(x) for x in er]
+    if nu0_cells is not None:
+        spec["nu0"] = [list(c) for c in nu0_cells]
+    for f in ("description", "source", "name"):
+        if f in data:
+            spec[f] = data[f]
+    world = World(
+        shape=shape, gridsize=gridsize, origin=(float(origin[0]), float(origin[1])),
+        actions=np.asarray(acts, dtype=np.int64), action_names=tuple(names), noise=noise,
+        exits=tuple(exit_cells), exit_rewards=exit_rewards, constraints=constraints, b=b,
+        gamma=gamma, nu0_cells=nu0_cells, spec=spec, source=source,
+    )
+    if not world.free_mask().any() and nu0_cells is None:
+        raise _err(where, "obstacles", "every cell is an exit or constrained, so the default nu0 is empty; "
+                   "free some cells or give nu0 explicitly")
+    return world
