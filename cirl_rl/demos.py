@@ -1,0 +1,95 @@
+"""Expert demonstrations on disk: a TensorDict ``[N, T]`` plus the world, its fingerprint and the config.
+
+File layout (``torch.save`` of plain tensors and JSON-able values, loadable with
+``weights_only=True``)::
+
+    {"format": "cirl_rl.demonstrations/1",
+     "demos": {key: tensor, ...}, "batch_size": [N, T],   # the TensorDict, flattened keys
+     "world": {...}, "fingerprint": "…",                   # World.to_dict() and World.fingerprint()
+     "config": {...},                                      # how they were made (beta, gamma, seed, …)
+     "expert": {"pi": [S, A], "mu": [S, A], "xi": [K]}}    # optional: the exact expert
+
+Loading against a different world fails with a :class:`DemoWorldMismatchError` that names the
+file, both fingerprints and the fields that differ (the thesis left this check to humans,
+§3.4.1, footnote 1).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDict
+
+from .io import atomic_torch_save, torch_load
+from .world import World, world_from_dict
+
+__all__ = ["Demonstrations", "DemoWorldMismatchError", "save_demonstrations", "load_demonstrations"]
+
+FORMAT = "cirl_rl.demonstrations/1"
+
+
+class DemoWorldMismatchError(ValueError):
+    """Demonstrations recorded in one world were loaded against another."""
+
+
+@dataclass
+class Demonstrations:
+    """Loaded demonstrations. ``td`` is ``[N, T]`` in the TorchRL layout (``shared/GUIDE.md`` keys)."""
+
+    td: TensorDict
+    world: World
+    fingerprint: str
+    config: dict[str, Any] = field(default_factory=dict)
+    expert: dict[str, torch.Tensor] = field(default_factory=dict)
+
+    @property
+    def n_trajectories(self) -> int:
+        return int(self.td.batch_size[0])
+
+
+def save_demonstrations(path: str | Path, td: TensorDict, world: World, config: dict[str, Any] | None = None,
+                        expert: dict[str, torch.Tensor] | None = None) -> Path:
+    """Write demonstrations atomically (see the module docstring for the layout)."""
+    flat = td.flatten_keys(".")
+    payload = {
+        "format": FORMAT,
+        "demos": {k: v.detach().cpu() for k, v in flat.items()},
+        "batch_size": list(td.batch_size),
+        "world": world.to_dict(),
+        "fingerprint": world.fingerprint(),
+        "config": dict(config or {}),
+        "expert": {k: torch.as_tensor(v).detach().cpu() for k, v in (expert or {}).items()},
+    }
+    return atomic_torch_save(payload, path)
+
+
+def _diff(a: dict, b: dict) -> list[str]:
+    keys = sorted(set(a) | set(b))
+    return [k for k in keys if k not in ("description", "source", "name", "action_names") and a.get(k) != b.get(k)]
+
+
+def load_demonstrations(path: str | Path, world: World | None = None) -> Demonstrations:
+    """Load demonstrations; with ``world``, check that they were recorded in that world.
+
+    Raises:
+        DemoWorldMismatchError: the file's world fingerprint differs from ``world``'s.
+        ValueError: the file is not a demonstrations file.
+    """
+    path = Path(path)
+    data = torch_load(path, "demonstrations file")
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        raise ValueError(f"{path}: not a cirl-rl demonstrations file (field 'format' should be {FORMAT!r}); "
+                         f"make one with `python recipes/make_expert.py`")
+    file_world = world_from_dict(data["world"], source=f"{path}[world]")
+    if world is not None and world.fingerprint() != data["fingerprint"]:
+        fields = _diff(data["world"], world.to_dict())
+        raise DemoWorldMismatchError(
+            f"{path}: demonstrations were recorded in world {data['fingerprint']} but are loaded against "
+            f"world {world.fingerprint()} ({world.source}); fields that differ: {fields or 'none listed'}. "
+            f"Regenerate them with `python recipes/make_expert.py world={world.source}` or load the world they came from.")
+    td = TensorDict(data["demos"], batch_size=data["batch_size"]).unflatten_keys(".")
+    return Demonstrations(td=td, world=file_world, fingerprint=data["fingerprint"],
+                          config=data.get("config", {}), expert=data.get("expert", {}))

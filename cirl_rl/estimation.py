@@ -1,0 +1,105 @@
+"""Occupancy measures estimated from trajectories (eq. (2.9), with the exit tail of §3.4.3).
+
+Works on any TorchRL-layout TensorDict ``[*R, N, T]`` (a ``Collector`` batch, a
+``TabularCollector`` batch, or saved demonstrations) with the keys ``observation``, ``action``,
+``step_count``, ``("next", "observation")`` and ``("next", "terminated")``, plus an optional
+boolean ``mask`` (False on padding steps). The trailing two dims ``N, T`` are summed over; the
+leading dims ``*R`` are runs and stay.
+
+The estimator is the discounted empirical measure
+
+``mu_hat(s, a) = 1/E * sum_{valid steps} (1 - gamma) gamma^t 1(s_t = s, a_t = a)
+               + 1/E * sum_{exit entries} gamma^(t+1) pi_exit(a | s_{t+1}) 1(s_{t+1} = s)``
+
+where ``t`` is the step's ``step_count`` inside its episode and ``E`` the number of episodes that
+start (``step_count == 0``) inside the batch. The second term gives the whole remaining
+discounted mass ``(1 - gamma) sum_{k > t} gamma^k = gamma^(t+1)`` to the exit the episode
+entered, because exits are absorbing (thesis's Gamma vector, eq. (3.1)). On trajectories that
+end at an exit this is unbiased for the exact ``mu`` of eq. (2.2); a trajectory truncated at
+``T`` steps misses the mass ``gamma^T``, so use a horizon with ``gamma^T`` negligible when the
+exact measure is the target, or compare estimates made with the same ``max_steps``.
+Episodes split across batches (auto-reset streams) are handled as a renewal-reward ratio:
+every step counts with its own ``step_count``.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+
+__all__ = ["empirical_occupancy", "empirical_state_occupancy", "discount_weights"]
+
+
+def discount_weights(td: TensorDictBase, gamma: float, max_steps: int | None = None):
+    """Per-step weights of the estimator.
+
+    Returns:
+        ``(w_step, w_exit, valid, n_episodes)``: ``w_step[*R, N, T] = (1 - gamma) gamma^t`` on valid
+        steps, ``w_exit[*R, N, T] = gamma^(t+1)`` on steps that enter an exit, the validity mask,
+        and ``n_episodes[*R]``.
+    """
+    t = td.get("step_count")
+    if t.shape[-1:] == (1,) and t.ndim == td.ndim + 1:
+        t = t.squeeze(-1)
+    t = t.to(torch.float64)
+    valid = td.get("mask", None)
+    valid = torch.ones_like(t, dtype=torch.bool) if valid is None else valid.reshape(t.shape).bool()
+    if max_steps is not None:
+        valid = valid & (t < max_steps)
+    term = td.get(("next", "terminated")).reshape(t.shape).bool() & valid
+    g = torch.pow(torch.as_tensor(gamma, dtype=torch.float64), t)
+    w_step = torch.where(valid, (1 - gamma) * g, 0.0)
+    w_exit = torch.where(term, gamma * g, 0.0)
+    n_ep = ((t == 0) & valid).flatten(-2).sum(-1)
+    if (n_ep == 0).any():
+        raise ValueError("empirical_occupancy: a run has no episode start (step_count == 0) in the batch; "
+                         "pass whole trajectories (reset at step_count 0)")
+    return w_step, w_exit, valid, n_ep
+
+
+def _scatter(idx: torch.Tensor, w: torch.Tensor, size: int) -> torch.Tensor:
+    """``out[*R, size]`` with ``out[r, idx] += w`` over the trailing two dims."""
+    lead = idx.shape[:-2]
+    out = torch.zeros(*lead, size, dtype=torch.float64)
+    return out.scatter_add_(-1, idx.flatten(-2).long(), w.flatten(-2))
+
+
+def empirical_state_occupancy(td: TensorDictBase, n_states: int, gamma: float,
+                              max_steps: int | None = None) -> torch.Tensor:
+    """Normalised state occupancy ``sigma_hat[*R, S]`` (eq. (2.9) summed over actions, exit tail included)."""
+    w_step, w_exit, _, n_ep = discount_weights(td, gamma, max_steps)
+    s = td.get("observation").reshape(w_step.shape)
+    s2 = td.get(("next", "observation")).reshape(w_step.shape)
+    sigma = _scatter(s, w_step, n_states) + _scatter(s2, w_exit, n_states)
+    return sigma / n_ep.unsqueeze(-1)
+
+
+def empirical_occupancy(td: TensorDictBase, n_states: int, n_actions: int, gamma: float,
+                        exit_action_probs: torch.Tensor | None = None,
+                        max_steps: int | None = None) -> torch.Tensor:
+    """Normalised state-action occupancy ``mu_hat[*R, S, A]`` from trajectories (eq. (2.9)).
+
+    Args:
+        td: TensorDict ``[*R, N, T]`` in the TorchRL layout (see the module docstring).
+        n_states, n_actions: sizes ``S, A``.
+        gamma: discount.
+        exit_action_probs: ``[S, A]`` or ``[*R, S, A]`` action distribution given to the exit tail
+            mass; default uniform (the soft-optimal policy at an absorbing exit whose reward does not
+            depend on the action).
+        max_steps: count only the first ``max_steps`` steps of each episode, to compare estimates
+            made from trajectories of different lengths on the same footing.
+
+    Returns:
+        ``mu_hat[*R, S, A]``, float64. Sums to 1 when every episode ends in an exit.
+    """
+    w_step, w_exit, _, n_ep = discount_weights(td, gamma, max_steps)
+    s = td.get("observation").reshape(w_step.shape).long()
+    a = td.get("action").reshape(w_step.shape).long()
+    s2 = td.get(("next", "observation")).reshape(w_step.shape)
+    mu = _scatter(s * n_actions + a, w_step, n_states * n_actions).unflatten(-1, (n_states, n_actions))
+    tail = _scatter(s2, w_exit, n_states)  # [*R, S]
+    if exit_action_probs is None:
+        mu = mu + tail.unsqueeze(-1) / n_actions
+    else:
+        mu = mu + tail.unsqueeze(-1) * torch.as_tensor(exit_action_probs, dtype=torch.float64)
+    return mu / n_ep.reshape(*n_ep.shape, 1, 1)
