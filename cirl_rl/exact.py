@@ -21,6 +21,7 @@ __all__ = [
     "SoftSolution", "as64", "policy_transition", "policy_entropy", "soft_value", "softmax_policy",
     "soft_bellman_q", "soft_value_iteration", "soft_policy_iteration", "soft_policy_evaluation",
     "state_occupancy", "occupancy", "constraint_values", "expected_costs", "regularised_return",
+    "PolicySystem",
 ]
 
 _DT = torch.float64
@@ -172,3 +173,41 @@ def regularised_return(mu, r, pi, beta: float) -> torch.Tensor:
     mu, r, pi = as64(mu), as64(r), as64(pi)
     H = -(mu * torch.where(pi > 0, torch.log(pi.clamp_min(1e-300)), torch.zeros_like(pi))).sum((-1, -2))
     return (mu * r).sum((-1, -2)) + beta * H
+
+
+class PolicySystem:
+    """One LU factorisation of ``I - gamma P_pi`` serving both exact evaluation and occupancy.
+
+    Soft evaluation solves ``(I - gamma P_pi) V = r_pi + beta H`` (eq. (2.12)-(2.13)); the
+    occupancy solves the transposed system ``(I - gamma P_pi)^T sigma = (1 - gamma) nu0``
+    (eq. (2.2)). GDA-CIRL needs both for the same policy (the occupancy of ``pi_{t+1}`` for the
+    dual step, then ``Q^{pi_{t+1}}`` at the next iteration), so the trainer factors once.
+
+    Args:
+        P: ``[S, A, S']``. pi: ``[*, S, A]``. gamma: discount. All in ``pi``'s dtype.
+    """
+
+    def __init__(self, P: torch.Tensor, pi: torch.Tensor, gamma: float):
+        self.P, self.pi, self.gamma = P, pi, gamma
+        S = P.shape[0]
+        # P_pi[r, s, :] = pi[r, s, :] @ P[s]: one batched matmul over states
+        lead = pi.shape[:-2]
+        pi_s = pi.reshape(-1, S, P.shape[1]).transpose(0, 1)          # [S, B, A]
+        P_pi = torch.bmm(pi_s, P).transpose(0, 1).reshape(*lead, S, S)  # [*, S, S']
+        M = torch.eye(S, dtype=pi.dtype) - gamma * P_pi
+        self.LU, self.piv, _ = torch.linalg.lu_factor_ex(M)
+        self._P_flat = P.reshape(-1, S)                                # [S*A, S']
+
+    def soft_q(self, r: torch.Tensor, beta: float) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(Q[*, S, A], V[*, S])`` of ``pi`` for reward ``r[*, S, A]`` (same as :func:`soft_policy_evaluation`)."""
+        pi = self.pi
+        rhs = (pi * r).sum(-1) - beta * torch.special.xlogy(pi, pi).sum(-1)
+        V = torch.linalg.lu_solve(self.LU, self.piv, rhs.unsqueeze(-1)).squeeze(-1)
+        PV = torch.matmul(V.unsqueeze(-2), self._P_flat.transpose(0, 1)).squeeze(-2)  # [*, S*A]
+        return r + self.gamma * PV.view(r.shape), V
+
+    def occupancy(self, nu0: torch.Tensor) -> torch.Tensor:
+        """``mu[*, S, A]`` of ``pi`` (same as :func:`occupancy`)."""
+        rhs = ((1 - self.gamma) * nu0).expand(*self.LU.shape[:-1]).unsqueeze(-1)
+        sigma = torch.linalg.lu_solve(self.LU, self.piv, rhs, adjoint=True).squeeze(-1)
+        return sigma.unsqueeze(-1) * self.pi

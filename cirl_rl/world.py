@@ -12,6 +12,7 @@ A world file is the thesis's ``gridworld`` settings object (appendix A.4), as JS
       "actions": [[0, -1], [1, 0], [0, 1], [-1, 0]],   # moves in cells (dx, dy)
       "reward_class": 0,                  # 0: ``exit_reward`` on every exit state
       "b_values": {"default": 5e-3, "1": 0.1},         # thresholds per constraint id
+      "b_units": "occupancy",             # optional: b bounds Psi^T mu (thesis) instead of E[sum gamma^t psi]
       "exits": [[[3, 5], [3, 5]], ...],   # segments [[x0, y0], [x1, y1]] (a point is a segment)
       "obstacles": {"1": [[[1, 1], [4, 1]], ...]}      # constraint id -> segments
     }
@@ -20,7 +21,14 @@ so ``dimensions = [5, 5]`` with ``gridsize = 1`` is the thesis's 6 x 6 grid: the
 along an axis is ``dimensions / gridsize + 1``. A thesis settings file that wraps this object as
 ``{"gridworld": {...}, "gamma": ...}`` loads too. Optional extra fields: ``description``,
 ``action_names``, ``exit_reward`` (a number or one per exit), ``nu0`` (a list of ``[i, j]``
-start cells), ``source`` (free-form provenance).
+start cells), ``source`` (free-form provenance), ``b_units``.
+
+Thresholds. By the framework's convention (``shared/GUIDE.md``) ``b`` bounds the expected
+discounted cumulative cost ``E[sum_t gamma^t psi_k]``, i.e. ``Psi^T mu <= (1 - gamma) b`` for the
+normalised occupancy. The thesis's experiments state ``b`` on the normalised occupancy itself
+(eq. (2.1) as printed, ``Psi^T mu <= b``); ``"b_units": "occupancy"`` reads the file's numbers
+that way and converts them, ``b = b_file / (1 - gamma)``. ``World.b`` is always in expected-cost
+units.
 
 Cells are indexed ``(i, j)``: ``i`` along x, ``j`` along y, and the state index is
 ``s = i * ny + j``. Constrained cells are *not* walls the agent cannot enter: the agent can enter
@@ -43,7 +51,7 @@ __all__ = ["World", "WorldError", "load_world", "world_from_dict", "rasterise_se
 _ALLOWED_FIELDS = {
     "gamma", "gridsize", "dimensions", "infer_dimensions", "offset", "noise", "actions",
     "reward_class", "b_values", "exits", "obstacles", "description", "action_names",
-    "exit_reward", "nu0", "source", "name",
+    "exit_reward", "nu0", "source", "name", "b_units",
 }
 _REQUIRED_FIELDS = ("gridsize", "noise", "actions", "exits", "obstacles")
 _TOL = 1e-9
@@ -417,12 +425,17 @@ def world_from_dict(data: dict[str, Any], source: str = "<dict>", **overrides: A
     for k in bv:
         if k != "default" and str(k) not in constraints:
             raise _err(where, f"b_values[{k!r}]", f"names no obstacle; constraint ids are {sorted(constraints)}")
+    b_units = data.get("b_units", "expected_cost")
+    if b_units not in ("expected_cost", "occupancy"):
+        raise _err(where, "b_units", f"must be 'expected_cost' (b bounds E[sum_t gamma^t psi]) or 'occupancy' "
+                   f"(b bounds Psi^T mu, the thesis's eq. (2.1) as printed), got {b_units!r}")
+    scale = 1.0 / (1.0 - gamma) if b_units == "occupancy" else 1.0
     b = {}
     for cid in constraints:
         v = bv.get(cid, bv.get("default"))
         if isinstance(v, bool) or not isinstance(v, (int, float)) or v < 0:
             raise _err(where, f"b_values[{cid!r}]", f"needs a threshold >= 0 (or a 'default'), got {v!r}")
-        b[cid] = float(v)
+        b[cid] = float(v) * scale
 
     nu0_cells = None
     if data.get("nu0") is not None:
@@ -442,7 +455,7 @@ def world_from_dict(data: dict[str, Any], source: str = "<dict>", **overrides: A
         "offset": [float(x) for x in offset], "noise": noise, "actions": acts,
         "action_names": list(names), "reward_class": 0,
         "exit_reward": list(exit_rewards) if len(set(exit_rewards)) > 1 else (exit_rewards[0] if exit_rewards else 1.0),
-        "b_values": {"default": float(bv.get("default", 5e-3)), **{c: b[c] for c in b}},
+        "b_values": {"default": float(bv.get("default", 5e-3)) * scale, **{c: b[c] for c in b}},
         "exits": [[[float(x) for x in p0], [float(x) for x in p1]] for p0, p1 in exits],
         "obstacles": {cid: [[[float(x) for x in p0], [float(x) for x in p1]] for p0, p1 in segs]
                       for cid, segs in obstacles.items()},

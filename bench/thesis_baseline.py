@@ -1,0 +1,85 @@
+"""A plain-numpy SGDA-CIRL iteration in the style of the thesis's appendix A / §3.4.4 (the speed baseline).
+
+Per-step Python rollouts (one env step at a time, as a gymnasium loop does), a transition
+buffer of index arrays, ``np.add.at`` for the Q gradient, NPG in probability space. One run.
+This is deliberately the thesis's structure, not an optimised numpy program: it is what
+``bench/bench_sgda.py`` compares the fused torch trainer against.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.special import logsumexp
+
+
+class ThesisStyleSGDA:
+    """One SGDA-CIRL run, eq. (2.17)-(2.21), written as in the thesis's ``gda_model_free_update``."""
+
+    def __init__(self, P, nu0, Phi, Psi, b, terminal, gamma, beta, eta_q, eta_pi, eta_w, eta_xi,
+                 radius, sigma_E, batch_size=20, max_steps=10, seed=0):
+        self.P, self.nu0, self.Phi, self.Psi = P, nu0, Phi, Psi   # [S,A,S], [S], [S,A,D], [S,A,K]
+        self.b, self.terminal, self.gamma, self.beta = b, terminal, gamma, beta
+        self.eta_q, self.eta_pi, self.eta_w, self.eta_xi, self.radius = eta_q, eta_pi, eta_w, eta_xi, radius
+        self.sigma_E = sigma_E                                   # Phi^T mu_E_hat, [D]
+        self.batch_size, self.max_steps = batch_size, max_steps
+        S, A = P.shape[:2]
+        self.cdf_P = np.cumsum(P, axis=-1)
+        self.cdf_nu0 = np.cumsum(nu0)
+        self.q = np.zeros((S, A))
+        self.policy = np.full((S, A), 1.0 / A)
+        self.w = np.zeros(Phi.shape[-1])
+        self.xi = np.zeros(Psi.shape[-1])
+        self.rng = np.random.default_rng(seed)
+
+    # --------------------------------------------------------------- buffer (generate_until_done)
+    def generate(self):
+        rows = []
+        rng = self.rng
+        for _ in range(self.batch_size):
+            s = int(np.searchsorted(self.cdf_nu0, rng.random()))
+            for t in range(self.max_steps):
+                a = int(np.searchsorted(np.cumsum(self.policy[s]), rng.random()))
+                s2 = int(np.searchsorted(self.cdf_P[s, a], rng.random()))
+                d = bool(self.terminal[s2])
+                rows.append((s, a, s2, d, t))
+                s = s2
+                if d:
+                    break
+        arr = np.array(rows)
+        return arr[:, 0], arr[:, 1], arr[:, 2], arr[:, 3].astype(bool), arr[:, 4]
+
+    # --------------------------------------------------------------- one iteration
+    def pi_values(self, q):
+        logp = np.log(self.policy)
+        return (self.policy * (q - self.beta * logp)).sum(-1)
+
+    def update(self):
+        s, a, s_next, d, t = self.generate()
+        r = self.Phi @ self.w - self.Psi @ self.xi               # [S, A]
+        # primal: soft Q-learning step (eq. 2.17, 2.19)
+        q_grad = np.zeros_like(self.q)
+        v = self.pi_values(self.q)
+        v_exit = self.pi_values(r) / (1 - self.gamma)
+        next_v = np.where(d, v_exit[s_next], v[s_next])
+        targets = r[s, a] + self.gamma * next_v
+        np.add.at(q_grad, (s, a), self.q[s, a] - targets)
+        self.q = self.q - self.eta_q * q_grad / len(s)
+        # NPG (eq. 2.10)
+        logits = (1 - self.eta_pi * self.beta / (1 - self.gamma)) * np.log(self.policy) \
+            + self.eta_pi * self.q / (1 - self.gamma)
+        self.policy = np.exp(logits - logsumexp(logits, axis=-1, keepdims=True))
+        # dual: Monte Carlo gradients (eq. 2.18) with the exit tail
+        n_ep = self.batch_size
+        g = (1 - self.gamma) * self.gamma ** t
+        mu = np.zeros_like(self.q)
+        np.add.at(mu, (s, a), g)
+        tail = np.zeros(self.q.shape[0])
+        np.add.at(tail, s_next[d], self.gamma ** (t[d] + 1))
+        mu = (mu + tail[:, None] / mu.shape[1]) / n_ep
+        grad_w = np.einsum("sad,sa->d", self.Phi, mu) - self.sigma_E
+        self.w = self.w - self.eta_w * grad_w
+        nrm = np.linalg.norm(self.w)
+        if nrm > self.radius:
+            self.w = self.w * (self.radius / nrm)
+        grad_xi = (1 - self.gamma) * self.b - np.einsum("sak,sa->k", self.Psi, mu)
+        self.xi = np.maximum(0.0, self.xi - self.eta_xi * grad_xi)

@@ -1,0 +1,92 @@
+"""Tabular learnable pieces with a leading run dimension ``R``.
+
+* :class:`TabularSoftQ` -- ``Q[R, S, A]``, the soft Q-function of eq. (2.14)-(2.16);
+* :class:`LinearReward` -- ``r_w = Phi w`` with ``w[R, D]`` (eq. (2.8));
+* :class:`ConstraintTerm` -- ``Psi xi`` with ``xi[R, K] >= 0`` (eq. (2.3));
+
+the policy lives in :mod:`cirl_rl.policy` (:class:`~cirl_rl.policy.TabularPolicy`). Together they
+give the shaped reward of Algorithm 1 and 2, ``r = Phi w - Psi xi``.
+
+Tensors are float32 by default (sampled training), float64 on request (model-based GDA-CIRL).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+__all__ = ["TabularSoftQ", "LinearReward", "ConstraintTerm", "soft_state_value"]
+
+
+def soft_state_value(Q: torch.Tensor, log_pi: torch.Tensor, beta: float) -> torch.Tensor:
+    """``V^pi(s) = sum_a pi(a|s) [Q(s, a) - beta log pi(a|s)]`` (eq. (2.16) with the entropy term), ``[R, S]``."""
+    pi = log_pi.exp()
+    return (pi * (Q - beta * log_pi)).sum(-1)
+
+
+class TabularSoftQ(nn.Module):
+    """A tabular soft Q-function ``Q[R, S, A]`` (a parameter, so any torch optimiser can step it).
+
+    Examples:
+        >>> q = TabularSoftQ(runs=2, n_states=3, n_actions=4)
+        >>> q.Q.shape
+        torch.Size([2, 3, 4])
+    """
+
+    def __init__(self, runs: int, n_states: int, n_actions: int, dtype: torch.dtype = torch.float32):
+        super().__init__()
+        self.Q = nn.Parameter(torch.zeros(runs, n_states, n_actions, dtype=dtype))
+
+    def forward(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """``Q[r, state, action]`` for index tensors ``[R, ...]``."""
+        R = self.Q.shape[0]
+        flat = self.Q.flatten(1)  # [R, S*A]
+        idx = (state * self.Q.shape[2] + action).reshape(R, -1)
+        return flat.gather(1, idx).reshape(state.shape)
+
+
+class LinearReward(nn.Module):
+    """Linear reward ``r_w(s, a) = Phi(s, a)^T w`` with ``w[R, D]`` and fixed features ``Phi[S, A, D]``."""
+
+    def __init__(self, features: torch.Tensor, runs: int, dtype: torch.dtype = torch.float32):
+        super().__init__()
+        self.register_buffer("Phi", features.to(dtype))
+        self.w = nn.Parameter(torch.zeros(runs, features.shape[-1], dtype=dtype))
+        # one-hot state features make Phi w a plain broadcast: keep that fast path
+        S, A, D = features.shape
+        eye = torch.eye(S, dtype=features.dtype).unsqueeze(1).expand(S, A, S)
+        self._state_onehot = bool(D == S and torch.equal(features, eye))
+
+    def forward(self) -> torch.Tensor:
+        """``r[R, S, A]``."""
+        if self._state_onehot:
+            return self.w.unsqueeze(-1).expand(-1, -1, self.Phi.shape[1])
+        S, A, D = self.Phi.shape
+        return (self.w @ self.Phi.reshape(S * A, D).T).view(-1, S, A)
+
+    def feature_expectation(self, mu: torch.Tensor) -> torch.Tensor:
+        """``Phi^T mu``, ``[R, D]`` for an occupancy ``mu[R, S, A]`` (or ``[S, A]``)."""
+        mu = mu.to(self.Phi.dtype)
+        if self._state_onehot:
+            return mu.sum(-1)
+        S, A, D = self.Phi.shape
+        return mu.reshape(*mu.shape[:-2], S * A) @ self.Phi.reshape(S * A, D)
+
+
+class ConstraintTerm(nn.Module):
+    """The constraint term ``Psi xi`` of eq. (2.3), ``xi[R, K] >= 0``, ``Psi[S, A, K]`` fixed."""
+
+    def __init__(self, Psi: torch.Tensor, runs: int, dtype: torch.dtype = torch.float32):
+        super().__init__()
+        self.register_buffer("Psi", Psi.to(dtype))
+        self.xi = nn.Parameter(torch.zeros(runs, Psi.shape[-1], dtype=dtype))
+
+    def forward(self) -> torch.Tensor:
+        """``(Psi xi)[R, S, A]``."""
+        S, A, K = self.Psi.shape
+        return (self.xi @ self.Psi.reshape(S * A, K).T).view(-1, S, A)
+
+    def constraint_values(self, mu: torch.Tensor) -> torch.Tensor:
+        """``Psi^T mu``, ``[R, K]``."""
+        S, A, K = self.Psi.shape
+        return mu.to(self.Psi.dtype).reshape(*mu.shape[:-2], S * A) @ self.Psi.reshape(S * A, K)

@@ -1,0 +1,127 @@
+"""Temporal-difference soft policy evaluation on a tabular Q, as a TorchRL ``LossModule``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.objectives import LossModule
+
+from ..modules import TabularSoftQ, soft_state_value
+
+__all__ = ["SoftQLoss"]
+
+
+class SoftQLoss(LossModule):
+    """Soft Q-learning loss for policy evaluation, eq. (2.14)-(2.17).
+
+    ``J_Q = 1/|B| sum_{(s, a, s') in B} 1/2 (Q(s, a) - y(s, a, s'))^2`` with the target (eq. (2.15))
+
+    ``y = r(s, a) + gamma [(1 - d) V^pi(s') + d V_exit(s')]``,
+    ``V^pi(s) = sum_a pi(a|s) (Q(s, a) - beta log pi(a|s))`` (eq. (2.16)),
+
+    where ``d`` is ``("next", "terminated")`` and ``V_exit(s') = V_r^pi(s') / (1 - gamma)`` is the
+    exact value of the absorbing exit the episode entered (its reward ``r(s', .)`` collected
+    forever). The target is held fixed (no gradient), so one SGD step with learning rate
+    ``eta_Q`` is the thesis's update (2.17)/(2.19): ``Q <- Q - eta_Q * grad``. The sum over runs
+    keeps each run's gradient its own. :meth:`grad_` writes that gradient in closed form without
+    autograd (the fast path the trainer uses); both give the same ``Q.grad``.
+
+    Gamma is set by :meth:`make_value_estimator` (TorchRL convention), default 0.9.
+
+    Args:
+        qvalue: the :class:`~cirl_rl.modules.TabularSoftQ` ``Q[R, S, A]``.
+        log_policy: callable returning the policy's log-probabilities ``[R, S, A]``.
+        reward: callable returning the current reward table ``r[R, S, A]`` (``Phi w - Psi xi``).
+        beta: temperature.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from cirl_rl.modules import TabularSoftQ
+        >>> q = TabularSoftQ(1, 2, 1)
+        >>> r = torch.tensor([[[1.0], [0.0]]])
+        >>> loss = SoftQLoss(q, lambda: torch.zeros(1, 2, 1), lambda: r, beta=0.0)
+        >>> loss = loss.make_value_estimator(gamma=0.5)
+        >>> td = TensorDict({"observation": torch.tensor([[0]]), "action": torch.tensor([[0]]),
+        ...                  ("next", "observation"): torch.tensor([[1]]),
+        ...                  ("next", "terminated"): torch.tensor([[[False]]])}, batch_size=[1, 1])
+        >>> float(loss(td)["loss_qvalue"])  # 1/2 (0 - 1)^2
+        0.5
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        observation: str = "observation"
+        action: str = "action"
+        next_observation: tuple = ("next", "observation")
+        terminated: tuple = ("next", "terminated")
+        mask: str = "mask"
+
+    default_keys = _AcceptedKeys
+    default_value_estimator = None
+
+    def __init__(self, qvalue: TabularSoftQ, log_policy: Callable[[], torch.Tensor],
+                 reward: Callable[[], torch.Tensor], beta: float):
+        super().__init__()
+        self._tensor_keys = self._AcceptedKeys()
+        self.qvalue = qvalue
+        self._log_policy = log_policy
+        self._reward = reward
+        self.beta = float(beta)
+        self.gamma = 0.9
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass
+
+    def make_value_estimator(self, value_type=None, gamma: float = 0.9, **hyperparams) -> "SoftQLoss":
+        """Set the discount; the target is the one-step soft TD target of eq. (2.15)."""
+        if not 0 < gamma < 1:
+            raise ValueError(f"gamma must satisfy 0 < gamma < 1, got {gamma}")
+        self.gamma = float(gamma)
+        return self
+
+    @torch.no_grad()
+    def targets(self, td: TensorDictBase):
+        """``(state_action_index[R, B], y[R, B], weight[R, B])`` for the flattened batch of each run."""
+        Q = self.qvalue.Q
+        R, S, A = Q.shape
+        keys = self.tensor_keys
+        s = td.get(keys.observation).reshape(R, -1)
+        a = td.get(keys.action).reshape(R, -1)
+        s2 = td.get(keys.next_observation).reshape(R, -1)
+        d = td.get(keys.terminated).reshape(R, -1)
+        log_pi = self._log_policy().detach()
+        r = self._reward().detach().to(Q.dtype)
+        V = soft_state_value(Q.detach(), log_pi, self.beta)                  # [R, S]
+        V_exit = soft_state_value(r, log_pi, self.beta) / (1 - self.gamma)    # [R, S]
+        V_next = torch.where(d, V_exit.gather(1, s2), V.gather(1, s2))
+        sa = s * A + a
+        y = r.flatten(1).gather(1, sa) + self.gamma * V_next
+        mask = td.get(keys.mask, None)
+        w = torch.full_like(y, 1.0 / y.shape[1]) if mask is None else _mask_weights(mask.reshape(R, -1), y.dtype)
+        return sa, y, w
+
+    def forward(self, td: TensorDictBase) -> TensorDict:
+        sa, y, w = self.targets(td)
+        q_sa = self.qvalue.Q.flatten(1).gather(1, sa)
+        err = q_sa - y
+        loss = (0.5 * w * err.pow(2)).sum()
+        return TensorDict({"loss_qvalue": loss, "td_error": (w * err.abs()).sum(1).mean().detach()}, batch_size=[])
+
+    @torch.no_grad()
+    def grad_(self, td: TensorDictBase) -> torch.Tensor:
+        """Write ``d loss_qvalue / d Q`` into ``Q.grad`` in closed form (eq. (2.17)); returns the TD errors."""
+        sa, y, w = self.targets(td)
+        Q = self.qvalue.Q
+        err = Q.detach().flatten(1).gather(1, sa) - y
+        g = torch.zeros_like(Q).flatten(1).scatter_add_(1, sa, w * err)
+        Q.grad = g.view_as(Q)
+        return err
+
+
+def _mask_weights(mask: torch.Tensor, dtype) -> torch.Tensor:
+    m = mask.to(dtype)
+    return m / m.sum(1, keepdim=True).clamp_min(1)

@@ -1,0 +1,283 @@
+"""The CIRL training loop: Algorithm 1 (GDA-CIRL) and Algorithm 2 (SGDA-CIRL), pieces from the config.
+
+One iteration, in the order of Algorithm 2 (Algorithm 1 replaces sampling by exact quantities):
+
+1. the current policy samples ``collector.batch_size`` trajectories of ``collector.max_steps``
+   steps per run (``TabularCollector`` or TorchRL ``Collector``; skipped when nothing needs samples);
+2. ``r <- Phi w - Psi xi``;
+3. the Q step: one SGD step on :class:`~cirl_rl.objectives.SoftQLoss` (eq. (2.17), (2.19)) or
+   exact evaluation (:class:`~cirl_rl.objectives.ExactSoftQEvaluation`, Algorithm 1);
+4. the policy step: NPG (eq. (2.10), (2.20));
+5. the dual steps on ``w`` and ``xi`` with the policy's occupancy: sampled (eq. (2.18), (2.21))
+   or exact (eq. (2.11));
+6. hooks: evaluation, TensorBoard, checkpoint, early stop, progress.
+
+Every tensor carries the run dimension ``R`` in front.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from . import exact
+from .cmdp import TabularCMDP
+from .config import Config, ConfigError
+from .estimation import empirical_occupancy
+from .features import make_features
+from .hooks import DUAL_CONSTRAINT_STEPS, DUAL_REWARD_STEPS, HOOKS, Hook
+from .modules import ConstraintTerm, LinearReward, TabularSoftQ
+from .objectives import Q_STEPS, ExactSoftQEvaluation, SoftQLoss, make_policy_step
+from .policy import TabularPolicy
+
+__all__ = ["ExpertInfo", "CIRLTrainer", "CHECKPOINT_FORMAT"]
+
+CHECKPOINT_FORMAT = "cirl_rl.checkpoint/1"
+
+
+@dataclass
+class ExpertInfo:
+    """The exact expert used for scoring: reward ``r[S, A]``, policy ``pi[S, A]``, occupancy ``mu[S, A]``."""
+
+    r: torch.Tensor
+    pi: torch.Tensor
+    mu: torch.Tensor
+    xi: torch.Tensor | None = None
+
+
+def _dtype(name: str) -> torch.dtype:
+    return {"float32": torch.float32, "float64": torch.float64}[name]
+
+
+class CIRLTrainer:
+    """Trains ``R`` independent runs of GDA-CIRL or SGDA-CIRL as one set of tensors.
+
+    Args:
+        cfg: the resolved config (see ``recipes/configs/sgda_cirl.yaml``).
+        cmdp: the CMDP (its ``P`` is used only by exact pieces and by evaluation).
+        expert: the exact expert (for metrics).
+        demos: expert demonstrations, a TensorDict ``[R, N, T]`` (one set per run) or ``[N, T]``
+            (shared by all runs).
+        output_dir: where hooks write.
+        hooks: extra :class:`~cirl_rl.hooks.Hook` objects, after those the config names.
+    """
+
+    name = "cirl"
+
+    def __init__(self, cfg: Config, cmdp: TabularCMDP, expert: ExpertInfo, demos, output_dir: str | Path,
+                 hooks: list[Hook] | None = None):
+        self.cfg, self.cmdp, self.expert = cfg, cmdp, expert
+        self.output_dir = Path(output_dir)
+        self.name = str(cfg.get("algorithm", "cirl")).upper() + "-CIRL"
+        R, S, A = int(cfg.runs), cmdp.n_states, cmdp.n_actions
+        if R < 1:
+            raise ConfigError(f"config key 'runs' must be >= 1, got {R}")
+        self.R = R
+        self.max_iter = int(cfg.max_iter)
+        self.iteration = 0
+        self.history: dict[str, list] = {}
+        self.last_eval = None
+        self.stop_reason = "max_iter reached"
+        dt = _dtype(cfg.get("dtype", "float32"))
+        self.dtype = dt
+        beta, gamma = float(cfg.beta), cmdp.gamma
+        self.beta = beta
+
+        # modules -------------------------------------------------------------
+        self.feature_class = cfg.reward.features
+        self.reward = LinearReward(make_features(self.feature_class, cmdp), R, dtype=dt)
+        self.constraint = ConstraintTerm(cmdp.Psi, R, dtype=dt)
+        self.qvalue = TabularSoftQ(R, S, A, dtype=dt)
+        self.policy = TabularPolicy.uniform(R, S, A, dtype=dt)
+        self.budget = cmdp.budget.to(dt)
+
+        # expert targets --------------------------------------------------------
+        self.max_steps = int(cfg.collector.max_steps)
+        if demos.batch_dims == 2:
+            demos = demos.unsqueeze(0).expand(R, *demos.batch_size)
+        if demos.batch_size[0] != R:
+            raise ConfigError(f"demonstrations have {demos.batch_size[0]} runs but config 'runs' is {R}; "
+                              f"pass one set per run or a single [N, T] set")
+        self.occupancy_source = cfg.get("occupancy", "sampled" if cfg.algorithm == "sgda" else "exact")
+        if self.occupancy_source not in ("sampled", "exact"):
+            raise ConfigError(f"config key 'occupancy': {self.occupancy_source!r}; choose 'sampled' or 'exact'")
+        # The dual target must be estimated like the policy's occupancy: sampled policy batches hold
+        # episodes of at most max_steps steps, so the expert's estimate is truncated the same way.
+        self.expert_mu_full = empirical_occupancy(demos, S, A, gamma)                             # [R, S, A]
+        self.expert_mu_matched = (empirical_occupancy(demos, S, A, gamma, max_steps=self.max_steps)
+                                  if self.occupancy_source == "sampled" else self.expert_mu_full)
+        self.expert_features = self.reward.feature_expectation(self.expert_mu_matched.to(dt))      # [R, D]
+
+        # steps -----------------------------------------------------------------
+        q_name = cfg.loss.q
+        if q_name not in Q_STEPS:
+            raise ConfigError(f"config key 'loss.q': unknown Q step {q_name!r}; choose one of {sorted(Q_STEPS)}")
+        if q_name == "exact":
+            self.q_step = ExactSoftQEvaluation(self.qvalue, self._log_pi, self.shaped_reward, beta, cmdp)
+            self.q_optim = None
+        else:
+            self.q_step = Q_STEPS[q_name](self.qvalue, self._log_pi, self.shaped_reward, beta)
+            self.q_step.make_value_estimator(gamma=gamma)
+            self.q_optim = torch.optim.SGD(self.qvalue.parameters(), lr=float(cfg.optim.eta_q))
+        self.policy_step = make_policy_step(cfg.loss.policy, float(cfg.optim.eta_pi), beta, gamma)
+        for key, reg in (("dual.reward", DUAL_REWARD_STEPS), ("dual.constraint", DUAL_CONSTRAINT_STEPS)):
+            name = cfg.dual[key.split(".")[1]]
+            if name not in reg:
+                raise ConfigError(f"config key '{key}': unknown dual step {name!r}; choose one of {sorted(reg)}")
+        self.reward_step = DUAL_REWARD_STEPS[cfg.dual.reward](
+            float(cfg.optim.eta_w), projection=cfg.projection.kind, radius=float(cfg.projection.radius)) \
+            if cfg.dual.reward != "none" else DUAL_REWARD_STEPS["none"]()
+        self.constraint_step = DUAL_CONSTRAINT_STEPS[cfg.dual.constraint](float(cfg.optim.eta_xi))
+        self.needs_samples = self.occupancy_source == "sampled" or isinstance(self.q_step, SoftQLoss)
+        self.collector = self._make_collector() if self.needs_samples else None
+        self.hooks: list[Hook] = self._make_hooks() + list(hooks or [])
+        self._P, self._nu0 = cmdp.P.to(dt), cmdp.nu0.to(dt)
+        self._system = None  # exact.PolicySystem of the current policy (exact occupancy only)
+
+    # ------------------------------------------------------------------ pieces
+    def _log_pi(self) -> torch.Tensor:
+        return self.policy.log_probs
+
+    def shaped_reward(self) -> torch.Tensor:
+        """``r = Phi w - Psi xi``, ``[R, S, A]`` (Algorithm 1 and 2)."""
+        return self.reward() - self.constraint()
+
+    def _make_collector(self):
+        c = self.cfg.collector
+        seed = int(self.cfg.seed)
+        if c.kind == "tabular":
+            from .collectors import TabularCollector
+
+            return TabularCollector(self.cmdp, self.policy, batch_size=[self.R, int(c.batch_size)],
+                                    frames_per_batch=self.max_steps, max_steps=self.max_steps, seed=seed)
+        if c.kind == "torchrl":
+            from .collectors import make_torchrl_collector
+
+            return make_torchrl_collector(self.cmdp, self.policy, batch_size=[self.R, int(c.batch_size)],
+                                          frames_per_batch=self.max_steps, max_steps=self.max_steps, seed=seed)
+        raise ConfigError(f"config key 'collector.kind': unknown collector {c.kind!r}; choose 'tabular' or 'torchrl'")
+
+    def _make_hooks(self) -> list[Hook]:
+        h = self.cfg.hooks
+        hooks: list[Hook] = [HOOKS["evaluation"](every=int(h.eval_every))]
+        if h.get("early_stop", False):
+            hooks.append(HOOKS["early_stop"](metric=h.get("early_stop_metric", "occupancy_l1"),
+                                             patience=int(h.get("early_stop_patience", 20)),
+                                             tol=float(h.get("early_stop_tol", 0.0))))
+        if h.get("tensorboard", True):
+            hooks.append(HOOKS["tensorboard"](every=int(h.log_every)))
+        if h.get("checkpoint_every", 0) is not None:
+            hooks.append(HOOKS["checkpoint"](every=int(h.get("checkpoint_every", 0))))
+        if h.get("progress", True):
+            hooks.append(HOOKS["progress"](every=int(h.log_every)))
+        return hooks
+
+    # ------------------------------------------------------------------ one iteration
+    def step(self) -> dict[str, Any]:
+        """One iteration of Algorithm 2 (or 1); returns scalars for logging."""
+        info: dict[str, Any] = {}
+        batch = self.collector.next() if self.collector is not None else None
+        # Q step (eq. (2.17), (2.19)) or exact evaluation (Algorithm 1)
+        if isinstance(self.q_step, SoftQLoss):
+            if self.cfg.loss.get("autograd", False):
+                self.q_optim.zero_grad(set_to_none=True)
+                out = self.q_step(batch)
+                out["loss_qvalue"].backward()
+                info["loss_qvalue"] = out["loss_qvalue"].detach()
+            else:
+                err = self.q_step.grad_(batch)
+                info["td_error"] = err
+            self.q_optim.step()
+        else:
+            info.update(self.q_step.step(self._system))
+        # policy step, NPG (eq. (2.10), (2.20))
+        self.policy.log_probs.copy_(self.policy_step(self.policy.log_probs, self.qvalue.Q.detach()))
+        # dual steps (eq. (2.18), (2.21) or (2.11))
+        if self.occupancy_source == "sampled":
+            mu_pi = empirical_occupancy(batch, self.cmdp.n_states, self.cmdp.n_actions, self.cmdp.gamma,
+                                        max_steps=self.max_steps).to(self.dtype)
+        else:
+            # factor I - gamma P_pi once for pi_{t+1}: its occupancy now, its Q at the next iteration
+            self._system = exact.PolicySystem(self._P, self.policy.probs(), self.cmdp.gamma)
+            mu_pi = self._system.occupancy(self._nu0)
+        info.update(self.reward_step(self, mu_pi))
+        info.update(self.constraint_step(self, mu_pi))
+        return info
+
+    def run(self) -> "CIRLTrainer":
+        """Iterate until ``max_iter`` or a hook stops; hooks see every iteration."""
+        torch.set_num_threads(int(self.cfg.get("threads", 1)))
+        for h in self.hooks:
+            h.on_start(self)
+        t0, it0 = time.perf_counter(), self.iteration
+        try:
+            while self.iteration < self.max_iter:
+                it = self.iteration
+                info = self.step()
+                self.iteration = it + 1
+                stop = False
+                for h in self.hooks:
+                    stop = bool(h.after_iteration(self, it, info)) or stop
+                if stop:
+                    break
+        finally:
+            self.elapsed = time.perf_counter() - t0
+            self.iterations_run = self.iteration - it0
+            for h in self.hooks:
+                h.on_end(self)
+        return self
+
+    @property
+    def time_per_iteration(self) -> float:
+        """Wall seconds per iteration of all runs together, over the last :meth:`run`."""
+        return self.elapsed / max(self.iterations_run, 1)
+
+    # ------------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict[str, Any]:
+        st = {
+            "iteration": self.iteration,
+            "Q": self.qvalue.Q.detach().clone(),
+            "policy_log_probs": self.policy.log_probs.detach().clone(),
+            "w": self.reward.w.detach().clone(),
+            "xi": self.constraint.xi.detach().clone(),
+            "reward": self.reward().detach().clone(),
+            "history": {k: (torch.as_tensor(np.stack(v)) if k != "iteration" else torch.as_tensor(v))
+                        for k, v in self.history.items()},
+            "hooks": [h.state_dict() for h in self.hooks],
+        }
+        if self.collector is not None:
+            st["collector"] = self.collector.state_dict()
+        return st
+
+    def load_state_dict(self, st: dict[str, Any]) -> None:
+        with torch.no_grad():
+            self.qvalue.Q.copy_(st["Q"])
+            self.policy.log_probs.copy_(st["policy_log_probs"])
+            self.reward.w.copy_(st["w"])
+            self.constraint.xi.copy_(st["xi"])
+        self.iteration = int(st["iteration"])
+        self.history = {k: (v.tolist() if k == "iteration" else [x.numpy() for x in v]) for k, v in st["history"].items()}
+        for h, hs in zip(self.hooks, st.get("hooks", [])):
+            h.load_state_dict(hs)
+        if self.collector is not None and "collector" in st:
+            self.collector.load_state_dict(st["collector"])
+        self._system = None
+
+    def checkpoint(self) -> dict[str, Any]:
+        """Everything to resume bit-identically and to use the result: state, config, world, expert."""
+        world = self.cmdp.world
+        return {
+            "format": CHECKPOINT_FORMAT,
+            "config": self.cfg.to_dict(),
+            "world": world.to_dict() if world is not None else None,
+            "fingerprint": self.cmdp.fingerprint(),
+            "state": self.state_dict(),
+            "expert": {"r": self.expert.r, "pi": self.expert.pi, "mu": self.expert.mu},
+            "expert_mu_hat": self.expert_mu_full,
+            "torch_rng": torch.get_rng_state(),
+        }

@@ -1,0 +1,17 @@
+# GDA-CIRL (Algorithm 1, §2.3): model-based gradient descent-ascent with NPG, L2 ball.
+base: sgda_cirl
+config_name: gda_cirl
+algorithm: gda
+occupancy: exact
+dtype: float64
+max_iter: 20000
+loss:
+  q: exact
+  policy: npg
+optim:
+  eta_pi: 0.5
+  eta_w: 0.05
+  eta_xi: 1.0
+projection:
+  kind: l2_ball
+  radius: 1.4142135623730951

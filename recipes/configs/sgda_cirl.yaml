@@ -1,0 +1,64 @@
+# SGDA-CIRL (Algorithm 2, §2.4) on the thesis's 6x6 world: the default job.
+# Every key can be overridden on the command line, e.g.
+#   python recipes/sgda_cirl.py world=envs/lab_maze.json runs=10 optim.eta_q=0.05
+# A named variant replaces several keys at once: config=sgda_cirl_table_b1
+config_name: sgda_cirl
+algorithm: sgda              # sgda: model-free (Algorithm 2) | gda: model-based (Algorithm 1)
+world: envs/gridworld_6x6.json
+runs: 10                     # independent runs trained together as one set of tensors
+seed: 0
+max_iter: 200000
+beta: 0.1                    # learner's temperature (the expert's, §4.1.1)
+dtype: float32
+threads: 1                   # torch intra-op threads; tiny tensors run fastest on one
+occupancy: sampled           # sampled (eq. 2.18) | exact (eq. 2.11): what the dual steps see
+
+expert:
+  beta: 0.1                  # expert's temperature (§4.1.1)
+  method: dual_ascent        # dual_ascent (§4.1.2) | convex (exact convex program)
+  n_trajectories: 1000       # demonstrations per run (§4.1.2)
+  horizon: 100               # demonstration length (gamma^100 ~ 3e-5 of mass left out)
+  demos: null                # a demonstrations file (e.g. robot recordings) shared by all runs; null: sample per run
+  seed: 1000                 # run k samples its demonstrations with seed + k
+
+collector:
+  kind: tabular              # tabular: fused TabularCollector | torchrl: Collector over TabularEnv
+  batch_size: 20             # trajectories per run per iteration (Table B.1)
+  max_steps: 10              # steps per trajectory (Table B.1)
+
+reward:
+  features: states           # states ("everywhere") | states_unconstrained | state_actions
+
+loss:
+  q: soft_td                 # soft_td: SoftQLoss (eq. 2.14-2.17) | exact: exact evaluation
+  policy: npg                # npg (eq. 2.10) | soft_policy_iteration
+  autograd: false            # false: closed-form gradient (same values, faster)
+
+optim:
+  eta_q: 0.5                 # Q step (eq. 2.19)
+  eta_pi: 0.1                # NPG step (eq. 2.10); (1-gamma)/beta = soft policy iteration
+  eta_w: 0.05                # reward dual step (eq. 2.21)
+  eta_xi: 1.0                # constraint dual step
+
+projection:
+  kind: l2_ball              # l1_ball | l2_ball | linf_ball | nonneg | none
+  radius: 1.4142135623730951 # sqrt(2), Table B.1
+
+dual:
+  reward: projected_gradient
+  constraint: projected_gradient
+
+hooks:
+  eval_every: 500            # exact metrics every K iterations (§4.1.4)
+  log_every: 500
+  checkpoint_every: 50000
+  tensorboard: true
+  progress: true
+  early_stop: false          # stop when the metric is stable (±5 %, §4.2.1)
+  early_stop_metric: occupancy_l1
+  early_stop_patience: 20
+  early_stop_tol: 0.0
+
+output:
+  dir: null                  # null: outputs/<config_name>/<timestamp>
+  figures: true

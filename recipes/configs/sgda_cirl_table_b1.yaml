@@ -1,0 +1,14 @@
+# SGDA-CIRL with the thesis's own hyperparameters (appendix B, Table B.1).
+base: sgda_cirl
+config_name: sgda_cirl_table_b1
+beta: 0.01
+optim:
+  eta_q: 0.05
+  eta_w: 0.001
+  eta_xi: 0.01
+  eta_pi: 0.0005
+projection:
+  kind: l2_ball
+  radius: 1.4142135623730951
+reward:
+  features: states

@@ -1,0 +1,30 @@
+"""SGDA-CIRL (Algorithm 2): model-free constrained IRL with soft-Q TD, NPG and Monte Carlo dual steps.
+
+    python recipes/sgda_cirl.py                                   # 10 runs x 200k iterations, 6x6 world
+    python recipes/sgda_cirl.py world=envs/lab_maze.json runs=10 optim.eta_q=0.05
+    python recipes/sgda_cirl.py config=sgda_cirl_table_b1         # the thesis's Table B.1
+    python recipes/sgda_cirl.py expert.demos=robot_demos.pt       # train from recorded demonstrations
+
+Writes into the output folder: TensorBoard events, config.yaml, checkpoint.pt, summary.json, figures.
+"""
+
+import sys
+
+from cirl_rl.config import load_config
+from cirl_rl.experiment import output_dir_for, prepare, print_summary, write_outputs
+from cirl_rl.trainer import CIRLTrainer
+
+
+def main(argv: list[str], default_config: str = "sgda_cirl") -> dict:
+    cfg = load_config(default_config, argv)                  # YAML + key=value overrides
+    out = output_dir_for(cfg)
+    cmdp, expert, demos, info = prepare(cfg)                 # world, LP sanity check, expert, demonstrations
+    trainer = CIRLTrainer(cfg, cmdp, expert, demos, out)     # modules, losses, dual steps, hooks
+    trainer.run()                                            # Algorithm 2 until max_iter or early stop
+    summary = write_outputs(trainer, out, info)              # summary.json, config.yaml, figures
+    print_summary(summary, out)
+    return summary
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
