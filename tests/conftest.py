@@ -1,0 +1,50 @@
+"""Shared fixtures: the shipped worlds and tiny worlds with known answers."""
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from cirl_rl.cmdp import TabularCMDP
+from cirl_rl.world import load_world, world_from_dict
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="session")
+def world6():
+    return load_world(ROOT / "envs" / "gridworld_6x6.json")
+
+
+@pytest.fixture(scope="session")
+def cmdp6(world6):
+    return TabularCMDP.from_world(world6)
+
+
+@pytest.fixture(scope="session")
+def lab_world():
+    return load_world(ROOT / "envs" / "lab_maze.json")
+
+
+TINY = {
+    # 4 x 3 grid, exit in the top-right corner, one constrained cell in the middle of the straight path
+    "gamma": 0.8, "noise": 0.05, "gridsize": 1, "dimensions": [3, 2], "offset": [1.5, 1.0],
+    "actions": [[0, -1], [1, 0], [0, 1], [-1, 0]], "b_values": {"default": 0.02}, "b_units": "occupancy",
+    "exits": [[[3, 2], [3, 2]]],
+    "obstacles": {"c": [[[1, 1], [2, 1]]]},
+}
+
+
+@pytest.fixture(scope="session")
+def tiny_world():
+    return world_from_dict(TINY, source="tests/conftest.py:TINY")
+
+
+@pytest.fixture(scope="session")
+def tiny_cmdp(tiny_world):
+    return TabularCMDP.from_world(tiny_world)

@@ -1,0 +1,33 @@
+import pytest
+
+from cirl_rl.config import ConfigError, load_config
+
+
+def test_defaults_and_overrides():
+    cfg = load_config("sgda_cirl", ["runs=3", "optim.eta_q=0.25", "world=envs/lab_maze.json"])
+    assert cfg.runs == 3 and cfg.optim.eta_q == 0.25 and cfg.world == "envs/lab_maze.json"
+    assert cfg.collector.batch_size == 20 and cfg.collector.max_steps == 10  # Table B.1 sampling
+
+
+def test_named_variants():
+    b1 = load_config("sgda_cirl", ["config=sgda_cirl_table_b1"])
+    assert (b1.beta, b1.optim.eta_q, b1.optim.eta_w, b1.optim.eta_xi, b1.optim.eta_pi) == (0.01, 0.05, 1e-3, 1e-2, 5e-4)
+    assert b1.projection.kind == "l2_ball"
+    gda = load_config("gda_cirl")
+    assert gda.algorithm == "gda" and gda.loss.q == "exact"
+
+
+def test_unknown_key_is_named():
+    with pytest.raises(ConfigError, match=r"unknown config key 'optim.eta_qq'.*did you mean 'optim.eta_q'"):
+        load_config("sgda_cirl", ["optim.eta_qq=1"])
+    with pytest.raises(ConfigError, match="unknown config key 'nope'"):
+        load_config("sgda_cirl", ["nope=1"])
+
+
+def test_bad_values_and_syntax():
+    with pytest.raises(ConfigError, match="'runs' expects a number"):
+        load_config("sgda_cirl", ["runs=ten"])
+    with pytest.raises(ConfigError, match="expected key=value"):
+        load_config("sgda_cirl", ["runs"])
+    with pytest.raises(ConfigError, match="named configs are"):
+        load_config("sgda_cirl", ["config=does_not_exist"])

@@ -1,0 +1,139 @@
+"""Losses, the NPG step and the dual steps: the equations, their signs, and their fixed points."""
+
+import torch
+from tensordict import TensorDict
+
+from cirl_rl import exact
+from cirl_rl.hooks import ConstraintDualStep, RewardDualStep
+from cirl_rl.modules import ConstraintTerm, LinearReward, TabularSoftQ
+from cirl_rl.objectives import NPGStep, SoftQLoss
+from cirl_rl.projections import project
+
+
+def test_npg_with_full_step_is_soft_policy_iteration(cmdp6):
+    beta, g = 0.1, cmdp6.gamma
+    step = NPGStep(eta=(1 - g) / beta, beta=beta, gamma=g)
+    pi = torch.full((36, 4), 0.25, dtype=torch.float64)
+    for _ in range(30):
+        Q, _ = exact.soft_policy_evaluation(cmdp6.P, cmdp6.r, pi, g, beta)
+        pi_npg = step(pi.log().unsqueeze(0), Q.unsqueeze(0)).exp()[0]
+        torch.testing.assert_close(pi_npg, exact.softmax_policy(Q, beta))  # one SPI step
+        pi = pi_npg
+    ref = exact.soft_value_iteration(cmdp6.P, cmdp6.r, g, beta)
+    torch.testing.assert_close(pi, ref.pi, atol=1e-9, rtol=0)
+
+
+def test_npg_small_step_is_the_mirror_descent_formula():
+    beta, g, eta = 0.1, 0.9, 0.05
+    lp = torch.log_softmax(torch.randn(2, 5, 3, dtype=torch.float64), -1)
+    Q = torch.randn(2, 5, 3, dtype=torch.float64)
+    new = NPGStep(eta, beta, g)(lp, Q)
+    ref = lp.exp() ** (1 - eta * beta / (1 - g)) * torch.exp(eta * Q / (1 - g))  # eq. (2.10)
+    torch.testing.assert_close(new.exp(), ref / ref.sum(-1, keepdim=True))
+
+
+def _batch(cmdp, pi, n, seed):
+    """All-pairs transitions sampled from the model (one-step batch, uniform over (s, a))."""
+    gen = torch.Generator().manual_seed(seed)
+    S, A = cmdp.n_states, cmdp.n_actions
+    s = torch.randint(0, S, (1, n), generator=gen)
+    a = torch.randint(0, A, (1, n), generator=gen)
+    s2 = torch.multinomial(cmdp.P[s[0], a[0]], 1, generator=gen).T
+    return TensorDict({"observation": s, "action": a, ("next", "observation"): s2,
+                       ("next", "terminated"): torch.zeros(1, n, 1, dtype=torch.bool)}, batch_size=[1, n])
+
+
+def test_softq_closed_form_gradient_equals_autograd(cmdp6):
+    q = TabularSoftQ(1, 36, 4)
+    q.Q.data.normal_()
+    lp = torch.log_softmax(torch.randn(1, 36, 4), -1)
+    r = torch.randn(1, 36, 4)
+    loss = SoftQLoss(q, lambda: lp, lambda: r, beta=0.1).make_value_estimator(gamma=0.9)
+    td = _batch(cmdp6, lp.exp(), 500, 0)
+    td.set(("next", "terminated"), torch.rand(1, 500, 1) < 0.2)
+    loss(td)["loss_qvalue"].backward()
+    g_auto = q.Q.grad.clone()
+    loss.grad_(td)
+    torch.testing.assert_close(q.Q.grad, g_auto)
+
+
+def test_softq_td_converges_to_exact_soft_evaluation(tiny_cmdp):
+    """Known answer: TD on model samples (no exits visited as source) reaches Q^pi of eq. (2.12)-(2.13)."""
+    cm = tiny_cmdp
+    S, A = cm.n_states, cm.n_actions
+    pi = torch.softmax(torch.randn(S, A, dtype=torch.float64, generator=torch.Generator().manual_seed(1)), -1)
+    r = torch.randn(S, A, dtype=torch.float64, generator=torch.Generator().manual_seed(2))
+    r[cm.terminal] = 0.7  # exit reward, action independent
+    q = TabularSoftQ(1, S, A, dtype=torch.float64)
+    loss = SoftQLoss(q, lambda: pi.log().unsqueeze(0), lambda: r.unsqueeze(0), beta=0.1)
+    loss.make_value_estimator(gamma=cm.gamma)
+    opt = torch.optim.SGD(q.parameters(), lr=20.0)
+    nonterm = torch.nonzero(~cm.terminal).flatten()
+    for k in range(600):
+        gen = torch.Generator().manual_seed(k)
+        s = nonterm[torch.randint(0, len(nonterm), (1, 4000), generator=gen)]
+        a = torch.randint(0, A, (1, 4000), generator=gen)
+        s2 = torch.multinomial(cm.P[s[0], a[0]], 1, generator=gen).T
+        td = TensorDict({"observation": s, "action": a, ("next", "observation"): s2,
+                         ("next", "terminated"): cm.terminal[s2].unsqueeze(-1)}, batch_size=[1, 4000])
+        loss.grad_(td)
+        opt.step()
+    Q_exact, _ = exact.soft_policy_evaluation(cm.P, r, pi, cm.gamma, 0.1)
+    err = (q.Q.detach()[0, nonterm] - Q_exact[nonterm]).abs().max().item()
+    assert err < 0.05, err
+
+
+class _Trainer:
+    """The attributes the dual steps read."""
+
+    def __init__(self, cmdp, runs=2):
+        from cirl_rl.features import make_features
+        self.reward = LinearReward(make_features("states", cmdp), runs)
+        self.constraint = ConstraintTerm(cmdp.Psi, runs)
+        self.budget = cmdp.budget.float()
+        self.expert_features = torch.zeros(runs, cmdp.n_states)
+
+
+def test_reward_step_moves_towards_expert_states(cmdp6):
+    tr = _Trainer(cmdp6)
+    mu_E = torch.zeros(2, 36, 4)
+    mu_E[:, 5] = 0.25          # the expert sits in state 5
+    mu_pi = torch.zeros(2, 36, 4)
+    mu_pi[:, 7] = 0.25         # the policy in state 7
+    tr.expert_features = tr.reward.feature_expectation(mu_E)
+    RewardDualStep(eta=0.1, projection="none")(tr, mu_pi)
+    w = tr.reward.w.detach()
+    assert (w[:, 5] > 0).all() and (w[:, 7] < 0).all()
+    assert (w[:, [s for s in range(36) if s not in (5, 7)]] == 0).all()
+
+
+def test_projection_is_applied(cmdp6):
+    tr = _Trainer(cmdp6)
+    tr.expert_features = torch.ones(2, 36) * 10
+    RewardDualStep(eta=1.0, projection="l2_ball", radius=1.5)(tr, torch.zeros(2, 36, 4))
+    assert torch.allclose(tr.reward.w.detach().norm(dim=-1), torch.tensor(1.5))
+    RewardDualStep(eta=1.0, projection="l1_ball", radius=2.0)(tr, torch.zeros(2, 36, 4))
+    assert torch.allclose(tr.reward.w.detach().abs().sum(-1), torch.tensor(2.0), atol=1e-5)
+
+
+def test_constraint_step_grows_xi_while_violated(cmdp6):
+    tr = _Trainer(cmdp6)
+    step = ConstraintDualStep(eta=1.0)
+    violating = torch.zeros(2, 36, 4)
+    violating[:, cmdp6.world.state_index(2, 1)] = 0.25  # all mass in a constrained cell
+    for k in range(3):
+        before = tr.constraint.xi.detach().clone()
+        step(tr, violating)
+        assert (tr.constraint.xi.detach() > before).all()
+    # a feasible occupancy lowers xi, and the projection keeps it >= 0
+    safe = torch.zeros(2, 36, 4)
+    safe[:, 0] = 0.25
+    for _ in range(700):  # slack (1 - gamma) b = 5e-3 per step against xi ~ 3
+        step(tr, safe)
+    assert (tr.constraint.xi.detach() == 0).all()
+
+
+def test_shaped_reward_and_projection_registry():
+    x = torch.tensor([[3.0, -4.0]])
+    assert torch.allclose(project(x, "l2_ball", 1.0).norm(), torch.tensor(1.0))
+    assert torch.equal(project(x, "none", 1.0), x)

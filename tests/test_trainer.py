@@ -1,0 +1,96 @@
+"""The trainer end to end: it learns on a tiny world with a known answer, checkpoints, resumes
+bit-identically, and swaps pieces from the config."""
+
+import pytest
+import torch
+
+from cirl_rl import exact
+from cirl_rl.checkpoint import load_policy
+from cirl_rl.config import ConfigError, load_config
+from cirl_rl.experiment import make_expert, sample_demonstrations
+from cirl_rl.io import torch_load
+from cirl_rl.trainer import CIRLTrainer
+
+QUIET = ["hooks.tensorboard=false", "hooks.progress=false", "hooks.checkpoint_every=0"]
+
+
+@pytest.fixture(scope="module")
+def tiny_setup(tiny_cmdp):
+    expert = make_expert(tiny_cmdp, beta=0.1)
+    demos = sample_demonstrations(tiny_cmdp, expert.pi, 3000, horizon=60, seed=0, runs=2)
+    return tiny_cmdp, expert, demos
+
+
+def _trainer(setup, name, overrides, tmp_path):
+    cmdp, expert, demos = setup
+    cfg = load_config(name, ["runs=2", "world=tiny"] + QUIET + overrides)
+    return CIRLTrainer(cfg, cmdp, expert, demos, tmp_path)
+
+
+def _l1(tr):
+    return tr.history["occupancy_l1"][-1]
+
+
+def test_gda_learns_tiny_world(tiny_setup, tmp_path):
+    tr = _trainer(tiny_setup, "gda_cirl", ["max_iter=3000", "hooks.eval_every=500"], tmp_path).run()
+    assert (_l1(tr) < 0.06).all(), _l1(tr)
+    assert (tr.history["constraint_violation"][-1] < 2e-3).all()
+    cm = tiny_setup[0]
+    exit_s = int(torch.nonzero(cm.terminal)[0])
+    w = tr.reward.w.detach()
+    assert (w.argmax(-1) == exit_s).all()  # the exit is the rewarding state: the known answer
+
+
+def test_sgda_learns_tiny_world(tiny_setup, tmp_path):
+    tr = _trainer(tiny_setup, "sgda_cirl", ["max_iter=6000", "hooks.eval_every=1000"], tmp_path).run()
+    assert (_l1(tr) < 0.12).all(), _l1(tr)
+    assert (tr.history["occupancy_l1"][0] > 0.5).all()  # it started far away
+    cm = tiny_setup[0]
+    exit_s = int(torch.nonzero(cm.terminal)[0])
+    assert (tr.reward.w.detach().argmax(-1) == exit_s).all()
+
+
+def test_checkpoint_round_trip_and_bit_identical_resume(tiny_setup, tmp_path):
+    ov = ["max_iter=400", "hooks.eval_every=100"]
+    full = _trainer(tiny_setup, "sgda_cirl", ov, tmp_path / "a").run()
+    half = _trainer(tiny_setup, "sgda_cirl", ["max_iter=200", "hooks.eval_every=100"], tmp_path / "b").run()
+    ck = torch_load(tmp_path / "b" / "checkpoint.pt")
+    assert ck["format"].startswith("cirl_rl.checkpoint") and ck["state"]["iteration"] == 200
+    assert ck["config"]["max_iter"] == 200 and ck["world"] is not None
+    for k in ("Q", "policy_log_probs", "w", "xi", "reward"):
+        assert ck["state"][k].shape[0] == 2
+    resumed = _trainer(tiny_setup, "sgda_cirl", ov, tmp_path / "c")
+    resumed.load_state_dict(ck["state"])
+    resumed.run()
+    for a, b in ((full.qvalue.Q, resumed.qvalue.Q), (full.policy.log_probs, resumed.policy.log_probs),
+                 (full.reward.w, resumed.reward.w), (full.constraint.xi, resumed.constraint.xi)):
+        assert torch.equal(a.detach(), b.detach())
+    assert full.history["iteration"] == resumed.history["iteration"]
+
+
+def test_policy_from_checkpoint_rolls_out(tiny_setup, tmp_path):
+    _trainer(tiny_setup, "gda_cirl", ["max_iter=300", "hooks.eval_every=100"], tmp_path).run()
+    lp = load_policy(tmp_path / "checkpoint.pt", run=1)
+    assert lp.probs.shape == (12, 4)
+    cm = tiny_setup[0]
+    td = sample_demonstrations(cm.with_reward(cm.r) if lp.world is None else cm, lp.probs, 50, horizon=40, seed=1)
+    assert td.get(("next", "terminated")).any()  # the learned policy reaches the exit
+    with pytest.raises(ValueError, match="run=5 out of range"):
+        load_policy(tmp_path / "checkpoint.pt", run=5)
+
+
+def test_swaps_from_config(tiny_setup, tmp_path):
+    from cirl_rl.objectives import ExactSoftQEvaluation, SoftQLoss
+    tr = _trainer(tiny_setup, "sgda_cirl", ["max_iter=50", "loss.q=exact"], tmp_path)
+    assert isinstance(tr.q_step, ExactSoftQEvaluation)
+    tr = _trainer(tiny_setup, "gda_cirl", ["max_iter=50", "loss.q=soft_td"], tmp_path)
+    assert isinstance(tr.q_step, SoftQLoss)
+    tr = _trainer(tiny_setup, "gda_cirl", ["max_iter=200", "projection.kind=l1_ball", "projection.radius=0.5",
+                                           "optim.eta_w=1.0"], tmp_path).run()
+    assert (tr.reward.w.detach().abs().sum(-1) <= 0.5 + 1e-9).all()
+    tr = _trainer(tiny_setup, "gda_cirl", ["max_iter=100", "dual.constraint=none"], tmp_path).run()
+    assert (tr.constraint.xi.detach() == 0).all()
+    with pytest.raises(ConfigError, match="loss.q"):
+        _trainer(tiny_setup, "sgda_cirl", ["loss.q=nope"], tmp_path)
+    with pytest.raises(ValueError, match="projection"):
+        _trainer(tiny_setup, "sgda_cirl", ["projection.kind=l3_ball"], tmp_path)
