@@ -48,3 +48,15 @@ def tiny_world():
 @pytest.fixture(scope="session")
 def tiny_cmdp(tiny_world):
     return TabularCMDP.from_world(tiny_world)
+
+
+def pytest_collection_modifyitems(config, items):
+    """The slow tier (``@pytest.mark.slow``) runs only with CIRL_RUN_SLOW=1 (CI runs it if time allows)."""
+    import os
+
+    if os.environ.get("CIRL_RUN_SLOW") == "1":
+        return
+    skip = pytest.mark.skip(reason="slow tier: run with CIRL_RUN_SLOW=1 python -m pytest -m slow")
+    for item in items:
+        if "slow" in item.keywords:
+            item.add_marker(skip)

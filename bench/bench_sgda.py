@@ -1,0 +1,89 @@
+"""Speed of one SGDA-CIRL / GDA-CIRL iteration, against the thesis-style numpy loop, in one process.
+
+    python bench/bench_sgda.py                 # 6x6 and lab maze, R = 1 and R = 10
+    python bench/bench_sgda.py --repeats 9 --iters 2000
+
+Prints the median (over repeats) time per run-iteration: the wall time of one iteration of all
+R runs divided by R, at the Table B.1 sampling setting (20 trajectories x 10 steps per run), and
+the ratio against the thesis-style baseline (bench/thesis_baseline.py: per-step Python rollouts,
+np.add.at), timed in the same command, interleaved with ours so that load changes hit both.
+Evaluation, logging and checkpoint hooks are off: this is the iteration itself.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from thesis_baseline import ThesisStyleSGDA  # noqa: E402
+
+from cirl_rl.config import load_config  # noqa: E402
+from cirl_rl.experiment import prepare  # noqa: E402
+from cirl_rl.trainer import CIRLTrainer  # noqa: E402
+
+QUIET = ["hooks.tensorboard=false", "hooks.progress=false", "hooks.checkpoint_every=0", "hooks.eval_every=10000000"]
+
+
+def time_loop(step, iters: int) -> float:
+    t = time.perf_counter()
+    for _ in range(iters):
+        step()
+    return (time.perf_counter() - t) / iters
+
+
+def make_trainer(name, world, runs):
+    cfg = load_config(name, [f"world={world}", f"runs={runs}", "expert.n_trajectories=1000"] + QUIET)
+    cmdp, expert, demos, _ = prepare(cfg)
+    return CIRLTrainer(cfg, cmdp, expert, demos, "/tmp/cirl_bench"), cmdp, cfg
+
+
+def make_baseline(tr, cmdp, cfg):
+    Phi = tr.reward.Phi.double().numpy()
+    return ThesisStyleSGDA(
+        P=cmdp.P.numpy(), nu0=cmdp.nu0.numpy(), Phi=Phi, Psi=cmdp.Psi.numpy(), b=cmdp.b.numpy(),
+        terminal=cmdp.terminal.numpy(), gamma=cmdp.gamma, beta=float(cfg.beta), eta_q=float(cfg.optim.eta_q),
+        eta_pi=float(cfg.optim.eta_pi), eta_w=float(cfg.optim.eta_w), eta_xi=float(cfg.optim.eta_xi),
+        radius=float(cfg.projection.radius), sigma_E=tr.expert_features[0].double().numpy(),
+        batch_size=int(cfg.collector.batch_size), max_steps=int(cfg.collector.max_steps))
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--iters", type=int, default=1000)
+    ap.add_argument("--worlds", nargs="+", default=["envs/gridworld_6x6.json", "envs/lab_maze.json"])
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    rows = []
+    for world in args.worlds:
+        base = None
+        for runs in (1, 10):
+            tr, cmdp, cfg = make_trainer("sgda_cirl", world, runs)
+            if base is None:
+                base = make_baseline(tr, cmdp, cfg)
+            ours, theirs = [], []
+            time_loop(tr.step, 50), time_loop(base.update, 20)
+            for _ in range(args.repeats):
+                ours.append(time_loop(tr.step, args.iters) / runs)
+                theirs.append(time_loop(base.update, max(args.iters // 5, 50)))
+            o, b = statistics.median(ours), statistics.median(theirs)
+            ratios = [bb / oo for oo, bb in zip(ours, theirs)]
+            rows.append((f"SGDA-CIRL {Path(world).stem} R={runs}", o, b, statistics.median(ratios)))
+            print(f"{rows[-1][0]:34s} ours {o * 1e3:8.4f} ms/run-iter | thesis-style numpy {b * 1e3:7.3f} ms/iter "
+                  f"| speed-up x{rows[-1][3]:6.1f}  (medians of {args.repeats})", flush=True)
+        tr, cmdp, cfg = make_trainer("gda_cirl", world, 10)
+        g = [time_loop(tr.step, max(args.iters // (10 if cmdp.n_states > 100 else 1), 20)) / 10 for _ in range(args.repeats)]
+        print(f"{'GDA-CIRL ' + Path(world).stem + ' R=10':34s} ours {statistics.median(g) * 1e3:8.4f} ms/run-iter "
+              f"(min {min(g) * 1e3:.4f}, max {max(g) * 1e3:.4f})", flush=True)
+    print("\ntargets: SGDA <= 0.1 ms/run-iter and >= 15x the thesis-style loop at R=10 (6x6); GDA R=10 <= 0.05 ms/run-iter")
+
+
+if __name__ == "__main__":
+    main()
