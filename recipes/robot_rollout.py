@@ -1,0 +1,101 @@
+"""Roll a checkpoint's policy out on the simulated Jetbot in the lab maze.
+
+    python recipes/robot_rollout.py --checkpoint runs/x/checkpoint.pt --world envs/lab_maze.json \
+        --start 7 8 --out runs/robot_sim
+
+Writes into ``--out``: ``trajectory.pt`` (a demonstrations file in the simulator's TensorDict
+layout, rewritten atomically after every step), ``path.png`` (the path over the maze),
+``summary.json`` (outcome, stop reason, cells) and ``config.json`` (the resolved options).
+``--drop 0.2 --jitter 0.1`` injects the pose faults of the robustness test. The same policy runs
+on the real robots through the ROS 2 node (docs/robot.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+for p in (ROOT, ROOT / "robot"):  # run from a checkout without installing anything
+    if str(p) not in sys.path:
+        sys.path.insert(0, str(p))
+
+from cirl_rl.io import atomic_write_json  # noqa: E402
+from cirl_rl.world import WorldError, load_world  # noqa: E402
+from cirl_rl_robot.display import plot_rollout  # noqa: E402
+from cirl_rl_robot.geometry import MoveTiming  # noqa: E402
+from cirl_rl_robot.policy import load_robot_policy  # noqa: E402
+from cirl_rl_robot.rollout import RolloutConfig  # noqa: E402
+from cirl_rl_robot.safety import SafetyConfig  # noqa: E402
+from cirl_rl_robot.sim import WheelNoise, run_sim_rollout  # noqa: E402
+
+
+def parse(argv=None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--checkpoint", required=True, type=Path,
+                    help="training checkpoint, or a demonstrations file holding an expert policy")
+    ap.add_argument("--world", type=Path, default=None, help="world file (default: the checkpoint's world)")
+    ap.add_argument("--start", required=True, type=int, nargs=2, metavar=("I", "J"), help="start cell")
+    ap.add_argument("--out", required=True, type=Path, help="output folder")
+    ap.add_argument("--run", type=int, default=0, help="run of a multi-run checkpoint")
+    ap.add_argument("--mode", choices=("mpc", "wheels"), default="mpc",
+                    help="mpc: one-cell goals to the (simulated) MPC; wheels: built-in controller on cmd_vel")
+    ap.add_argument("--sample", action="store_true", help="sample pi(.|s) instead of the greedy action")
+    ap.add_argument("--max-steps", type=int, default=100)
+    ap.add_argument("--yaw", type=float, default=0.0, help="initial heading, rad")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--drop", type=float, default=0.0, help="fraction of pose messages lost")
+    ap.add_argument("--jitter", type=float, default=0.0, help="maximal pose delay, s")
+    ap.add_argument("--max-pose-age", type=float, default=0.5, help="stale-pose limit, s")
+    ap.add_argument("--no-wheel-noise", action="store_true")
+    return ap.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    a = parse(argv)
+    try:
+        world = load_world(a.world) if a.world is not None else None
+        lp = load_robot_policy(a.checkpoint, world, run=a.run)
+    except (WorldError, ValueError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    world = world or lp.world
+    start = tuple(a.start)
+    if not (0 <= start[0] < world.shape[0] and 0 <= start[1] < world.shape[1]):
+        print(f"error: --start {start[0]} {start[1]} lies outside the {world.shape[0]}x{world.shape[1]} grid of "
+              f"{world.source}; give a cell I in [0, {world.shape[0]}), J in [0, {world.shape[1]})", file=sys.stderr)
+        return 2
+    cfg = RolloutConfig(mode=a.mode, greedy=not a.sample, max_steps=a.max_steps, timing=MoveTiming(),
+                        safety=SafetyConfig(max_pose_age=a.max_pose_age))
+    a.out.mkdir(parents=True, exist_ok=True)
+    options = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(a).items()}
+    atomic_write_json(a.out / "config.json", {"options": options, "rollout": cfg.to_dict(),
+                                              "world": world.source, "policy": lp.source})
+    noise = WheelNoise.none() if a.no_wheel_noise else WheelNoise()
+    traj = a.out / "trajectory.pt"
+    res = run_sim_rollout(world, lp.probs, start, cfg, yaw=a.yaw, noise=noise, drop=a.drop, jitter=a.jitter,
+                          seed=a.seed, out_path=traj,
+                          meta={"policy_source": lp.source, "world_source": world.source, "recipe": "robot_rollout"})
+    agent = res.agent
+    summary = agent.summary()
+    summary.update(sim_time=res.sim_time, pose_messages={"sent": res.link.sent, "dropped": res.link.dropped},
+                   figure=str(a.out / "path.png"))
+    trace = [[p[1], p[2]] for p in agent.recorder.trace]
+    stop = summary["stop"]
+    title = (f"{Path(lp.source).name} from {start}: {summary['outcome']} after {summary['steps']} steps"
+             + (f"\n({stop['reason']})" if stop else ""))
+    plot_rollout(world, a.out / "path.png", policy=lp.probs, trace=trace, true_trace=res.true_trace[:, 1:3],
+                 cells=summary["cells"], title=title)
+    atomic_write_json(a.out / "summary.json", summary)
+    print(f"{summary['outcome']} after {summary['steps']} steps"
+          + (f" (stop: {stop['reason']}: {stop['detail']})" if stop else "")
+          + f"; trajectory {traj}, figure {a.out / 'path.png'}")
+    if summary["save_errors"]:
+        print(f"error: the trajectory could not be written: {summary['save_errors'][-1]}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,9 @@
+"""cirl_rl_robot: the ROS 2 overlay of cirl-rl for Jetbot rollouts (thesis §3.3.8, §3.4.10).
+
+Pure-Python core (never imports rclpy): ``messages``, ``geometry``, ``safety``, ``controller``,
+``recorder``, ``rollout``, ``sim``, ``harvest``, ``display``, ``policy``; the raw-DDS transport
+``dds`` (needs the ``cyclonedds`` package); the rclpy node ``node`` (needs ROS 2 Jazzy and
+``sycabot_interfaces``). See ``docs/robot.md``.
+"""
+
+__version__ = "0.1.0"

@@ -1,0 +1,298 @@
+"""The rclpy node: a thin adapter between ROS 2 Jazzy and :class:`~cirl_rl_robot.rollout.RolloutAgent`.
+
+Needs ROS 2 Jazzy (rclpy, geometry_msgs, sensor_msgs, std_msgs, std_srvs) and the lab's
+``sycabot_interfaces`` package; everything it decides is in the pure-Python core, which is
+tested without ROS. rclpy is imported inside :func:`main` only, so importing this module does
+nothing ROS-specific.
+
+Robot ``W{id}`` (parameter ``robot_id``):
+
+* subscribes ``/mocap_node/SycaBot_W{id}/pose`` (``geometry_msgs/PoseStamped``, sensor-data QoS);
+* mode ``mpc``: sends one-cell goals to ``/SycaBot_W{id}/MPC_start_control``
+  (``sycabot_interfaces/action/Control``) and waits for the result;
+  mode ``wheels``: publishes ``/SycaBot_W{id}/cmd_vel`` (``sycabot_interfaces/Motor``) from the
+  built-in tracking controller, and its reference on ``/SycaBot_W{id}/visualisation``
+  (``geometry_msgs/Pose2D``);
+* stops on the service ``/SycaBot_W{id}/cirl_stop`` (``std_srvs/Trigger``) and on the topics
+  ``/SycaBot_W{id}/cirl_stop_request`` and ``/cirl_stop_all`` (``std_msgs/String``, the reason);
+* publishes the projector image on ``/SycaBot_W{id}/cirl_display`` (``sensor_msgs/Image``,
+  transient local) and/or shows it full-screen, and redraws it when the checkpoint changes;
+* writes ``<out_dir>/W{id}_<time>/trajectory.pt`` after every step and ``summary.json`` at the end.
+
+Run it with ``ros2 launch cirl_rl_robot rollout.launch.py checkpoint:=... robot_id:=1`` (see
+``docs/robot.md``).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .controller import RobotParams
+from .geometry import MoveTiming
+from .messages import ControlGoal, Header, Motor, Point, Pose, Pose2D, PoseStamped, Quaternion, Time
+from .rollout import RolloutAgent, RolloutConfig
+from .safety import SafetyConfig
+
+__all__ = ["main", "PARAMETERS"]
+
+# name -> default; the launch file and docs/robot.md list the same
+PARAMETERS = {
+    "robot_id": 1,
+    "checkpoint": "",
+    "run": 0,
+    "world": "",
+    "greedy": True,
+    "mode": "mpc",
+    "max_steps": 100,
+    "max_pose_age": 0.5,
+    "use_header_stamp": True,
+    "startup_timeout": 5.0,
+    "stop_before_constrained": True,
+    "t_turn": 0.5,
+    "t_arrive": 2.0,
+    "move_timeout": 3.0,
+    "rate_hz": 10.0,
+    "seed": 0,
+    "out_dir": "robot_runs",
+    "display": "topic",  # topic | fullscreen | both | off
+    "display_height": 720,
+    "watch_policy": True,
+    "watch_period": 2.0,
+}
+
+
+def _pose_from_ros(msg) -> PoseStamped:
+    h, p = msg.header, msg.pose
+    return PoseStamped(Header(Time(int(h.stamp.sec), int(h.stamp.nanosec)), h.frame_id),
+                       Pose(Point(p.position.x, p.position.y, p.position.z),
+                            Quaternion(p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w)))
+
+
+def _build_node_class():
+    import rclpy
+    from rclpy.action import ActionClient
+    from rclpy.node import Node
+    from rclpy.qos import DurabilityPolicy, QoSProfile, qos_profile_sensor_data
+    from geometry_msgs.msg import Pose2D as GeoPose2D
+    from geometry_msgs.msg import PoseStamped as RosPoseStamped
+    from sensor_msgs.msg import Image
+    from std_msgs.msg import String
+    from std_srvs.srv import Trigger
+    from sycabot_interfaces.action import Control
+    from sycabot_interfaces.msg import Motor as RosMotor
+    from sycabot_interfaces.msg import Pose2D as SycaPose2D
+
+    from cirl_rl.world import load_world
+
+    from .display import ProjectorDisplay, image_message_fields, show_fullscreen
+    from .policy import PolicyWatcher, load_robot_policy
+
+    class RolloutNode(Node):
+        def __init__(self):
+            super().__init__("cirl_rollout")
+            for name, default in PARAMETERS.items():
+                self.declare_parameter(name, default)
+            P = {name: self.get_parameter(name).value for name in PARAMETERS}
+            self.P = P
+            rid = int(P["robot_id"])
+            if not P["checkpoint"]:
+                raise ValueError("parameter 'checkpoint' is empty; pass checkpoint:=/path/to/checkpoint.pt")
+            world = load_world(P["world"]) if P["world"] else None
+            lp = load_robot_policy(P["checkpoint"], world, run=int(P["run"]))
+            self.world = world or lp.world
+            cfg = RolloutConfig(
+                mode=str(P["mode"]), greedy=bool(P["greedy"]), max_steps=int(P["max_steps"]),
+                timing=MoveTiming(float(P["t_turn"]), float(P["t_arrive"])), move_timeout=float(P["move_timeout"]),
+                safety=SafetyConfig(max_pose_age=float(P["max_pose_age"]),
+                                    use_header_stamp=bool(P["use_header_stamp"]),
+                                    startup_timeout=float(P["startup_timeout"]),
+                                    stop_before_constrained=bool(P["stop_before_constrained"])),
+                params=RobotParams(rate_hz=float(P["rate_hz"])))
+            stamp = time.strftime("%Y%m%d-%H%M%S")
+            self.out_dir = Path(P["out_dir"]) / f"W{rid}_{stamp}"
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+            self.agent = RolloutAgent(
+                self.world, lp.probs, self, cfg, t_start=self._now(), rng=np.random.default_rng(int(P["seed"])),
+                out_path=self.out_dir / "trajectory.pt",
+                meta={"robot_id": rid, "transport": "ros2", "policy_source": lp.source,
+                      "world_source": self.world.source, "parameters": {k: P[k] for k in PARAMETERS}})
+            self._goal_seq = 0
+            self._goal_handle = None
+
+            ns = f"/SycaBot_W{rid}"
+            self.create_subscription(RosPoseStamped, f"/mocap_node/SycaBot_W{rid}/pose", self._on_pose,
+                                     qos_profile_sensor_data)
+            self.motor_pub = self.create_publisher(RosMotor, f"{ns}/cmd_vel", 10)
+            self.ref_pub = self.create_publisher(GeoPose2D, f"{ns}/visualisation", 10)
+            self.action = ActionClient(self, Control, f"{ns}/MPC_start_control")
+            self.create_service(Trigger, f"{ns}/cirl_stop", self._on_stop_service)
+            self.create_subscription(String, f"{ns}/cirl_stop_request", self._on_stop_topic, 10)
+            self.create_subscription(String, "/cirl_stop_all", self._on_stop_topic, 10)
+            self.SycaPose2D, self.Control, self.RosMotor, self.GeoPose2D = SycaPose2D, Control, RosMotor, GeoPose2D
+            self.timer = self.create_timer(1.0 / float(P["rate_hz"]), self._on_tick)
+
+            self.display_mode = str(P["display"])
+            self.display = None
+            self._fig = None
+            if self.display_mode != "off":
+                latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+                self.image_pub = self.create_publisher(Image, f"{ns}/cirl_display", latched)
+                self.Image = Image
+                self.display = ProjectorDisplay(self.world, title=f"SycaBot W{rid}: {Path(lp.source).name}",
+                                                height_px=int(P["display_height"]))
+                self._show(lp.probs)
+            self.watcher = PolicyWatcher(P["checkpoint"], self.world, int(P["run"])) if P["watch_policy"] else None
+            if self.watcher is not None:
+                self.watcher.poll()  # the policy loaded above
+                self.create_timer(float(P["watch_period"]), self._on_watch)
+            if cfg.mode == "mpc" and not self.action.wait_for_server(timeout_sec=5.0):
+                self.get_logger().warn(f"MPC action server {ns}/MPC_start_control not available yet")
+            self.get_logger().info(f"rollout of {lp.source} on SycaBot_W{rid} ({cfg.mode}, "
+                                   f"{'greedy' if cfg.greedy else 'sampled'}), recording to {self.out_dir}")
+
+        # ---------------------------------------------------------- clock and inputs
+        def _now(self) -> float:
+            return self.get_clock().now().nanoseconds * 1e-9
+
+        def _on_pose(self, msg) -> None:
+            self.agent.on_pose(_pose_from_ros(msg), self._now())
+
+        def _on_stop_service(self, request, response):
+            was_done = self.agent.done
+            self.agent.request_stop("stop service called", self._now())
+            response.success = True
+            response.message = (f"rollout had already finished ({self.agent.outcome})" if was_done else
+                                f"stopped: {self.agent.stop_event.detail if self.agent.stop_event else self.agent.outcome}")
+            return response
+
+        def _on_stop_topic(self, msg) -> None:
+            self.agent.request_stop(f"stop request: {msg.data}", self._now())
+
+        def _on_tick(self) -> None:
+            self.agent.tick(self._now())
+            if self.agent.done:
+                self._finish()
+
+        def _on_watch(self) -> None:
+            lp = self.watcher.poll()
+            if lp is None:
+                return
+            self.agent.set_policy(lp.probs)
+            self.get_logger().info(f"policy reloaded from {lp.source}")
+            self._show(lp.probs)
+
+        def _show(self, probs) -> None:
+            img = self.display.update(policy=probs)
+            if img is None:
+                return
+            if self.display_mode in ("topic", "both"):
+                f = image_message_fields(img)
+                msg = self.Image()
+                msg.header.stamp = self.get_clock().now().to_msg()
+                msg.header.frame_id = "projector"
+                msg.height, msg.width, msg.encoding = f["height"], f["width"], f["encoding"]
+                msg.is_bigendian, msg.step, msg.data = f["is_bigendian"], f["step"], f["data"]
+                self.image_pub.publish(msg)
+            if self.display_mode in ("fullscreen", "both"):
+                self._fig = show_fullscreen(img, self._fig)
+
+        # ---------------------------------------------------------- the Actuator port
+        def send_goal(self, goal: ControlGoal) -> None:
+            self._goal_seq += 1
+            seq = self._goal_seq
+            if not self.action.server_is_ready():
+                self.get_logger().error("MPC action server not ready")
+                self.agent.on_move_result(False, self._now())
+                return
+            msg = self.Control.Goal()
+            msg.path = [self.SycaPose2D(x=float(p.x), y=float(p.y), theta=float(p.theta)) for p in goal.path]
+            msg.timestamps = [float(t) for t in goal.timestamps]
+            fut = self.action.send_goal_async(msg)
+            fut.add_done_callback(lambda f: self._on_goal_response(f, seq))
+
+        def _on_goal_response(self, fut, seq: int) -> None:
+            handle = fut.result()
+            if seq != self._goal_seq:
+                return
+            if handle is None or not handle.accepted:
+                self.get_logger().error("MPC goal rejected")
+                self.agent.on_move_result(False, self._now())
+                return
+            self._goal_handle = handle
+            handle.get_result_async().add_done_callback(lambda f: self._on_result(f, seq))
+
+        def _on_result(self, fut, seq: int) -> None:
+            if seq != self._goal_seq:
+                return
+            res = fut.result()
+            self._goal_handle = None
+            ok = bool(res is not None and res.result.success)
+            self.agent.on_move_result(ok, self._now())
+
+        def cancel_goal(self) -> None:
+            self._goal_seq += 1  # results of the cancelled goal are ignored
+            if self._goal_handle is not None:
+                self._goal_handle.cancel_goal_async()
+                self._goal_handle = None
+
+        def send_wheels(self, motor: Motor) -> None:
+            self.motor_pub.publish(self.RosMotor(right=float(motor.right), left=float(motor.left)))
+
+        def publish_reference(self, ref: Pose2D) -> None:
+            self.ref_pub.publish(self.GeoPose2D(x=float(ref.x), y=float(ref.y), theta=float(ref.theta)))
+
+        # ---------------------------------------------------------- the end
+        def _finish(self) -> None:
+            if getattr(self, "_finished", False):
+                return
+            self._finished = True
+            try:
+                self.send_wheels(Motor())
+            except Exception as e:  # the context may already be shut down after Ctrl-C
+                self.get_logger().warn(f"could not publish the final zero-wheel command: {e}")
+            s = self.agent.summary()
+            from cirl_rl.io import atomic_write_json
+
+            atomic_write_json(self.out_dir / "summary.json", s)
+            self.get_logger().info(f"rollout finished: {s['outcome']} after {s['steps']} steps"
+                                   f"{'; stop: ' + s['stop']['reason'] + ' (' + s['stop']['detail'] + ')' if s['stop'] else ''}"
+                                   f"; trajectory {self.out_dir / 'trajectory.pt'}")
+
+        def shutdown(self, why: str) -> None:
+            if not self.agent.done:
+                self.agent.interrupt(why, self._now())
+            self._finish()
+
+    return rclpy, RolloutNode
+
+
+def main(args=None) -> int:
+    """Entry point of ``ros2 run cirl_rl_robot rollout`` (and of the launch file)."""
+    rclpy, RolloutNode = _build_node_class()
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = RolloutNode()
+        while rclpy.ok() and not node.agent.done:
+            rclpy.spin_once(node, timeout_sec=0.1)
+        for _ in range(5):  # let the last zero-wheel command and cancel go out
+            rclpy.spin_once(node, timeout_sec=0.02)
+    except KeyboardInterrupt:
+        pass
+    except Exception as e:  # bad parameters, unreadable checkpoint: one sentence, not a traceback
+        print(f"cirl_rollout: {type(e).__name__}: {e}")
+        code = 1
+    finally:
+        if node is not None:
+            node.shutdown("node shut down (Ctrl-C or rclpy shutdown)")
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,194 @@
+"""Recording robot transitions into the simulator's TensorDict layout, saved atomically.
+
+A rollout file is a demonstrations file (:func:`cirl_rl.demos.save_demonstrations`), so
+``load_demonstrations(path, world)`` reads it and a training recipe takes it as ``demos=``. Its
+TensorDict has batch ``[1, T]`` (one episode, ``T`` recorded transitions) with the keys and
+semantics of the simulator (``cirl_rl.envs.tabular.TabularEnv`` rolled out with
+``positions=True``, i.e. what ``TabularCollector`` yields), so robot and simulated batches
+concatenate:
+
+===================================  ======================  ==========================================
+key                                  dtype, shape            meaning
+===================================  ======================  ==========================================
+``observation``                      int64 ``[1, T]``        ``s_t``, the cell of the pose at decision
+``action``                           int64 ``[1, T]``        ``a_t`` sent to the robot
+``step_count``                       int64 ``[1, T, 1]``     ``t`` (episodes start at 0)
+``position``                         float32 ``[1, T, 2]``   measured ``(x, y)`` at decision, metres
+``constraint_cost``                  float32 ``[1, T, K]``   the previous step's cost (0 at ``t = 0``)
+``done``/``terminated``/``truncated``  bool ``[1, T, 1]``    all False (TorchRL's carrier after reset)
+``mask``                             bool ``[1, T]``         True (padding after merging is False)
+``("next", "observation")``          int64 ``[1, T]``        ``s_{t+1}``, the cell of the pose after the move
+``("next", "position")``             float32 ``[1, T, 2]``   measured ``(x, y)`` after the move
+``("next", "constraint_cost")``      float32 ``[1, T, K]``   ``Psi(s_t, a_t)`` (+ exit tail)
+``("next", "reward")``               float32 ``[1, T, 1]``   the world file's ``r(s_t, a_t)`` (+ exit tail)
+``("next", "terminated")``           bool ``[1, T, 1]``      ``s_{t+1}`` is an exit
+``("next", "truncated")``            bool ``[1, T, 1]``      last step of an episode that ended otherwise
+``("next", "done")``                 bool ``[1, T, 1]``      terminated or truncated
+``("next", "step_count")``           int64 ``[1, T, 1]``     ``t + 1``
+===================================  ======================  ==========================================
+
+The exit tail is the simulator's (§3.4.3): the transition that enters an exit ``e`` also carries
+``gamma / (1 - gamma) * mean_a r(e, a)`` (and the same for ``Psi``), the discounted value of
+staying in the absorbing exit. The reward is not measured on the robot; it is the world's design
+reward, there so that the layouts match (inverse RL does not read it).
+
+The file's ``config["robot"]`` holds the rollout's metadata: ``status`` (``"in_progress"`` while
+the rollout runs, ``"finished"`` after), ``outcome`` (``exit``, ``step_limit``, ``stopped``,
+``interrupted``), ``truncated``, the ``stop`` event (reason, detail, time, cell, position), the
+dense pose ``trace`` ``[[t, x, y, yaw], ...]`` and whatever the caller adds.
+
+The file is rewritten after every transition, atomically (a temporary file, then
+``os.replace``): it is always either the previous complete version or the new one, and while
+the rollout runs its last transition is flagged truncated, so a process killed mid-rollout
+leaves a valid, truncated trajectory with everything recorded up to then.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+
+from cirl_rl.demos import save_demonstrations
+from cirl_rl.world import World
+
+__all__ = ["Transition", "TrajectoryRecorder", "transitions_to_tensordict", "exit_tails"]
+
+
+@dataclass(frozen=True)
+class Transition:
+    """One recorded step ``(s, a, s', terminated)`` with its measured positions and times."""
+
+    s: int
+    a: int
+    s2: int
+    terminated: bool
+    position: tuple[float, float]
+    next_position: tuple[float, float]
+    t_start: float
+    t_end: float
+
+
+def exit_tails(world: World) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(r_tail [S], psi_tail [S, K])``: ``gamma / (1 - gamma) * mean_a`` of the reward / cost on exits, else 0."""
+    g = world.gamma / (1.0 - world.gamma)
+    ex = torch.as_tensor(world.exit_mask())
+    r = torch.as_tensor(world.reward(), dtype=torch.float64).mean(-1)
+    psi = torch.as_tensor(world.constraint_masks(), dtype=torch.float64)
+    return torch.where(ex, g * r, 0.0), torch.where(ex.unsqueeze(-1), g * psi, 0.0)
+
+
+def transitions_to_tensordict(world: World, steps: list[Transition], truncated: bool) -> TensorDict:
+    """``[1, T]`` TensorDict of ``steps`` (module docstring); ``truncated`` flags the last step if not terminated."""
+    T = len(steps)
+    K = len(world.constraint_ids)
+    psi = torch.as_tensor(world.constraint_masks(), dtype=torch.float64)  # [S, K], the same for every action
+    r = torch.as_tensor(world.reward(), dtype=torch.float64)              # [S, A]
+    r_tail, psi_tail = exit_tails(world)
+    s = torch.tensor([st.s for st in steps], dtype=torch.int64).reshape(1, T)
+    a = torch.tensor([st.a for st in steps], dtype=torch.int64).reshape(1, T)
+    s2 = torch.tensor([st.s2 for st in steps], dtype=torch.int64).reshape(1, T)
+    term = torch.tensor([st.terminated for st in steps], dtype=torch.bool).reshape(1, T, 1)
+    trunc = torch.zeros(1, T, 1, dtype=torch.bool)
+    if T and truncated and not steps[-1].terminated:
+        trunc[0, -1, 0] = True
+    t = torch.arange(T, dtype=torch.int64).reshape(1, T, 1)
+    pos = torch.tensor([st.position for st in steps], dtype=torch.float32).reshape(1, T, 2)
+    pos2 = torch.tensor([st.next_position for st in steps], dtype=torch.float32).reshape(1, T, 2)
+    fs, fs2, fa = s.reshape(-1), s2.reshape(-1), a.reshape(-1)
+    cost = (psi[fs] + psi_tail[fs2]).to(torch.float32).reshape(1, T, K)
+    reward = (r[fs, fa] + r_tail[fs2]).to(torch.float32).reshape(1, T, 1)
+    prev_cost = torch.cat([torch.zeros(1, min(T, 1), K), cost[:, :-1]], dim=1) if T else torch.zeros(1, 0, K)
+    false = torch.zeros(1, T, 1, dtype=torch.bool)
+    return TensorDict({
+        "observation": s, "action": a, "step_count": t, "position": pos, "constraint_cost": prev_cost,
+        "done": false.clone(), "terminated": false.clone(), "truncated": false.clone(),
+        "mask": torch.ones(1, T, dtype=torch.bool),
+        "next": TensorDict({"observation": s2, "position": pos2, "constraint_cost": cost, "reward": reward,
+                            "terminated": term, "truncated": trunc, "done": term | trunc, "step_count": t + 1},
+                           batch_size=[1, T]),
+    }, batch_size=[1, T])
+
+
+class TrajectoryRecorder:
+    """Collects the transitions of one robot episode and saves them atomically.
+
+    Args:
+        world: the world the states index.
+        path: the file to (re)write after every transition; None: keep in memory only.
+        meta: JSON-able metadata, stored under ``config["robot"]``.
+        trace_every: keep every n-th pose of the dense pose trace.
+    """
+
+    def __init__(self, world: World, path: str | Path | None = None, meta: dict[str, Any] | None = None,
+                 trace_every: int = 1):
+        self.world = world
+        self.path = None if path is None else Path(path)
+        self.meta: dict[str, Any] = {"status": "in_progress", "outcome": None, "truncated": True, "stop": None,
+                                     "started_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"), **(meta or {})}
+        self.steps: list[Transition] = []
+        self.trace: list[list[float]] = []
+        self.trace_every = max(1, int(trace_every))
+        self._n_pose = 0
+        self.saves = 0
+        self.save_errors: list[str] = []
+
+    # ------------------------------------------------------------------ recording
+    @property
+    def finished(self) -> bool:
+        return self.meta["status"] == "finished"
+
+    def add_pose(self, t: float, x: float, y: float, yaw: float) -> None:
+        self._n_pose += 1
+        if (self._n_pose - 1) % self.trace_every == 0:
+            self.trace.append([float(t), float(x), float(y), float(yaw)])
+
+    def record(self, step: Transition) -> None:
+        if self.finished:
+            raise RuntimeError("TrajectoryRecorder.record: the episode is finished; start a new recorder")
+        self.steps.append(step)
+        self.save()
+
+    def finish(self, outcome: str, stop: dict | None = None, **extra: Any) -> None:
+        """Close the episode. Outcomes other than ``exit`` make it truncated."""
+        terminated = bool(self.steps) and self.steps[-1].terminated
+        self.meta.update(status="finished", outcome=outcome, stop=stop, truncated=not terminated,
+                         finished_at=time.strftime("%Y-%m-%dT%H:%M:%S%z"), **extra)
+        self.save()
+
+    # ------------------------------------------------------------------ output
+    @property
+    def truncated(self) -> bool:
+        return bool(self.meta["truncated"])
+
+    def to_tensordict(self) -> TensorDict:
+        return transitions_to_tensordict(self.world, self.steps, truncated=self.truncated)
+
+    def config(self) -> dict[str, Any]:
+        meta = dict(self.meta, n_steps=len(self.steps), trace=self.trace,
+                    times=[[st.t_start, st.t_end] for st in self.steps])
+        return {"source": "robot", "gamma": self.world.gamma, "robot": meta}
+
+    def save(self, path: str | Path | None = None) -> Path | None:
+        """Write the file atomically (no-op without a path). A failed write keeps the previous file."""
+        path = self.path if path is None else Path(path)
+        if path is None:
+            return None
+        try:
+            out = save_demonstrations(path, self.to_tensordict(), self.world, config=self.config())
+        except Exception as e:  # a full disk must not crash the robot mid-move; the previous file stays
+            self.save_errors.append(f"{type(e).__name__}: {e}")
+            return None
+        self.saves += 1
+        return out
+
+    def states(self) -> np.ndarray:
+        """``[T + 1]`` the visited states ``s_0, ..., s_T``."""
+        if not self.steps:
+            return np.zeros(0, dtype=np.int64)
+        return np.array([st.s for st in self.steps] + [self.steps[-1].s2], dtype=np.int64)

@@ -1,0 +1,391 @@
+"""The transport-agnostic rollout loop: pose in, one-cell moves out, transitions recorded.
+
+:class:`RolloutAgent` is driven by events and a periodic tick, so the same code runs inside the
+rclpy node (subscription and action callbacks, a 10 Hz timer), over raw DDS (``dds.py``) and in
+the simulator (``sim.py``, simulated time)::
+
+    agent.on_pose(msg, received_at)      # every PoseStamped from the motion capture
+    agent.on_move_result(success, now)   # the MPC action's result (mode "mpc")
+    agent.request_stop(why, now)         # the stop service / topic
+    agent.tick(now)                      # at the controller rate (10 Hz)
+
+It talks to the robot through an :class:`Actuator` port: ``send_goal`` / ``cancel_goal`` (the
+``Control`` action), ``send_wheels`` (the ``Motor`` topic) and ``publish_reference`` (the
+``Pose2D`` visualisation topic).
+
+Per step (phases of :class:`Phase`)::
+
+    WAIT_START --fresh pose--> DECIDE: s = cell(pose), a ~ pi(.|s) (greedy: argmax)
+        target off the grid  -> record (s, a, s) at once (the CMDP's stay), DECIDE again
+        target constrained   -> stop before it (stop_before_constrained)
+        else send the one-cell move -> MOVING
+    MOVING   mode "mpc": wait for the action result; mode "wheels": run the tracking controller
+             and send Motor commands each tick; give up after t_arrive + move_timeout
+    SETTLING wait for a pose stamped after the move ended; s' = its cell; record (s, a, s', s' is exit)
+    -> DONE at an exit (terminated), at max_steps (truncated) or on a safety stop (truncated).
+
+A safety stop (``safety.py``) zeroes the wheels and, in mode "mpc", cancels the goal. A move cut
+short by a stop is not a transition of the CMDP and is not recorded, except when the stop is the
+robot entering a constrained cell: then ``s'`` (that cell) was observed and the step is recorded.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from cirl_rl.world import World
+
+from .controller import RobotParams, TrackingController
+from .geometry import MoveTiming, one_cell_move, pose_to_cell, target_cell
+from .messages import ControlGoal, Motor, Pose2D, PoseStamped
+from .recorder import TrajectoryRecorder, Transition
+from .safety import SafetyConfig, SafetyMonitor, SafetyState, StopEvent, StopReason, TimedPose
+
+__all__ = ["Actuator", "RolloutConfig", "Phase", "PolicyChooser", "RolloutAgent"]
+
+
+class Actuator(Protocol):
+    def send_goal(self, goal: ControlGoal) -> None: ...
+    def cancel_goal(self) -> None: ...
+    def send_wheels(self, motor: Motor) -> None: ...
+    def publish_reference(self, ref: Pose2D) -> None: ...
+
+
+@dataclass(frozen=True)
+class RolloutConfig:
+    """How a rollout runs.
+
+    Attributes:
+        mode: ``"mpc"`` (one-cell goals to the MPC action) or ``"wheels"`` (the built-in tracking
+            controller sends ``Motor`` commands).
+        greedy: argmax action (ties: the lowest index) instead of sampling ``pi(.|s)``.
+        max_steps: step limit of the episode.
+        timing: the one-cell move's timestamps.
+        move_timeout: seconds after ``t_arrive`` before a move without a result is given up.
+        safety: the stop rules.
+        params: robot parameters of the built-in controller (mode ``"wheels"``).
+    """
+
+    mode: str = "mpc"
+    greedy: bool = True
+    max_steps: int = 100
+    timing: MoveTiming = MoveTiming()
+    move_timeout: float = 3.0
+    safety: SafetyConfig = SafetyConfig()
+    params: RobotParams = RobotParams()
+
+    def __post_init__(self):
+        if self.mode not in ("mpc", "wheels"):
+            raise ValueError(f"RolloutConfig: mode must be 'mpc' or 'wheels', got {self.mode!r}")
+        if not (isinstance(self.max_steps, int) and self.max_steps >= 1):
+            raise ValueError(f"RolloutConfig: max_steps must be an integer >= 1, got {self.max_steps!r}")
+        if not self.move_timeout > 0:
+            raise ValueError(f"RolloutConfig: move_timeout must be > 0 s, got {self.move_timeout}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"mode": self.mode, "greedy": self.greedy, "max_steps": self.max_steps,
+                "timing": {"t_turn": self.timing.t_turn, "t_arrive": self.timing.t_arrive},
+                "move_timeout": self.move_timeout, "safety": dict(self.safety.__dict__),
+                "params": dict(self.params.__dict__)}
+
+
+class Phase(str, Enum):
+    WAIT_START = "wait_start"
+    DECIDE = "decide"
+    MOVING = "moving"
+    SETTLING = "settling"
+    DONE = "done"
+
+
+class PolicyChooser:
+    """Chooses ``a`` in state ``s`` from a ``[S, A]`` policy, greedily or by sampling."""
+
+    def __init__(self, probs, greedy: bool, rng: np.random.Generator | None = None):
+        p = probs.detach().cpu().numpy() if hasattr(probs, "detach") else np.asarray(probs)
+        p = np.asarray(p, dtype=np.float64)
+        if p.ndim != 2:
+            raise ValueError(f"policy: expected [S, A] action probabilities, got shape {list(p.shape)}")
+        if not np.all(np.isfinite(p)) or (p < 0).any():
+            raise ValueError("policy: probabilities must be finite and >= 0")
+        rows = p.sum(-1, keepdims=True)
+        if (rows <= 0).any():
+            raise ValueError("policy: a state has no action with positive probability")
+        self.probs = p / rows
+        self.greedy = greedy
+        self.rng = rng if rng is not None else np.random.default_rng(0)
+
+    def __call__(self, s: int) -> int:
+        row = self.probs[int(s)]
+        if self.greedy:
+            return int(np.argmax(row))
+        return int(self.rng.choice(len(row), p=row))
+
+
+class RolloutAgent:
+    """One robot episode: chooses, moves, checks safety, records. See the module docstring.
+
+    Args:
+        world: the world (its grid, exits and constraints).
+        probs: ``[S, A]`` policy (numpy or torch) over ``world``'s states and actions.
+        actuator: the robot port.
+        config: :class:`RolloutConfig`.
+        t_start: start time (the startup timeout counts from it).
+        rng: policy sampling generator.
+        out_path: trajectory file, rewritten atomically after each step.
+        meta: JSON-able metadata stored with the trajectory.
+    """
+
+    def __init__(self, world: World, probs, actuator: Actuator, config: RolloutConfig = RolloutConfig(),
+                 t_start: float = 0.0, rng: np.random.Generator | None = None, out_path: str | Path | None = None,
+                 meta: dict | None = None):
+        shape = tuple(probs.shape)
+        if shape != (world.n_states, world.n_actions):
+            raise ValueError(f"policy: shape {list(shape)} does not fit world {world.source} "
+                             f"([{world.n_states}, {world.n_actions}] = [S, A]); load the policy of this world")
+        self.world, self.actuator, self.config = world, actuator, config
+        self.policy = PolicyChooser(probs, config.greedy, rng)
+        self.safety = SafetyMonitor(world, config.safety, t_start)
+        self.recorder = TrajectoryRecorder(world, out_path, meta={"config": config.to_dict(), **(meta or {})})
+        self.controller = TrackingController(config.params) if config.mode == "wheels" else None
+        self._exit = world.exit_mask()
+        self.phase = Phase.WAIT_START
+        self.pose: TimedPose | None = None
+        self.outcome: str | None = None
+        self.stop_event: StopEvent | None = None
+        self.step = 0
+        self.s: int | None = None
+        self.a: int | None = None
+        self.target: tuple[int, int] | None = None
+        self.s_position: tuple[float, float] = (0.0, 0.0)
+        self.move_start = 0.0
+        self.move_end = 0.0
+        self.move_result: bool | None = None
+        self.goal: ControlGoal | None = None
+        self.stale_messages = 0
+        self.poses_received = 0
+        self.policy_updates = 0
+        self.events: list[tuple[float, str]] = []
+
+    # ------------------------------------------------------------------ inputs
+    @property
+    def done(self) -> bool:
+        return self.phase is Phase.DONE
+
+    def on_pose(self, msg: PoseStamped, received_at: float) -> None:
+        """A pose message arrived. Older-than-newest messages (reordered by the network) are ignored."""
+        self.poses_received += 1
+        if self.pose is not None and msg.stamp <= self.pose.stamp:
+            self.stale_messages += 1
+            return
+        self.pose = TimedPose(msg, float(received_at))
+        try:
+            self.recorder.add_pose(msg.stamp, msg.x, msg.y, msg.yaw)
+        except ValueError:
+            pass  # a degenerate quaternion; the safety check at the next tick stops the robot
+        if self.phase is not Phase.DONE:
+            ev = self.safety.check(self.pose, received_at)
+            if ev is not None:
+                self._stopped(ev, received_at)
+
+    def on_move_result(self, success: bool, now: float) -> None:
+        """The MPC action's result for the current goal."""
+        if self.phase is Phase.MOVING and self.config.mode == "mpc":
+            self.move_result = bool(success)
+
+    def request_stop(self, detail: str, now: float) -> None:
+        """A stop request (service, topic). Stops at once."""
+        if self.done:
+            return
+        ev = self.safety.request_stop(detail, now)
+        if ev is not None:
+            self._stopped(ev, now)
+
+    def interrupt(self, detail: str, now: float) -> None:
+        """Shutdown (Ctrl-C, node destroyed, simulation limit): stop, keep the record, flag it truncated."""
+        if self.done:
+            return
+        ev = self.safety.trip(StopReason.INTERRUPTED, detail, now)
+        if ev is not None:
+            self._stopped(ev, now)
+        else:  # already stopped by safety and not yet DONE cannot happen; be defensive
+            self._finish("interrupted", now)
+
+    def set_policy(self, probs) -> None:
+        """Swap the policy (a new checkpoint); the next decision uses it."""
+        if tuple(probs.shape) != (self.world.n_states, self.world.n_actions):
+            raise ValueError(f"policy: new policy has shape {list(probs.shape)}, expected "
+                             f"[{self.world.n_states}, {self.world.n_actions}]")
+        self.policy = PolicyChooser(probs, self.config.greedy, self.policy.rng)
+        self.policy_updates += 1
+
+    # ------------------------------------------------------------------ the tick
+    def tick(self, now: float) -> None:
+        """Advance the episode at time ``now``; call at the controller rate."""
+        if self.done:
+            return
+        ev = self.safety.check(self.pose, now)
+        if ev is not None:
+            self._stopped(ev, now)
+            return
+        if self.safety.stopped:  # tripped in a callback
+            self._stopped(self.safety.event, now)
+            return
+        if self.phase is Phase.WAIT_START:
+            if self.pose is not None and self.safety.state is SafetyState.ARMED:
+                self.phase = Phase.DECIDE
+            else:
+                return
+        if self.phase is Phase.DECIDE:
+            self._decide(now)
+        elif self.phase is Phase.MOVING:
+            self._moving(now)
+        if self.phase is Phase.SETTLING:
+            self._settling(now)
+
+    # ------------------------------------------------------------------ phases
+    def _current_cell(self) -> tuple[int, int] | None:
+        m = self.pose.msg
+        return pose_to_cell(self.world, m.x, m.y)
+
+    def _decide(self, now: float) -> None:
+        if self.step >= self.config.max_steps:
+            self._finish("step_limit", now)
+            return
+        cell = self._current_cell()
+        if cell is None:  # the safety check would have caught it; be defensive
+            return
+        s = self.world.state_index(*cell)
+        a = self.policy(s)
+        self.s, self.a = s, a
+        m = self.pose.msg
+        self.s_position = (m.x, m.y)
+        tgt = target_cell(self.world, cell, a)
+        if tgt is None:  # off the grid: the CMDP's stay; nothing is driven
+            self.events.append((now, f"step {self.step}: action {a} leaves the grid at {cell}; recorded as a stay"))
+            self._record(s, a, s, now, now, (m.x, m.y))
+            return
+        ev = self.safety.check_target(tgt, now)
+        if ev is not None:
+            self._stopped(ev, now)
+            return
+        self.target = tgt
+        self.goal = one_cell_move(self.world, m.x, m.y, m.yaw, tgt, self.config.timing)
+        self.move_start = now
+        self.move_result = None
+        self.phase = Phase.MOVING
+        if self.config.mode == "mpc":
+            self.actuator.send_goal(self.goal)
+        else:
+            self.controller.start(self.goal, now)
+            self._drive(now)
+
+    def _drive(self, now: float) -> None:
+        p = self.pose.msg
+        motor = self.controller.update(p.x, p.y, p.yaw, now, stamp=p.stamp)
+        self.actuator.send_wheels(motor)
+        if self.controller.last_reference is not None:
+            self.actuator.publish_reference(self.controller.last_reference)
+
+    def _moving(self, now: float) -> None:
+        limit = self.move_start + self.goal.duration + self.config.move_timeout
+        if self.config.mode == "mpc":
+            if self.move_result is True:
+                self._settle(now)
+            elif self.move_result is False:
+                ev = self.safety.trip(StopReason.MOVE_FAILED, f"MPC reported failure for the move "
+                                      f"{self.world.cell_of_state(self.s)} -> {self.target}", now)
+                self._stopped(ev, now)
+            elif now > limit:
+                ev = self.safety.trip(StopReason.MOVE_TIMEOUT, f"no MPC result {now - self.move_start:.2f} s "
+                                      f"after the goal (limit {limit - self.move_start:.2f} s)", now)
+                self._stopped(ev, now)
+            return
+        self._drive(now)
+        st = self.controller.status
+        if st == "succeeded":
+            self.actuator.send_wheels(Motor())
+            self._settle(now)
+        elif st == "failed":
+            ev = self.safety.trip(StopReason.MOVE_FAILED, f"tracking controller did not reach {self.target} "
+                                  f"(error {self.controller.error:.3f} m)", now)
+            self._stopped(ev, now)
+        elif now > limit:
+            ev = self.safety.trip(StopReason.MOVE_TIMEOUT, f"move not finished {now - self.move_start:.2f} s "
+                                  f"after it started", now)
+            self._stopped(ev, now)
+
+    def _settle(self, now: float) -> None:
+        self.move_end = now
+        self.phase = Phase.SETTLING
+
+    def _settling(self, now: float) -> None:
+        # the new pose: one stamped after the move ended (staleness is the safety monitor's job)
+        if self.pose is None or self.pose.stamp < self.move_end:
+            return
+        cell = self._current_cell()
+        if cell is None:
+            return
+        m = self.pose.msg
+        self._record(self.s, self.a, self.world.state_index(*cell), self.move_start, now, (m.x, m.y))
+
+    def _record(self, s: int, a: int, s2: int, t0: float, t1: float, next_pos: tuple[float, float]) -> None:
+        term = bool(self._exit[s2])
+        self.recorder.record(Transition(int(s), int(a), int(s2), term, tuple(self.s_position), tuple(next_pos),
+                                        float(t0), float(t1)))
+        self.step += 1
+        self.goal = None
+        if term:
+            self._finish("exit", t1)
+        else:
+            self.phase = Phase.DECIDE
+
+    # ------------------------------------------------------------------ endings
+    def _halt_robot(self) -> None:
+        if self.config.mode == "mpc" and self.phase is Phase.MOVING:
+            self.actuator.cancel_goal()
+        if self.controller is not None:
+            self.controller.cancel()
+        self.actuator.send_wheels(Motor())
+
+    def _stopped(self, ev: StopEvent, now: float) -> None:
+        if self.done:
+            return
+        self._halt_robot()
+        self.stop_event = ev
+        self.events.append((now, f"stop: {ev.reason.value}: {ev.detail}"))
+        if (ev.reason is StopReason.CONSTRAINED_CELL and self.phase in (Phase.MOVING, Phase.SETTLING)
+                and ev.cell is not None):
+            # the robot was seen entering the constrained cell: that is the observed s'
+            self.recorder.record(Transition(int(self.s), int(self.a), self.world.state_index(*ev.cell), False,
+                                            tuple(self.s_position), tuple(ev.position or self.s_position),
+                                            float(self.move_start), float(now)))
+            self.step += 1
+        elif self.phase in (Phase.MOVING, Phase.SETTLING):
+            self.events.append((now, f"step {self.step}: move {self.s} -a{self.a}-> {self.target} cut short, "
+                                     f"not recorded"))
+        self._finish("interrupted" if ev.reason is StopReason.INTERRUPTED else "stopped", now, halt=False)
+
+    def _finish(self, outcome: str, now: float, halt: bool = True) -> None:
+        if halt and self.phase is not Phase.DONE:
+            self._halt_robot()
+        self.phase = Phase.DONE
+        self.outcome = outcome
+        self.recorder.finish(outcome, stop=None if self.stop_event is None else self.stop_event.to_dict(),
+                             events=[[float(t), e] for t, e in self.events],
+                             poses_received=self.poses_received, out_of_order_poses=self.stale_messages,
+                             policy_updates=self.policy_updates, end_time=float(now))
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-able summary of the episode."""
+        rec = self.recorder
+        return {"outcome": self.outcome, "steps": len(rec.steps), "truncated": rec.truncated,
+                "terminated": bool(rec.steps) and rec.steps[-1].terminated,
+                "stop": None if self.stop_event is None else self.stop_event.to_dict(),
+                "cells": [list(self.world.cell_of_state(s)) for s in rec.states()],
+                "poses_received": self.poses_received, "out_of_order_poses": self.stale_messages,
+                "save_errors": rec.save_errors, "file": None if rec.path is None else str(rec.path)}

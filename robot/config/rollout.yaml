@@ -1,0 +1,25 @@
+# Parameters of the cirl_rollout node (ros2 run cirl_rl_robot rollout --ros-args --params-file rollout.yaml).
+# The launch file sets the same names from its arguments.
+/**:   # any namespace (the launch file puts the node in /cirl_W{id})
+  ros__parameters:
+    robot_id: 1
+    checkpoint: ""            # training checkpoint or demonstrations file with an expert policy
+    run: 0                    # which run of a multi-run checkpoint
+    world: ""                 # world file; empty: the checkpoint's own world
+    greedy: true              # argmax action; false: sample pi(.|s)
+    mode: mpc                 # mpc: Control action goals; wheels: built-in controller on cmd_vel
+    max_steps: 100
+    max_pose_age: 0.5         # s; an older pose stops the robot
+    use_header_stamp: true    # pose age from the header stamp (needs synced clocks) or the receive time
+    startup_timeout: 5.0      # s to wait for the first pose
+    stop_before_constrained: true
+    t_turn: 0.5               # the one-cell move: turn by t_turn, arrive by t_arrive (s)
+    t_arrive: 2.0
+    move_timeout: 3.0         # s after t_arrive without a result -> stop
+    rate_hz: 10.0
+    seed: 0
+    out_dir: robot_runs
+    display: topic            # topic | fullscreen | both | off
+    display_height: 720
+    watch_policy: true        # reload the checkpoint when it changes, redraw the display
+    watch_period: 2.0

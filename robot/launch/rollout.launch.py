@@ -1,0 +1,36 @@
+"""Launch a cirl-rl rollout on one SycaBot.
+
+    ros2 launch cirl_rl_robot rollout.launch.py checkpoint:=/path/ckpt.pt robot_id:=1 \
+        world:=/path/lab_maze.json mode:=mpc greedy:=true max_steps:=100 out_dir:=robot_runs
+"""
+
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+from launch_ros.parameter_descriptions import ParameterValue
+
+ARGS = {
+    # name: (default, type, description)
+    "robot_id": ("1", int, "SycaBot id W{id}"),
+    "checkpoint": ("", str, "training checkpoint or demonstrations file with an expert policy"),
+    "run": ("0", int, "run of a multi-run checkpoint"),
+    "world": ("", str, "world file (empty: the checkpoint's world)"),
+    "greedy": ("true", bool, "argmax action instead of sampling"),
+    "mode": ("mpc", str, "mpc (Control action) or wheels (built-in controller on cmd_vel)"),
+    "max_steps": ("100", int, "step limit"),
+    "max_pose_age": ("0.5", float, "stale-pose limit, s"),
+    "use_header_stamp": ("true", bool, "pose age from the header stamp (synced clocks) or receive time"),
+    "out_dir": ("robot_runs", str, "where trajectories are written"),
+    "display": ("topic", str, "projector: topic | fullscreen | both | off"),
+    "seed": ("0", int, "seed of the action sampling"),
+}
+
+
+def generate_launch_description():
+    decls = [DeclareLaunchArgument(n, default_value=d, description=h) for n, (d, _, h) in ARGS.items()]
+    params = {n: ParameterValue(LaunchConfiguration(n), value_type=t) for n, (_, t, _) in ARGS.items()}
+    node = Node(package="cirl_rl_robot", executable="rollout", name="cirl_rollout",
+                namespace=["cirl_W", LaunchConfiguration("robot_id")], output="screen", emulate_tty=True,
+                parameters=[params])
+    return LaunchDescription(decls + [node])

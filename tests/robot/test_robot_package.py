@@ -1,0 +1,62 @@
+"""The ROS 2 package: ament_python metadata, launch file, and a core that never imports rclpy."""
+
+import ast
+import py_compile
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+PKG = ROOT / "robot"
+CORE = ["messages", "geometry", "safety", "controller", "recorder", "rollout", "sim", "harvest", "display",
+        "policy", "dds"]
+
+
+def test_package_xml_is_an_ament_python_package_with_the_ros_dependencies():
+    root = ET.parse(PKG / "package.xml").getroot()
+    assert root.get("format") == "3" and root.findtext("name") == "cirl_rl_robot"
+    assert root.find("export/build_type").text == "ament_python"
+    deps = {e.text for e in root.findall("exec_depend")}
+    assert {"rclpy", "geometry_msgs", "sensor_msgs", "std_msgs", "std_srvs", "sycabot_interfaces",
+            "launch", "launch_ros"} <= deps
+    assert (PKG / "resource" / "cirl_rl_robot").exists()  # the ament index marker
+    assert (PKG / "setup.cfg").read_text().count("$base/lib/cirl_rl_robot") == 2
+
+
+def test_setup_py_declares_the_node_entry_point_and_installs_the_launch_file():
+    tree = ast.parse((PKG / "setup.py").read_text())
+    src = ast.unparse(tree)
+    assert "rollout = cirl_rl_robot.node:main" in src and "launch/*.launch.py" in src
+    assert "resource/{package_name}" in src
+
+
+def test_launch_file_and_node_compile_and_agree_on_parameters(tmp_path):
+    for f in (PKG / "launch" / "rollout.launch.py", PKG / "cirl_rl_robot" / "node.py"):
+        py_compile.compile(str(f), cfile=str(tmp_path / (f.name + "c")), doraise=True)
+    node_tree = ast.parse((PKG / "cirl_rl_robot" / "node.py").read_text())
+    params = next(ast.literal_eval(n.value) for n in node_tree.body
+                  if isinstance(n, ast.Assign) and getattr(n.targets[0], "id", "") == "PARAMETERS")
+    launch_tree = ast.parse((PKG / "launch" / "rollout.launch.py").read_text())
+    args = next(n.value for n in launch_tree.body if isinstance(n, ast.Assign) and n.targets[0].id == "ARGS")
+    launch_names = {k.value for k in args.keys}
+    assert launch_names <= set(params), launch_names - set(params)
+    yaml_names = {line.split(":")[0].strip() for line in (PKG / "config" / "rollout.yaml").read_text().splitlines()
+                  if line.startswith("    ") and ":" in line}
+    assert yaml_names == set(params)
+
+
+def test_the_core_never_imports_rclpy():
+    for name in CORE:
+        tree = ast.parse((PKG / "cirl_rl_robot" / f"{name}.py").read_text())
+        for node in ast.walk(tree):
+            mods = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                    [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            assert not any(m.split(".")[0] in ("rclpy", "sycabot_interfaces", "launch_ros") for m in mods), name
+    # and importing all of it (in a fresh interpreter) pulls in no ROS module
+    code = ("import sys; sys.path[:0] = [%r, %r]; " % (str(ROOT), str(PKG))
+            + "; ".join(f"import cirl_rl_robot.{n}" for n in CORE)
+            + "; bad = [m for m in sys.modules if m.split('.')[0] in ('rclpy', 'sycabot_interfaces')]"
+            + "; assert not bad, bad; print('ok')")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
