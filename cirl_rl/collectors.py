@@ -1,0 +1,432 @@
+"""``TabularCollector``: whole batches of tabular trajectories in a few fused tensor ops per step.
+
+A drop-in for ``torchrl.collectors.Collector(TabularEnv(cmdp, batch_size=[R, N], max_steps=...),
+policy, frames_per_batch=R * N * T)`` when the env is a :class:`~cirl_rl.cmdp.TabularCMDP`: it
+yields TensorDicts with exactly the same keys, shapes, dtypes, batch dims ``[R, N, T]`` and dim
+names (``[None, None, "time"]``), keeps the env state across batches the same way (auto-reset
+after ``done``, ``step_count`` and ``("collector", "traj_ids")`` continue across batches), and
+samples the same process -- but never calls ``EnvBase.step``, the policy module or ``step_mdp``.
+
+How (per batch of ``T`` steps, ``B = R * N`` envs, ``S`` states, ``A`` actions, at most ``M``
+successors per row of ``P``; ``g = r * S + s`` is env ``b``'s row in the run-stacked tables):
+
+1. the joint law of ``(a_t, s_{t+1})`` given ``(r, s_t)``, ``pi_r(a | s) P(s' | s, a)``, is laid out
+   as a cumulative table ``cdf[A * M, R * S]`` (float64) from the live policy, once per batch;
+2. all ``2 * T * B`` uniforms of the batch come from one ``torch.rand`` call on the collector's
+   generator, and all candidate reset states ``s_0 ~ nu0`` from them by the alias method;
+3. each step is then ~10 vectorised ops on ``[B]`` arrays: the outcome is ``c = #(cdf[:, g] <= u)``
+   (compare-and-count over the row, ``c = a * M + k``), one lookup gives the next row (-1 on
+   entering an exit), ``done = next < 0 or step_count + 1 >= max_steps``, and done envs jump to
+   their pre-drawn reset row;
+4. everything else -- action, next observation, reward with the exit tail, constraint cost,
+   ``terminated``/``truncated``/``done``, trajectory ids -- is looked up or scanned in bulk after
+   the loop, and wrapped (zero-copy) into the TensorDict.
+
+The inner loop works on numpy views of the torch buffers: for arrays of a few hundred
+elements an op costs ~0.5-3 us in numpy against ~2-5 us in torch, and the per-step op count is
+what bounds the time (measured in ``bench/bench_env.py``: a batch ``R=10, N=20, T=10`` on the 6x6
+world takes ~0.38 ms with the full layout and ~0.28 ms with ``minimal=True`` on a busy 2-core
+CPU, against ~5.5 ms for ``Collector`` over ``TabularEnv``; about 0.15 ms of the full layout is
+wrapping the 17 result arrays into nested TensorDicts and the trajectory-id scan. The table build
+of step 1 is ``O(R * S * A * M)``: ~0.03 ms on the 6x6 world, ~0.15 ms on the 496-state lab maze).
+Everything runs on the CPU and no op uses torch's intra-op threads.
+
+The env semantics are those of :class:`~cirl_rl.envs.tabular.TabularEnv` (termination on
+entering an exit with the exit tail ``gamma / (1 - gamma) * mean_a r(exit, a)`` in the reward,
+truncation when ``step_count`` reaches ``max_steps``). The randomness is not the same stream as
+``Collector`` + ``TabularEnv`` (the draws are batched differently), so the two agree in
+distribution, not sample by sample.
+
+Yielded layout (``minimal=False``), ``[R, N, T]`` = ``(*batch_size, frames_per_batch)``::
+
+    observation              int64   [R, N, T]      s_t
+    action                   int64   [R, N, T]      a_t ~ pi(. | s_t)
+    step_count               int64   [R, N, T, 1]   t within the episode (0 at its start)
+    constraint_cost          float32 [R, N, T, K]   previous step's cost (0 at an episode start)
+    done/terminated/truncated bool   [R, N, T, 1]   all False (the carrier after auto-reset)
+    position                 float32 [R, N, T, 2]   only with positions=True
+    <log_prob_key>           float   [R, N, T]      only if the TabularPolicy has return_log_prob
+    ("collector", "traj_ids") int64  [R, N, T]      only with track_traj_ids=True
+    ("next", "observation")  int64   [R, N, T]      s_{t+1} (the exit itself when terminated)
+    ("next", "reward")       float32 [R, N, T, 1]   r(s_t, a_t) (+ exit tail)
+    ("next", "constraint_cost") float32 [R, N, T, K]  Psi(s_t, a_t) (+ exit tail of Psi)
+    ("next", "step_count")   int64   [R, N, T, 1]   step_count + 1
+    ("next", "terminated"/"truncated"/"done") bool [R, N, T, 1]
+    ("next", "position")     float32 [R, N, T, 2]   only with positions=True
+
+``minimal=True`` returns only ``observation``, ``action``, ``step_count``, ``("next",
+"observation")``, ``("next", "terminated")``, ``("next", "done")`` and ``("next",
+"constraint_cost")`` (same shapes and dtypes, no dim names).
+
+Examples:
+    >>> from cirl_rl.cmdp import TabularCMDP
+    >>> from cirl_rl.world import load_world
+    >>> from cirl_rl.policy import TabularPolicy
+    >>> cmdp = TabularCMDP.from_world(load_world("envs/gridworld_6x6.json"))
+    >>> pi = TabularPolicy.uniform(R=10, S=cmdp.n_states, A=cmdp.n_actions)
+    >>> collector = TabularCollector(cmdp, pi, batch_size=[10, 20], frames_per_batch=10,
+    ...                              max_steps=100, seed=0, total_frames=10 * 20 * 10 * 3)
+    >>> [td.batch_size for td in collector]
+    [torch.Size([10, 20, 10]), torch.Size([10, 20, 10]), torch.Size([10, 20, 10])]
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Iterator, Sequence
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+
+from .cmdp import TabularCMDP
+from .envs.tabular import TransitionTables
+from .policy import TabularPolicy
+
+__all__ = ["TabularCollector", "make_torchrl_collector", "alias_table"]
+
+_DT = torch.float64
+
+
+def alias_table(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Walker/Vose alias table of a probability vector ``p[n]`` (all entries > 0).
+
+    Sampling: ``v = u * n``, ``i = floor(v)``; return ``i`` if ``v - i < prob[i]`` else ``alias[i]``.
+    Exact for a uniform ``u``; O(n) once, then O(1) per draw.
+    """
+    n = len(p)
+    q = np.asarray(p, dtype=np.float64) * n / np.sum(p)
+    prob, alias = np.ones(n), np.arange(n)
+    small = [i for i in range(n) if q[i] < 1.0]
+    large = [i for i in range(n) if q[i] >= 1.0]
+    while small and large:
+        s, l = small.pop(), large.pop()
+        prob[s], alias[s] = q[s], l
+        q[l] -= 1.0 - q[s]
+        (small if q[l] < 1.0 else large).append(l)
+    return prob, alias  # leftovers keep prob 1 (round-off)
+
+
+class TabularCollector:
+    """Sample ``[R, N, T]`` batches of a tabular CMDP under a tabular policy, without ``EnvBase``.
+
+    Args:
+        cmdp: the CMDP to sample.
+        policy: a :class:`~cirl_rl.policy.TabularPolicy` with ``log_probs[*R, S, A]`` (its
+            ``deterministic`` flag, the torchrl exploration type and ``return_log_prob`` are
+            honoured), or a probability tensor ``[*R, S, A]``. Either is re-read at every batch,
+            so updating it (in place or with ``set_log_probs``) needs no
+            :meth:`update_policy_weights_`.
+        batch_size: env batch ``[*R, *N]``; its leading dims must equal the policy's run dims
+            ``R`` (a ``[S, A]`` policy is shared by all envs).
+        frames_per_batch: ``T``, steps (frames) *per env* in one batch. Note that TorchRL's
+            ``Collector`` counts the frames of all envs: the matching ``Collector`` gets
+            ``frames_per_batch=prod(batch_size) * T`` (see :func:`make_torchrl_collector`).
+        total_frames: stop iterating after this many transitions (``-1``: endless), counted like
+            ``Collector`` (``prod(batch_size) * T`` per batch).
+        max_steps: truncate episodes when ``step_count`` reaches it (``None``: never).
+        seed: seed of the collector's ``torch.Generator`` (``None``: drawn from torch's global RNG).
+        positions: also return ``"position"`` (metres; needs ``cmdp.world``).
+        minimal: return only the minimal keys (see the module docstring).
+        track_traj_ids: write ``("collector", "traj_ids")`` like ``Collector``.
+
+    Raises:
+        ValueError: if the policy's run dims do not match ``batch_size``, its ``S``/``A`` do not
+            match the CMDP, or an argument is out of range.
+    """
+
+    def __init__(self, cmdp: TabularCMDP, policy: TabularPolicy | torch.Tensor, batch_size: Sequence[int], *,
+                 frames_per_batch: int, total_frames: int = -1, max_steps: int | None = None,
+                 seed: int | None = None, positions: bool = False, minimal: bool = False,
+                 track_traj_ids: bool = True):
+        self.cmdp = cmdp
+        self.batch_size = torch.Size(batch_size)
+        self.T = self.frames_per_batch = int(frames_per_batch)
+        if self.T < 1:
+            raise ValueError(f"TabularCollector: frames_per_batch (steps per env) must be >= 1, got {frames_per_batch}")
+        if max_steps is not None and int(max_steps) < 1:
+            raise ValueError(f"TabularCollector: max_steps must be a positive integer or None, got {max_steps!r}")
+        if positions and cmdp.world is None:
+            raise ValueError("TabularCollector: positions=True needs a CMDP built from a World "
+                             "(TabularCMDP.from_world)")
+        self.max_steps = None if max_steps is None else int(max_steps)
+        self.total_frames = int(total_frames)
+        self.positions, self.minimal, self.track_traj_ids = bool(positions), bool(minimal), bool(track_traj_ids)
+        self.policy = policy
+        S, A = cmdp.n_states, cmdp.n_actions
+        R = self._policy_table().shape[:-2]
+        if self.batch_size[: len(R)] != R:
+            raise ValueError(
+                f"TabularCollector: the policy has run dims R={list(R)} but batch_size is {list(self.batch_size)}; "
+                f"batch_size must start with R (e.g. batch_size=[{', '.join(map(str, R))}, N]) or pass a [S, A] policy")
+        self.B = B = self.batch_size.numel()
+        if B == 0:
+            raise ValueError("TabularCollector: batch_size has no envs")
+        self.nR = nR = math.prod(R)
+        self._policy_probs()  # validates S, A now rather than at the first batch
+
+        tab = TransitionTables(cmdp)
+        self._tab = tab
+        M, K = tab.M, tab.K
+        self._S, self._A, self._M, self._K, self._AM = S, A, M, K, A * M
+        # static tables, numpy (outcome index jl = s * A * M + a * M + k, the TransitionTables order)
+        prob = tab.prob.numpy().reshape(S, A, M)
+        self._last_k = (prob > 0).sum(-1) - 1                                       # [S, A]
+        # within-(s, a) cdf of the successors, exactly 1 from the last successor on (padding included)
+        cdfP = np.where(np.arange(M) >= self._last_k[..., None], 1.0, prob.cumsum(-1))
+        self._cdfP_T = np.ascontiguousarray(cdfP.transpose(1, 2, 0))                # [A, M, S]
+        last_full = np.tile((A - 1) * M + self._last_k[:, -1], nR)                   # last outcome, pi > 0
+        self._tail_full = np.arange(A * M)[:, None] >= last_full[None, :]            # [A*M, nR*S]
+        self._cdf_buf = np.empty((A, M, nR, S))
+        self._succ = tab.succ.numpy()
+        self._term = tab.terminated.numpy()
+        self._reward = tab.reward.numpy()
+        self._cost = tab.cost.numpy()
+        self._action_of = (np.arange(S * self._AM) // M) % A
+        self._roff = (np.arange(B) // (B // nR)) * S                                # run offset of env b's rows
+        self._run_of_env = np.arange(B) // (B // nR)
+        # next global row g' = r * S + s' per (global row, outcome), -1 on entering an exit
+        code = np.where(self._term, -1, self._succ).reshape(1, S, self._AM)
+        rows = np.arange(nR).reshape(nR, 1, 1) * S
+        self._code = np.where(code < 0, -1, code + rows).reshape(nR * S, self._AM)
+        nu_prob, nu_alias = alias_table(cmdp.nu0.numpy()[tab.nu_states.numpy()])
+        self._nu_states, self._nu_prob = tab.nu_states.numpy(), nu_prob
+        self._nu_alias_states = self._nu_states[nu_alias]
+        self._pos = cmdp.world.state_positions().astype(np.float32) if positions else None
+        self.batch_frames = B * self.T                                             # frames of all envs
+        self._frames = 0
+        self._next_traj = 0
+        self.set_seed(seed if seed is not None else int(torch.empty((), dtype=torch.int64).random_().item()))
+        self.reset()
+
+    # ------------------------------------------------------------------ construction helpers
+    @classmethod
+    def from_env(cls, env, policy, *, frames_per_batch: int, **kwargs) -> "TabularCollector":
+        """The collector matching ``Collector(env, policy, frames_per_batch=env.batch_size.numel() * T)``
+        for a :class:`~cirl_rl.envs.tabular.TabularEnv` (same CMDP, batch, ``max_steps``, positions)."""
+        kwargs.setdefault("max_steps", env.max_steps)
+        kwargs.setdefault("positions", env.positions)
+        return cls(env.cmdp, policy, env.batch_size, frames_per_batch=frames_per_batch, **kwargs)
+
+    def set_seed(self, seed: int) -> int:
+        """Reseed the collector's generator (the env state is kept; call :meth:`reset` too to restart)."""
+        self.rng = torch.Generator().manual_seed(int(seed))
+        return seed
+
+    def reset(self) -> None:
+        """Restart every env at ``s_0 ~ nu0`` with ``step_count = 0`` and fresh trajectory ids."""
+        u = torch.rand(self.B, generator=self.rng, dtype=_DT).numpy()
+        self._g = self._sample_start(u) + self._roff                                 # global row r*S + s
+        self._n = np.zeros(self.B, dtype=np.int64)                                    # step_count
+        self._prev_cost = np.zeros((self.B, self._K), dtype=np.float32)
+        self._traj = np.arange(self._next_traj, self._next_traj + self.B)
+        self._next_traj += self.B
+
+    def update_policy_weights_(self, *args, **kwargs) -> None:
+        """No-op: the live policy table is read at every batch."""
+
+    def shutdown(self) -> None:
+        """No-op (nothing to release); for API parity with ``Collector``."""
+
+    def state_dict(self) -> dict:
+        """The generator and env state (rows, step counts, carried cost, trajectory ids, frames).
+
+        With :meth:`load_state_dict` a resumed collector continues the exact same stream.
+        """
+        return {"rng_state": self.rng.get_state(), "g": torch.from_numpy(self._g.copy()),
+                "step_count": torch.from_numpy(self._n.copy()), "prev_cost": torch.from_numpy(self._prev_cost.copy()),
+                "traj_ids": torch.from_numpy(self._traj.copy()), "next_traj": self._next_traj, "frames": self._frames}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore what :meth:`state_dict` saved (same CMDP, batch and policy layout)."""
+        if tuple(state["g"].shape) != (self.B,):
+            raise ValueError(f"TabularCollector.load_state_dict: the state is for {state['g'].numel()} envs, "
+                             f"this collector has {self.B}; build it with the same batch_size")
+        self.rng.set_state(state["rng_state"])
+        self._g = state["g"].numpy().copy()
+        self._n = state["step_count"].numpy().copy()
+        self._prev_cost = state["prev_cost"].numpy().copy()
+        self._traj = state["traj_ids"].numpy().copy()
+        self._next_traj, self._frames = int(state["next_traj"]), int(state["frames"])
+
+    # ------------------------------------------------------------------ policy and tables
+    def _policy_table(self) -> torch.Tensor:
+        p = self.policy
+        return p.log_probs if isinstance(p, TabularPolicy) else torch.as_tensor(p)
+
+    def _policy_probs(self) -> np.ndarray:
+        """``pi[nR, S, A]`` float64 from the live policy (greedy rows one-hot)."""
+        p, S, A = self.policy, self.cmdp.n_states, self.cmdp.n_actions
+        if isinstance(p, TabularPolicy):
+            lp = p.log_probs.detach().cpu().numpy()
+            pi = np.eye(A)[lp.argmax(-1)] if p.is_greedy() else np.exp(lp.astype(np.float64))
+        else:
+            pi = torch.as_tensor(p).detach().cpu().numpy().astype(np.float64)
+        if pi.shape[-2:] != (S, A):
+            raise ValueError(f"TabularCollector: the policy table is {list(pi.shape)}, expected [*R, {S}, {A}] "
+                             f"to match the CMDP")
+        if math.prod(pi.shape[:-2]) != self.nR:
+            raise ValueError(f"TabularCollector: the policy's run dims changed to {list(pi.shape[:-2])}; "
+                             f"build a new collector for a new batch layout")
+        return pi.reshape(self.nR, S, A)
+
+    def _joint_cdf(self) -> np.ndarray:
+        """``cdf[A * M, nR * S]``: per global row ``g``, the cdf of ``pi(a|s) P(s'|s,a)`` over outcomes ``(a, k)``.
+
+        From the row's last positive outcome on the entries are 2, so ``#(cdf <= u)`` for ``u < 1``
+        is always an outcome of positive probability (never padding, never a zero-probability action).
+        """
+        pi = self._policy_probs()                                                    # [nR, S, A]
+        positive = pi > 0
+        piT = np.ascontiguousarray(pi.transpose(2, 0, 1))                            # [A, nR, S]
+        before = np.zeros_like(piT)                                                  # mass of the earlier actions
+        for a in range(1, self._A):                                                  # (np.cumsum on axis 0 is slow)
+            np.add(before[a - 1], piT[a - 1], out=before[a])
+        buf = self._cdf_buf                                                          # [A, M, nR, S], reused
+        np.multiply(piT[:, None], self._cdfP_T[:, :, None, :], out=buf)
+        np.add(buf, before[:, None], out=buf)
+        cdf = buf.reshape(self._AM, -1)
+        if positive.all():                                                           # softmax policies
+            tail = self._tail_full
+        else:
+            if not positive.any(-1).all():
+                raise ValueError("TabularCollector: the policy gives probability 0 to every action of some state")
+            a_last = self._A - 1 - np.argmax(positive[..., ::-1], -1)                # [nR, S]
+            last = a_last * self._M + self._last_k[np.arange(self._S), a_last]
+            tail = np.arange(self._AM)[:, None] >= last.reshape(1, -1)
+        np.copyto(cdf, 2.0, where=tail)
+        return cdf
+
+    def _sample_start(self, u: np.ndarray) -> np.ndarray:
+        """``s_0 ~ nu0`` by the alias method, from uniforms ``u[...]`` in [0, 1)."""
+        v = u * len(self._nu_prob)
+        i = np.minimum(v.astype(np.int64), len(self._nu_prob) - 1)
+        return np.where(v - i < self._nu_prob[i], self._nu_states[i], self._nu_alias_states[i])
+
+    # ------------------------------------------------------------------ sampling
+    @torch.no_grad()
+    def rollout(self) -> TensorDict:
+        """Collect one batch ``[*batch_size, T]`` and advance the env state (see the module docstring)."""
+        T, B = self.T, self.B
+        cdf = self._joint_cdf()
+        U = torch.rand(2, T, B, generator=self.rng, dtype=_DT).numpy()
+        g0 = self._sample_start(U[1]) + self._roff                                   # reset rows [T, B]
+        X = np.empty((T + 1, B), dtype=np.int64)                                     # rows g_t
+        X[0] = self._g
+        N = np.empty((T + 1, B), dtype=np.int64)                                     # step_count
+        N[0] = self._n
+        # outcome within the row; counted on a uint8 view of the comparison when A * M < 256
+        small = self._AM < 256
+        C = np.empty((T, B), dtype=np.uint8 if small else np.int64)
+        D = np.empty((T, B), dtype=bool)                                             # done
+        hit = np.empty((self._AM, B), dtype=bool)
+        hits = hit.view(np.uint8) if small else hit
+        code, ms = self._code, self.max_steps
+        for t in range(T):
+            g, d, x, n = X[t], D[t], X[t + 1], N[t + 1]
+            np.less_equal(cdf[:, g], U[0, t], out=hit)
+            c = np.add.reduce(hits, axis=0, dtype=C.dtype, out=C[t])
+            x2 = code[g, c]
+            np.less(x2, 0, out=d)
+            np.add(N[t], 1, out=n)
+            if ms is not None:
+                d |= n >= ms
+            np.copyto(x, x2)
+            np.copyto(x, g0[t], where=d)
+            np.copyto(n, 0, where=d)
+        out = self._assemble(X, N, C, D)
+        self._g, self._n = X[T].copy(), N[T].copy()
+        self._frames += self.batch_frames
+        return out
+
+    def _traj_ids(self, D: np.ndarray) -> np.ndarray:
+        """``("collector", "traj_ids")[T, B]``: new ids in the order Collector assigns them (time, then env)."""
+        new = np.where(D, self._next_traj + np.cumsum(D.reshape(-1)).reshape(D.shape) - 1, -1)
+        cur = np.maximum(np.maximum.accumulate(new, axis=0), self._traj)              # id after step t
+        ids = np.concatenate([self._traj[None], cur[:-1]])
+        self._next_traj += int(D.sum())
+        self._traj = cur[-1].copy()
+        return ids
+
+    def _assemble(self, X: np.ndarray, N: np.ndarray, C: np.ndarray, D: np.ndarray) -> TensorDict:
+        T, K, B = self.T, self._K, self.B
+        shp = (*self.batch_size, T)
+
+        def tt(x: np.ndarray, *trail: int) -> torch.Tensor:
+            return torch.from_numpy(x).view(*shp, *trail)
+
+        jl = np.ascontiguousarray(((X[:-1] - self._roff) * self._AM + C).T)          # [B, T] local outcome
+        obs = jl // self._AM
+        act = self._action_of[jl]
+        s2 = self._succ[jl]
+        cost = self._cost[jl]                                                        # [B, T, K]
+        term = self._term[jl]
+        done = np.ascontiguousarray(D.T)
+        nb = np.ascontiguousarray(N[:-1].T)
+        if self.minimal:
+            return TensorDict({
+                "observation": tt(obs), "action": tt(act), "step_count": tt(nb, 1),
+                "next": TensorDict({"observation": tt(s2), "terminated": tt(term, 1), "done": tt(done, 1),
+                                    "constraint_cost": tt(cost, K)}, batch_size=shp),
+            }, batch_size=shp)
+        names = [None] * (len(shp) - 1) + ["time"]
+        n1 = nb + 1
+        trunc = n1 >= ms if (ms := self.max_steps) is not None else np.zeros_like(term)
+        prev = np.concatenate([self._prev_cost[:, None], cost[:, :-1]], 1)
+        prev[nb == 0] = 0.0                                                          # cost after a reset
+        self._prev_cost = np.where(D[-1][:, None], np.float32(0), cost[:, -1])
+        nxt = {"observation": tt(s2), "reward": tt(self._reward[jl], 1), "constraint_cost": tt(cost, K),
+               "step_count": tt(n1, 1), "terminated": tt(term, 1), "truncated": tt(trunc, 1), "done": tt(done, 1)}
+        root = {"observation": tt(obs), "action": tt(act), "step_count": tt(nb, 1), "constraint_cost": tt(prev, K),
+                # numpy zeros: calloc, no torch intra-op threads (which are slow on a busy 2-core CPU)
+                **{k: tt(np.zeros((B, T), dtype=bool), 1) for k in ("done", "terminated", "truncated")}}
+        if self._pos is not None:
+            root["position"] = tt(self._pos[obs], 2)
+            nxt["position"] = tt(self._pos[s2], 2)
+        p = self.policy
+        if isinstance(p, TabularPolicy) and p.return_log_prob:
+            lp = p.log_probs.detach().reshape(self.nR, self._S * self._A).cpu().numpy()
+            root[p.log_prob_key] = tt(lp[self._run_of_env[:, None], obs * self._A + act])
+        if self.track_traj_ids:
+            ids = np.ascontiguousarray(self._traj_ids(D).T)
+            root["collector"] = TensorDict({"traj_ids": tt(ids)}, batch_size=shp, names=names)
+        root["next"] = TensorDict(nxt, batch_size=shp, names=names)
+        return TensorDict(root, batch_size=shp, names=names)
+
+    # ------------------------------------------------------------------ iteration
+    def next(self) -> TensorDict:
+        """Alias of :meth:`rollout` (``Collector.next`` parity)."""
+        return self.rollout()
+
+    def __iter__(self) -> Iterator[TensorDict]:
+        while self.total_frames < 0 or self._frames < self.total_frames:
+            yield self.rollout()
+
+    def __len__(self) -> int:
+        if self.total_frames < 0:
+            raise TypeError("TabularCollector: len() of an endless collector (total_frames=-1)")
+        return -(-self.total_frames // self.batch_frames)
+
+    def __repr__(self) -> str:
+        return (f"TabularCollector(S={self._S}, A={self._A}, batch_size={list(self.batch_size)}, T={self.T}, "
+                f"max_steps={self.max_steps}, minimal={self.minimal})")
+
+
+def make_torchrl_collector(cmdp: TabularCMDP, policy: TabularPolicy, batch_size: Sequence[int], *,
+                           frames_per_batch: int, total_frames: int = -1, max_steps: int | None = None,
+                           seed: int | None = None, positions: bool = False, **collector_kwargs):
+    """TorchRL's ``Collector`` over a :class:`~cirl_rl.envs.tabular.TabularEnv`, with the arguments of
+    :class:`TabularCollector` (``frames_per_batch`` is ``T``, steps per env).
+
+    It yields the same layout as :class:`TabularCollector` (``[*batch_size, T]``); use it to cross-check
+    the fused sampler or when TorchRL transforms are needed. ``auto_register_policy_transforms``
+    defaults to False (TorchRL 0.14 otherwise warns about a missing ``InitTracker``).
+    """
+    from torchrl.collectors import Collector
+
+    from .envs.tabular import TabularEnv
+
+    env = TabularEnv(cmdp, batch_size=batch_size, max_steps=max_steps, positions=positions, seed=seed)
+    collector_kwargs.setdefault("auto_register_policy_transforms", False)
+    return Collector(env, policy, frames_per_batch=env.batch_size.numel() * int(frames_per_batch),
+                     total_frames=total_frames, **collector_kwargs)

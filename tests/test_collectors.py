@@ -1,0 +1,272 @@
+"""TabularCollector: same layout as Collector over TabularEnv, same law, same carry-over semantics."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from scipy import stats
+from torchrl.collectors import Collector
+
+from cirl_rl.collectors import TabularCollector, alias_table
+from cirl_rl.envs import TabularEnv
+from cirl_rl.policy import TabularPolicy
+
+from test_envs import check_guide_layout, exit_tail
+
+
+def random_policy(R, S, A, seed=0, **kw):
+    g = torch.Generator().manual_seed(seed)
+    return TabularPolicy(torch.randn(*R, S, A, generator=g), **kw)
+
+
+def layout(td):
+    return {k: (tuple(v.shape), v.dtype) for k, v in td.items(True, True)}
+
+
+def torchrl_batches(cmdp, pol, batch, T, n_batches, max_steps, positions=False, seed=0):
+    env = TabularEnv(cmdp, batch_size=batch, max_steps=max_steps, positions=positions, seed=seed)
+    col = Collector(env, pol, frames_per_batch=env.batch_size.numel() * T,
+                    total_frames=n_batches * env.batch_size.numel() * T, auto_register_policy_transforms=False)
+    return list(col)
+
+
+# ----------------------------------------------------------------------------- layout
+@pytest.mark.parametrize("case", ["runs", "shared", "positions+logprob", "lab"])
+def test_same_layout_as_collector(case, cmdp6, lab_world):
+    from cirl_rl.cmdp import TabularCMDP
+
+    m = TabularCMDP.from_world(lab_world) if case == "lab" else cmdp6
+    S, A = m.n_states, m.n_actions
+    batch, R = {"shared": ([6], None), "lab": ([2, 3], 2)}.get(case, ([2, 3], 2))
+    pol = (TabularPolicy.uniform(R, S, A, return_log_prob=case == "positions+logprob") if R
+           else TabularPolicy.uniform(None, S, A))
+    positions = case == "positions+logprob"
+    ref = torchrl_batches(m, pol, batch, 5, 2, max_steps=4, positions=positions)
+    tc = TabularCollector(m, pol, batch, frames_per_batch=5, total_frames=2 * 6 * 5, max_steps=4,
+                          positions=positions, seed=0)
+    ours = list(tc)
+    assert len(ours) == len(ref) == len(tc) == 2
+    for a, b in zip(ref, ours):
+        assert layout(a) == layout(b)
+        assert a.batch_size == b.batch_size == (*batch, 5)
+        assert a.names == b.names and a["next"].names == b["next"].names
+        assert all(v.is_contiguous() for v in b.values(True, True))
+        check_guide_layout(b, (*batch, 5), m.n_constraints)
+        # the root done keys are False in both: done envs were auto-reset before the next step
+        for k in ("done", "terminated", "truncated"):
+            assert not a[k].any() and not b[k].any()
+
+
+def test_minimal_is_a_subset_of_the_same_samples(cmdp6):
+    pol = random_policy([2], cmdp6.n_states, cmdp6.n_actions)
+    full = TabularCollector(cmdp6, pol, [2, 50], frames_per_batch=7, max_steps=9, seed=5)
+    mini = TabularCollector(cmdp6, pol, [2, 50], frames_per_batch=7, max_steps=9, seed=5, minimal=True)
+    keys = ["observation", "action", "step_count", ("next", "observation"), ("next", "terminated"),
+            ("next", "done"), ("next", "constraint_cost")]
+    for _ in range(3):
+        a, b = full.rollout(), mini.rollout()
+        assert set(b.keys(True, True)) == set(keys)
+        assert (a.select(*keys) == b).all()
+
+
+# ----------------------------------------------------------------------------- law
+def exact_state_law(cmdp, pi, steps, max_steps):
+    """Exact law of (s_t, step_count_t) of one auto-reset env after ``steps`` steps, ``[R, S, max_steps]``."""
+    P = cmdp.P.numpy()
+    term = cmdp.terminal.numpy()
+    nu0 = cmdp.nu0.numpy()
+    Ppi = np.einsum("rsa,sat->rst", pi, P)                                         # [R, S, S']
+    p = np.zeros((pi.shape[0], cmdp.n_states, max_steps))
+    p[:, :, 0] = nu0
+    for _ in range(steps):
+        moved = np.einsum("rsn,rst->rtn", p, Ppi)                                   # mass at s' before reset
+        reset = moved[:, term].sum((1, 2)) + moved[:, ~term, max_steps - 1].sum(1)
+        q = np.zeros_like(p)
+        q[:, ~term, 1:] = moved[:, ~term, :-1]
+        q[:, :, 0] += reset[:, None] * nu0
+        p = q
+    return p
+
+
+def chi2_pvalue(counts, expected):
+    """Goodness of fit with cells of expected count < 5 pooled."""
+    big = expected >= 5
+    o = np.append(counts[big], counts[~big].sum())
+    e = np.append(expected[big], expected[~big].sum())
+    keep = e > 0
+    stat = ((o[keep] - e[keep]) ** 2 / e[keep]).sum()
+    return stats.chi2.sf(stat, keep.sum() - 1)
+
+
+def test_state_law_matches_exact_and_collector(cmdp6):
+    """(s, step_count) after 11 steps (3 batches of 4, auto-reset, truncation at 6) vs the exact chain,
+    for Collector over TabularEnv and for TabularCollector; and the pooled state-visitation of the
+    ~18k transitions per run of each agree within their (per-env, clustered) standard errors."""
+    m, R, N, T, ms = cmdp6, 2, 1500, 4, 6
+    S, A = m.n_states, m.n_actions
+    pol = random_policy([R], S, A, seed=1)
+    law = exact_state_law(m, pol.probs().double().numpy(), 3 * T - 1, ms)
+    ref = torch.cat(torchrl_batches(m, pol, [R, N], T, 3, max_steps=ms, seed=2), -1)
+    tc = TabularCollector(m, pol, [R, N], frames_per_batch=T, max_steps=ms, seed=3)
+    ours = torch.cat([tc.rollout() for _ in range(3)], -1)
+    for td in (ref, ours):
+        s, n = td["observation"][..., -1], td["step_count"][..., -1, 0]
+        for r in range(R):
+            counts = np.zeros((S, ms))
+            np.add.at(counts, (s[r].numpy(), n[r].numpy()), 1)
+            assert chi2_pvalue(counts.ravel(), N * law[r].ravel()) > 1e-4
+    # pooled visitation: per-env histograms, mean and clustered standard error per state
+    hist = [torch.nn.functional.one_hot(td["observation"], S).double().mean(-2) for td in (ref, ours)]  # [R, N, S]
+    diff = hist[0].mean(1) - hist[1].mean(1)
+    se = (hist[0].var(1) / N + hist[1].var(1) / N).sqrt()
+    z = diff[se > 0] / se[se > 0]
+    assert z.abs().max() < 5, z.abs().max()
+    assert (diff.abs().sum(-1) / 2 < 0.5 * 3 * se.sum(-1)).all(), "total variation beyond its tolerance"
+
+
+def test_discounted_return_and_cost_match_exact(cmdp6):
+    """First-episode discounted reward (with the exit tail) and cost average to the exact CMDP values."""
+    from cirl_rl.exact import expected_costs, occupancy
+
+    m = cmdp6
+    pol = random_policy([], m.n_states, m.n_actions, seed=4)
+    td = TabularCollector(m, pol, [4000], frames_per_batch=150, seed=0).rollout()
+    done = td["next", "done"].squeeze(-1).long()
+    first = (done.cumsum(-1) - done) == 0
+    disc = m.gamma ** td["step_count"].squeeze(-1).double() * first
+    G = (disc * td["next", "reward"].squeeze(-1)).sum(-1)
+    Cst = (disc * td["next", "constraint_cost"][..., 0]).sum(-1)
+    mu = occupancy(m.P, m.nu0, pol.probs().double(), m.gamma)
+    for est, exact in ((G, (mu * m.r).sum() / (1 - m.gamma)), (Cst, expected_costs(mu, m.Psi, m.gamma)[0])):
+        se = est.std() / len(est) ** 0.5
+        assert abs(est.mean() - exact) < 5 * se + 1e-3, (est.mean().item(), exact.item(), se.item())
+
+
+def test_alias_table_exact():
+    p = np.array([0.5, 0.1, 0.3, 0.1])
+    prob, alias = alias_table(p)
+    n = len(p)
+    # the law of the alias draw, column by column
+    law = prob / n
+    np.add.at(law, alias, (1 - prob) / n)
+    np.testing.assert_allclose(law, p)
+
+
+# ----------------------------------------------------------------------------- semantics across batches
+def test_carry_over_semantics(cmdp6):
+    m, (R, N, T, ms) = cmdp6, (3, 40, 6, 5)
+    pol = random_policy([R], m.n_states, m.n_actions, seed=2, return_log_prob=True)
+    tc = TabularCollector(m, pol, [R, N], frames_per_batch=T, max_steps=ms, seed=0, positions=True)
+    td = torch.cat([tc.rollout() for _ in range(4)], -1)
+    s, a, s2 = td["observation"], td["action"], td["next", "observation"]
+    n, n2 = td["step_count"].squeeze(-1), td["next", "step_count"].squeeze(-1)
+    term, trunc, done = (td["next", k].squeeze(-1) for k in ("terminated", "truncated", "done"))
+    keep = ~done[..., :-1]
+    assert torch.equal(s[..., 1:][keep], s2[..., :-1][keep])
+    assert torch.equal(n[..., 1:], torch.where(done[..., :-1], 0, n[..., :-1] + 1))
+    assert torch.equal(n2, n + 1) and torch.equal(trunc, n2 >= ms) and torch.equal(done, term | trunc)
+    assert torch.equal(term, m.terminal[s2]) and not m.terminal[s].any()
+    assert torch.equal(td["action_log_prob"], pol.log_probs[torch.arange(R)[:, None, None], s, a])
+    r_exp = m.r[s, a] + torch.where(term, exit_tail(m)[s2], 0.0)
+    torch.testing.assert_close(td["next", "reward"].squeeze(-1), r_exp.float())
+    torch.testing.assert_close(td["next", "constraint_cost"], m.Psi[s, a].float())
+    c2 = td["next", "constraint_cost"]
+    prev = torch.cat([torch.zeros_like(c2[..., :1, :]), c2[..., :-1, :]], -2)
+    torch.testing.assert_close(td["constraint_cost"], torch.where((n == 0).unsqueeze(-1), 0.0, prev))
+    pos = torch.as_tensor(m.world.state_positions(), dtype=torch.float32)
+    torch.testing.assert_close(td["position"], pos[s])
+    # traj ids: Collector's rule, replayed on the done flags (new ids in time-major, env-minor order)
+    ids = td["collector", "traj_ids"].reshape(R * N, -1)
+    d = done.reshape(R * N, -1)
+    cur, nxt = torch.arange(R * N), R * N
+    for t in range(d.shape[1]):
+        assert torch.equal(ids[:, t], cur)
+        k = int(d[:, t].sum())
+        cur = cur.masked_scatter(d[:, t], torch.arange(nxt, nxt + k))
+        nxt += k
+
+
+def test_traj_ids_and_counts_match_collector_rule_on_same_dones(cmdp6):
+    """A deterministic policy on a noise-free chain gives Collector and TabularCollector the same dones."""
+    from cirl_rl.cmdp import TabularCMDP
+    from cirl_rl.world import world_from_dict
+
+    w = world_from_dict({**cmdp6.world.to_dict(), "noise": 0.0, "nu0": [[0, 0]]})
+    m = TabularCMDP.from_world(w)
+    pol = TabularPolicy.from_probs(torch.nn.functional.one_hot(torch.full((2, m.n_states), 2), 4).float())
+    ref = torchrl_batches(m, pol, [2, 3], 4, 4, max_steps=7)
+    tc = TabularCollector(m, pol, [2, 3], frames_per_batch=4, max_steps=7, seed=0)
+    for a in ref:
+        b = tc.rollout()
+        assert (a == b).all(), "deterministic dynamics: the two collectors must agree exactly"
+
+
+def test_seeding_and_live_policy(cmdp6):
+    m = cmdp6
+    pol = random_policy([2], m.n_states, m.n_actions)
+    a = TabularCollector(m, pol, [2, 30], frames_per_batch=8, max_steps=20, seed=11)
+    b = TabularCollector(m, pol, [2, 30], frames_per_batch=8, max_steps=20, seed=11)
+    c = TabularCollector(m, pol, [2, 30], frames_per_batch=8, max_steps=20, seed=12)
+    x, y, z = a.rollout(), b.rollout(), c.rollout()
+    assert (x == y).all() and not torch.equal(x["next", "observation"], z["next", "observation"])
+    a.set_seed(3), a.reset(), b.set_seed(3), b.reset()
+    assert (a.rollout().exclude("collector") == b.rollout().exclude("collector")).all()
+    # the live policy table is re-read at every batch
+    greedy = torch.randint(0, m.n_actions, (2, m.n_states))
+    pol.set_probs(torch.nn.functional.one_hot(greedy, m.n_actions).float())
+    td = a.rollout()
+    assert torch.equal(td["action"], greedy[torch.arange(2)[:, None, None], td["observation"]])
+    pol.set_log_probs(torch.zeros(2, m.n_states, m.n_actions))
+    pol.deterministic = True
+    td = a.rollout()
+    assert (td["action"] == 0).all()
+    probs = torch.full((2, m.n_states, m.n_actions), 0.0)
+    probs[..., 3] = 1.0
+    t = TabularCollector(m, probs, [2, 5], frames_per_batch=3, seed=0)
+    assert (t.rollout()["action"] == 3).all()
+    probs[..., 3], probs[..., 1] = 0.0, 1.0  # in place: read at the next batch
+    assert (t.rollout()["action"] == 1).all()
+
+
+def test_errors(cmdp6):
+    pol = TabularPolicy.uniform(3, cmdp6.n_states, cmdp6.n_actions)
+    with pytest.raises(ValueError, match=r"run dims R=\[3\] but batch_size is \[4, 5\]"):
+        TabularCollector(cmdp6, pol, [4, 5], frames_per_batch=2)
+    with pytest.raises(ValueError, match=r"expected \[\*R, 36, 4\]"):
+        TabularCollector(cmdp6, TabularPolicy.uniform(3, 10, 4), [3, 5], frames_per_batch=2)
+    with pytest.raises(ValueError, match="frames_per_batch"):
+        TabularCollector(cmdp6, pol, [3, 5], frames_per_batch=0)
+    with pytest.raises(TypeError, match="endless"):
+        len(TabularCollector(cmdp6, pol, [3, 5], frames_per_batch=2))
+
+
+def test_start_states_follow_a_non_uniform_nu0(cmdp6):
+    from dataclasses import replace
+
+    g = torch.Generator().manual_seed(0)
+    nu0 = torch.rand(cmdp6.n_states, generator=g, dtype=torch.float64) * (cmdp6.nu0 > 0)
+    m = replace(cmdp6, nu0=nu0 / nu0.sum())
+    pol = TabularPolicy.uniform(None, m.n_states, m.n_actions)
+    B = 20000
+    s_env = TabularEnv(m, batch_size=[B], seed=0).reset()["observation"]
+    s_col = TabularCollector(m, pol, [B], frames_per_batch=1, seed=0).rollout()["observation"][:, 0]
+    for s in (s_env, s_col):
+        counts = np.bincount(s.numpy(), minlength=m.n_states).astype(float)
+        assert chi2_pvalue(counts, B * m.nu0.numpy()) > 1e-4
+
+
+def test_state_dict_resume_and_make_torchrl_collector(cmdp6):
+    from cirl_rl.collectors import make_torchrl_collector
+
+    pol = random_policy([2], cmdp6.n_states, cmdp6.n_actions)
+    a = TabularCollector(cmdp6, pol, [2, 10], frames_per_batch=6, max_steps=9, seed=1)
+    a.rollout()
+    st = a.state_dict()
+    x = a.rollout()
+    b = TabularCollector(cmdp6, pol, [2, 10], frames_per_batch=6, max_steps=9, seed=99)
+    b.load_state_dict(st)
+    assert (b.rollout() == x).all()
+    col = make_torchrl_collector(cmdp6, pol, [2, 10], frames_per_batch=6, max_steps=9, seed=0, total_frames=240)
+    batches = list(col)
+    assert len(batches) == 2 and layout(batches[0]) == layout(x)
