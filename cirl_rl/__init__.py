@@ -1,6 +1,6 @@
 """cirl-rl: constrained inverse reinforcement learning on PyTorch and TorchRL.
 
-The package is layered (see docs/architecture.md):
+The package is layered (see docs/concepts.md):
 
 * ``world`` -> ``cmdp``: geometry and the tabular CMDP tensors;
 * exact side: ``exact``, ``constrained``, ``metrics`` (knows ``P``);

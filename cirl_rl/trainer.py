@@ -50,6 +50,41 @@ class ExpertInfo:
     xi: torch.Tensor | None = None
 
 
+class StepSchedule:
+    """Step-size decay ``f(t)`` applied to the steps named in ``optim.decay``.
+
+    * ``constant``: ``f = 1``;
+    * ``inverse_sqrt``: ``f = 1 / sqrt(1 + t / t0)``;
+    * ``inverse``: ``f = 1 / (1 + t / t0)`` (Robbins-Monro: the noise of the stochastic dual steps
+      averages out while the steps still sum to infinity).
+    """
+
+    KINDS = ("constant", "inverse_sqrt", "inverse")
+    KEYS = ("eta_w", "eta_xi", "eta_pi", "eta_q")
+
+    def __init__(self, kind: str = "constant", t0: float = 10_000, keys=("eta_w", "eta_xi")):
+        if kind not in self.KINDS:
+            raise ConfigError(f"config key 'optim.schedule': unknown {kind!r}; choose one of {list(self.KINDS)}")
+        bad = [k for k in keys if k not in self.KEYS]
+        if bad:
+            raise ConfigError(f"config key 'optim.decay': unknown step {bad[0]!r}; choose from {list(self.KEYS)}")
+        if t0 <= 0:
+            raise ConfigError(f"config key 'optim.schedule_t0' must be > 0, got {t0}")
+        self.kind, self.t0, self.keys = kind, float(t0), tuple(keys)
+
+    @classmethod
+    def from_config(cls, optim) -> "StepSchedule":
+        return cls(optim.get("schedule", "constant"), float(optim.get("schedule_t0", 10_000)),
+                   tuple(optim.get("decay", ["eta_w", "eta_xi"]) or ()))
+
+    def __call__(self, t: int) -> float:
+        if self.kind == "inverse_sqrt":
+            return (1.0 + t / self.t0) ** -0.5
+        if self.kind == "inverse":
+            return 1.0 / (1.0 + t / self.t0)
+        return 1.0
+
+
 def _dtype(name: str) -> torch.dtype:
     return {"float32": torch.float32, "float64": torch.float64}[name]
 
@@ -121,7 +156,8 @@ class CIRLTrainer:
             self.q_step = ExactSoftQEvaluation(self.qvalue, self._log_pi, self.shaped_reward, beta, cmdp)
             self.q_optim = None
         else:
-            self.q_step = Q_STEPS[q_name](self.qvalue, self._log_pi, self.shaped_reward, beta)
+            self.q_step = Q_STEPS[q_name](self.qvalue, self._log_pi, self.shaped_reward, beta,
+                                          normalise=cfg.loss.get("q_normalise", "batch"))
             self.q_step.make_value_estimator(gamma=gamma)
             self.q_optim = torch.optim.SGD(self.qvalue.parameters(), lr=float(cfg.optim.eta_q))
         self.policy_step = make_policy_step(cfg.loss.policy, float(cfg.optim.eta_pi), beta, gamma)
@@ -133,6 +169,10 @@ class CIRLTrainer:
             float(cfg.optim.eta_w), projection=cfg.projection.kind, radius=float(cfg.projection.radius)) \
             if cfg.dual.reward != "none" else DUAL_REWARD_STEPS["none"]()
         self.constraint_step = DUAL_CONSTRAINT_STEPS[cfg.dual.constraint](float(cfg.optim.eta_xi))
+        self._schedule = StepSchedule.from_config(cfg.optim)
+        self._base_eta = {"eta_w": float(cfg.optim.eta_w), "eta_xi": float(cfg.optim.eta_xi),
+                          "eta_pi": float(cfg.optim.eta_pi), "eta_q": float(cfg.optim.eta_q)}
+        self.weight_decay_w = float(cfg.optim.get("weight_decay_w", 0.0))
         self.needs_samples = self.occupancy_source == "sampled" or isinstance(self.q_step, SoftQLoss)
         self.collector = self._make_collector() if self.needs_samples else None
         self.hooks: list[Hook] = self._make_hooks() + list(hooks or [])
@@ -178,9 +218,27 @@ class CIRLTrainer:
         return hooks
 
     # ------------------------------------------------------------------ one iteration
+    def _apply_schedule(self) -> None:
+        """Scale the step sizes named in ``optim.decay`` by the schedule at this iteration."""
+        sch = self._schedule
+        if sch.kind == "constant":
+            return
+        f = sch(self.iteration)
+        for key in sch.keys:
+            eta = self._base_eta[key] * f
+            if key == "eta_w" and hasattr(self.reward_step, "eta"):
+                self.reward_step.eta = eta
+            elif key == "eta_xi" and hasattr(self.constraint_step, "eta"):
+                self.constraint_step.eta = eta
+            elif key == "eta_q" and self.q_optim is not None:
+                self.q_optim.param_groups[0]["lr"] = eta
+            elif key == "eta_pi":
+                self.policy_step.set_eta(eta)
+
     def step(self) -> dict[str, Any]:
         """One iteration of Algorithm 2 (or 1); returns scalars for logging."""
         info: dict[str, Any] = {}
+        self._apply_schedule()
         batch = self.collector.next() if self.collector is not None else None
         # Q step (eq. (2.17), (2.19)) or exact evaluation (Algorithm 1)
         if isinstance(self.q_step, SoftQLoss):
@@ -205,6 +263,8 @@ class CIRLTrainer:
             # factor I - gamma P_pi once for pi_{t+1}: its occupancy now, its Q at the next iteration
             self._system = exact.PolicySystem(self._P, self.policy.probs(), self.cmdp.gamma)
             mu_pi = self._system.occupancy(self._nu0)
+        if self.weight_decay_w:
+            self.reward.w.data.mul_(1.0 - self.weight_decay_w * getattr(self.reward_step, "eta", 0.0))
         info.update(self.reward_step(self, mu_pi))
         info.update(self.constraint_step(self, mu_pi))
         return info

@@ -34,7 +34,12 @@ class NPGStep:
         if beta > 0 and eta * beta / (1 - gamma) > 1 + 1e-12:
             raise ValueError(f"optim.eta_pi: eta*beta/(1-gamma) = {eta * beta / (1 - gamma):.3g} > 1 overshoots "
                              f"soft policy iteration; use eta_pi <= (1-gamma)/beta = {(1 - gamma) / beta:.4g}")
-        self.eta, self.beta, self.gamma = float(eta), float(beta), float(gamma)
+        self.beta, self.gamma = float(beta), float(gamma)
+        self.set_eta(eta)
+
+    def set_eta(self, eta: float) -> None:
+        """Change the step size (schedules call this)."""
+        self.eta = float(eta)
         self.keep = 1.0 - self.eta * self.beta / (1.0 - self.gamma)
         self.scale = self.eta / (1.0 - self.gamma)
 

@@ -29,6 +29,11 @@ class SoftQLoss(LossModule):
     keeps each run's gradient its own. :meth:`grad_` writes that gradient in closed form without
     autograd (the fast path the trainer uses); both give the same ``Q.grad``.
 
+    ``normalise="visits"`` weighs each transition by ``1 / n(s, a)`` (its pair's visit count in the
+    batch) instead of ``1 / |B|``: one step with ``eta_Q = alpha`` then moves every visited pair a
+    fraction ``alpha`` of the way to its mean target, whatever its visit rate (a sample-average
+    tabular TD; same fixed point ``Q = Q^pi`` on visited pairs).
+
     Gamma is set by :meth:`make_value_estimator` (TorchRL convention), default 0.9.
 
     Args:
@@ -64,8 +69,12 @@ class SoftQLoss(LossModule):
     default_value_estimator = None
 
     def __init__(self, qvalue: TabularSoftQ, log_policy: Callable[[], torch.Tensor],
-                 reward: Callable[[], torch.Tensor], beta: float):
+                 reward: Callable[[], torch.Tensor], beta: float, normalise: str = "batch"):
         super().__init__()
+        if normalise not in ("batch", "visits"):
+            raise ValueError(f"loss.q_normalise: {normalise!r}; choose 'batch' (eq. (2.17): 1/|B|) or 'visits' "
+                             f"(1/n(s, a): each visited pair moves towards its mean target)")
+        self.normalise = normalise
         self._tensor_keys = self._AcceptedKeys()
         self.qvalue = qvalue
         self._log_policy = log_policy
@@ -101,7 +110,12 @@ class SoftQLoss(LossModule):
         sa = s * A + a
         y = r.flatten(1).gather(1, sa) + self.gamma * V_next
         mask = td.get(keys.mask, None)
-        w = torch.full_like(y, 1.0 / y.shape[1]) if mask is None else _mask_weights(mask.reshape(R, -1), y.dtype)
+        if self.normalise == "visits":
+            ones = torch.ones_like(y) if mask is None else mask.reshape(R, -1).to(y.dtype)
+            n = torch.zeros(R, S * A, dtype=y.dtype).scatter_add_(1, sa, ones)
+            w = ones / n.gather(1, sa).clamp_min(1)
+        else:
+            w = torch.full_like(y, 1.0 / y.shape[1]) if mask is None else _mask_weights(mask.reshape(R, -1), y.dtype)
         return sa, y, w
 
     def forward(self, td: TensorDictBase) -> TensorDict:

@@ -27,18 +27,23 @@ collector:
   max_steps: 10              # steps per trajectory (Table B.1)
 
 reward:
-  features: states           # states ("everywhere") | states_unconstrained | state_actions
+  features: states_unconstrained  # states ("everywhere", Table B.1) | states_unconstrained (§4.1.5) | state_actions
 
 loss:
   q: soft_td                 # soft_td: SoftQLoss (eq. 2.14-2.17) | exact: exact evaluation
   policy: npg                # npg (eq. 2.10) | soft_policy_iteration
   autograd: false            # false: closed-form gradient (same values, faster)
+  q_normalise: batch         # batch: 1/|B| as eq. (2.17) | visits: 1/n(s,a), sample-average TD
 
 optim:
   eta_q: 0.5                 # Q step (eq. 2.19)
   eta_pi: 0.1                # NPG step (eq. 2.10); (1-gamma)/beta = soft policy iteration
   eta_w: 0.05                # reward dual step (eq. 2.21)
   eta_xi: 1.0                # constraint dual step
+  schedule: constant         # constant | inverse_sqrt | inverse: decay of the steps in 'decay'
+  schedule_t0: 10000         # iterations before the decay halves (inverse) the steps
+  decay: [eta_w, eta_xi]     # which steps the schedule scales (eta_w, eta_xi, eta_pi, eta_q)
+  weight_decay_w: 0.0        # ridge on w: w <- (1 - eta_w * wd) w before the dual step
 
 projection:
   kind: l2_ball              # l1_ball | l2_ball | linf_ball | nonneg | none
