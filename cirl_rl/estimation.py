@@ -30,7 +30,21 @@ from tensordict import TensorDictBase
 __all__ = ["empirical_occupancy", "empirical_state_occupancy", "discount_weights"]
 
 
-def discount_weights(td: TensorDictBase, gamma: float, max_steps: int | None = None):
+_POW: dict = {}
+
+
+def _gamma_pow(gamma: float, dtype: torch.dtype, n: int) -> torch.Tensor:
+    """``gamma^k`` for ``k = 0 .. n`` (cached; indexing beats ``pow`` on the hot path)."""
+    key = (gamma, dtype)
+    tab = _POW.get(key)
+    if tab is None or tab.numel() <= n:
+        tab = torch.pow(torch.tensor(gamma, dtype=torch.float64), torch.arange(max(n + 1, 256), dtype=torch.float64))
+        tab = _POW[key] = tab.to(dtype)
+    return tab
+
+
+def discount_weights(td: TensorDictBase, gamma: float, max_steps: int | None = None,
+                     dtype: torch.dtype = torch.float64):
     """Per-step weights of the estimator.
 
     Returns:
@@ -41,15 +55,22 @@ def discount_weights(td: TensorDictBase, gamma: float, max_steps: int | None = N
     t = td.get("step_count")
     if t.shape[-1:] == (1,) and t.ndim == td.ndim + 1:
         t = t.squeeze(-1)
-    t = t.to(torch.float64)
     valid = td.get("mask", None)
-    valid = torch.ones_like(t, dtype=torch.bool) if valid is None else valid.reshape(t.shape).bool()
     if max_steps is not None:
-        valid = valid & (t < max_steps)
-    term = td.get(("next", "terminated")).reshape(t.shape).bool() & valid
-    g = torch.pow(torch.as_tensor(gamma, dtype=torch.float64), t)
-    w_step = torch.where(valid, (1 - gamma) * g, 0.0)
-    w_exit = torch.where(term, gamma * g, 0.0)
+        inside = t < max_steps
+        valid = inside if valid is None else valid.reshape(t.shape).bool() & inside
+    elif valid is not None:
+        valid = valid.reshape(t.shape).bool()
+    term = td.get(("next", "terminated")).reshape(t.shape)
+    g = _gamma_pow(gamma, dtype, int(t.max()) + 1)[t]
+    if valid is None:
+        w_step = (1 - gamma) * g
+        w_exit = torch.where(term, gamma * g, 0.0)
+        valid = torch.ones_like(term)
+    else:
+        term = term & valid
+        w_step = torch.where(valid, (1 - gamma) * g, 0.0)
+        w_exit = torch.where(term, gamma * g, 0.0)
     n_ep = ((t == 0) & valid).flatten(-2).sum(-1)
     if (n_ep == 0).any():
         raise ValueError("empirical_occupancy: a run has no episode start (step_count == 0) in the batch; "
@@ -60,14 +81,14 @@ def discount_weights(td: TensorDictBase, gamma: float, max_steps: int | None = N
 def _scatter(idx: torch.Tensor, w: torch.Tensor, size: int) -> torch.Tensor:
     """``out[*R, size]`` with ``out[r, idx] += w`` over the trailing two dims."""
     lead = idx.shape[:-2]
-    out = torch.zeros(*lead, size, dtype=torch.float64)
+    out = torch.zeros(*lead, size, dtype=w.dtype)
     return out.scatter_add_(-1, idx.flatten(-2).long(), w.flatten(-2))
 
 
 def empirical_state_occupancy(td: TensorDictBase, n_states: int, gamma: float,
-                              max_steps: int | None = None) -> torch.Tensor:
+                              max_steps: int | None = None, dtype: torch.dtype = torch.float64) -> torch.Tensor:
     """Normalised state occupancy ``sigma_hat[*R, S]`` (eq. (2.9) summed over actions, exit tail included)."""
-    w_step, w_exit, _, n_ep = discount_weights(td, gamma, max_steps)
+    w_step, w_exit, _, n_ep = discount_weights(td, gamma, max_steps, dtype)
     s = td.get("observation").reshape(w_step.shape)
     s2 = td.get(("next", "observation")).reshape(w_step.shape)
     sigma = _scatter(s, w_step, n_states) + _scatter(s2, w_exit, n_states)
@@ -76,7 +97,7 @@ def empirical_state_occupancy(td: TensorDictBase, n_states: int, gamma: float,
 
 def empirical_occupancy(td: TensorDictBase, n_states: int, n_actions: int, gamma: float,
                         exit_action_probs: torch.Tensor | None = None,
-                        max_steps: int | None = None) -> torch.Tensor:
+                        max_steps: int | None = None, dtype: torch.dtype = torch.float64) -> torch.Tensor:
     """Normalised state-action occupancy ``mu_hat[*R, S, A]`` from trajectories (eq. (2.9)).
 
     Args:
@@ -89,10 +110,12 @@ def empirical_occupancy(td: TensorDictBase, n_states: int, n_actions: int, gamma
         max_steps: count only the first ``max_steps`` steps of each episode, to compare estimates
             made from trajectories of different lengths on the same footing.
 
+        dtype: float64 (default) for scoring, float32 on the training hot path.
+
     Returns:
-        ``mu_hat[*R, S, A]``, float64. Sums to 1 when every episode ends in an exit.
+        ``mu_hat[*R, S, A]``. Sums to 1 when every episode ends in an exit.
     """
-    w_step, w_exit, _, n_ep = discount_weights(td, gamma, max_steps)
+    w_step, w_exit, _, n_ep = discount_weights(td, gamma, max_steps, dtype)
     s = td.get("observation").reshape(w_step.shape).long()
     a = td.get("action").reshape(w_step.shape).long()
     s2 = td.get(("next", "observation")).reshape(w_step.shape)
@@ -101,5 +124,5 @@ def empirical_occupancy(td: TensorDictBase, n_states: int, n_actions: int, gamma
     if exit_action_probs is None:
         mu = mu + tail.unsqueeze(-1) / n_actions
     else:
-        mu = mu + tail.unsqueeze(-1) * torch.as_tensor(exit_action_probs, dtype=torch.float64)
-    return mu / n_ep.reshape(*n_ep.shape, 1, 1)
+        mu = mu + tail.unsqueeze(-1) * torch.as_tensor(exit_action_probs, dtype=dtype)
+    return mu / n_ep.reshape(*n_ep.shape, 1, 1).to(dtype)

@@ -74,7 +74,7 @@ class ConstraintDualStep:
         ct = trainer.constraint
         slack = trainer.budget - ct.constraint_values(mu_pi)  # [R, K]
         ct.xi.sub_(self.eta * slack.to(ct.xi.dtype)).clamp_(min=0.0)
-        return {"constraint_slack": slack.min(-1).values if slack.shape[-1] else slack.sum(-1)}
+        return {"constraint_slack": slack}
 
 
 class NoDualStep:

@@ -52,15 +52,19 @@ class LinearReward(nn.Module):
         super().__init__()
         self.register_buffer("Phi", features.to(dtype))
         self.w = nn.Parameter(torch.zeros(runs, features.shape[-1], dtype=dtype))
-        # one-hot state features make Phi w a plain broadcast: keep that fast path
+        # one-hot state features (possibly with zeroed columns) make Phi w a broadcast: keep that fast path
         S, A, D = features.shape
         eye = torch.eye(S, dtype=features.dtype).unsqueeze(1).expand(S, A, S)
-        self._state_onehot = bool(D == S and torch.equal(features, eye))
+        col = features[torch.arange(S), 0, torch.arange(S)] if D == S else None  # [S] diagonal
+        self._state_onehot = bool(D == S and torch.equal(features, eye * col))
+        self.register_buffer("_col", (col if col is not None else torch.ones(D)).to(dtype))
+        self._all_cols = bool(self._state_onehot and (self._col == 1).all())
 
     def forward(self) -> torch.Tensor:
         """``r[R, S, A]``."""
         if self._state_onehot:
-            return self.w.unsqueeze(-1).expand(-1, -1, self.Phi.shape[1])
+            w = self.w if self._all_cols else self.w * self._col
+            return w.unsqueeze(-1).expand(-1, -1, self.Phi.shape[1])
         S, A, D = self.Phi.shape
         return (self.w @ self.Phi.reshape(S * A, D).T).view(-1, S, A)
 
@@ -68,7 +72,7 @@ class LinearReward(nn.Module):
         """``Phi^T mu``, ``[R, D]`` for an occupancy ``mu[R, S, A]`` (or ``[S, A]``)."""
         mu = mu.to(self.Phi.dtype)
         if self._state_onehot:
-            return mu.sum(-1)
+            return mu.sum(-1) if self._all_cols else mu.sum(-1) * self._col
         S, A, D = self.Phi.shape
         return mu.reshape(*mu.shape[:-2], S * A) @ self.Phi.reshape(S * A, D)
 

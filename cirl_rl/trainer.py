@@ -247,10 +247,11 @@ class CIRLTrainer:
                 out = self.q_step(batch)
                 out["loss_qvalue"].backward()
                 info["loss_qvalue"] = out["loss_qvalue"].detach()
-            else:
-                err = self.q_step.grad_(batch)
-                info["td_error"] = err
-            self.q_optim.step()
+                self.q_optim.step()
+            else:  # closed-form gradient, plain SGD step in place (eq. (2.19)), no optimiser overhead
+                self.q_step.grad_(batch)
+                Q = self.qvalue.Q
+                Q.data.add_(Q.grad, alpha=-self.q_optim.param_groups[0]["lr"])
         else:
             info.update(self.q_step.step(self._system))
         # policy step, NPG (eq. (2.10), (2.20))
@@ -258,7 +259,7 @@ class CIRLTrainer:
         # dual steps (eq. (2.18), (2.21) or (2.11))
         if self.occupancy_source == "sampled":
             mu_pi = empirical_occupancy(batch, self.cmdp.n_states, self.cmdp.n_actions, self.cmdp.gamma,
-                                        max_steps=self.max_steps).to(self.dtype)
+                                        max_steps=self.max_steps, dtype=self.dtype)
         else:
             # factor I - gamma P_pi once for pi_{t+1}: its occupancy now, its Q at the next iteration
             self._system = exact.PolicySystem(self._P, self.policy.probs(), self.cmdp.gamma)

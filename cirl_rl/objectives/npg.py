@@ -47,7 +47,7 @@ class NPGStep:
     def __call__(self, log_pi: torch.Tensor, Q: torch.Tensor) -> torch.Tensor:
         """New normalised log-probabilities ``[R, S, A]`` from ``log_pi[R, S, A]`` and ``Q[R, S, A]``."""
         z = Q * self.scale if self.keep == 0.0 else torch.add(Q * self.scale, log_pi, alpha=self.keep)
-        return z - torch.logsumexp(z, -1, keepdim=True)
+        return torch.log_softmax(z, -1)  # z - log Z_s, one fused kernel
 
 
 def soft_policy_iteration(eta: float | None, beta: float, gamma: float) -> NPGStep:
