@@ -18,15 +18,14 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from thesis_baseline import ThesisStyleSGDA  # noqa: E402
+from thesis_baseline import ThesisStyleSGDA
 
-from cirl_rl.config import load_config  # noqa: E402
-from cirl_rl.experiment import prepare  # noqa: E402
-from cirl_rl.trainer import CIRLTrainer  # noqa: E402
+from cirl_rl.config import load_config
+from cirl_rl.experiment import prepare
+from cirl_rl.trainer import CIRLTrainer
 
 QUIET = ["hooks.tensorboard=false", "hooks.progress=false", "hooks.checkpoint_every=0", "hooks.eval_every=10000000"]
 

@@ -13,15 +13,16 @@ Conventions (``shared/GUIDE.md``):
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import torch
 
 from .world import World
 
-__all__ = ["TabularCMDP", "CMDPError"]
+__all__ = ["CMDPError", "TabularCMDP"]
 
 _DT = torch.float64
 
@@ -75,7 +76,7 @@ class TabularCMDP:
     # ------------------------------------------------------------------ constructors
     @classmethod
     def from_arrays(cls, P, nu0, r, Psi=None, b=None, gamma: float = 0.9, terminal=None,
-                    constraint_ids: Sequence[str] | None = None, world: World | None = None) -> "TabularCMDP":
+                    constraint_ids: Sequence[str] | None = None, world: World | None = None) -> TabularCMDP:
         """Build from plain numpy or torch arrays (any published tabular CMDP).
 
         ``Psi`` defaults to no constraint (``K = 0``); ``terminal`` defaults to the states whose
@@ -98,7 +99,7 @@ class TabularCMDP:
                    constraint_ids=ids, world=world)
 
     @classmethod
-    def from_world(cls, world: World, gamma: float | None = None) -> "TabularCMDP":
+    def from_world(cls, world: World, gamma: float | None = None) -> TabularCMDP:
         """Build the gridworld CMDP: noisy moves, absorbing exits, ``psi_k = 1`` on constrained cells."""
         S, A = world.n_states, world.n_actions
         masks = world.constraint_masks().astype(np.float64)  # [S, K]
@@ -108,11 +109,11 @@ class TabularCMDP:
                                gamma=world.gamma if gamma is None else gamma, terminal=world.exit_mask(),
                                constraint_ids=world.constraint_ids, world=world)
 
-    def with_reward(self, r) -> "TabularCMDP":
+    def with_reward(self, r) -> TabularCMDP:
         """The same CMDP with another reward ``[S, A]``."""
         return replace(self, r=_t(r))
 
-    def with_thresholds(self, b) -> "TabularCMDP":
+    def with_thresholds(self, b) -> TabularCMDP:
         """The same CMDP with other thresholds ``b[K]`` (reward-transfer experiments)."""
         return replace(self, b=_t(b).reshape(-1))
 

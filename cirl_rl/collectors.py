@@ -73,7 +73,7 @@ Examples:
 from __future__ import annotations
 
 import math
-from typing import Iterator, Sequence
+from collections.abc import Iterator, Sequence
 
 import numpy as np
 import torch
@@ -83,7 +83,7 @@ from .cmdp import TabularCMDP
 from .envs.tabular import TransitionTables
 from .policy import TabularPolicy
 
-__all__ = ["TabularCollector", "make_torchrl_collector", "alias_table"]
+__all__ = ["TabularCollector", "alias_table", "make_torchrl_collector"]
 
 _DT = torch.float64
 
@@ -201,7 +201,7 @@ class TabularCollector:
 
     # ------------------------------------------------------------------ construction helpers
     @classmethod
-    def from_env(cls, env, policy, *, frames_per_batch: int, **kwargs) -> "TabularCollector":
+    def from_env(cls, env, policy, *, frames_per_batch: int, **kwargs) -> TabularCollector:
         """The collector matching ``Collector(env, policy, frames_per_batch=env.batch_size.numel() * T)``
         for a :class:`~cirl_rl.envs.tabular.TabularEnv` (same CMDP, batch, ``max_steps``, positions)."""
         kwargs.setdefault("max_steps", env.max_steps)

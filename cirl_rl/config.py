@@ -19,7 +19,7 @@ from typing import Any
 
 import yaml
 
-__all__ = ["ConfigError", "load_config", "apply_overrides", "CONFIG_DIR", "Config"]
+__all__ = ["CONFIG_DIR", "Config", "ConfigError", "apply_overrides", "load_config"]
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "recipes" / "configs"
 
@@ -44,7 +44,7 @@ class Config(dict):
         return _plain(self)
 
     @staticmethod
-    def wrap(d: dict) -> "Config":
+    def wrap(d: dict) -> Config:
         return Config({k: Config.wrap(v) if isinstance(v, dict) else v for k, v in d.items()})
 
 

@@ -34,8 +34,15 @@ from . import exact
 from .cmdp import TabularCMDP
 
 __all__ = [
-    "ConstraintInfeasibleError", "LPSolution", "EntropyCMDPSolution", "ExpertSolution",
-    "solve_lp", "solve_entropy_cmdp", "dual_ascent_expert", "min_expected_costs", "check_feasible",
+    "ConstraintInfeasibleError",
+    "EntropyCMDPSolution",
+    "ExpertSolution",
+    "LPSolution",
+    "check_feasible",
+    "dual_ascent_expert",
+    "min_expected_costs",
+    "solve_entropy_cmdp",
+    "solve_lp",
 ]
 
 _DT = torch.float64

@@ -26,7 +26,7 @@ from tensordict import TensorDict
 from .io import atomic_torch_save, torch_load
 from .world import World, world_from_dict
 
-__all__ = ["Demonstrations", "DemoWorldMismatchError", "save_demonstrations", "load_demonstrations"]
+__all__ = ["DemoWorldMismatchError", "Demonstrations", "load_demonstrations", "save_demonstrations"]
 
 FORMAT = "cirl_rl.demonstrations/1"
 

@@ -27,7 +27,7 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDictBase
 
-__all__ = ["empirical_occupancy", "empirical_state_occupancy", "discount_weights"]
+__all__ = ["discount_weights", "empirical_occupancy", "empirical_state_occupancy"]
 
 
 _POW: dict = {}

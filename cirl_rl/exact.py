@@ -18,10 +18,22 @@ from dataclasses import dataclass
 import torch
 
 __all__ = [
-    "SoftSolution", "as64", "policy_transition", "policy_entropy", "soft_value", "softmax_policy",
-    "soft_bellman_q", "soft_value_iteration", "soft_policy_iteration", "soft_policy_evaluation",
-    "state_occupancy", "occupancy", "constraint_values", "expected_costs", "regularised_return",
     "PolicySystem",
+    "SoftSolution",
+    "as64",
+    "constraint_values",
+    "expected_costs",
+    "occupancy",
+    "policy_entropy",
+    "policy_transition",
+    "regularised_return",
+    "soft_bellman_q",
+    "soft_policy_evaluation",
+    "soft_policy_iteration",
+    "soft_value",
+    "soft_value_iteration",
+    "softmax_policy",
+    "state_occupancy",
 ]
 
 _DT = torch.float64

@@ -4,8 +4,6 @@
 from __future__ import annotations
 
 import datetime as _dt
-import json
-import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -26,8 +24,15 @@ from .policy import TabularPolicy
 from .trainer import CIRLTrainer, ExpertInfo
 from .world import load_world
 
-__all__ = ["make_expert", "sample_demonstrations", "prepare", "output_dir_for", "summarise",
-           "write_outputs", "first_episode_mask"]
+__all__ = [
+    "first_episode_mask",
+    "make_expert",
+    "output_dir_for",
+    "prepare",
+    "sample_demonstrations",
+    "summarise",
+    "write_outputs",
+]
 
 
 def make_expert(cmdp: TabularCMDP, beta: float, method: str = "dual_ascent") -> ExpertInfo:

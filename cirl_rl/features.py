@@ -11,13 +11,13 @@ Add a class by writing a function ``(cmdp) -> Phi[S, A, D]`` and registering it 
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import torch
 
 from .cmdp import TabularCMDP
 
-__all__ = ["FEATURES", "make_features", "is_state_only"]
+__all__ = ["FEATURES", "is_state_only", "make_features"]
 
 
 def states(cmdp: TabularCMDP) -> torch.Tensor:

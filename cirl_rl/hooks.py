@@ -29,8 +29,18 @@ if TYPE_CHECKING:  # pragma: no cover
     from .trainer import CIRLTrainer
 
 __all__ = [
-    "RewardDualStep", "ConstraintDualStep", "Hook", "EvaluationHook", "TensorBoardHook", "CheckpointHook",
-    "EarlyStopHook", "ProgressBarHook", "DUAL_REWARD_STEPS", "DUAL_CONSTRAINT_STEPS", "HOOKS", "pm5_convergence",
+    "DUAL_CONSTRAINT_STEPS",
+    "DUAL_REWARD_STEPS",
+    "HOOKS",
+    "CheckpointHook",
+    "ConstraintDualStep",
+    "EarlyStopHook",
+    "EvaluationHook",
+    "Hook",
+    "ProgressBarHook",
+    "RewardDualStep",
+    "TensorBoardHook",
+    "pm5_convergence",
 ]
 
 
@@ -50,7 +60,7 @@ class RewardDualStep:
         project(torch.zeros(1, 1), projection, radius)  # validates the name early
 
     @torch.no_grad()
-    def __call__(self, trainer: "CIRLTrainer", mu_pi: torch.Tensor) -> dict[str, torch.Tensor]:
+    def __call__(self, trainer: CIRLTrainer, mu_pi: torch.Tensor) -> dict[str, torch.Tensor]:
         rw = trainer.reward
         grad = rw.feature_expectation(mu_pi) - trainer.expert_features  # [R, D]
         w = rw.w.sub_(self.eta * grad.to(rw.w.dtype))
@@ -70,7 +80,7 @@ class ConstraintDualStep:
         self.eta = float(eta)
 
     @torch.no_grad()
-    def __call__(self, trainer: "CIRLTrainer", mu_pi: torch.Tensor) -> dict[str, torch.Tensor]:
+    def __call__(self, trainer: CIRLTrainer, mu_pi: torch.Tensor) -> dict[str, torch.Tensor]:
         ct = trainer.constraint
         slack = trainer.budget - ct.constraint_values(mu_pi)  # [R, K]
         ct.xi.sub_(self.eta * slack.to(ct.xi.dtype)).clamp_(min=0.0)
@@ -95,11 +105,11 @@ DUAL_CONSTRAINT_STEPS = {"projected_gradient": ConstraintDualStep, "none": NoDua
 class Hook:
     """Base hook. Override what you need; return True from :meth:`after_iteration` to stop training."""
 
-    def on_start(self, trainer: "CIRLTrainer") -> None: ...
+    def on_start(self, trainer: CIRLTrainer) -> None: ...
 
-    def after_iteration(self, trainer: "CIRLTrainer", it: int, info: dict[str, Any]) -> bool | None: ...
+    def after_iteration(self, trainer: CIRLTrainer, it: int, info: dict[str, Any]) -> bool | None: ...
 
-    def on_end(self, trainer: "CIRLTrainer") -> None: ...
+    def on_end(self, trainer: CIRLTrainer) -> None: ...
 
     def state_dict(self) -> dict[str, Any]:
         return {}
@@ -107,7 +117,7 @@ class Hook:
     def load_state_dict(self, state: dict[str, Any]) -> None: ...
 
 
-def evaluate(trainer: "CIRLTrainer") -> dict[str, torch.Tensor]:
+def evaluate(trainer: CIRLTrainer) -> dict[str, torch.Tensor]:
     """Exact metrics of the current iterate (§4.1.4), each ``[R]``: the only place the model is used
     by a model-free algorithm (footnote 2 of §4.1.4)."""
     cmdp, ex = trainer.cmdp, trainer.expert

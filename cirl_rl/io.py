@@ -5,12 +5,13 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import torch
 
-__all__ = ["atomic_write", "atomic_torch_save", "atomic_write_text", "atomic_write_json", "torch_load"]
+__all__ = ["atomic_torch_save", "atomic_write", "atomic_write_json", "atomic_write_text", "torch_load"]
 
 
 def atomic_write(path: str | Path, write: Callable[[Any], None], mode: str = "wb") -> Path:

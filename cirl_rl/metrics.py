@@ -10,7 +10,7 @@ import torch
 
 from .exact import as64, constraint_values
 
-__all__ = ["reward_gap", "occupancy_l1", "reward_distance", "constraint_violation", "state_reward"]
+__all__ = ["constraint_violation", "occupancy_l1", "reward_distance", "reward_gap", "state_reward"]
 
 
 def reward_gap(mu_pi, mu_E, r_E) -> torch.Tensor:

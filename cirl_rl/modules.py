@@ -15,7 +15,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-__all__ = ["TabularSoftQ", "LinearReward", "ConstraintTerm", "soft_state_value"]
+__all__ = ["ConstraintTerm", "LinearReward", "TabularSoftQ", "soft_state_value"]
 
 
 def soft_state_value(Q: torch.Tensor, log_pi: torch.Tensor, beta: float) -> torch.Tensor:

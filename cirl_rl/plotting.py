@@ -51,8 +51,9 @@ import math
 import os
 import tempfile
 import warnings
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 from matplotlib import colors as mcolors
@@ -65,8 +66,14 @@ from matplotlib.patches import Patch, Rectangle
 
 from .world import World, load_world
 
-__all__ = ["plot_world", "plot_curves", "plot_comparison", "plot_trajectory", "save_figure",
-           "reduce_reward"]
+__all__ = [
+    "plot_comparison",
+    "plot_curves",
+    "plot_trajectory",
+    "plot_world",
+    "reduce_reward",
+    "save_figure",
+]
 
 # one (colour, hatch) per constraint id, in constraint order; the first is the thesis's red //
 CONSTRAINT_STYLES: tuple[tuple[str, str], ...] = (
@@ -374,7 +381,7 @@ def _draw_world(ax: Axes, world: World, *, reward=None, policy=None, title=None,
                       color=arrow_colour, edgecolor="white", linewidth=0.3 if cell_pt > 40 else 0.0,
                       zorder=7, pivot="tail")
         q.set_gid("policy")
-        q.n_arrows = int(len(s_idx))
+        q.n_arrows = len(s_idx)
         stay = keep & (norms[None, :] == 0)
         if stay.any():
             ss, aa = np.nonzero(stay)

@@ -21,7 +21,7 @@ Examples:
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import torch
 from tensordict import TensorDictBase
@@ -94,13 +94,13 @@ class TabularPolicy(TensorDictModuleBase):
     # ------------------------------------------------------------------ constructors
     @classmethod
     def uniform(cls, R: int | Sequence[int] | None = None, S: int = 1, A: int = 1, *,
-                dtype: torch.dtype = torch.float32, **kwargs) -> "TabularPolicy":
+                dtype: torch.dtype = torch.float32, **kwargs) -> TabularPolicy:
         """The uniform policy, ``log_probs[*R, S, A] = -log A``; ``R=None`` (or ``()``) for no run dims."""
         R = () if R is None else ((R,) if isinstance(R, int) else tuple(R))
         return cls(torch.full((*R, S, A), -torch.log(torch.tensor(float(A))).item(), dtype=dtype), **kwargs)
 
     @classmethod
-    def from_probs(cls, probs: torch.Tensor, **kwargs) -> "TabularPolicy":
+    def from_probs(cls, probs: torch.Tensor, **kwargs) -> TabularPolicy:
         """From probabilities ``pi[*R, S, A]`` (rows renormalised; zeros become ``-inf``)."""
         p = torch.as_tensor(probs)
         if (p < 0).any():
@@ -125,12 +125,12 @@ class TabularPolicy(TensorDictModuleBase):
         """``pi[*R, S, A] = exp(log_probs)``."""
         return self.log_probs.exp()
 
-    def set_log_probs(self, log_probs: torch.Tensor) -> "TabularPolicy":
+    def set_log_probs(self, log_probs: torch.Tensor) -> TabularPolicy:
         """Replace the table (normalised; the run dims may change). Returns ``self``."""
         self.log_probs = _normalise(log_probs).to(self.log_probs.device)
         return self
 
-    def set_probs(self, probs: torch.Tensor) -> "TabularPolicy":
+    def set_probs(self, probs: torch.Tensor) -> TabularPolicy:
         """Replace the table from probabilities ``[*R, S, A]``. Returns ``self``."""
         return self.set_log_probs(torch.log(torch.as_tensor(probs)))
 

@@ -21,14 +21,19 @@ Configs pick a projection by name through :data:`PROJECTIONS` or :func:`project`
 from __future__ import annotations
 
 import math
-
-from typing import Callable
+from collections.abc import Callable
 
 import torch
 
 __all__ = [
-    "project", "project_l1_ball", "project_l2_ball", "project_linf_ball", "project_nonneg",
-    "project_none", "PROJECTIONS", "ProjectionError",
+    "PROJECTIONS",
+    "ProjectionError",
+    "project",
+    "project_l1_ball",
+    "project_l2_ball",
+    "project_linf_ball",
+    "project_none",
+    "project_nonneg",
 ]
 
 Radius = float | torch.Tensor

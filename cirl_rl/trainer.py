@@ -35,7 +35,7 @@ from .modules import ConstraintTerm, LinearReward, TabularSoftQ
 from .objectives import Q_STEPS, ExactSoftQEvaluation, SoftQLoss, make_policy_step
 from .policy import TabularPolicy
 
-__all__ = ["ExpertInfo", "CIRLTrainer", "CHECKPOINT_FORMAT"]
+__all__ = ["CHECKPOINT_FORMAT", "CIRLTrainer", "ExpertInfo"]
 
 CHECKPOINT_FORMAT = "cirl_rl.checkpoint/1"
 
@@ -73,7 +73,7 @@ class StepSchedule:
         self.kind, self.t0, self.keys = kind, float(t0), tuple(keys)
 
     @classmethod
-    def from_config(cls, optim) -> "StepSchedule":
+    def from_config(cls, optim) -> StepSchedule:
         return cls(optim.get("schedule", "constant"), float(optim.get("schedule_t0", 10_000)),
                    tuple(optim.get("decay", ["eta_w", "eta_xi"]) or ()))
 
@@ -270,7 +270,7 @@ class CIRLTrainer:
         info.update(self.constraint_step(self, mu_pi))
         return info
 
-    def run(self) -> "CIRLTrainer":
+    def run(self) -> CIRLTrainer:
         """Iterate until ``max_iter`` or a hook stops; hooks see every iteration."""
         torch.set_num_threads(int(self.cfg.get("threads", 1)))
         for h in self.hooks:

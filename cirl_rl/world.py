@@ -46,7 +46,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["World", "WorldError", "load_world", "world_from_dict", "rasterise_segment"]
+__all__ = ["World", "WorldError", "load_world", "rasterise_segment", "world_from_dict"]
 
 _ALLOWED_FIELDS = {
     "gamma", "gridsize", "dimensions", "infer_dimensions", "offset", "noise", "actions",

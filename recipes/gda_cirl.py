@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from sgda_cirl import main  # noqa: E402  (the loop is the same; the config swaps the pieces)
+from sgda_cirl import main
 
 if __name__ == "__main__":
     main(sys.argv[1:], default_config="gda_cirl")

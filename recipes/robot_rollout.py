@@ -21,14 +21,15 @@ for p in (ROOT, ROOT / "robot"):  # run from a checkout without installing anyth
     if str(p) not in sys.path:
         sys.path.insert(0, str(p))
 
-from cirl_rl.io import atomic_write_json  # noqa: E402
-from cirl_rl.world import WorldError, load_world  # noqa: E402
-from cirl_rl_robot.display import plot_rollout  # noqa: E402
-from cirl_rl_robot.geometry import MoveTiming  # noqa: E402
-from cirl_rl_robot.policy import load_robot_policy  # noqa: E402
-from cirl_rl_robot.rollout import RolloutConfig  # noqa: E402
-from cirl_rl_robot.safety import SafetyConfig  # noqa: E402
-from cirl_rl_robot.sim import WheelNoise, run_sim_rollout  # noqa: E402
+from cirl_rl_robot.display import plot_rollout
+from cirl_rl_robot.geometry import MoveTiming
+from cirl_rl_robot.policy import load_robot_policy
+from cirl_rl_robot.rollout import RolloutConfig
+from cirl_rl_robot.safety import SafetyConfig
+from cirl_rl_robot.sim import WheelNoise, run_sim_rollout
+
+from cirl_rl.io import atomic_write_json
+from cirl_rl.world import WorldError, load_world
 
 
 def parse(argv=None) -> argparse.Namespace:

@@ -6,13 +6,12 @@ import numpy as np
 import pytest
 import torch
 from scipy import stats
+from test_envs import check_guide_layout, exit_tail
 from torchrl.collectors import Collector
 
 from cirl_rl.collectors import TabularCollector, alias_table
 from cirl_rl.envs import TabularEnv
 from cirl_rl.policy import TabularPolicy
-
-from test_envs import check_guide_layout, exit_tail
 
 
 def random_policy(R, S, A, seed=0, **kw):

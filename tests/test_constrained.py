@@ -10,8 +10,16 @@ import torch
 
 from cirl_rl import exact
 from cirl_rl.cmdp import TabularCMDP
-from cirl_rl.constrained import (ConstraintInfeasibleError, _dual_hessian, _lagrangian, check_feasible,
-                                 dual_ascent_expert, min_expected_costs, solve_entropy_cmdp, solve_lp)
+from cirl_rl.constrained import (
+    ConstraintInfeasibleError,
+    _dual_hessian,
+    _lagrangian,
+    check_feasible,
+    dual_ascent_expert,
+    min_expected_costs,
+    solve_entropy_cmdp,
+    solve_lp,
+)
 from cirl_rl.world import load_world
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -4,7 +4,6 @@ bit-identically, and swaps pieces from the config."""
 import pytest
 import torch
 
-from cirl_rl import exact
 from cirl_rl.checkpoint import load_policy
 from cirl_rl.config import ConfigError, load_config
 from cirl_rl.experiment import make_expert, sample_demonstrations
@@ -53,7 +52,7 @@ def test_sgda_learns_tiny_world(tiny_setup, tmp_path):
 def test_checkpoint_round_trip_and_bit_identical_resume(tiny_setup, tmp_path):
     ov = ["max_iter=400", "hooks.eval_every=100"]
     full = _trainer(tiny_setup, "sgda_cirl", ov, tmp_path / "a").run()
-    half = _trainer(tiny_setup, "sgda_cirl", ["max_iter=200", "hooks.eval_every=100"], tmp_path / "b").run()
+    _trainer(tiny_setup, "sgda_cirl", ["max_iter=200", "hooks.eval_every=100"], tmp_path / "b").run()
     ck = torch_load(tmp_path / "b" / "checkpoint.pt")
     assert ck["format"].startswith("cirl_rl.checkpoint") and ck["state"]["iteration"] == 200
     assert ck["config"]["max_iter"] == 200 and ck["world"] is not None

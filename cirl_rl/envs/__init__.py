@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from .gym_env import GridworldEnv, register_envs
 
-__all__ = ["TabularEnv", "GridworldEnv", "register_envs"]
+__all__ = ["GridworldEnv", "TabularEnv", "register_envs"]
 
 register_envs()
 

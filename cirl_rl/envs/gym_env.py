@@ -35,7 +35,7 @@ import numpy as np
 from ..cmdp import TabularCMDP
 from ..world import World, load_world
 
-__all__ = ["GridworldEnv", "register_envs", "WORLDS_DIR"]
+__all__ = ["WORLDS_DIR", "GridworldEnv", "register_envs"]
 
 #: ``envs/`` at the repository root (the shipped world files).
 WORLDS_DIR = Path(__file__).resolve().parents[2] / "envs"

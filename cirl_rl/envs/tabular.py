@@ -70,7 +70,7 @@ Examples:
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -79,7 +79,7 @@ from torchrl.envs.common import EnvBase
 
 from ..cmdp import TabularCMDP
 
-__all__ = ["TabularEnv", "TransitionTables", "transition_tables", "exit_tail"]
+__all__ = ["TabularEnv", "TransitionTables", "exit_tail", "transition_tables"]
 
 _DT = torch.float64
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["NPGStep", "POLICY_STEPS", "make_policy_step"]
+__all__ = ["POLICY_STEPS", "NPGStep", "make_policy_step"]
 
 
 class NPGStep:

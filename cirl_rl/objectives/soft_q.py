@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -85,7 +85,7 @@ class SoftQLoss(LossModule):
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass
 
-    def make_value_estimator(self, value_type=None, gamma: float = 0.9, **hyperparams) -> "SoftQLoss":
+    def make_value_estimator(self, value_type=None, gamma: float = 0.9, **hyperparams) -> SoftQLoss:
         """Set the discount; the target is the one-step soft TD target of eq. (2.15)."""
         if not 0 < gamma < 1:
             raise ValueError(f"gamma must satisfy 0 < gamma < 1, got {gamma}")

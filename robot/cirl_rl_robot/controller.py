@@ -31,7 +31,7 @@ from pathlib import Path
 from .geometry import angle_diff, reference_at, wrap_angle
 from .messages import ControlGoal, Motor, Pose2D
 
-__all__ = ["RobotParams", "TrackingGains", "TrackingController", "wheels_from_twist", "twist_from_wheels"]
+__all__ = ["RobotParams", "TrackingController", "TrackingGains", "twist_from_wheels", "wheels_from_twist"]
 
 
 @dataclass(frozen=True)
@@ -50,7 +50,7 @@ class RobotParams:
         return math.pi * self.wheel_diameter * self.max_wheel_rps
 
     @classmethod
-    def from_lab_file(cls, path: str | Path, **overrides) -> "RobotParams":
+    def from_lab_file(cls, path: str | Path, **overrides) -> RobotParams:
         data = json.loads(Path(path).read_text())
         r = data.get("robot", {})
         kw = dict(wheel_base=r.get("wheel_base_m", cls.wheel_base),

@@ -34,13 +34,12 @@ import os
 import signal
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import List, Optional, Sequence
 
 import numpy as np
-
-from cyclonedds.core import Qos, Policy
+from cyclonedds.core import Policy, Qos
 from cyclonedds.domain import Domain, DomainParticipant
 from cyclonedds.idl import IdlStruct
 from cyclonedds.idl.types import float64, int32, sequence, uint8, uint32
@@ -51,10 +50,31 @@ from cyclonedds.util import duration
 
 from . import messages as m
 
-__all__ = ["Time_", "Header_", "Point_", "Quaternion_", "Pose_", "PoseStamped_", "Pose2D_", "SycabotPose2D_",
-           "Motor_", "String_", "Image_", "ros_topic", "RobotTopics", "sensor_data_qos", "default_qos",
-           "loopback_config", "open_participant", "to_dds", "from_dds", "DdsRolloutLink", "DdsSimRobotLink",
-           "MiddlewareUnavailable", "main"]
+__all__ = [
+    "DdsRolloutLink",
+    "DdsSimRobotLink",
+    "Header_",
+    "Image_",
+    "MiddlewareUnavailable",
+    "Motor_",
+    "Point_",
+    "Pose2D_",
+    "PoseStamped_",
+    "Pose_",
+    "Quaternion_",
+    "RobotTopics",
+    "String_",
+    "SycabotPose2D_",
+    "Time_",
+    "default_qos",
+    "from_dds",
+    "loopback_config",
+    "main",
+    "open_participant",
+    "ros_topic",
+    "sensor_data_qos",
+    "to_dds",
+]
 
 
 # ============================================================================ types
@@ -268,12 +288,12 @@ class DdsRolloutLink:
         self.ref_writer = DataWriter(dp, Topic(dp, T(topics.visualisation), Pose2D_), qos=default_qos())
         self.sent_motor = self.sent_ref = self.received_pose = 0
 
-    def take_poses(self) -> List[m.PoseStamped]:
+    def take_poses(self) -> list[m.PoseStamped]:
         out = [from_dds(s) for s in self.pose_reader.take(N=64) if isinstance(s, PoseStamped_)]
         self.received_pose += len(out)
         return out
 
-    def take_stop_requests(self) -> List[str]:
+    def take_stop_requests(self) -> list[str]:
         return [s.data for s in self.stop_reader.take(N=16) if isinstance(s, String_)]
 
     def send_wheels(self, motor: m.Motor) -> None:
@@ -307,13 +327,13 @@ class DdsSimRobotLink:
         self.ref_reader = DataReader(dp, Topic(dp, T(topics.visualisation), Pose2D_), qos=default_qos())
         self.stop_writer = DataWriter(dp, Topic(dp, T(topics.stop_request), String_), qos=default_qos())
         self.received_motor = self.received_ref = self.sent_pose = 0
-        self.last_ref: Optional[m.Pose2D] = None
+        self.last_ref: m.Pose2D | None = None
 
     def publish_pose(self, msg: m.PoseStamped) -> None:
         self.pose_writer.write(to_dds(msg))
         self.sent_pose += 1
 
-    def take_motor(self) -> Optional[m.Motor]:
+    def take_motor(self) -> m.Motor | None:
         # InvalidSample entries (a writer went away) carry no data
         samples = [s for s in self.motor_reader.take(N=64) if isinstance(s, Motor_)]
         self.received_motor += len(samples)
@@ -328,7 +348,7 @@ class DdsSimRobotLink:
 
 
 # ============================================================================ processes
-def _write_json(path: Optional[Path], obj: dict) -> None:
+def _write_json(path: Path | None, obj: dict) -> None:
     if path is None:
         print(json.dumps(obj))
         return
@@ -449,7 +469,7 @@ def run_rollout(a) -> int:
     return 0
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m cirl_rl_robot.dds", description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="role", required=True)
     for name in ("robot", "rollout"):

@@ -20,8 +20,15 @@ import numpy as np
 
 from cirl_rl.world import World
 
-__all__ = ["plot_world", "render_world_image", "ProjectorDisplay", "image_message_fields", "show_fullscreen", "plot_rollout",
-           "policy_digest"]
+__all__ = [
+    "ProjectorDisplay",
+    "image_message_fields",
+    "plot_rollout",
+    "plot_world",
+    "policy_digest",
+    "render_world_image",
+    "show_fullscreen",
+]
 
 
 def _fallback_plot_world(world: World, reward=None, policy=None, ax=None, title=None, path=None,

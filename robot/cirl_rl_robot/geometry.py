@@ -23,8 +23,18 @@ from cirl_rl.world import World
 
 from .messages import ControlGoal, Pose2D
 
-__all__ = ["wrap_angle", "angle_diff", "pose_to_cell", "pose_to_state", "cell_to_waypoint", "target_cell",
-           "heading_to", "MoveTiming", "one_cell_move", "reference_at"]
+__all__ = [
+    "MoveTiming",
+    "angle_diff",
+    "cell_to_waypoint",
+    "heading_to",
+    "one_cell_move",
+    "pose_to_cell",
+    "pose_to_state",
+    "reference_at",
+    "target_cell",
+    "wrap_angle",
+]
 
 
 def wrap_angle(a: float) -> float:

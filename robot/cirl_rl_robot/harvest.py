@@ -16,8 +16,8 @@ from __future__ import annotations
 import argparse
 import sys
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import torch
 from tensordict import TensorDict
@@ -25,7 +25,7 @@ from tensordict import TensorDict
 from cirl_rl.demos import load_demonstrations, save_demonstrations
 from cirl_rl.world import World, load_world
 
-__all__ = ["pad_time", "merge_tensordicts", "load_rollouts", "merge_rollouts", "rollouts_to_buffer", "main"]
+__all__ = ["load_rollouts", "main", "merge_rollouts", "merge_tensordicts", "pad_time", "rollouts_to_buffer"]
 
 
 def pad_time(td: TensorDict, T: int) -> TensorDict:

@@ -20,8 +20,20 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-__all__ = ["Time", "Header", "Point", "Quaternion", "Pose", "PoseStamped", "Pose2D", "Motor",
-           "ControlGoal", "ControlResult", "quaternion_from_yaw", "yaw_from_quaternion"]
+__all__ = [
+    "ControlGoal",
+    "ControlResult",
+    "Header",
+    "Motor",
+    "Point",
+    "Pose",
+    "Pose2D",
+    "PoseStamped",
+    "Quaternion",
+    "Time",
+    "quaternion_from_yaw",
+    "yaw_from_quaternion",
+]
 
 
 @dataclass(frozen=True)
@@ -32,7 +44,7 @@ class Time:
     nanosec: int = 0
 
     @classmethod
-    def from_seconds(cls, t: float) -> "Time":
+    def from_seconds(cls, t: float) -> Time:
         sec = math.floor(t)
         nanosec = int(round((t - sec) * 1e9))
         if nanosec >= 1_000_000_000:
@@ -80,7 +92,7 @@ class PoseStamped:
     pose: Pose = field(default_factory=Pose)
 
     @classmethod
-    def from_xy_yaw(cls, x: float, y: float, yaw: float, t: float, frame_id: str = "world") -> "PoseStamped":
+    def from_xy_yaw(cls, x: float, y: float, yaw: float, t: float, frame_id: str = "world") -> PoseStamped:
         return cls(Header(Time.from_seconds(t), frame_id),
                    Pose(Point(float(x), float(y), 0.0), quaternion_from_yaw(yaw)))
 

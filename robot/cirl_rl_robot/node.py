@@ -36,7 +36,7 @@ from .messages import ControlGoal, Header, Motor, Point, Pose, Pose2D, PoseStamp
 from .rollout import RolloutAgent, RolloutConfig
 from .safety import SafetyConfig
 
-__all__ = ["main", "PARAMETERS"]
+__all__ = ["PARAMETERS", "main"]
 
 # name -> default; the launch file and docs/robot.md list the same
 PARAMETERS = {
@@ -73,11 +73,11 @@ def _pose_from_ros(msg) -> PoseStamped:
 
 def _build_node_class():
     import rclpy
+    from geometry_msgs.msg import Pose2D as GeoPose2D
+    from geometry_msgs.msg import PoseStamped as RosPoseStamped
     from rclpy.action import ActionClient
     from rclpy.node import Node
     from rclpy.qos import DurabilityPolicy, QoSProfile, qos_profile_sensor_data
-    from geometry_msgs.msg import Pose2D as GeoPose2D
-    from geometry_msgs.msg import PoseStamped as RosPoseStamped
     from sensor_msgs.msg import Image
     from std_msgs.msg import String
     from std_srvs.srv import Trigger

@@ -10,7 +10,7 @@ import torch
 from cirl_rl.checkpoint import LoadedPolicy, load_policy
 from cirl_rl.world import World
 
-__all__ = ["load_robot_policy", "PolicyWatcher"]
+__all__ = ["PolicyWatcher", "load_robot_policy"]
 
 
 def load_robot_policy(path: str | Path, world: World | None = None, run: int = 0) -> LoadedPolicy:

@@ -57,7 +57,7 @@ from tensordict import TensorDict
 from cirl_rl.demos import save_demonstrations
 from cirl_rl.world import World
 
-__all__ = ["Transition", "TrajectoryRecorder", "transitions_to_tensordict", "exit_tails"]
+__all__ = ["TrajectoryRecorder", "Transition", "exit_tails", "transitions_to_tensordict"]
 
 
 @dataclass(frozen=True)

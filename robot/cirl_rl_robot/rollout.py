@@ -46,7 +46,7 @@ from .messages import ControlGoal, Motor, Pose2D, PoseStamped
 from .recorder import TrajectoryRecorder, Transition
 from .safety import SafetyConfig, SafetyMonitor, SafetyState, StopEvent, StopReason, TimedPose
 
-__all__ = ["Actuator", "RolloutConfig", "Phase", "PolicyChooser", "RolloutAgent"]
+__all__ = ["Actuator", "Phase", "PolicyChooser", "RolloutAgent", "RolloutConfig"]
 
 
 class Actuator(Protocol):

@@ -38,7 +38,7 @@ from cirl_rl.world import World
 from .geometry import pose_to_cell
 from .messages import PoseStamped
 
-__all__ = ["SafetyState", "StopReason", "StopEvent", "SafetyConfig", "SafetyMonitor", "TimedPose"]
+__all__ = ["SafetyConfig", "SafetyMonitor", "SafetyState", "StopEvent", "StopReason", "TimedPose"]
 
 
 class SafetyState(str, Enum):

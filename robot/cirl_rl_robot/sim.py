@@ -19,9 +19,10 @@ from __future__ import annotations
 
 import heapq
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -31,8 +32,16 @@ from .controller import RobotParams, TrackingController
 from .geometry import wrap_angle
 from .messages import ControlGoal, ControlResult, Motor, Pose2D, PoseStamped
 
-__all__ = ["SimClock", "WheelNoise", "SimJetbot", "PoseLink", "SimMPC", "SimActuator", "SimResult",
-           "run_sim_rollout"]
+__all__ = [
+    "PoseLink",
+    "SimActuator",
+    "SimClock",
+    "SimJetbot",
+    "SimMPC",
+    "SimResult",
+    "WheelNoise",
+    "run_sim_rollout",
+]
 
 
 class SimClock:
@@ -59,7 +68,7 @@ class WheelNoise:
     additive_std: float = 0.005
 
     @classmethod
-    def none(cls) -> "WheelNoise":
+    def none(cls) -> WheelNoise:
         return cls(1.0, 1.0, 0.0, 0.0)
 
 

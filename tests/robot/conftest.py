@@ -39,8 +39,9 @@ def expert_pi(world):
 @pytest.fixture(scope="session")
 def expert_file(tmp_path_factory, world, expert_pi):
     """A demonstrations file holding the expert (``load_policy`` reads its ``expert.pi``)."""
-    from cirl_rl.demos import save_demonstrations
     from cirl_rl_robot.sim import run_sim_rollout
+
+    from cirl_rl.demos import save_demonstrations
 
     path = tmp_path_factory.mktemp("expert") / "expert.pt"
     res = run_sim_rollout(world, expert_pi, (13, 15))

@@ -20,8 +20,8 @@ import pytest
 
 dds = pytest.importorskip("cyclonedds", reason="the cyclonedds package is not installed (pip install cyclonedds)")
 
-from cirl_rl_robot import dds as rdds  # noqa: E402
-from cirl_rl_robot import messages as m  # noqa: E402
+from cirl_rl_robot import dds as rdds
+from cirl_rl_robot import messages as m
 
 ROOT = Path(__file__).resolve().parents[2]
 

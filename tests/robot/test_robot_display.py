@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-
 from cirl_rl_robot import display
 from cirl_rl_robot.display import ProjectorDisplay, image_message_fields, plot_rollout, render_world_image
 

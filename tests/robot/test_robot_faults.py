@@ -8,10 +8,10 @@ rollout recorded, consistent with where the robot really went.
 import numpy as np
 import pytest
 import torch
-
-from cirl_rl.demos import load_demonstrations
 from cirl_rl_robot.rollout import RolloutConfig
 from cirl_rl_robot.sim import run_sim_rollout
+
+from cirl_rl.demos import load_demonstrations
 
 SEEDS = range(12)
 SAFE_STOPS = {"stale_pose"}  # the only stop these faults may cause; a wall or off-map stop would be a bug

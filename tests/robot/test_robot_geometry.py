@@ -4,9 +4,16 @@ import math
 
 import numpy as np
 import pytest
-
-from cirl_rl_robot.geometry import (MoveTiming, angle_diff, cell_to_waypoint, one_cell_move, pose_to_cell,
-                                    reference_at, target_cell, wrap_angle)
+from cirl_rl_robot.geometry import (
+    MoveTiming,
+    angle_diff,
+    cell_to_waypoint,
+    one_cell_move,
+    pose_to_cell,
+    reference_at,
+    target_cell,
+    wrap_angle,
+)
 from cirl_rl_robot.messages import ControlGoal, Pose2D, PoseStamped, Time, quaternion_from_yaw, yaw_from_quaternion
 
 UP, RIGHT, DOWN, LEFT = 2, 1, 0, 3  # lab maze actions: [0,-1], [1,0], [0,1], [-1,0]

@@ -2,13 +2,14 @@
 
 import pytest
 import torch
-
-from cirl_rl.demos import load_demonstrations
-from cirl_rl.estimation import empirical_occupancy
-from cirl_rl_robot.harvest import load_rollouts, main as harvest_main, merge_rollouts, rollouts_to_buffer
+from cirl_rl_robot.harvest import load_rollouts, merge_rollouts, rollouts_to_buffer
+from cirl_rl_robot.harvest import main as harvest_main
 from cirl_rl_robot.recorder import TrajectoryRecorder, Transition
 from cirl_rl_robot.rollout import RolloutConfig
 from cirl_rl_robot.sim import run_sim_rollout
+
+from cirl_rl.demos import load_demonstrations
+from cirl_rl.estimation import empirical_occupancy
 
 
 @pytest.fixture(scope="module")

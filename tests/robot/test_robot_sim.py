@@ -5,7 +5,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from cirl_rl_robot.controller import RobotParams, TrackingController, twist_from_wheels, wheels_from_twist
 from cirl_rl_robot.geometry import one_cell_move
 from cirl_rl_robot.messages import Motor
