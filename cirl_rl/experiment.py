@@ -95,6 +95,12 @@ def prepare(cfg: Config) -> tuple[TabularCMDP, ExpertInfo, TensorDict, dict[str,
     lp = constrained.solve_lp(cmdp)  # raises ConstraintInfeasibleError naming the constraints
     expert = make_expert(cmdp, float(cfg.expert.beta), cfg.expert.method)
     info: dict[str, Any] = {"lp_value": float(lp.value)}
+    costs = exact.expected_costs(expert.mu, cmdp.Psi, cmdp.gamma)
+    print(f"{world.source}: {world.shape[0]}x{world.shape[1]} cells, {cmdp.n_actions} actions, "
+          f"constraints {list(cmdp.constraint_ids)} with b={[round(x, 5) for x in cmdp.b.tolist()]}; "
+          f"LP sanity check feasible (value {lp.value:.4f}); expert beta={cfg.expert.beta}: "
+          f"xi={[round(x, 4) for x in (expert.xi.tolist() if expert.xi is not None else [])]}, "
+          f"expected costs {[round(x, 5) for x in costs.tolist()]}", flush=True)
     if cfg.expert.get("demos"):
         d = load_demonstrations(cfg.expert.demos, world)
         demos = d.td

@@ -194,7 +194,8 @@ class CIRLTrainer:
             from .collectors import TabularCollector
 
             return TabularCollector(self.cmdp, self.policy, batch_size=[self.R, int(c.batch_size)],
-                                    frames_per_batch=self.max_steps, max_steps=self.max_steps, seed=seed)
+                                    frames_per_batch=self.max_steps, max_steps=self.max_steps, seed=seed,
+                                    minimal=bool(c.get("minimal", True)))
         if c.kind == "torchrl":
             from .collectors import make_torchrl_collector
 

@@ -25,6 +25,7 @@ collector:
   kind: tabular              # tabular: fused TabularCollector | torchrl: Collector over TabularEnv
   batch_size: 20             # trajectories per run per iteration (Table B.1)
   max_steps: 10              # steps per trajectory (Table B.1)
+  minimal: true              # tabular only: yield just the keys the losses read (same values, faster)
 
 reward:
   features: states_unconstrained  # states ("everywhere", Table B.1) | states_unconstrained (§4.1.5) | state_actions

@@ -1,0 +1,35 @@
+"""Slow tier: the issue's quality targets on the 6x6 world with the default configs (CIRL_RUN_SLOW=1).
+
+The default tier checks that the algorithms learn on a tiny world; these check the real targets
+at the real scale, as bench/bench_quality.py reports them, with a margin for seed noise.
+"""
+
+import numpy as np
+import pytest
+
+from cirl_rl.config import load_config
+from cirl_rl.experiment import prepare
+from cirl_rl.trainer import CIRLTrainer
+
+pytestmark = pytest.mark.slow
+QUIET = ["hooks.tensorboard=false", "hooks.progress=false", "hooks.checkpoint_every=0"]
+
+
+def _run(name, overrides, tmp_path):
+    cfg = load_config(name, QUIET + overrides)
+    cmdp, expert, demos, _ = prepare(cfg)
+    return CIRLTrainer(cfg, cmdp, expert, demos, tmp_path).run()
+
+
+def test_sgda_default_converges_within_20k(tmp_path):
+    tr = _run("sgda_cirl", ["max_iter=20000", "hooks.eval_every=1000"], tmp_path)
+    l1 = np.asarray(tr.history["occupancy_l1"][-1])
+    assert l1.mean() <= 0.08, l1
+    assert np.asarray(tr.history["constraint_violation"][-1]).max() <= 1e-3
+
+
+def test_gda_default_l2(tmp_path):
+    tr = _run("gda_cirl", ["max_iter=20000", "hooks.eval_every=1000"], tmp_path)
+    l1 = np.asarray(tr.history["occupancy_l1"][-1])
+    assert l1.mean() <= 0.05, l1
+    assert np.asarray(tr.history["constraint_violation"][-1]).max() <= 1e-3
