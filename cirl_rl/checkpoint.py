@@ -33,12 +33,14 @@ def load_policy(path: str | Path, run: int = 0) -> LoadedPolicy:
                              f"regenerate it with recipes/make_expert.py")
         probs = data["expert"]["pi"]
     elif fmt.startswith("cirl_rl.checkpoint"):
-        lp = data["state"]["policy_log_probs"]
-        if lp.ndim == 3:
-            if not 0 <= run < lp.shape[0]:
-                raise ValueError(f"{path}: run={run} out of range, the checkpoint holds {lp.shape[0]} runs")
-            lp = lp[run]
-        probs = lp.exp()
+        st = data["state"]
+        # the reported result: the averaged policy when training averaged iterates, else the last one
+        averaged = bool(data.get("config", {}).get("average", 0.0)) and "policy_avg_probs" in st
+        probs = st["policy_avg_probs"] if averaged else st["policy_log_probs"].exp()
+        if probs.ndim == 3:
+            if not 0 <= run < probs.shape[0]:
+                raise ValueError(f"{path}: run={run} out of range, the checkpoint holds {probs.shape[0]} runs")
+            probs = probs[run]
     else:
         raise ValueError(f"{path}: neither a cirl-rl checkpoint nor a demonstrations file (field 'format' is {fmt!r})")
     world = world_from_dict(data["world"], source=f"{path}[world]")

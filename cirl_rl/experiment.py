@@ -132,6 +132,8 @@ def summarise(trainer: CIRLTrainer) -> dict[str, Any]:
         "world": str(trainer.cfg.world),
         "runs": trainer.R,
         "iterations": int(trainer.iteration),
+        "reported_iterate": (f"averaged (EMA rate {trainer.average:g} of policy and w)" if trainer.average
+                             else "last"),
         "stop_reason": trainer.stop_reason,
         "reward_gap": _stats(final["reward_gap"]),
         "occupancy_l1_exact_expert": _stats(final["occupancy_l1"]),
@@ -170,8 +172,8 @@ def write_figures(trainer: CIRLTrainer, out: Path) -> None:
     world = trainer.cmdp.world
     h = trainer.history
     best = int(np.argmin(h["occupancy_l1"][-1]))
-    r = trainer.reward().detach()[best].to(torch.float64)
-    pi = trainer.policy.probs()[best].to(torch.float64)
+    r = trainer.output_reward()[best].to(torch.float64)
+    pi = trainer.output_policy()[best].to(torch.float64)
     fig = plot_comparison(world, [
         {"reward": trainer.expert.r, "policy": trainer.expert.pi, "title": "expert (true reward)"},
         {"reward": r, "policy": pi, "title": f"{trainer.name}, run {best} (learned reward)"},

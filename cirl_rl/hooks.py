@@ -118,12 +118,13 @@ class Hook:
 
 
 def evaluate(trainer: CIRLTrainer) -> dict[str, torch.Tensor]:
-    """Exact metrics of the current iterate (§4.1.4), each ``[R]``: the only place the model is used
-    by a model-free algorithm (footnote 2 of §4.1.4)."""
+    """Exact metrics of the reported iterate (§4.1.4), each ``[R]``: the only place the model is used
+    by a model-free algorithm (footnote 2 of §4.1.4). The reported iterate is the last one, or the
+    averaged one when the config's ``average`` is > 0 (:meth:`CIRLTrainer.output_policy`)."""
     cmdp, ex = trainer.cmdp, trainer.expert
-    pi = trainer.policy.probs().to(torch.float64)
+    pi = trainer.output_policy().to(torch.float64)
     mu = exact.occupancy(cmdp.P, cmdp.nu0, pi, cmdp.gamma)
-    r = trainer.reward().detach().to(torch.float64)  # learned reward r_w = Phi w, [R, S, A]
+    r = trainer.output_reward().to(torch.float64)  # learned reward r_w = Phi w, [R, S, A]
     if is_state_only(trainer.feature_class):
         dist = metrics.reward_distance(metrics.state_reward(r), metrics.state_reward(ex.r))
     else:
@@ -134,7 +135,7 @@ def evaluate(trainer: CIRLTrainer) -> dict[str, torch.Tensor]:
         "occupancy_l1_empirical": metrics.occupancy_l1(mu, trainer.expert_mu_full),
         "reward_distance": dist,
         "constraint_violation": metrics.constraint_violation(mu, cmdp.Psi, cmdp.b, cmdp.gamma),
-        "w_norm": trainer.reward.w.detach().to(torch.float64).norm(dim=-1),
+        "w_norm": (trainer.w_avg if trainer.average else trainer.reward.w.detach()).to(torch.float64).norm(dim=-1),
         "xi": trainer.constraint.xi.detach().to(torch.float64).sum(-1),
     }
 

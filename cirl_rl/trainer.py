@@ -176,6 +176,13 @@ class CIRLTrainer:
         self.needs_samples = self.occupancy_source == "sampled" or isinstance(self.q_step, SoftQLoss)
         self.collector = self._make_collector() if self.needs_samples else None
         self.hooks: list[Hook] = self._make_hooks() + list(hooks or [])
+        # iterate averaging (Polyak-Ruppert): an EMA of the policy probabilities and of w, reported
+        # and saved as the result when average > 0 (the last iterate keeps training)
+        self.average = float(cfg.get("average", 0.0))
+        if not 0.0 <= self.average < 1.0:
+            raise ConfigError(f"config key 'average' must be in [0, 1) (EMA rate; 0 = off), got {self.average}")
+        self.pi_avg = self.policy.probs().clone()
+        self.w_avg = self.reward.w.detach().clone()
         self._P, self._nu0 = cmdp.P.to(dt), cmdp.nu0.to(dt)
         self._system = None  # exact.PolicySystem of the current policy (exact occupancy only)
 
@@ -269,7 +276,28 @@ class CIRLTrainer:
             self.reward.w.data.mul_(1.0 - self.weight_decay_w * getattr(self.reward_step, "eta", 0.0))
         info.update(self.reward_step(self, mu_pi))
         info.update(self.constraint_step(self, mu_pi))
+        if self.average:
+            a = max(self.average, 1.0 / (self.iteration + 1))  # running mean first, then EMA
+            self.pi_avg.lerp_(self.policy.log_probs.exp(), a)
+            self.w_avg.lerp_(self.reward.w.detach(), a)
         return info
+
+    # ------------------------------------------------------------------ results
+    def output_policy(self) -> torch.Tensor:
+        """The policy reported and saved as the result, ``[R, S, A]``: the averaged iterate when
+        ``average > 0``, else the last one."""
+        return self.pi_avg if self.average else self.policy.probs()
+
+    def output_reward(self) -> torch.Tensor:
+        """The learned reward ``r_w = Phi w`` reported as the result, ``[R, S, A]`` (averaged ``w`` if ``average > 0``)."""
+        if not self.average:
+            return self.reward().detach()
+        with torch.no_grad():
+            w = self.reward.w.detach().clone()
+            self.reward.w.copy_(self.w_avg)
+            r = self.reward().detach().clone()
+            self.reward.w.copy_(w)
+        return r
 
     def run(self) -> CIRLTrainer:
         """Iterate until ``max_iter`` or a hook stops; hooks see every iteration."""
@@ -307,7 +335,9 @@ class CIRLTrainer:
             "policy_log_probs": self.policy.log_probs.detach().clone(),
             "w": self.reward.w.detach().clone(),
             "xi": self.constraint.xi.detach().clone(),
-            "reward": self.reward().detach().clone(),
+            "reward": self.output_reward().clone(),
+            "policy_avg_probs": self.pi_avg.clone(),
+            "w_avg": self.w_avg.clone(),
             "history": {k: (torch.as_tensor(np.stack(v)) if k != "iteration" else torch.as_tensor(v))
                         for k, v in self.history.items()},
             "hooks": [h.state_dict() for h in self.hooks],
@@ -322,6 +352,9 @@ class CIRLTrainer:
             self.policy.log_probs.copy_(st["policy_log_probs"])
             self.reward.w.copy_(st["w"])
             self.constraint.xi.copy_(st["xi"])
+        if "policy_avg_probs" in st:
+            self.pi_avg.copy_(st["policy_avg_probs"])
+            self.w_avg.copy_(st["w_avg"])
         self.iteration = int(st["iteration"])
         self.history = {k: (v.tolist() if k == "iteration" else [x.numpy() for x in v]) for k, v in st["history"].items()}
         for h, hs in zip(self.hooks, st.get("hooks", [])):

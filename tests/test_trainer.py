@@ -4,6 +4,7 @@ bit-identically, and swaps pieces from the config."""
 import pytest
 import torch
 
+from cirl_rl import exact
 from cirl_rl.checkpoint import load_policy
 from cirl_rl.config import ConfigError, load_config
 from cirl_rl.experiment import make_expert, sample_demonstrations
@@ -93,3 +94,16 @@ def test_swaps_from_config(tiny_setup, tmp_path):
         _trainer(tiny_setup, "sgda_cirl", ["loss.q=nope"], tmp_path)
     with pytest.raises(ValueError, match="projection"):
         _trainer(tiny_setup, "sgda_cirl", ["projection.kind=l3_ball"], tmp_path)
+
+
+def test_iterate_averaging_is_reported_and_saved(tiny_setup, tmp_path):
+    tr = _trainer(tiny_setup, "sgda_cirl", ["max_iter=300", "hooks.eval_every=100", "average=0.01"], tmp_path).run()
+    avg, last = tr.output_policy(), tr.policy.probs()
+    torch.testing.assert_close(avg.sum(-1), torch.ones(2, 12))
+    assert not torch.allclose(avg, last)
+    # the evaluation scores the averaged iterate
+    mu = exact.occupancy(tr.cmdp.P, tr.cmdp.nu0, avg.double(), tr.cmdp.gamma)
+    l1 = (mu - tr.expert.mu).abs().sum((-1, -2))
+    torch.testing.assert_close(torch.as_tensor(tr.history["occupancy_l1"][-1]), l1)
+    lp = load_policy(tmp_path / "checkpoint.pt", run=0)
+    torch.testing.assert_close(lp.probs, avg[0].double())
