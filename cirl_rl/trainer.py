@@ -128,6 +128,8 @@ class CIRLTrainer:
         self.reward = LinearReward(make_features(self.feature_class, cmdp), R, dtype=dt)
         self.constraint = ConstraintTerm(cmdp.Psi, R, dtype=dt)
         self.qvalue = TabularSoftQ(R, S, A, dtype=dt)
+        with torch.no_grad():  # an optimistic start makes every action worth trying once
+            self.qvalue.Q.fill_(float(cfg.loss.get("q_init", 0.0)))
         self.policy = TabularPolicy.uniform(R, S, A, dtype=dt)
         self.budget = cmdp.budget.to(dt)
 

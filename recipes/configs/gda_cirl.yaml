@@ -3,12 +3,14 @@ base: sgda_cirl
 config_name: gda_cirl
 algorithm: gda
 occupancy: exact
+average: 0.0
 dtype: float64
 max_iter: 20000
 loss:
   q: exact
   policy: npg
 optim:
+  schedule: constant
   eta_pi: 0.5
   eta_w: 0.05
   eta_xi: 1.0

@@ -11,3 +11,5 @@ optim:
 projection:
   kind: l1_ball
   radius: 2.0
+reward:
+  features: states           # "Everywhere" (Table B.1)

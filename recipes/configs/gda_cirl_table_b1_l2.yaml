@@ -10,3 +10,5 @@ optim:
 projection:
   kind: l2_ball
   radius: 1.4142135623730951
+reward:
+  features: states           # "Everywhere" (Table B.1)

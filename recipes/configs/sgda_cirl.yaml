@@ -12,7 +12,7 @@ beta: 0.1                    # learner's temperature (the expert's, §4.1.1)
 dtype: float32
 threads: 1                   # torch intra-op threads; tiny tensors run fastest on one
 occupancy: sampled           # sampled (eq. 2.18) | exact (eq. 2.11): what the dual steps see
-average: 0.0                 # EMA rate of iterate averaging (policy, w) for the reported result; 0: last iterate
+average: 0.002               # EMA rate of iterate averaging (policy, w) for the reported result; 0: last iterate
 
 expert:
   beta: 0.1                  # expert's temperature (§4.1.1)
@@ -35,16 +35,17 @@ loss:
   q: soft_td                 # soft_td: SoftQLoss (eq. 2.14-2.17) | exact: exact evaluation
   policy: npg                # npg (eq. 2.10) | soft_policy_iteration
   autograd: false            # false: closed-form gradient (same values, faster)
-  q_normalise: batch         # batch: 1/|B| as eq. (2.17) | visits: 1/n(s,a), sample-average TD
+  q_normalise: visits        # batch: 1/|B| as eq. (2.17) | visits: 1/n(s,a), sample-average TD
+  q_init: 0.0                # initial Q (Algorithm 2: 0); > 0 is optimistic and explores unvisited actions
 
 optim:
-  eta_q: 0.5                 # Q step (eq. 2.19)
-  eta_pi: 0.1                # NPG step (eq. 2.10); (1-gamma)/beta = soft policy iteration
-  eta_w: 0.05                # reward dual step (eq. 2.21)
+  eta_q: 0.6                 # Q step (eq. 2.19); with q_normalise=visits, the fraction of the way to the target
+  eta_pi: 0.05               # NPG step (eq. 2.10); (1-gamma)/beta = soft policy iteration
+  eta_w: 0.04                # reward dual step (eq. 2.21)
   eta_xi: 1.0                # constraint dual step
-  schedule: constant         # constant | inverse_sqrt | inverse: decay of the steps in 'decay'
-  schedule_t0: 10000         # iterations before the decay halves (inverse) the steps
-  decay: [eta_w, eta_xi]     # which steps the schedule scales (eta_w, eta_xi, eta_pi, eta_q)
+  schedule: inverse          # constant | inverse_sqrt | inverse: decay of the steps in 'decay'
+  schedule_t0: 5000          # iterations before the decay halves (inverse) the steps
+  decay: [eta_w, eta_xi, eta_q, eta_pi]  # which steps the schedule scales
   weight_decay_w: 0.0        # ridge on w: w <- (1 - eta_w * wd) w before the dual step
 
 projection:

@@ -2,7 +2,11 @@
 base: sgda_cirl
 config_name: sgda_cirl_table_b1
 beta: 0.01
+average: 0.0
+loss:
+  q_normalise: batch
 optim:
+  schedule: constant
   eta_q: 0.05
   eta_w: 0.001
   eta_xi: 0.01
