@@ -142,8 +142,10 @@ def summarise(trainer: CIRLTrainer) -> dict[str, Any]:
                             "measured_over": "state vector r[S] (state-only features)" if st
                             else "state-action vector r[S*A]"},
         "constraint_violation": _stats(final["constraint_violation"]),
-        "iterations_to_convergence_pm5": {**_stats(conv), "rule": "first evaluation after which occupancy L1 "
+        "iterations_to_convergence_pm5": {**_stats(conv), "rule": "per run: first evaluation after which occupancy L1 "
                                           "stays within +-5% of its final value (thesis §4.2.1)"},
+        "iterations_to_convergence_pm5_mean_curve": int(pm5_convergence(l1.mean(1, keepdims=True), steps)[0])
+        if len(steps) > 1 else 0,
         "time_per_iteration_s": {"all_runs": tpi, "per_run": tpi / trainer.R},
         "expert_sample_error_l1": _stats(
             (trainer.expert_mu_full - trainer.expert.mu).abs().sum((-1, -2)).numpy()),

@@ -183,6 +183,7 @@ class CIRLTrainer:
         self.average = float(cfg.get("average", 0.0))
         if not 0.0 <= self.average < 1.0:
             raise ConfigError(f"config key 'average' must be in [0, 1) (EMA rate; 0 = off), got {self.average}")
+        self.average_follows_schedule = bool(cfg.get("average_follows_schedule", True))
         self.pi_avg = self.policy.probs().clone()
         self.w_avg = self.reward.w.detach().clone()
         self._P, self._nu0 = cmdp.P.to(dt), cmdp.nu0.to(dt)
@@ -279,7 +280,10 @@ class CIRLTrainer:
         info.update(self.reward_step(self, mu_pi))
         info.update(self.constraint_step(self, mu_pi))
         if self.average:
-            a = max(self.average, 1.0 / (self.iteration + 1))  # running mean first, then EMA
+            # running mean first, then an EMA whose rate follows the step-size schedule (so the
+            # averaging window grows as the steps shrink: tail averaging)
+            rate = self.average * (self._schedule(self.iteration) if self.average_follows_schedule else 1.0)
+            a = max(rate, 1.0 / (self.iteration + 1))
             self.pi_avg.lerp_(self.policy.log_probs.exp(), a)
             self.w_avg.lerp_(self.reward.w.detach(), a)
         return info

@@ -13,6 +13,7 @@ dtype: float32
 threads: 1                   # torch intra-op threads; tiny tensors run fastest on one
 occupancy: sampled           # sampled (eq. 2.18) | exact (eq. 2.11): what the dual steps see
 average: 0.002               # EMA rate of iterate averaging (policy, w) for the reported result; 0: last iterate
+average_follows_schedule: true  # scale that rate by the step-size schedule (the window grows as steps shrink)
 
 expert:
   beta: 0.1                  # expert's temperature (§4.1.1)
