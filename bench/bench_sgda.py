@@ -26,6 +26,7 @@ from thesis_baseline import ThesisStyleSGDA
 from cirl_rl.config import load_config
 from cirl_rl.experiment import prepare
 from cirl_rl.trainer import CIRLTrainer
+from cirl_rl.envs.gym_env import GridworldEnv
 
 QUIET = ["hooks.tensorboard=false", "hooks.progress=false", "hooks.checkpoint_every=0", "hooks.eval_every=10000000"]
 
@@ -43,14 +44,16 @@ def make_trainer(name, world, runs):
     return CIRLTrainer(cfg, cmdp, expert, demos, "/tmp/cirl_bench"), cmdp, cfg
 
 
-def make_baseline(tr, cmdp, cfg):
+def make_baseline(tr, cmdp, cfg, gym_env=True):
+    """The thesis-style loop; ``gym_env=True`` samples through the Gymnasium env one step at a time."""
     Phi = tr.reward.Phi.double().numpy()
     return ThesisStyleSGDA(
         P=cmdp.P.numpy(), nu0=cmdp.nu0.numpy(), Phi=Phi, Psi=cmdp.Psi.numpy(), b=cmdp.b.numpy(),
         terminal=cmdp.terminal.numpy(), gamma=cmdp.gamma, beta=float(cfg.beta), eta_q=float(cfg.optim.eta_q),
         eta_pi=float(cfg.optim.eta_pi), eta_w=float(cfg.optim.eta_w), eta_xi=float(cfg.optim.eta_xi),
         radius=float(cfg.projection.radius), sigma_E=tr.expert_features[0].double().numpy(),
-        batch_size=int(cfg.collector.batch_size), max_steps=int(cfg.collector.max_steps))
+        batch_size=int(cfg.collector.batch_size), max_steps=int(cfg.collector.max_steps),
+        env=GridworldEnv(cmdp) if gym_env else None)
 
 
 def main():
@@ -60,23 +63,24 @@ def main():
     ap.add_argument("--worlds", nargs="+", default=["envs/gridworld_6x6.json", "envs/lab_maze.json"])
     args = ap.parse_args()
     torch.set_num_threads(1)
-    rows = []
     for world in args.worlds:
-        base = None
+        base = lean = None
         for runs in (1, 10):
             tr, cmdp, cfg = make_trainer("sgda_cirl", world, runs)
             if base is None:
-                base = make_baseline(tr, cmdp, cfg)
-            ours, theirs = [], []
-            time_loop(tr.step, 50), time_loop(base.update, 20)
-            for _ in range(args.repeats):
+                base, lean = make_baseline(tr, cmdp, cfg), make_baseline(tr, cmdp, cfg, gym_env=False)
+            ours, theirs, leans = [], [], []
+            time_loop(tr.step, 50), time_loop(base.update, 20), time_loop(lean.update, 20)
+            for _ in range(args.repeats):  # interleaved, so load changes hit all three
                 ours.append(time_loop(tr.step, args.iters) / runs)
                 theirs.append(time_loop(base.update, max(args.iters // 5, 50)))
-            o, b = statistics.median(ours), statistics.median(theirs)
-            ratios = [bb / oo for oo, bb in zip(ours, theirs)]
-            rows.append((f"SGDA-CIRL {Path(world).stem} R={runs}", o, b, statistics.median(ratios)))
-            print(f"{rows[-1][0]:34s} ours {o * 1e3:8.4f} ms/run-iter | thesis-style numpy {b * 1e3:7.3f} ms/iter "
-                  f"| speed-up x{rows[-1][3]:6.1f}  (medians of {args.repeats})", flush=True)
+                leans.append(time_loop(lean.update, max(args.iters // 5, 50)))
+            o, b, ln = statistics.median(ours), statistics.median(theirs), statistics.median(leans)
+            ratio = statistics.median([bb / oo for oo, bb in zip(ours, theirs, strict=True)])
+            ratio_lean = statistics.median([bb / oo for oo, bb in zip(ours, leans, strict=True)])
+            print(f"SGDA-CIRL {Path(world).stem:14s} R={runs:<3d} ours {o * 1e3:7.4f} ms/run-iter | thesis-style "
+                  f"(gym env) {b * 1e3:6.3f} ms/iter x{ratio:5.1f} | lean numpy loop {ln * 1e3:6.3f} ms/iter "
+                  f"x{ratio_lean:5.1f}  (medians of {args.repeats})", flush=True)
         tr, cmdp, cfg = make_trainer("gda_cirl", world, 10)
         g = [time_loop(tr.step, max(args.iters // (10 if cmdp.n_states > 100 else 1), 20)) / 10 for _ in range(args.repeats)]
         print(f"{'GDA-CIRL ' + Path(world).stem + ' R=10':34s} ours {statistics.median(g) * 1e3:8.4f} ms/run-iter "

@@ -1,9 +1,11 @@
 """A plain-numpy SGDA-CIRL iteration in the style of the thesis's appendix A / §3.4.4 (the speed baseline).
 
-Per-step Python rollouts (one env step at a time, as a gymnasium loop does), a transition
-buffer of index arrays, ``np.add.at`` for the Q gradient, NPG in probability space. One run.
-This is deliberately the thesis's structure, not an optimised numpy program: it is what
-``bench/bench_sgda.py`` compares the fused torch trainer against.
+Per-step Python rollouts through a Gymnasium env (``generate_until_done``: one ``env.step`` at
+a time, the agent drawing ``a ~ pi(.|s)`` with ``rng.choice``, rows appended to a buffer), a
+transition buffer of index arrays, ``np.add.at`` for the Q gradient, NPG in probability space.
+One run. This is deliberately the thesis's structure, not an optimised numpy program: it is what
+``bench/bench_sgda.py`` compares the fused torch trainer against. ``env=None`` swaps the gym env
+for an inline numpy sampler (a leaner loop, reported too).
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ class ThesisStyleSGDA:
     """One SGDA-CIRL run, eq. (2.17)-(2.21), written as in the thesis's ``gda_model_free_update``."""
 
     def __init__(self, P, nu0, Phi, Psi, b, terminal, gamma, beta, eta_q, eta_pi, eta_w, eta_xi,
-                 radius, sigma_E, batch_size=20, max_steps=10, seed=0):
+                 radius, sigma_E, batch_size=20, max_steps=10, seed=0, env=None):
         self.P, self.nu0, self.Phi, self.Psi = P, nu0, Phi, Psi   # [S,A,S], [S], [S,A,D], [S,A,K]
         self.b, self.terminal, self.gamma, self.beta = b, terminal, gamma, beta
         self.eta_q, self.eta_pi, self.eta_w, self.eta_xi, self.radius = eta_q, eta_pi, eta_w, eta_xi, radius
@@ -30,9 +32,28 @@ class ThesisStyleSGDA:
         self.w = np.zeros(Phi.shape[-1])
         self.xi = np.zeros(Psi.shape[-1])
         self.rng = np.random.default_rng(seed)
+        self.env = env
+        if env is not None:
+            env.reset(seed=seed)
 
     # --------------------------------------------------------------- buffer (generate_until_done)
     def generate(self):
+        if self.env is None:
+            return self._generate_inline()
+        rows, env, rng, A = [], self.env, self.rng, self.policy.shape[1]
+        for _ in range(self.batch_size):
+            s, _ = env.reset()
+            for t in range(self.max_steps):
+                a = int(rng.choice(A, p=self.policy[s]))       # agent.sample_action(observation)
+                s2, _r, term, trunc, _info = env.step(a)
+                rows.append((s, a, s2, term, t))
+                s = s2
+                if term or trunc:
+                    break
+        arr = np.array(rows)
+        return arr[:, 0], arr[:, 1], arr[:, 2], arr[:, 3].astype(bool), arr[:, 4]
+
+    def _generate_inline(self):
         rows = []
         rng = self.rng
         for _ in range(self.batch_size):

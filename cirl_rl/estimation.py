@@ -62,7 +62,8 @@ def discount_weights(td: TensorDictBase, gamma: float, max_steps: int | None = N
     elif valid is not None:
         valid = valid.reshape(t.shape).bool()
     term = td.get(("next", "terminated")).reshape(t.shape)
-    g = _gamma_pow(gamma, dtype, int(t.max()) + 1)[t]
+    n = int(max_steps) if max_steps is not None else int(t.max()) + 1
+    g = torch.index_select(_gamma_pow(gamma, dtype, n), 0, t.reshape(-1).clamp_max(n)).view(t.shape)
     if valid is None:
         w_step = (1 - gamma) * g
         w_exit = torch.where(term, gamma * g, 0.0)

@@ -65,7 +65,7 @@ class RewardDualStep:
         grad = rw.feature_expectation(mu_pi) - trainer.expert_features  # [R, D]
         w = rw.w.sub_(self.eta * grad.to(rw.w.dtype))
         rw.w.copy_(project(w, self.projection, self.radius))
-        return {"grad_w_norm": grad.norm(dim=-1)}
+        return {"grad_w": grad}
 
 
 class ConstraintDualStep:
@@ -189,7 +189,9 @@ class TensorBoardHook(Hook):
             return
         w, step = self.writer, it + 1
         for k, v in info.items():
-            if torch.is_tensor(v) or isinstance(v, (float, int)):
+            if k == "grad_w":  # [R, D]: log its norm
+                w.add_scalar("train/grad_w_norm", float(v.norm(dim=-1).mean()), step)
+            elif torch.is_tensor(v) or isinstance(v, (float, int)):
                 v = torch.as_tensor(v, dtype=torch.float64)
                 w.add_scalar(f"losses/{k}" if k.startswith("loss") else f"train/{k}", float(v.mean()), step)
         if trainer.last_eval is not None and trainer.history["iteration"][-1] == step:

@@ -161,6 +161,7 @@ class CIRLTrainer:
             self.q_step = Q_STEPS[q_name](self.qvalue, self._log_pi, self.shaped_reward, beta,
                                           normalise=cfg.loss.get("q_normalise", "batch"))
             self.q_step.make_value_estimator(gamma=gamma)
+            self.q_step.set_terminal(cmdp.terminal)
             self.q_optim = torch.optim.SGD(self.qvalue.parameters(), lr=float(cfg.optim.eta_q))
         self.policy_step = make_policy_step(cfg.loss.policy, float(cfg.optim.eta_pi), beta, gamma)
         for key, reg in (("dual.reward", DUAL_REWARD_STEPS), ("dual.constraint", DUAL_CONSTRAINT_STEPS)):
@@ -248,6 +249,12 @@ class CIRLTrainer:
 
     def step(self) -> dict[str, Any]:
         """One iteration of Algorithm 2 (or 1); returns scalars for logging."""
+        if self.cfg.loss.get("autograd", False):
+            return self._step()
+        with torch.no_grad():  # every update is closed form: no autograd bookkeeping
+            return self._step()
+
+    def _step(self) -> dict[str, Any]:
         info: dict[str, Any] = {}
         self._apply_schedule()
         batch = self.collector.next() if self.collector is not None else None

@@ -75,12 +75,19 @@ class SoftQLoss(LossModule):
             raise ValueError(f"loss.q_normalise: {normalise!r}; choose 'batch' (eq. (2.17): 1/|B|) or 'visits' "
                              f"(1/n(s, a): each visited pair moves towards its mean target)")
         self.normalise = normalise
+        self._terminal = None  # optional [S] bool: exits, so V_exit is looked up by state (set_terminal)
         self._tensor_keys = self._AcceptedKeys()
         self.qvalue = qvalue
         self._log_policy = log_policy
         self._reward = reward
         self.beta = float(beta)
         self.gamma = 0.9
+
+    def set_terminal(self, terminal: torch.Tensor | None) -> SoftQLoss:
+        """Declare the absorbing exits ``[S]``: a transition into one bootstraps from ``V_exit`` (same
+        targets as reading ``("next", "terminated")``, one lookup fewer on the hot path)."""
+        self._terminal = None if terminal is None else terminal.bool()
+        return self
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass
@@ -104,9 +111,16 @@ class SoftQLoss(LossModule):
         d = td.get(keys.terminated).reshape(R, -1)
         log_pi = self._log_policy().detach()
         r = self._reward().detach().to(Q.dtype)
-        V = soft_state_value(Q.detach(), log_pi, self.beta)                  # [R, S]
-        V_exit = soft_state_value(r, log_pi, self.beta) / (1 - self.gamma)    # [R, S]
-        V_next = torch.where(d, V_exit.gather(1, s2), V.gather(1, s2))
+        pi = log_pi.exp()
+        ent = pi * log_pi                                                     # [R, S, A]
+        V = (pi * Q.detach()).sum(-1) - self.beta * ent.sum(-1)               # eq. (2.16), [R, S]
+        if self._terminal is not None and self._terminal.shape[0] == S:
+            # exits: V_exit = V_r^pi / (1 - gamma), looked up in the same table
+            V_exit = ((pi * r).sum(-1) - self.beta * ent.sum(-1)) / (1 - self.gamma)
+            V_next = torch.where(self._terminal, V_exit, V).gather(1, s2)
+        else:
+            V_exit = soft_state_value(r, log_pi, self.beta) / (1 - self.gamma)
+            V_next = torch.where(d, V_exit.gather(1, s2), V.gather(1, s2))
         sa = s * A + a
         y = r.flatten(1).gather(1, sa) + self.gamma * V_next
         mask = td.get(keys.mask, None)
