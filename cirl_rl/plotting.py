@@ -48,8 +48,6 @@ Examples:
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 import warnings
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
@@ -64,6 +62,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Rectangle
 
+from .io import atomic_write
 from .world import World, load_world
 
 __all__ = [
@@ -221,28 +220,7 @@ def save_figure(fig: Figure, path: str | Path, dpi: int = 150) -> Path:
     if fmt not in _SAVE_FORMATS:
         raise ValueError(f"path: cannot save a figure as '.{fmt}' ({path}); use one of "
                          f"{sorted('.' + f for f in _SAVE_FORMATS)}")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            fig.savefig(f, format=fmt, dpi=dpi, bbox_inches="tight")
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    return path
-
-
-def _umask() -> int:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
+    return atomic_write(path, lambda f: fig.savefig(f, format=fmt, dpi=dpi, bbox_inches="tight"))
 
 
 def _finish(fig: Figure, path, dpi: int, show: bool) -> Figure:
