@@ -101,7 +101,7 @@ class TabularCMDP:
     @classmethod
     def from_world(cls, world: World, gamma: float | None = None) -> TabularCMDP:
         """Build the gridworld CMDP: noisy moves, absorbing exits, ``psi_k = 1`` on constrained cells."""
-        S, A = world.n_states, world.n_actions
+        A = world.n_actions
         masks = world.constraint_masks().astype(np.float64)  # [S, K]
         Psi = np.repeat(masks[:, None, :], A, axis=1)
         b = np.array([world.b[c] for c in world.constraint_ids], dtype=np.float64)
