@@ -44,8 +44,11 @@ def _gamma_pow(gamma: float, dtype: torch.dtype, n: int) -> torch.Tensor:
 
 
 def discount_weights(td: TensorDictBase, gamma: float, max_steps: int | None = None,
-                     dtype: torch.dtype = torch.float64):
+                     dtype: torch.dtype = torch.float64, step_bound: int | None = None):
     """Per-step weights of the estimator.
+
+    ``step_bound`` promises that every ``step_count`` is below it (a collector's ``max_steps``),
+    which spares the hot path a reduction over ``step_count``.
 
     Returns:
         ``(w_step, w_exit, valid, n_episodes)``: ``w_step[*R, N, T] = (1 - gamma) gamma^t`` on valid
@@ -62,21 +65,24 @@ def discount_weights(td: TensorDictBase, gamma: float, max_steps: int | None = N
     elif valid is not None:
         valid = valid.reshape(t.shape).bool()
     term = td.get(("next", "terminated")).reshape(t.shape)
-    n = int(max_steps) if max_steps is not None else int(t.max()) + 1
-    g = torch.index_select(_gamma_pow(gamma, dtype, n), 0, t.reshape(-1).clamp_max(n)).view(t.shape)
+    if step_bound is not None:
+        g = torch.index_select(_gamma_pow(gamma, dtype, int(step_bound)), 0, t.reshape(-1)).view(t.shape)
+    else:
+        n = int(max_steps) if max_steps is not None else int(t.max()) + 1
+        g = torch.index_select(_gamma_pow(gamma, dtype, n), 0, t.reshape(-1).clamp_max(n)).view(t.shape)
     if valid is None:
         w_step = (1 - gamma) * g
         w_exit = torch.where(term, gamma * g, 0.0)
-        valid = torch.ones_like(term)
+        n_ep = (t == 0).flatten(-2).sum(-1)
     else:
         term = term & valid
         w_step = torch.where(valid, (1 - gamma) * g, 0.0)
         w_exit = torch.where(term, gamma * g, 0.0)
-    n_ep = ((t == 0) & valid).flatten(-2).sum(-1)
-    if (n_ep == 0).any():
+        n_ep = ((t == 0) & valid).flatten(-2).sum(-1)
+    if not n_ep.all():
         raise ValueError("empirical_occupancy: a run has no episode start (step_count == 0) in the batch; "
                          "pass whole trajectories (reset at step_count 0)")
-    return w_step, w_exit, valid, n_ep
+    return w_step, w_exit, valid, n_ep  # valid is None when every step counts
 
 
 def _scatter(idx: torch.Tensor, w: torch.Tensor, size: int) -> torch.Tensor:
@@ -87,7 +93,8 @@ def _scatter(idx: torch.Tensor, w: torch.Tensor, size: int) -> torch.Tensor:
 
 
 def empirical_state_occupancy(td: TensorDictBase, n_states: int, gamma: float,
-                              max_steps: int | None = None, dtype: torch.dtype = torch.float64) -> torch.Tensor:
+                              max_steps: int | None = None, dtype: torch.dtype = torch.float64,
+                        step_bound: int | None = None) -> torch.Tensor:
     """Normalised state occupancy ``sigma_hat[*R, S]`` (eq. (2.9) summed over actions, exit tail included)."""
     w_step, w_exit, _, n_ep = discount_weights(td, gamma, max_steps, dtype)
     s = td.get("observation").reshape(w_step.shape)
@@ -98,7 +105,8 @@ def empirical_state_occupancy(td: TensorDictBase, n_states: int, gamma: float,
 
 def empirical_occupancy(td: TensorDictBase, n_states: int, n_actions: int, gamma: float,
                         exit_action_probs: torch.Tensor | None = None,
-                        max_steps: int | None = None, dtype: torch.dtype = torch.float64) -> torch.Tensor:
+                        max_steps: int | None = None, dtype: torch.dtype = torch.float64,
+                        step_bound: int | None = None) -> torch.Tensor:
     """Normalised state-action occupancy ``mu_hat[*R, S, A]`` from trajectories (eq. (2.9)).
 
     Args:
@@ -112,11 +120,12 @@ def empirical_occupancy(td: TensorDictBase, n_states: int, n_actions: int, gamma
             made from trajectories of different lengths on the same footing.
 
         dtype: float64 (default) for scoring, float32 on the training hot path.
+        step_bound: a known bound on ``step_count`` (a collector's ``max_steps``); skips a reduction.
 
     Returns:
         ``mu_hat[*R, S, A]``. Sums to 1 when every episode ends in an exit.
     """
-    w_step, w_exit, _, n_ep = discount_weights(td, gamma, max_steps, dtype)
+    w_step, w_exit, _, n_ep = discount_weights(td, gamma, max_steps, dtype, step_bound)
     s = td.get("observation").reshape(w_step.shape).long()
     a = td.get("action").reshape(w_step.shape).long()
     s2 = td.get(("next", "observation")).reshape(w_step.shape)

@@ -276,8 +276,9 @@ class CIRLTrainer:
         self.policy.log_probs.copy_(self.policy_step(self.policy.log_probs, self.qvalue.Q.detach()))
         # dual steps (eq. (2.18), (2.21) or (2.11))
         if self.occupancy_source == "sampled":
+            # the collector truncates episodes at max_steps, so every step counts: step_bound, no mask
             mu_pi = empirical_occupancy(batch, self.cmdp.n_states, self.cmdp.n_actions, self.cmdp.gamma,
-                                        max_steps=self.max_steps, dtype=self.dtype)
+                                        step_bound=self.max_steps + 1, dtype=self.dtype)
         else:
             # factor I - gamma P_pi once for pi_{t+1}: its occupancy now, its Q at the next iteration
             self._system = exact.PolicySystem(self._P, self.policy.probs(), self.cmdp.gamma)

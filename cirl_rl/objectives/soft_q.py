@@ -108,26 +108,28 @@ class SoftQLoss(LossModule):
         s = td.get(keys.observation).reshape(R, -1)
         a = td.get(keys.action).reshape(R, -1)
         s2 = td.get(keys.next_observation).reshape(R, -1)
-        d = td.get(keys.terminated).reshape(R, -1)
         log_pi = self._log_policy().detach()
         r = self._reward().detach().to(Q.dtype)
         pi = log_pi.exp()
-        ent = pi * log_pi                                                     # [R, S, A]
-        V = (pi * Q.detach()).sum(-1) - self.beta * ent.sum(-1)               # eq. (2.16), [R, S]
+        H = (pi * log_pi).sum(-1).mul_(self.beta)                             # beta * sum pi log pi, [R, S]
+        V = (pi * Q.detach()).sum(-1).sub_(H)                                 # eq. (2.16), [R, S]
         if self._terminal is not None and self._terminal.shape[0] == S:
             # exits: V_exit = V_r^pi / (1 - gamma), looked up in the same table
-            V_exit = ((pi * r).sum(-1) - self.beta * ent.sum(-1)) / (1 - self.gamma)
+            V_exit = (pi * r).sum(-1).sub_(H).div_(1 - self.gamma)
             V_next = torch.where(self._terminal, V_exit, V).gather(1, s2)
         else:
+            d = td.get(keys.terminated).reshape(R, -1)
             V_exit = soft_state_value(r, log_pi, self.beta) / (1 - self.gamma)
             V_next = torch.where(d, V_exit.gather(1, s2), V.gather(1, s2))
         sa = s * A + a
-        y = r.flatten(1).gather(1, sa) + self.gamma * V_next
+        y = r.flatten(1).gather(1, sa).add_(V_next, alpha=self.gamma)
         mask = td.get(keys.mask, None)
         if self.normalise == "visits":
             ones = torch.ones_like(y) if mask is None else mask.reshape(R, -1).to(y.dtype)
             n = torch.zeros(R, S * A, dtype=y.dtype).scatter_add_(1, sa, ones)
-            w = ones / n.gather(1, sa).clamp_min(1)
+            w = n.gather(1, sa).clamp_min_(1).reciprocal_()
+            if mask is not None:
+                w.mul_(ones)
         else:
             w = torch.full_like(y, 1.0 / y.shape[1]) if mask is None else _mask_weights(mask.reshape(R, -1), y.dtype)
         return sa, y, w
@@ -144,7 +146,7 @@ class SoftQLoss(LossModule):
         """Write ``d loss_qvalue / d Q`` into ``Q.grad`` in closed form (eq. (2.17)); returns the TD errors."""
         sa, y, w = self.targets(td)
         Q = self.qvalue.Q
-        err = Q.detach().flatten(1).gather(1, sa) - y
+        err = Q.detach().flatten(1).gather(1, sa).sub_(y)
         g = torch.zeros_like(Q).flatten(1).scatter_add_(1, sa, w * err)
         Q.grad = g.view_as(Q)
         return err
