@@ -5,7 +5,8 @@
 
 Prints the median (over repeats) time per run-iteration: the wall time of one iteration of all
 R runs divided by R, at the Table B.1 sampling setting (20 trajectories x 10 steps per run), and
-the ratio against the thesis-style baseline (bench/thesis_baseline.py: per-step Python rollouts,
+the ratio against the thesis-style baseline (bench/thesis_baseline.py: per-step rollouts through
+the registered env made with gymnasium.make, as appendix A.1 does,
 np.add.at), timed in the same command, interleaved with ours so that load changes hit both.
 Evaluation, logging and checkpoint hooks are off: this is the iteration itself.
 """
@@ -26,7 +27,9 @@ from thesis_baseline import ThesisStyleSGDA
 from cirl_rl.config import load_config
 from cirl_rl.experiment import prepare
 from cirl_rl.trainer import CIRLTrainer
-from cirl_rl.envs.gym_env import GridworldEnv
+import gymnasium as gym
+
+import cirl_rl.envs  # noqa: F401  (registers the gym ids)
 
 QUIET = ["hooks.tensorboard=false", "hooks.progress=false", "hooks.checkpoint_every=0", "hooks.eval_every=10000000"]
 
@@ -53,7 +56,11 @@ def make_baseline(tr, cmdp, cfg, gym_env=True):
         eta_pi=float(cfg.optim.eta_pi), eta_w=float(cfg.optim.eta_w), eta_xi=float(cfg.optim.eta_xi),
         radius=float(cfg.projection.radius), sigma_E=tr.expert_features[0].double().numpy(),
         batch_size=int(cfg.collector.batch_size), max_steps=int(cfg.collector.max_steps),
-        env=GridworldEnv(cmdp) if gym_env else None)
+        env=gym.make(GYM_IDS[Path(cmdp.world.source).name], world=cmdp) if gym_env else None)
+
+
+# appendix A.1, line 2: env = make("gridworld-v0", cfg=cfg.env) -- the registered env with its wrappers
+GYM_IDS = {"gridworld_6x6.json": "cirl_rl/Gridworld-v0", "lab_maze.json": "cirl_rl/LabMaze-v0"}
 
 
 def main():

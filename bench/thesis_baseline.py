@@ -1,7 +1,7 @@
 """A plain-numpy SGDA-CIRL iteration in the style of the thesis's appendix A / §3.4.4 (the speed baseline).
 
-Per-step Python rollouts through a Gymnasium env (``generate_until_done``: one ``env.step`` at
-a time, the agent drawing ``a ~ pi(.|s)`` with ``rng.choice``, rows appended to a buffer), a
+Per-step Python rollouts through the registered Gymnasium env, made with ``gymnasium.make`` as
+in appendix A.1 (``generate_until_done``: one ``env.step`` at a time, the agent drawing ``a ~ pi(.|s)`` with ``rng.choice``, rows appended to a buffer), a
 transition buffer of index arrays, ``np.add.at`` for the Q gradient, NPG in probability space.
 One run. This is deliberately the thesis's structure, not an optimised numpy program: it is what
 ``bench/bench_sgda.py`` compares the fused torch trainer against. ``env=None`` swaps the gym env
