@@ -173,14 +173,15 @@ def write_figures(trainer: CIRLTrainer, out: Path) -> None:
 
     world = trainer.cmdp.world
     h = trainer.history
-    best = int(np.argmin(h["occupancy_l1"][-1]))
-    r = trainer.output_reward()[best].to(torch.float64)
-    pi = trainer.output_policy()[best].to(torch.float64)
-    fig = plot_comparison(world, [
-        {"reward": trainer.expert.r, "policy": trainer.expert.pi, "title": "expert (true reward)"},
-        {"reward": r, "policy": pi, "title": f"{trainer.name}, run {best} (learned reward)"},
-    ], share_scale=False, path=out / "reward_policy.png")
-    del fig
+    l1, dist = h["occupancy_l1"][-1], h["reward_distance"][-1]
+    R_all, pi_all = trainer.output_reward().to(torch.float64), trainer.output_policy().to(torch.float64)
+    panels = [{"reward": trainer.expert.r, "policy": trainer.expert.pi, "title": "expert (true reward)"}]
+    for k, why in ((int(np.argmin(l1)), "best occupancy L1"), (int(np.argmin(dist)), "best reward distance")):
+        if len(panels) == 2 and k == int(np.argmin(l1)):
+            continue  # one run is best at both
+        panels.append({"reward": R_all[k], "policy": pi_all[k],
+                       "title": f"{trainer.name} run {k} ({why}: L1 {l1[k]:.3f}, r-dist {dist[k]:.2f})"})
+    plot_comparison(world, panels, share_scale=False, path=out / "reward_policy.png")
     steps = np.asarray(h["iteration"])
     curves = {k: np.stack(h[k]).T for k in ("occupancy_l1", "occupancy_l1_empirical", "reward_distance",
                                              "reward_gap", "constraint_violation", "w_norm", "xi")}

@@ -50,8 +50,8 @@ optim:
   weight_decay_w: 0.0        # ridge on w: w <- (1 - eta_w * wd) w before the dual step
 
 projection:
-  kind: l2_ball              # l1_ball | l2_ball | linf_ball | nonneg | none
-  radius: 1.4142135623730951 # sqrt(2), Table B.1
+  kind: l1_ball              # l1_ball | l2_ball | linf_ball | nonneg | none (config=sgda_cirl_l2: the thesis's L2 ball)
+  radius: 2.0                # ||r_E||_1 of the 6x6 world (two exits of reward 1)
 
 dual:
   reward: projected_gradient
