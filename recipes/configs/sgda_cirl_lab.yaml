@@ -1,0 +1,11 @@
+# SGDA-CIRL on the laboratory maze (16x31): longer trajectories reach the far cells, and the L1
+# radius is ||r_E||_1 of this world (five exits of reward 1).
+base: sgda_cirl
+config_name: sgda_cirl_lab
+world: envs/lab_maze.json
+max_iter: 50000
+collector:
+  max_steps: 40
+projection:
+  kind: l1_ball
+  radius: 5.0
