@@ -24,7 +24,29 @@ from .policy import TabularPolicy
 from .trainer import CIRLTrainer, ExpertInfo
 from .world import load_world
 
+def user_errors() -> tuple[type[BaseException], ...]:
+    """Errors caused by bad input (a file, a field, a config key): recipes print their message, no traceback."""
+    from .cmdp import CMDPError
+    from .demos import DemoWorldMismatchError
+    from .projections import ProjectionError
+    from .world import WorldError
+
+    return (ConfigError, WorldError, CMDPError, DemoWorldMismatchError, ProjectionError,
+            constrained.ConstraintInfeasibleError, FileNotFoundError)
+
+
+def run_cli(main, argv) -> None:
+    """Run a recipe's ``main(argv)``; bad input exits with status 2 and one readable message."""
+    try:
+        main(argv)
+    except user_errors() as e:
+        print(f"error: {e}", file=sys.stderr)
+        raise SystemExit(2) from None
+
+
 __all__ = [
+    "run_cli",
+    "user_errors",
     "first_episode_mask",
     "make_expert",
     "output_dir_for",

@@ -266,9 +266,15 @@ class World:
 def load_world(path: str | Path, **overrides: Any) -> World:
     """Load and validate a world JSON file. ``overrides`` replace top-level fields (e.g. noise)."""
     path = Path(path)
+    if not path.exists() and not path.is_absolute():
+        # a relative path such as "envs/lab_maze.json" also resolves against the repository root,
+        # so the recipes run from any working directory
+        in_repo = Path(__file__).resolve().parent.parent / path
+        if in_repo.exists():
+            path = in_repo
     if not path.exists():
-        raise WorldError(f"{path}: no such world file; pass one of the files in envs/ "
-                         f"(e.g. envs/gridworld_6x6.json)")
+        shipped = sorted(p.name for p in (Path(__file__).resolve().parent.parent / "envs").glob("*.json"))
+        raise WorldError(f"{path}: no such world file; pass a path to a world JSON, e.g. one of envs/{shipped}")
     try:
         data = json.loads(path.read_text())
     except json.JSONDecodeError as e:

@@ -13,5 +13,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from sgda_cirl import main
 
+from cirl_rl.experiment import run_cli
+
 if __name__ == "__main__":
-    main(sys.argv[1:], default_config="gda_cirl")
+    run_cli(lambda argv: main(argv, default_config="gda_cirl"), sys.argv[1:])

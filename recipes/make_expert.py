@@ -19,7 +19,7 @@ from cirl_rl import constrained, exact
 from cirl_rl.cmdp import TabularCMDP
 from cirl_rl.config import apply_overrides
 from cirl_rl.demos import save_demonstrations
-from cirl_rl.experiment import sample_demonstrations
+from cirl_rl.experiment import run_cli, sample_demonstrations
 from cirl_rl.io import atomic_write_json
 from cirl_rl.plotting import plot_world
 from cirl_rl.world import load_world
@@ -56,4 +56,4 @@ def main(argv):
 
 if __name__ == "__main__":
     torch.set_num_threads(1)
-    main(sys.argv[1:])
+    run_cli(main, sys.argv[1:])

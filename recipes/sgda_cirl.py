@@ -11,7 +11,7 @@ Writes into the output folder: TensorBoard events, config.yaml, checkpoint.pt, s
 import sys
 
 from cirl_rl.config import load_config
-from cirl_rl.experiment import output_dir_for, prepare, print_summary, write_outputs
+from cirl_rl.experiment import output_dir_for, prepare, print_summary, run_cli, write_outputs
 from cirl_rl.trainer import CIRLTrainer
 
 
@@ -27,4 +27,4 @@ def main(argv: list[str], default_config: str = "sgda_cirl") -> dict:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    run_cli(main, sys.argv[1:])

@@ -31,3 +31,13 @@ def test_bad_values_and_syntax():
         load_config("sgda_cirl", ["runs"])
     with pytest.raises(ConfigError, match="named configs are"):
         load_config("sgda_cirl", ["config=does_not_exist"])
+
+
+def test_recipes_report_bad_input_without_a_traceback(capsys):
+    from cirl_rl.experiment import run_cli
+
+    with pytest.raises(SystemExit) as e:
+        run_cli(lambda argv: load_config("sgda_cirl", argv), ["optim.eta_qq=1"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "optim.eta_qq" in err and "Traceback" not in err

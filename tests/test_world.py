@@ -122,3 +122,10 @@ def test_infer_dimensions():
     assert w.shape == (5, 6)
     assert w.cell_to_metres(0, 0) == (1.0, 0.0)
     assert math.isclose(w.bounds[0], 0.5)
+
+
+def test_relative_world_paths_resolve_from_any_directory(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert load_world("envs/gridworld_6x6.json").shape == (6, 6)
+    with pytest.raises(WorldError, match="gridworld_6x6.json"):
+        load_world("envs/nope.json")
