@@ -1,6 +1,7 @@
 """The trainer end to end: it learns on a tiny world with a known answer, checkpoints, resumes
 bit-identically, and swaps pieces from the config."""
 
+import numpy as np
 import pytest
 import torch
 
@@ -107,3 +108,20 @@ def test_iterate_averaging_is_reported_and_saved(tiny_setup, tmp_path):
     torch.testing.assert_close(torch.as_tensor(tr.history["occupancy_l1"][-1]), l1)
     lp = load_policy(tmp_path / "checkpoint.pt", run=0)
     torch.testing.assert_close(lp.probs, avg[0].double())
+
+
+def test_pm5_convergence_rule():
+    from cirl_rl.hooks import pm5_convergence
+
+    steps = np.arange(0, 700, 100)
+    vals = np.array([[1.0, 0.5], [0.5, 0.2], [0.2, 0.11], [0.104, 0.2], [0.1, 0.101], [0.1, 0.1], [0.1, 0.1]])
+    # run 0 enters +-5 % of 0.1 at step 300 (0.104) and stays; run 1 leaves it at step 300 (0.2), so 400
+    assert pm5_convergence(vals, steps).tolist() == [300, 400]
+
+
+def test_early_stop_hook_stops_a_converged_run(tiny_setup, tmp_path):
+    tr = _trainer(tiny_setup, "gda_cirl", ["max_iter=20000", "hooks.eval_every=100", "hooks.early_stop=true",
+                                           "hooks.early_stop_patience=5"], tmp_path).run()
+    assert tr.iteration < 20000 and tr.stop_reason.startswith("early stop")
+    last = np.stack(tr.history["occupancy_l1"][-5:])
+    assert (np.abs(last - last[-1]) <= 0.05 * last[-1]).all()
