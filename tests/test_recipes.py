@@ -7,16 +7,14 @@ from pathlib import Path
 import pytest
 import torch
 
-from conftest import TINY
-
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "recipes"))
 
 
 @pytest.fixture()
-def tiny_file(tmp_path):
+def tiny_file(tmp_path, tiny_world):
     p = tmp_path / "tiny.json"
-    p.write_text(json.dumps(TINY))
+    p.write_text(json.dumps(tiny_world.to_dict()))
     return p
 
 
