@@ -30,6 +30,7 @@ __all__ = [
     "ProjectionError",
     "project",
     "project_l1_ball",
+    "project_l1_ball_nonneg",
     "project_l2_ball",
     "project_linf_ball",
     "project_none",
@@ -134,6 +135,21 @@ def project_nonneg(x: torch.Tensor, radius: Radius | None = None) -> torch.Tenso
     return x.clamp_min(0)
 
 
+def project_l1_ball_nonneg(x: torch.Tensor, radius: Radius) -> torch.Tensor:
+    """Project onto ``{y >= 0 : ||y||_1 <= radius}`` (non-negative rewards with an L1 budget).
+
+    The projection onto this intersection is ``max(x - theta, 0)`` with the smallest ``theta >= 0``
+    that meets the budget, which is the L1-ball projection of ``max(x, 0)``.
+
+    Args:
+        x: ``[*, D]``. radius: float or tensor broadcastable to ``[*]``.
+
+    Returns:
+        ``[*, D]``, non-negative.
+    """
+    return project_l1_ball(x.clamp_min(0), radius)
+
+
 def project_none(x: torch.Tensor, radius: Radius | None = None) -> torch.Tensor:
     """The identity (unconstrained parameters); ``radius`` is ignored."""
     return x
@@ -141,6 +157,7 @@ def project_none(x: torch.Tensor, radius: Radius | None = None) -> torch.Tensor:
 
 PROJECTIONS: dict[str, Callable[[torch.Tensor, Radius | None], torch.Tensor]] = {
     "l1_ball": project_l1_ball,
+    "l1_ball_nonneg": project_l1_ball_nonneg,
     "l2_ball": project_l2_ball,
     "linf_ball": project_linf_ball,
     "nonneg": project_nonneg,

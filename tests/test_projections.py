@@ -18,9 +18,12 @@ def cvx_project(x: np.ndarray, kind: str, radius: float) -> np.ndarray:
         cons = [y >= 0]
     elif kind == "none":
         cons = []
+    elif kind == "l1_ball_nonneg":
+        cons = [y >= 0, cp.norm(y, 1) <= radius]
     else:
         cons = [cp.norm(y, BALLS[kind] if BALLS[kind] != "inf" else "inf") <= radius]
-    cp.Problem(cp.Minimize(cp.sum_squares(y - x)), cons).solve(solver=cp.CLARABEL)
+    cp.Problem(cp.Minimize(cp.sum_squares(y - x)), cons).solve(solver=cp.CLARABEL, tol_gap_abs=1e-11,
+                                                              tol_gap_rel=1e-11, tol_feas=1e-11)
     return y.value
 
 
@@ -86,3 +89,4 @@ def test_bad_radius():
     with pytest.raises(ProjectionError, match="broadcast"):
         project(torch.zeros(2, 3), "linf_ball", torch.ones(3))
     project(torch.zeros(2, 3), "nonneg")  # no radius needed
+
