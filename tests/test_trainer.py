@@ -125,3 +125,13 @@ def test_early_stop_hook_stops_a_converged_run(tiny_setup, tmp_path):
     assert tr.iteration < 20000 and tr.stop_reason.startswith("early stop")
     last = np.stack(tr.history["occupancy_l1"][-5:])
     assert (np.abs(last - last[-1]) <= 0.05 * last[-1]).all()
+
+
+def test_torchrl_collector_swaps_in_from_the_config(tiny_setup, tmp_path):
+    from cirl_rl.collectors import TabularCollector
+
+    tr = _trainer(tiny_setup, "sgda_cirl", ["max_iter=60", "hooks.eval_every=30", "collector.kind=torchrl"], tmp_path)
+    assert not isinstance(tr.collector, TabularCollector)
+    tr.run()
+    assert tr.iteration == 60 and np.isfinite(tr.history["occupancy_l1"][-1]).all()
+    assert not torch.allclose(tr.qvalue.Q.detach(), torch.zeros_like(tr.qvalue.Q))
