@@ -85,6 +85,18 @@ class StepSchedule:
         return 1.0
 
 
+def make_trajectory_buffer(trajectories, batch_size: int = 20):
+    """A ``TensorDictReplayBuffer`` holding whole trajectories ``[M, T]`` (``sample()`` gives ``[batch, T]``)."""
+    import logging
+
+    from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+
+    logging.getLogger("torchrl").setLevel(logging.WARNING)  # no "Initialized LazyTensorStorage" line
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(trajectories.batch_size[0]), batch_size=batch_size)
+    rb.extend(trajectories)
+    return rb
+
+
 def _dtype(name: str) -> torch.dtype:
     return {"float32": torch.float32, "float64": torch.float64}[name]
 
@@ -140,6 +152,10 @@ class CIRLTrainer:
         if demos.batch_size[0] != R:
             raise ConfigError(f"demonstrations have {demos.batch_size[0]} runs but config 'runs' is {R}; "
                               f"pass one set per run or a single [N, T] set")
+        # the expert demonstrations sit in a TorchRL replay buffer of whole trajectories ([R * N] items of
+        # [T] steps); the dual target is estimated from its storage, and sample() serves batches of them
+        self.expert_buffer = make_trajectory_buffer(demos.reshape(-1, demos.batch_size[-1]))
+        demos = self.expert_buffer[:].reshape(demos.batch_size)
         self.occupancy_source = cfg.get("occupancy", "sampled" if cfg.algorithm == "sgda" else "exact")
         if self.occupancy_source not in ("sampled", "exact"):
             raise ConfigError(f"config key 'occupancy': {self.occupancy_source!r}; choose 'sampled' or 'exact'")

@@ -135,3 +135,15 @@ def test_torchrl_collector_swaps_in_from_the_config(tiny_setup, tmp_path):
     tr.run()
     assert tr.iteration == 60 and np.isfinite(tr.history["occupancy_l1"][-1]).all()
     assert not torch.allclose(tr.qvalue.Q.detach(), torch.zeros_like(tr.qvalue.Q))
+
+
+def test_expert_demonstrations_sit_in_a_replay_buffer(tiny_setup, tmp_path):
+    from torchrl.data import TensorDictReplayBuffer
+
+    from cirl_rl.estimation import empirical_occupancy
+
+    tr = _trainer(tiny_setup, "sgda_cirl", ["max_iter=1"], tmp_path)
+    demos = tiny_setup[2]
+    assert isinstance(tr.expert_buffer, TensorDictReplayBuffer) and len(tr.expert_buffer) == 2 * 3000
+    assert tr.expert_buffer.sample().batch_size == torch.Size([20, 60])
+    torch.testing.assert_close(tr.expert_mu_full, empirical_occupancy(demos, 12, 4, tiny_setup[0].gamma))
