@@ -194,6 +194,12 @@ class TensorBoardHook(Hook):
             elif torch.is_tensor(v) or isinstance(v, (float, int)):
                 v = torch.as_tensor(v, dtype=torch.float64)
                 w.add_scalar(f"losses/{k}" if k.startswith("loss") else f"train/{k}", float(v.mean()), step)
+        loss = getattr(trainer, "q_step", None)
+        if trainer.last_batch is not None and hasattr(loss, "tensor_keys") and "loss_qvalue" not in info:
+            with torch.no_grad():  # the TD loss of the latest batch (after its update), eq. (2.14)
+                out = loss(trainer.last_batch)
+            w.add_scalar("losses/loss_qvalue", float(out["loss_qvalue"]) / trainer.R, step)
+            w.add_scalar("losses/td_error", float(out["td_error"]), step)
         if trainer.last_eval is not None and trainer.history["iteration"][-1] == step:
             for k, v in trainer.last_eval.items():
                 w.add_scalar(f"metrics/{k}", float(v.mean()), step)

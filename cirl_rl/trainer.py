@@ -205,6 +205,7 @@ class CIRLTrainer:
         self.w_avg = self.reward.w.detach().clone()
         self._P, self._nu0 = cmdp.P.to(dt), cmdp.nu0.to(dt)
         self._system = None  # exact.PolicySystem of the current policy (exact occupancy only)
+        self.last_batch = None  # the latest policy batch (hooks log the TD loss on it)
 
     # ------------------------------------------------------------------ pieces
     def _log_pi(self) -> torch.Tensor:
@@ -274,6 +275,7 @@ class CIRLTrainer:
         info: dict[str, Any] = {}
         self._apply_schedule()
         batch = self.collector.next() if self.collector is not None else None
+        self.last_batch = batch
         # Q step (eq. (2.17), (2.19)) or exact evaluation (Algorithm 1)
         if isinstance(self.q_step, SoftQLoss):
             if self.cfg.loss.get("autograd", False):

@@ -39,6 +39,8 @@ def test_recipe_writes_every_output(config, tiny_file, tmp_path):
     ev = EventAccumulator(str(next((out / "tensorboard").glob("events.*")))).Reload()
     tags = ev.Tags()["scalars"]
     assert "metrics/occupancy_l1" in tags and "charts/iterations_per_second" in tags
+    if config == "sgda_cirl":
+        assert "losses/loss_qvalue" in tags and "train/grad_w_norm" in tags
     assert len(ev.Scalars("metrics/occupancy_l1")) == 4
     ck = torch.load(out / "checkpoint.pt", weights_only=True)
     assert ck["config"]["world"] == str(tiny_file) and ck["state"]["iteration"] == 400
