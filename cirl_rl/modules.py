@@ -60,13 +60,14 @@ class LinearReward(nn.Module):
         self.register_buffer("_col", (col if col is not None else torch.ones(D)).to(dtype))
         self._all_cols = bool(self._state_onehot and (self._col == 1).all())
 
-    def forward(self) -> torch.Tensor:
-        """``r[R, S, A]``."""
+    def forward(self, w: torch.Tensor | None = None) -> torch.Tensor:
+        """``r[R, S, A] = Phi w`` for the module's ``w`` (or the given ``w[R, D]``, e.g. an averaged iterate)."""
+        w = self.w if w is None else w
         if self._state_onehot:
-            w = self.w if self._all_cols else self.w * self._col
+            w = w if self._all_cols else w * self._col
             return w.unsqueeze(-1).expand(-1, -1, self.Phi.shape[1])
         S, A, D = self.Phi.shape
-        return (self.w @ self.Phi.reshape(S * A, D).T).view(-1, S, A)
+        return (w @ self.Phi.reshape(S * A, D).T).view(-1, S, A)
 
     def feature_expectation(self, mu: torch.Tensor) -> torch.Tensor:
         """``Phi^T mu``, ``[R, D]`` for an occupancy ``mu[R, S, A]`` (or ``[S, A]``)."""

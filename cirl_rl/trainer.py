@@ -322,14 +322,8 @@ class CIRLTrainer:
 
     def output_reward(self) -> torch.Tensor:
         """The learned reward ``r_w = Phi w`` reported as the result, ``[R, S, A]`` (averaged ``w`` if ``average > 0``)."""
-        if not self.average:
-            return self.reward().detach()
         with torch.no_grad():
-            w = self.reward.w.detach().clone()
-            self.reward.w.copy_(self.w_avg)
-            r = self.reward().detach().clone()
-            self.reward.w.copy_(w)
-        return r
+            return self.reward(self.w_avg if self.average else None).detach()
 
     def run(self) -> CIRLTrainer:
         """Iterate until ``max_iter`` or a hook stops; hooks see every iteration."""
