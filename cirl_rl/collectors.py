@@ -83,7 +83,7 @@ from .cmdp import TabularCMDP
 from .envs.tabular import TransitionTables
 from .policy import TabularPolicy
 
-__all__ = ["TabularCollector", "alias_table", "make_torchrl_collector"]
+__all__ = ["TabularCollector", "alias_table", "make_torchrl_collector", "simulated_occupancy"]
 
 _DT = torch.float64
 
@@ -430,3 +430,33 @@ def make_torchrl_collector(cmdp: TabularCMDP, policy: TabularPolicy, batch_size:
     collector_kwargs.setdefault("auto_register_policy_transforms", False)
     return Collector(env, policy, frames_per_batch=env.batch_size.numel() * int(frames_per_batch),
                      total_frames=total_frames, **collector_kwargs)
+
+
+def simulated_occupancy(cmdp: TabularCMDP, pi: torch.Tensor, n_episodes: int, max_steps: int, *,
+                        seed: int = 0, chunk: int = 2000) -> torch.Tensor:
+    """Occupancy ``mu[*R, S, A]`` (float64) of the policy ``pi[*R, S, A]`` from ``n_episodes`` simulated
+    episodes per run, each from ``s_0 ~ nu0`` and truncated at ``max_steps`` steps (eq. (2.9)).
+
+    The model-free way to score a policy that is known as a table: only the simulator (this
+    collector) touches ``P``. Episodes are sampled ``chunk`` at a time to bound memory. Used for
+    the ``cloned`` dual target of SGDA-CIRL (the occupancy of the cloned expert policy), where it
+    has to be estimated exactly like the learner's own occupancy: same ``nu0``, same truncation.
+    """
+    from .estimation import empirical_occupancy, first_episode_mask
+
+    pi = torch.as_tensor(pi, dtype=torch.float64)
+    R = list(pi.shape[:-2])
+    if n_episodes < 1:
+        raise ValueError(f"simulated_occupancy: n_episodes must be >= 1, got {n_episodes}")
+    total, done = None, 0
+    k = 0
+    while done < n_episodes:
+        n = min(chunk, n_episodes - done)
+        col = TabularCollector(cmdp, pi, batch_size=[*R, n], frames_per_batch=int(max_steps),
+                               max_steps=int(max_steps), seed=seed + k, minimal=True, track_traj_ids=False)
+        td = col.rollout()
+        td.set("mask", first_episode_mask(td))
+        mu = empirical_occupancy(td, cmdp.n_states, cmdp.n_actions, cmdp.gamma) * n
+        total = mu if total is None else total + mu
+        done, k = done + n, k + 1
+    return total / n_episodes

@@ -27,7 +27,7 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDictBase
 
-__all__ = ["discount_weights", "empirical_occupancy", "empirical_state_occupancy"]
+__all__ = ["cloned_policy", "discount_weights", "first_episode_mask", "empirical_occupancy", "empirical_state_occupancy"]
 
 
 _POW: dict = {}
@@ -136,3 +136,33 @@ def empirical_occupancy(td: TensorDictBase, n_states: int, n_actions: int, gamma
     else:
         mu = mu + tail.unsqueeze(-1) * torch.as_tensor(exit_action_probs, dtype=dtype)
     return mu / n_ep.reshape(*n_ep.shape, 1, 1).to(dtype)
+
+
+def first_episode_mask(td: TensorDictBase) -> torch.Tensor:
+    """``mask[*, T]``: True up to and including the step that ends each row's first episode."""
+    done = td.get(("next", "done")).squeeze(-1)
+    before = torch.cumsum(done.to(torch.int64), dim=-1) - done.to(torch.int64)
+    return before == 0
+
+
+def cloned_policy(td: TensorDictBase, n_states: int, n_actions: int) -> torch.Tensor:
+    """The expert's policy cloned by counting, ``pi_hat(a | s) = n(s, a) / n(s)``, ``[*R, S, A]`` float64.
+
+    ``n`` counts the valid steps (``mask``, if present) of the demonstrations ``td[*R, N, T]``;
+    states the demonstrations never visit get the uniform policy. ``pi_hat`` is the
+    maximum-likelihood estimate of the expert's policy, so the occupancy of ``pi_hat`` under the
+    true dynamics is the maximum-likelihood estimate of the expert's occupancy when the dynamics
+    are known or can be simulated (the ``cloned`` dual target, see ``docs/equations.md``). It keeps
+    the demonstrations' information about the expert's *actions* and drops their start-state and
+    transition sampling noise, which eq. (2.9) carries into the dual target.
+    """
+    s = td.get("observation")
+    a = td.get("action").reshape(s.shape)
+    lead = s.shape[:-2]
+    m = td.get("mask", None)
+    ones = torch.ones(s.shape, dtype=torch.float64) if m is None else m.reshape(s.shape).to(torch.float64)
+    idx = (s.long() * n_actions + a.long()).reshape(*lead, -1)
+    n = torch.zeros(*lead, n_states * n_actions, dtype=torch.float64)
+    n = n.scatter_add_(-1, idx, ones.reshape(*lead, -1)).unflatten(-1, (n_states, n_actions))
+    ns = n.sum(-1, keepdim=True)
+    return torch.where(ns > 0, n / ns.clamp_min(1.0), torch.full_like(n, 1.0 / n_actions))

@@ -16,6 +16,7 @@ from . import constrained, exact
 from .cmdp import TabularCMDP
 from .config import Config, ConfigError
 from .demos import load_demonstrations
+from .estimation import first_episode_mask
 from .envs.tabular import TabularEnv
 from .features import is_state_only
 from .hooks import pm5_convergence
@@ -71,13 +72,6 @@ def make_expert(cmdp: TabularCMDP, beta: float, method: str = "dual_ascent") -> 
         mu = exact.occupancy(cmdp.P, cmdp.nu0, sol.pi, cmdp.gamma)
         return ExpertInfo(r=cmdp.r.clone(), pi=sol.pi, mu=mu, xi=getattr(sol, "xi", None))
     raise ConfigError(f"config key 'expert.method': unknown {method!r}; choose 'dual_ascent' or 'convex'")
-
-
-def first_episode_mask(td: TensorDict) -> torch.Tensor:
-    """``mask[*, T]``: True up to and including the step that ends each row's first episode."""
-    done = td.get(("next", "done")).squeeze(-1)
-    before = torch.cumsum(done.to(torch.int64), dim=-1) - done.to(torch.int64)
-    return before == 0
 
 
 def sample_demonstrations(cmdp: TabularCMDP, pi: torch.Tensor, n: int, horizon: int, seed: int,

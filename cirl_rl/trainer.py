@@ -2,8 +2,11 @@
 
 One iteration, in the order of Algorithm 2 (Algorithm 1 replaces sampling by exact quantities):
 
-1. the current policy samples ``collector.batch_size`` trajectories of ``collector.max_steps``
-   steps per run (``TabularCollector`` or TorchRL ``Collector``; skipped when nothing needs samples);
+1. the current policy samples ``collector.batch_size`` trajectories of ``collector.frames_per_batch``
+   steps per run (``TabularCollector`` or TorchRL ``Collector``; skipped when nothing needs samples).
+   Episodes are truncated at ``collector.max_steps``; when that is longer than a batch, the envs
+   carry on across iterations (TorchRL's auto-reset streams) and the estimators count every step
+   with its own ``step_count``;
 2. ``r <- Phi w - Psi xi``;
 3. the Q step: one SGD step on :class:`~cirl_rl.objectives.SoftQLoss` (eq. (2.17), (2.19)) or
    exact evaluation (:class:`~cirl_rl.objectives.ExactSoftQEvaluation`, Algorithm 1);
@@ -28,7 +31,7 @@ import torch
 from . import exact
 from .cmdp import TabularCMDP
 from .config import Config, ConfigError
-from .estimation import empirical_occupancy
+from .estimation import cloned_policy, empirical_occupancy
 from .features import make_features
 from .hooks import DUAL_CONSTRAINT_STEPS, DUAL_REWARD_STEPS, HOOKS, Hook
 from .modules import ConstraintTerm, LinearReward, TabularSoftQ
@@ -159,11 +162,9 @@ class CIRLTrainer:
         self.occupancy_source = cfg.get("occupancy", "sampled" if cfg.algorithm == "sgda" else "exact")
         if self.occupancy_source not in ("sampled", "exact"):
             raise ConfigError(f"config key 'occupancy': {self.occupancy_source!r}; choose 'sampled' or 'exact'")
-        # The dual target must be estimated like the policy's occupancy: sampled policy batches hold
-        # episodes of at most max_steps steps, so the expert's estimate is truncated the same way.
         self.expert_mu_full = empirical_occupancy(demos, S, A, gamma)                             # [R, S, A]
-        self.expert_mu_matched = (empirical_occupancy(demos, S, A, gamma, max_steps=self.max_steps)
-                                  if self.occupancy_source == "sampled" else self.expert_mu_full)
+        self.expert_target = cfg.expert.get("target", "empirical")
+        self.expert_mu_matched = self._expert_target(demos)                                       # [R, S, A]
         self.expert_features = self.reward.feature_expectation(self.expert_mu_matched.to(dt))      # [R, D]
 
         # steps -----------------------------------------------------------------
@@ -208,6 +209,40 @@ class CIRLTrainer:
         self.last_batch = None  # the latest policy batch (hooks log the TD loss on it)
 
     # ------------------------------------------------------------------ pieces
+    def _expert_target(self, demos) -> torch.Tensor:
+        """The expert occupancy the reward dual step matches, ``[R, S, A]`` float64 (``expert.target``).
+
+        * ``empirical``: eq. (2.9) on the demonstrations (the thesis). For sampled occupancies the
+          demonstrations are truncated at ``collector.max_steps``, like the policy's episodes.
+        * ``cloned``: the occupancy of the cloned expert policy ``pi_hat(a|s) = n(s, a) / n(s)``
+          (:func:`~cirl_rl.estimation.cloned_policy`), exact for GDA-CIRL, and from
+          ``expert.cloned_episodes`` simulated episodes per run for SGDA-CIRL (estimated exactly like
+          the policy's own occupancy, so only the simulator touches ``P``). The maximum-likelihood
+          estimate of ``mu_E`` when the dynamics are known or simulated: it keeps what the
+          demonstrations say about the expert's actions and drops their start-state and transition
+          noise (``docs/results.md``: reward distance 0.65 -> 0.28 for GDA-CIRL, L1 ball).
+        """
+        cmdp, S, A = self.cmdp, self.cmdp.n_states, self.cmdp.n_actions
+        sampled = self.occupancy_source == "sampled"
+        if self.expert_target == "empirical":
+            if not sampled:
+                return self.expert_mu_full
+            # the dual target is estimated like the policy's occupancy: sampled episodes are
+            # truncated at max_steps, so the expert's estimate is truncated the same way
+            return empirical_occupancy(demos, S, A, cmdp.gamma, max_steps=self.max_steps)
+        if self.expert_target == "cloned":
+            pi_hat = cloned_policy(demos, S, A)
+            if not sampled:
+                return exact.occupancy(cmdp.P, cmdp.nu0, pi_hat, cmdp.gamma)
+            from .collectors import simulated_occupancy
+
+            n = int(self.cfg.expert.get("cloned_episodes", 20000))
+            if n < 1:
+                raise ConfigError(f"config key 'expert.cloned_episodes' must be >= 1, got {n}")
+            return simulated_occupancy(cmdp, pi_hat, n, self.max_steps, seed=int(self.cfg.seed) + 104729)
+        raise ConfigError(f"config key 'expert.target': unknown {self.expert_target!r}; "
+                          f"choose 'empirical' (eq. (2.9)) or 'cloned' (occupancy of the cloned expert policy)")
+
     def _log_pi(self) -> torch.Tensor:
         return self.policy.log_probs
 
@@ -218,17 +253,21 @@ class CIRLTrainer:
     def _make_collector(self):
         c = self.cfg.collector
         seed = int(self.cfg.seed)
+        frames = c.get("frames_per_batch", None)  # steps per env and iteration (null: max_steps)
+        frames = self.max_steps if frames is None else int(frames)
+        if frames < 1:
+            raise ConfigError(f"config key 'collector.frames_per_batch' must be >= 1, got {frames}")
         if c.kind == "tabular":
             from .collectors import TabularCollector
 
             return TabularCollector(self.cmdp, self.policy, batch_size=[self.R, int(c.batch_size)],
-                                    frames_per_batch=self.max_steps, max_steps=self.max_steps, seed=seed,
+                                    frames_per_batch=frames, max_steps=self.max_steps, seed=seed,
                                     minimal=bool(c.get("minimal", True)))
         if c.kind == "torchrl":
             from .collectors import make_torchrl_collector
 
             return make_torchrl_collector(self.cmdp, self.policy, batch_size=[self.R, int(c.batch_size)],
-                                          frames_per_batch=self.max_steps, max_steps=self.max_steps, seed=seed)
+                                          frames_per_batch=frames, max_steps=self.max_steps, seed=seed)
         raise ConfigError(f"config key 'collector.kind': unknown collector {c.kind!r}; choose 'tabular' or 'torchrl'")
 
     def _make_hooks(self) -> list[Hook]:

@@ -6,7 +6,8 @@ from cirl_rl.config import ConfigError, load_config
 def test_defaults_and_overrides():
     cfg = load_config("sgda_cirl", ["runs=3", "optim.eta_q=0.25", "world=envs/lab_maze.json"])
     assert cfg.runs == 3 and cfg.optim.eta_q == 0.25 and cfg.world == "envs/lab_maze.json"
-    assert cfg.collector.batch_size == 20 and cfg.collector.max_steps == 10  # Table B.1 sampling
+    assert cfg.collector.batch_size == 20 and cfg.collector.frames_per_batch == 10  # Table B.1 sampling
+    assert load_config("sgda_cirl_table_b1").collector.max_steps == 10  # Table B.1: each trajectory from s0
 
 
 def test_named_variants():

@@ -69,3 +69,39 @@ def test_runs_dimension(cmdp6):
     # runs are different samples but each estimates the same measure
     assert not torch.equal(m[0], m[1])
     assert ((m - mu).abs().sum((-1, -2)) < 0.2).all()
+
+
+# ----------------------------------------------------------------------------- the cloned dual target
+def test_cloned_policy_counts_valid_steps_and_is_uniform_where_unvisited():
+    from cirl_rl.estimation import cloned_policy
+
+    td = TensorDict({
+        "observation": torch.tensor([[0, 0, 0, 1]]), "action": torch.tensor([[1, 1, 0, 0]]),
+        "mask": torch.tensor([[True, True, True, False]]),   # the last step is padding
+    }, batch_size=[1, 4])
+    pi = cloned_policy(td, n_states=3, n_actions=2)
+    torch.testing.assert_close(pi, torch.tensor([[1 / 3, 2 / 3], [0.5, 0.5], [0.5, 0.5]], dtype=torch.float64))
+
+
+def test_simulated_occupancy_is_consistent(cmdp6):
+    from cirl_rl.collectors import simulated_occupancy
+
+    pi, mu = _exact_soft(cmdp6)
+    est = simulated_occupancy(cmdp6, pi.expand(2, -1, -1), n_episodes=8000, max_steps=100, seed=3, chunk=3000)
+    assert est.shape == (2, cmdp6.n_states, cmdp6.n_actions)
+    l1 = (est - mu).abs().sum((-1, -2))
+    assert (l1 < 0.05).all(), l1                # 8000 episodes: ~0.02
+    assert not torch.equal(est[0], est[1])      # the runs are sampled independently
+
+
+def test_cloned_target_is_closer_to_the_expert_than_eq_2_9(cmdp6):
+    """The cloned target keeps the action information and drops the start and transition noise:
+    with 1000 demonstrations per run it is nearer the exact expert occupancy than eq. (2.9)."""
+    from cirl_rl.estimation import cloned_policy
+
+    pi, mu = _exact_soft(cmdp6)
+    demos = sample_demonstrations(cmdp6, pi, 1000, horizon=100, seed=5, runs=6)
+    emp = empirical_occupancy(demos, cmdp6.n_states, cmdp6.n_actions, cmdp6.gamma)
+    cloned = exact.occupancy(cmdp6.P, cmdp6.nu0, cloned_policy(demos, cmdp6.n_states, cmdp6.n_actions), cmdp6.gamma)
+    e_emp, e_cl = (emp - mu).abs().sum((-1, -2)), (cloned - mu).abs().sum((-1, -2))
+    assert e_cl.mean() < 0.5 * e_emp.mean(), (e_cl, e_emp)

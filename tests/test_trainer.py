@@ -147,3 +147,29 @@ def test_expert_demonstrations_sit_in_a_replay_buffer(tiny_setup, tmp_path):
     assert isinstance(tr.expert_buffer, TensorDictReplayBuffer) and len(tr.expert_buffer) == 2 * 3000
     assert tr.expert_buffer.sample().batch_size == torch.Size([20, 60])
     torch.testing.assert_close(tr.expert_mu_full, empirical_occupancy(demos, 12, 4, tiny_setup[0].gamma))
+
+
+def test_expert_target_from_the_config(tiny_setup, tmp_path):
+    from cirl_rl.estimation import cloned_policy, empirical_occupancy
+
+    cmdp, _, demos = tiny_setup
+    S, A = cmdp.n_states, cmdp.n_actions
+    gda = _trainer(tiny_setup, "gda_cirl", ["expert.target=cloned"], tmp_path)
+    want = exact.occupancy(cmdp.P, cmdp.nu0, cloned_policy(demos, S, A), cmdp.gamma)
+    torch.testing.assert_close(gda.expert_mu_matched, want)
+    emp = _trainer(tiny_setup, "gda_cirl", ["expert.target=empirical"], tmp_path)
+    torch.testing.assert_close(emp.expert_mu_matched, empirical_occupancy(demos, S, A, cmdp.gamma))
+    # SGDA: simulated with the collector's truncation; near the exact cloned occupancy for long episodes
+    sg = _trainer(tiny_setup, "sgda_cirl", ["expert.target=cloned", "expert.cloned_episodes=4000",
+                                            "collector.max_steps=60"], tmp_path)
+    assert ((sg.expert_mu_matched - want).abs().sum((-1, -2)) < 0.06).all()
+    with pytest.raises(ConfigError, match="expert.target"):
+        _trainer(tiny_setup, "gda_cirl", ["expert.target=cloned_policy"], tmp_path)
+
+
+def test_episodes_continue_across_iterations_when_max_steps_exceeds_a_batch(tiny_setup, tmp_path):
+    tr = _trainer(tiny_setup, "sgda_cirl", ["collector.frames_per_batch=5", "collector.max_steps=40"], tmp_path)
+    b1, b2 = tr.collector.next(), tr.collector.next()
+    assert b1.batch_size[-1] == 5
+    steps = torch.cat([b1["step_count"], b2["step_count"]], -2).squeeze(-1)
+    assert int(steps.max()) >= 5  # some episode went on into the second batch

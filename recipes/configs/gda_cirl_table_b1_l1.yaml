@@ -13,3 +13,5 @@ projection:
   radius: 2.0
 reward:
   features: states           # "Everywhere" (Table B.1)
+expert:
+  target: empirical          # eq. (2.9), as the thesis

@@ -12,3 +12,5 @@ projection:
   radius: 1.4142135623730951
 reward:
   features: states           # "Everywhere" (Table B.1)
+expert:
+  target: empirical          # eq. (2.9), as the thesis

@@ -22,11 +22,14 @@ expert:
   horizon: 100               # demonstration length (gamma^100 ~ 3e-5 of mass left out)
   demos: null                # a demonstrations file (e.g. robot recordings) shared by all runs; null: sample per run
   seed: 1000                 # run k samples its demonstrations with seed + k
+  target: cloned             # the dual target: cloned (occupancy of pi_hat(a|s) = n(s,a)/n(s), simulated) | empirical (eq. 2.9)
+  cloned_episodes: 20000     # simulated episodes per run that estimate the cloned target (sampled occupancy only)
 
 collector:
   kind: tabular              # tabular: fused TabularCollector | torchrl: Collector over TabularEnv
   batch_size: 20             # trajectories per run per iteration (Table B.1)
-  max_steps: 10              # steps per trajectory (Table B.1)
+  frames_per_batch: 10       # steps per trajectory per iteration (Table B.1)
+  max_steps: 100             # episode truncation; > frames_per_batch: episodes go on across iterations
   minimal: true              # tabular only: yield just the keys the losses read (same values, faster)
 
 reward:

@@ -16,3 +16,7 @@ projection:
   radius: 1.4142135623730951
 reward:
   features: states
+expert:
+  target: empirical          # eq. (2.9), as the thesis
+collector:
+  max_steps: 10              # Table B.1: 10-step trajectories, each from s0
