@@ -55,8 +55,15 @@ def make_baseline(tr, cmdp, cfg, gym_env=True):
         terminal=cmdp.terminal.numpy(), gamma=cmdp.gamma, beta=float(cfg.beta), eta_q=float(cfg.optim.eta_q),
         eta_pi=float(cfg.optim.eta_pi), eta_w=float(cfg.optim.eta_w), eta_xi=float(cfg.optim.eta_xi),
         radius=float(cfg.projection.radius), sigma_E=tr.expert_features[0].double().numpy(),
-        batch_size=int(cfg.collector.batch_size), max_steps=int(cfg.collector.max_steps),
+        batch_size=int(cfg.collector.batch_size), max_steps=_frames(cfg),
         env=gym.make(GYM_IDS[Path(cmdp.world.source).name], world=cmdp) if gym_env else None)
+
+
+def _frames(cfg) -> int:
+    """Steps per trajectory and iteration: the baseline samples the same 20 x 10 transitions (at most:
+    its episodes stop at an exit, so it does a little less work than ours)."""
+    c = cfg.collector
+    return int(c.get("frames_per_batch") or c.max_steps)
 
 
 # appendix A.1, line 2: env = make("gridworld-v0", cfg=cfg.env) -- the registered env with its wrappers

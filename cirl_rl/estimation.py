@@ -125,6 +125,8 @@ def empirical_occupancy(td: TensorDictBase, n_states: int, n_actions: int, gamma
     Returns:
         ``mu_hat[*R, S, A]``. Sums to 1 when every episode ends in an exit.
     """
+    if step_bound is not None and max_steps is None and exit_action_probs is None:
+        return _occupancy_numpy(td, n_states, n_actions, gamma, int(step_bound), dtype)
     w_step, w_exit, _, n_ep = discount_weights(td, gamma, max_steps, dtype, step_bound)
     s = td.get("observation").reshape(w_step.shape).long()
     a = td.get("action").reshape(w_step.shape).long()
@@ -136,6 +138,52 @@ def empirical_occupancy(td: TensorDictBase, n_states: int, n_actions: int, gamma
     else:
         mu = mu + tail.unsqueeze(-1) * torch.as_tensor(exit_action_probs, dtype=dtype)
     return mu / n_ep.reshape(*n_ep.shape, 1, 1).to(dtype)
+
+
+_NP_POW: dict = {}
+
+
+def _occupancy_numpy(td: TensorDictBase, S: int, A: int, gamma: float, step_bound: int,
+                     dtype: torch.dtype) -> torch.Tensor:
+    """:func:`empirical_occupancy` on numpy views (the training hot path: a collector batch whose
+    ``step_count`` is below ``step_bound``). Same estimator, a third of the per-op overhead of
+    torch on arrays of a few thousand entries (``bench/bench_sgda.py``); tested equal to the torch path."""
+    import numpy as np
+
+    key = (gamma, step_bound)
+    tab = _NP_POW.get(key)
+    if tab is None:
+        g = gamma ** np.arange(step_bound + 1, dtype=np.float64)
+        tab = _NP_POW[key] = ((1 - gamma) * g, gamma * g)
+    t = td.get("step_count").numpy()
+    s = td.get("observation").numpy()
+    shape = s.shape
+    lead = shape[:-2]
+    nR = int(np.prod(lead)) if lead else 1
+    t = t.reshape(nR, -1)
+    s = s.reshape(nR, -1)
+    a = td.get("action").numpy().reshape(nR, -1)
+    s2 = td.get(("next", "observation")).numpy().reshape(nR, -1)
+    term = td.get(("next", "terminated")).numpy().reshape(nR, -1)
+    w_step, w_exit = tab[0][t], tab[1][t]
+    w_exit *= term
+    start = t == 0
+    m = td.get("mask", None)
+    if m is not None:
+        m = m.numpy().reshape(nR, -1)
+        w_step *= m
+        w_exit *= m
+        start &= m
+    n_ep = start.sum(-1)
+    if not n_ep.all():
+        raise ValueError("empirical_occupancy: a run has no episode start (step_count == 0) in the batch; "
+                         "pass whole trajectories (reset at step_count 0)")
+    row = np.arange(nR).reshape(nR, 1) * S
+    mu = np.bincount(((row + s) * A + a).ravel(), w_step.ravel(), minlength=nR * S * A).reshape(nR, S, A)
+    tail = np.bincount((row + s2).ravel(), w_exit.ravel(), minlength=nR * S).reshape(nR, S, 1)
+    mu += tail / A
+    mu /= n_ep.reshape(nR, 1, 1)
+    return torch.from_numpy(mu).view(*lead, S, A).to(dtype)
 
 
 def first_episode_mask(td: TensorDictBase) -> torch.Tensor:

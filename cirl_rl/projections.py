@@ -83,6 +83,8 @@ def project_l1_ball(x: torch.Tensor, radius: Radius) -> torch.Tensor:
         ``[*, D]`` projections, same dtype as ``x``.
     """
     r = _radius(x, radius, "l1_ball")
+    if isinstance(r, float) and x.device.type == "cpu" and not (x.requires_grad and torch.is_grad_enabled()):
+        return torch.from_numpy(_l1_ball_numpy(x.detach().numpy(), r))  # the training hot path
     a = x.abs()
     u = torch.sort(a, dim=-1, descending=True).values
     css = u.cumsum(-1) - r                                                    # [*, D]
@@ -92,6 +94,25 @@ def project_l1_ball(x: torch.Tensor, radius: Radius) -> torch.Tensor:
     y = torch.sign(x) * (a - theta).clamp_min(0)
     inside = a.sum(-1, keepdim=True) <= r
     return torch.where(inside, x, y)
+
+
+def _l1_ball_numpy(x, r: float):
+    """:func:`project_l1_ball` on a numpy array with a float radius: the same steps, less than half
+    the per-op overhead of torch for ``[R, D]`` of a few hundred entries (tested equal)."""
+    import numpy as np
+
+    a = np.abs(x)
+    inside = a.sum(-1, keepdims=True) <= r
+    if inside.all():
+        return x.copy()
+    u = -np.sort(-a, axis=-1)
+    css = np.cumsum(u, axis=-1)
+    css -= r
+    j = np.arange(1, x.shape[-1] + 1, dtype=x.dtype)
+    rho = np.maximum(np.count_nonzero(u * j > css, axis=-1), 1)[..., None]   # u_j > css_j / j is monotone
+    theta = np.take_along_axis(css, rho - 1, axis=-1) / rho.astype(x.dtype)
+    y = np.sign(x) * np.maximum(a - theta, 0)
+    return np.where(inside, x, y).astype(x.dtype, copy=False)
 
 
 def project_l2_ball(x: torch.Tensor, radius: Radius) -> torch.Tensor:

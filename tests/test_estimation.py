@@ -105,3 +105,25 @@ def test_cloned_target_is_closer_to_the_expert_than_eq_2_9(cmdp6):
     cloned = exact.occupancy(cmdp6.P, cmdp6.nu0, cloned_policy(demos, cmdp6.n_states, cmdp6.n_actions), cmdp6.gamma)
     e_emp, e_cl = (emp - mu).abs().sum((-1, -2)), (cloned - mu).abs().sum((-1, -2))
     assert e_cl.mean() < 0.5 * e_emp.mean(), (e_cl, e_emp)
+
+
+@pytest.mark.parametrize("masked", [False, True])
+def test_numpy_hot_path_equals_the_torch_estimator(cmdp6, masked):
+    """``step_bound`` selects the numpy path the trainer uses; it must equal the general one."""
+    from cirl_rl.collectors import TabularCollector
+
+    pi, _ = _exact_soft(cmdp6, beta=1.0)
+    col = TabularCollector(cmdp6, pi.expand(3, -1, -1).clone(), batch_size=[3, 30], frames_per_batch=10,
+                           max_steps=25, seed=2, minimal=True)
+    for _ in range(4):  # streams: later batches start mid-episode
+        td = col.next()
+        if masked:
+            td.set("mask", torch.rand(td.batch_size, generator=torch.Generator().manual_seed(1)) < 0.8)
+            td["step_count"][..., 0, :] = 0  # every run keeps an episode start
+            td["mask"][..., 0] = True
+        fast = empirical_occupancy(td, cmdp6.n_states, cmdp6.n_actions, cmdp6.gamma, step_bound=25)
+        ref = empirical_occupancy(td, cmdp6.n_states, cmdp6.n_actions, cmdp6.gamma)
+        torch.testing.assert_close(fast, ref)
+        f32 = empirical_occupancy(td, cmdp6.n_states, cmdp6.n_actions, cmdp6.gamma, step_bound=25,
+                                  dtype=torch.float32)
+        assert f32.dtype == torch.float32

@@ -57,6 +57,35 @@ def test_softq_closed_form_gradient_equals_autograd(cmdp6):
     torch.testing.assert_close(q.Q.grad, g_auto)
 
 
+import pytest  # noqa: E402
+
+
+@pytest.mark.parametrize("normalise", ["batch", "visits"])
+@pytest.mark.parametrize("masked", [False, True])
+def test_softq_numpy_hot_path_equals_autograd(cmdp6, normalise, masked):
+    """With declared exits, grad_ runs on numpy views; it must equal autograd through forward."""
+    R, S, A, n = 3, 36, 4, 400
+    gen = torch.Generator().manual_seed(7)
+    q = TabularSoftQ(R, S, A)
+    q.Q.data.normal_(generator=gen)
+    lp = torch.log_softmax(torch.randn(R, S, A, generator=gen), -1)
+    r = torch.randn(R, S, A, generator=gen)
+    loss = SoftQLoss(q, lambda: lp, lambda: r, beta=0.1, normalise=normalise).make_value_estimator(gamma=0.9)
+    loss.set_terminal(cmdp6.terminal)
+    s = torch.randint(0, S, (R, n), generator=gen)
+    a = torch.randint(0, A, (R, n), generator=gen)
+    s2 = torch.multinomial(cmdp6.P[s.flatten(), a.flatten()], 1, generator=gen).view(R, n)
+    td = TensorDict({"observation": s, "action": a, ("next", "observation"): s2,
+                     ("next", "terminated"): cmdp6.terminal[s2].unsqueeze(-1)}, batch_size=[R, n])
+    if masked:
+        td.set("mask", torch.rand(R, n, generator=gen) < 0.7)
+    loss(td)["loss_qvalue"].backward()
+    g_auto = q.Q.grad.clone()
+    q.Q.grad = None
+    loss.grad_(td)
+    torch.testing.assert_close(q.Q.grad, g_auto)
+
+
 def test_softq_td_converges_to_exact_soft_evaluation(tiny_cmdp):
     """Known answer: TD on model samples (no exits visited as source) reaches Q^pi of eq. (2.12)-(2.13)."""
     cm = tiny_cmdp

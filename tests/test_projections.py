@@ -40,6 +40,17 @@ def test_matches_cvxpy_on_batched_inputs(kind):
             np.testing.assert_allclose(y[i, j].numpy(), ref, atol=1e-6)
 
 
+@pytest.mark.parametrize("kind", ["l1_ball", "l1_ball_nonneg"])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_float_radius_numpy_path_matches_cvxpy(kind, dtype):
+    """A float radius on CPU takes the numpy fast path of the L1 projections (the trainer's)."""
+    x = 2.0 * torch.randn(6, 9, generator=torch.Generator().manual_seed(4), dtype=dtype)
+    y = project(x, kind, 1.3)
+    assert y.shape == x.shape and y.dtype == dtype
+    for i in range(6):
+        np.testing.assert_allclose(y[i].numpy(), cvx_project(x[i].double().numpy(), kind, 1.3), atol=1e-5)
+
+
 @pytest.mark.parametrize("kind", sorted(BALLS))
 def test_float_radius_and_result_on_boundary(kind):
     x = 5.0 * torch.randn(16, 5, generator=torch.Generator().manual_seed(1))

@@ -143,13 +143,76 @@ class SoftQLoss(LossModule):
 
     @torch.no_grad()
     def grad_(self, td: TensorDictBase) -> torch.Tensor:
-        """Write ``d loss_qvalue / d Q`` into ``Q.grad`` in closed form (eq. (2.17)); returns the TD errors."""
+        """Write ``d loss_qvalue / d Q`` into ``Q.grad`` in closed form (eq. (2.17)); returns the TD errors.
+
+        On CPU with declared exits (:meth:`set_terminal`) this runs on numpy views of the tables
+        (:meth:`_grad_numpy`, the training hot path); the result equals autograd through
+        :meth:`forward` (tested).
+        """
+        Q = self.qvalue.Q
+        if Q.device.type == "cpu" and self._terminal is not None and self._terminal.shape[0] == Q.shape[1]:
+            return self._grad_numpy(td)
         sa, y, w = self.targets(td)
         Q = self.qvalue.Q
         err = Q.detach().flatten(1).gather(1, sa).sub_(y)
         g = torch.zeros_like(Q).flatten(1).scatter_add_(1, sa, w * err)
         Q.grad = g.view_as(Q)
         return err
+
+
+    def _grad_numpy(self, td: TensorDictBase) -> torch.Tensor:
+        """:meth:`grad_` with numpy: the same targets (eq. (2.15)-(2.16)) and weights, a third of the
+        per-op overhead of torch on tables of a few hundred entries."""
+        import numpy as np
+
+        Q = self.qvalue.Q.detach()
+        R, S, A = Q.shape
+        keys = self.tensor_keys
+        s = td.get(keys.observation).numpy().reshape(R, -1)
+        a = td.get(keys.action).numpy().reshape(R, -1)
+        s2 = td.get(keys.next_observation).numpy().reshape(R, -1)
+        q = Q.numpy()
+        log_pi = self._log_policy().detach().numpy()
+        r = self._reward().detach().to(Q.dtype).numpy()
+        pi = np.exp(log_pi)
+        H = self.beta * np.einsum("rsa,rsa->rs", pi, log_pi)                        # beta sum pi log pi
+        V = np.einsum("rsa,rsa->rs", pi, q) - H                                      # eq. (2.16)
+        V_exit = (np.einsum("rsa,rsa->rs", pi, r) - H) / (1 - self.gamma)           # exits: V_r^pi / (1 - gamma)
+        V_next = np.where(self._terminal_np, V_exit, V)
+        row = self._row_offsets(R, S)
+        sa = s * A + a
+        idx = row * A + sa                                                           # r * S * A + s * A + a
+        y = r.reshape(-1)[idx] + self.gamma * V_next.reshape(-1)[row + s2]           # eq. (2.15)
+        err = q.reshape(-1)[idx] - y
+        mask = td.get(keys.mask, None)
+        n_bins = R * S * A
+        if self.normalise == "visits":
+            m = None if mask is None else mask.numpy().reshape(R, -1).astype(err.dtype)
+            n = np.bincount(idx.ravel(), m.ravel() if m is not None else None, minlength=n_bins)
+            werr = err / np.maximum(n[idx], 1)
+            if m is not None:
+                werr *= m
+        else:
+            m = None if mask is None else mask.numpy().reshape(R, -1).astype(err.dtype)
+            if m is None:
+                werr = err / err.shape[1]
+            else:
+                werr = err * (m / np.maximum(m.sum(1, keepdims=True), 1))
+        g = np.bincount(idx.ravel(), werr.ravel(), minlength=n_bins).astype(q.dtype, copy=False)
+        self.qvalue.Q.grad = torch.from_numpy(g).view(R, S, A)
+        return torch.from_numpy(err)
+
+    def _row_offsets(self, R: int, S: int):
+        import numpy as np
+
+        off = getattr(self, "_row_cache", None)
+        if off is None or off.shape[0] != R or off[-1, 0] != (R - 1) * S:
+            off = self._row_cache = np.arange(R).reshape(R, 1) * S
+        return off
+
+    @property
+    def _terminal_np(self):
+        return self._terminal.numpy()
 
 
 def _mask_weights(mask: torch.Tensor, dtype) -> torch.Tensor:
