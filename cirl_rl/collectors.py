@@ -189,6 +189,7 @@ class TabularCollector:
         code = np.where(self._term, -1, self._succ).reshape(1, S, self._AM)
         rows = np.arange(nR).reshape(nR, 1, 1) * S
         self._code = np.where(code < 0, -1, code + rows).reshape(nR * S, self._AM)
+        self._code_flat = self._code.ravel()
         nu_prob, nu_alias = alias_table(cmdp.nu0.numpy()[tab.nu_states.numpy()])
         self._nu_states, self._nu_prob = tab.nu_states.numpy(), nu_prob
         self._nu_alias_states = self._nu_states[nu_alias]
@@ -321,19 +322,20 @@ class TabularCollector:
         D = np.empty((T, B), dtype=bool)                                             # done
         hit = np.empty((self._AM, B), dtype=bool)
         hits = hit.view(np.uint8) if small else hit
-        code, ms = self._code, self.max_steps
+        code, AM = self._code_flat, self._AM
+        last = None if self.max_steps is None else self.max_steps - 1               # truncate after it
         for t in range(T):
-            g, d, x, n = X[t], D[t], X[t + 1], N[t + 1]
+            g, d, x, n, nt = X[t], D[t], X[t + 1], N[t + 1], N[t]
             np.less_equal(cdf[:, g], U[0, t], out=hit)
             c = np.add.reduce(hits, axis=0, dtype=C.dtype, out=C[t])
-            x2 = code[g, c]
-            np.less(x2, 0, out=d)
-            np.add(N[t], 1, out=n)
-            if ms is not None:
-                d |= n >= ms
+            x2 = code[g * AM + c]
+            np.less(x2, 0, out=d)                                                    # entered an exit
+            if last is not None:
+                d |= nt >= last                                                      # step_count + 1 >= max_steps
             np.copyto(x, x2)
             np.copyto(x, g0[t], where=d)
-            np.copyto(n, 0, where=d)
+            np.add(nt, 1, out=n)
+            n *= ~d
         out = self._assemble(X, N, C, D)
         self._g, self._n = X[T].copy(), N[T].copy()
         self._frames += self.batch_frames
@@ -363,12 +365,13 @@ class TabularCollector:
         term = self._term[jl]
         done = np.ascontiguousarray(D.T)
         nb = np.ascontiguousarray(N[:-1].T)
+        new = TensorDict._new_unsafe  # every entry is built here with the batch shape: skip the checks
+        bs = torch.Size(shp)
         if self.minimal:
-            return TensorDict({
-                "observation": tt(obs), "action": tt(act), "step_count": tt(nb, 1),
-                "next": TensorDict({"observation": tt(s2), "terminated": tt(term, 1), "done": tt(done, 1),
-                                    "constraint_cost": tt(cost, K)}, batch_size=shp),
-            }, batch_size=shp)
+            nxt = new({"observation": tt(s2), "terminated": tt(term, 1), "done": tt(done, 1),
+                       "constraint_cost": tt(cost, K)}, batch_size=bs)
+            return new({"observation": tt(obs), "action": tt(act), "step_count": tt(nb, 1), "next": nxt},
+                       batch_size=bs)
         names = [None] * (len(shp) - 1) + ["time"]
         n1 = nb + 1
         trunc = n1 >= ms if (ms := self.max_steps) is not None else np.zeros_like(term)
@@ -389,9 +392,9 @@ class TabularCollector:
             root[p.log_prob_key] = tt(lp[self._run_of_env[:, None], obs * self._A + act])
         if self.track_traj_ids:
             ids = np.ascontiguousarray(self._traj_ids(D).T)
-            root["collector"] = TensorDict({"traj_ids": tt(ids)}, batch_size=shp, names=names)
-        root["next"] = TensorDict(nxt, batch_size=shp, names=names)
-        return TensorDict(root, batch_size=shp, names=names)
+            root["collector"] = new({"traj_ids": tt(ids)}, batch_size=bs, names=names)
+        root["next"] = new(nxt, batch_size=bs, names=names)
+        return new(root, batch_size=bs, names=names)
 
     # ------------------------------------------------------------------ iteration
     def next(self) -> TensorDict:

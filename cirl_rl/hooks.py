@@ -59,12 +59,21 @@ class RewardDualStep:
         self.eta, self.projection, self.radius = float(eta), projection, float(radius)
         project(torch.zeros(1, 1), projection, radius)  # validates the name early
 
-    @torch.no_grad()
     def __call__(self, trainer: CIRLTrainer, mu_pi: torch.Tensor) -> dict[str, torch.Tensor]:
         rw = trainer.reward
-        grad = rw.feature_expectation(mu_pi) - trainer.expert_features  # [R, D]
-        w = rw.w.sub_(self.eta * grad.to(rw.w.dtype))
-        rw.w.copy_(project(w, self.projection, self.radius))
+        PhiT = getattr(trainer, "_PhiT", None)
+        if PhiT is not None and not torch.is_grad_enabled() and mu_pi.device.type == "cpu":
+            # hot path: the same step on numpy views (w is updated in place)
+            w = rw.w.detach().numpy()
+            grad = mu_pi.numpy().reshape(w.shape[0], -1) @ PhiT.T
+            grad -= trainer.expert_features.numpy()
+            w -= self.eta * grad
+            w[...] = project(torch.from_numpy(w), self.projection, self.radius).numpy()
+            return {"grad_w": torch.from_numpy(grad)}
+        with torch.no_grad():
+            grad = rw.feature_expectation(mu_pi) - trainer.expert_features  # [R, D]
+            w = rw.w.sub_(self.eta * grad.to(rw.w.dtype))
+            rw.w.copy_(project(w, self.projection, self.radius))
         return {"grad_w": grad}
 
 
@@ -79,11 +88,18 @@ class ConstraintDualStep:
     def __init__(self, eta: float):
         self.eta = float(eta)
 
-    @torch.no_grad()
     def __call__(self, trainer: CIRLTrainer, mu_pi: torch.Tensor) -> dict[str, torch.Tensor]:
         ct = trainer.constraint
-        slack = trainer.budget - ct.constraint_values(mu_pi)  # [R, K]
-        ct.xi.sub_(self.eta * slack.to(ct.xi.dtype)).clamp_(min=0.0)
+        PsiT = getattr(trainer, "_PsiT", None)
+        if PsiT is not None and not torch.is_grad_enabled() and mu_pi.device.type == "cpu":
+            xi = ct.xi.detach().numpy()  # hot path: numpy views, xi updated in place
+            slack = trainer.budget.numpy() - mu_pi.numpy().reshape(xi.shape[0], -1) @ PsiT.T
+            xi -= self.eta * slack
+            np.maximum(xi, 0.0, out=xi)
+            return {"constraint_slack": torch.from_numpy(slack)}
+        with torch.no_grad():
+            slack = trainer.budget - ct.constraint_values(mu_pi)  # [R, K]
+            ct.xi.sub_(self.eta * slack.to(ct.xi.dtype)).clamp_(min=0.0)
         return {"constraint_slack": slack}
 
 

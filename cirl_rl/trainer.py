@@ -205,6 +205,11 @@ class CIRLTrainer:
         self.pi_avg = self.policy.probs().clone()
         self.w_avg = self.reward.w.detach().clone()
         self._P, self._nu0 = cmdp.P.to(dt), cmdp.nu0.to(dt)
+        self._autograd = bool(cfg.loss.get("autograd", False))
+        Phi, Psi = self.reward.Phi, self.constraint.Psi  # [S, A, D], [S, A, K] -> numpy [D, S*A], [K, S*A]
+        on_cpu = Phi.device.type == "cpu"
+        self._PhiT = Phi.reshape(S * A, -1).T.contiguous().numpy() if on_cpu else None
+        self._PsiT = Psi.reshape(S * A, -1).T.contiguous().numpy() if on_cpu else None
         self._system = None  # exact.PolicySystem of the current policy (exact occupancy only)
         self.last_batch = None  # the latest policy batch (hooks log the TD loss on it)
 
@@ -248,7 +253,12 @@ class CIRLTrainer:
 
     def shaped_reward(self) -> torch.Tensor:
         """``r = Phi w - Psi xi``, ``[R, S, A]`` (Algorithm 1 and 2)."""
-        return self.reward() - self.constraint()
+        if torch.is_grad_enabled() or self._PhiT is None:
+            return self.reward() - self.constraint()
+        # hot path (no autograd, CPU): two small numpy matmuls instead of two module calls
+        r = self.reward.w.detach().numpy() @ self._PhiT
+        r -= self.constraint.xi.detach().numpy() @ self._PsiT
+        return torch.from_numpy(r).view(self.R, self.cmdp.n_states, self.cmdp.n_actions)
 
     def _make_collector(self):
         c = self.cfg.collector
@@ -305,7 +315,7 @@ class CIRLTrainer:
 
     def step(self) -> dict[str, Any]:
         """One iteration of Algorithm 2 (or 1); returns scalars for logging."""
-        if self.cfg.loss.get("autograd", False):
+        if self._autograd:
             return self._step()
         with torch.no_grad():  # every update is closed form: no autograd bookkeeping
             return self._step()
@@ -317,7 +327,7 @@ class CIRLTrainer:
         self.last_batch = batch
         # Q step (eq. (2.17), (2.19)) or exact evaluation (Algorithm 1)
         if isinstance(self.q_step, SoftQLoss):
-            if self.cfg.loss.get("autograd", False):
+            if self._autograd:
                 self.q_optim.zero_grad(set_to_none=True)
                 out = self.q_step(batch)
                 out["loss_qvalue"].backward()

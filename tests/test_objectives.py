@@ -123,6 +123,36 @@ class _Trainer:
         self.expert_features = torch.zeros(runs, cmdp.n_states)
 
 
+class _FastTrainer(_Trainer):
+    """With the trainer's numpy tables: the dual steps take their numpy hot path under no_grad."""
+
+    def __init__(self, cmdp, runs=2):
+        super().__init__(cmdp, runs)
+        S, A = cmdp.n_states, cmdp.n_actions
+        self._PhiT = self.reward.Phi.reshape(S * A, -1).T.contiguous().numpy()
+        self._PsiT = self.constraint.Psi.reshape(S * A, -1).T.contiguous().numpy()
+
+
+@pytest.mark.parametrize("projection", ["l1_ball", "l2_ball", "none"])
+def test_dual_steps_numpy_hot_path_equals_torch(cmdp6, projection):
+    gen = torch.Generator().manual_seed(3)
+    slow, fast = _Trainer(cmdp6, runs=3), _FastTrainer(cmdp6, runs=3)
+    for tr in (slow, fast):
+        tr.expert_features = torch.rand(3, 36, generator=torch.Generator().manual_seed(0)) / 36
+    for _ in range(5):
+        mu = torch.softmax(torch.randn(3, 36 * 4, generator=gen), -1).view(3, 36, 4)
+        out_s = RewardDualStep(0.5, projection=projection, radius=0.3)(slow, mu)
+        out_s.update(ConstraintDualStep(2.0)(slow, mu))
+        with torch.no_grad():
+            out_f = RewardDualStep(0.5, projection=projection, radius=0.3)(fast, mu)
+            out_f.update(ConstraintDualStep(2.0)(fast, mu))
+        torch.testing.assert_close(fast.reward.w.detach(), slow.reward.w.detach())
+        torch.testing.assert_close(fast.constraint.xi.detach(), slow.constraint.xi.detach())
+        for k in out_s:
+            torch.testing.assert_close(out_f[k], out_s[k])
+    assert (fast.constraint.xi.detach() > 0).any() and fast.reward.w.detach().abs().sum() > 0
+
+
 def test_reward_step_moves_towards_expert_states(cmdp6):
     tr = _Trainer(cmdp6)
     mu_E = torch.zeros(2, 36, 4)
