@@ -190,9 +190,11 @@ class TabularCollector:
         rows = np.arange(nR).reshape(nR, 1, 1) * S
         self._code = np.where(code < 0, -1, code + rows).reshape(nR * S, self._AM)
         self._code_flat = self._code.ravel()
+        self._t1 = np.arange(1, self.T + 1).reshape(self.T, 1)
         nu_prob, nu_alias = alias_table(cmdp.nu0.numpy()[tab.nu_states.numpy()])
         self._nu_states, self._nu_prob = tab.nu_states.numpy(), nu_prob
         self._nu_alias_states = self._nu_states[nu_alias]
+        self._nu_uniform = bool((nu_prob >= 1.0).all())
         self._pos = cmdp.world.state_positions().astype(np.float32) if positions else None
         self.batch_frames = B * self.T                                             # frames of all envs
         self._frames = 0
@@ -302,10 +304,11 @@ class TabularCollector:
         """``s_0 ~ nu0`` by the alias method, from uniforms ``u[...]`` in [0, 1)."""
         v = u * len(self._nu_prob)
         i = np.minimum(v.astype(np.int64), len(self._nu_prob) - 1)
+        if self._nu_uniform:  # every alias cell is full: the draw is states[floor(u n)]
+            return self._nu_states[i]
         return np.where(v - i < self._nu_prob[i], self._nu_states[i], self._nu_alias_states[i])
 
     # ------------------------------------------------------------------ sampling
-    @torch.no_grad()
     def rollout(self) -> TensorDict:
         """Collect one batch ``[*batch_size, T]`` and advance the env state (see the module docstring)."""
         T, B = self.T, self.B
@@ -324,18 +327,32 @@ class TabularCollector:
         hits = hit.view(np.uint8) if small else hit
         code, AM = self._code_flat, self._AM
         last = None if self.max_steps is None else self.max_steps - 1               # truncate after it
-        for t in range(T):
-            g, d, x, n, nt = X[t], D[t], X[t + 1], N[t + 1], N[t]
-            np.less_equal(cdf[:, g], U[0, t], out=hit)
-            c = np.add.reduce(hits, axis=0, dtype=C.dtype, out=C[t])
-            x2 = code[g * AM + c]
-            np.less(x2, 0, out=d)                                                    # entered an exit
-            if last is not None:
+        if last is not None and int(self._n.max()) + T > last:
+            # some episode can reach max_steps inside this batch: track step counts step by step
+            for t in range(T):
+                g, d, x, n, nt = X[t], D[t], X[t + 1], N[t + 1], N[t]
+                np.less_equal(cdf[:, g], U[0, t], out=hit)
+                c = np.add.reduce(hits, axis=0, dtype=C.dtype, out=C[t])
+                x2 = code[g * AM + c]
+                np.less(x2, 0, out=d)                                                # entered an exit
                 d |= nt >= last                                                      # step_count + 1 >= max_steps
-            np.copyto(x, x2)
-            np.copyto(x, g0[t], where=d)
-            np.add(nt, 1, out=n)
-            n *= ~d
+                np.copyto(x, x2)
+                np.copyto(x, g0[t], where=d)
+                np.add(nt, 1, out=n)
+                n *= ~d
+        else:
+            # no truncation possible in this batch: only exits end episodes, step counts follow in bulk
+            for t in range(T):
+                g, d, x = X[t], D[t], X[t + 1]
+                np.less_equal(cdf[:, g], U[0, t], out=hit)
+                c = np.add.reduce(hits, axis=0, dtype=C.dtype, out=C[t])
+                x2 = code[g * AM + c]
+                np.less(x2, 0, out=d)
+                np.copyto(x, x2)
+                np.copyto(x, g0[t], where=d)
+            t1 = self._t1                                                            # [T, 1]: t + 1
+            latest = np.maximum.accumulate(np.where(D, t1, 0), axis=0)               # t + 1 of the latest reset
+            np.copyto(N[1:], np.where(latest > 0, t1 - latest, N[0] + t1))
         out = self._assemble(X, N, C, D)
         self._g, self._n = X[T].copy(), N[T].copy()
         self._frames += self.batch_frames

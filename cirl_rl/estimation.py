@@ -183,7 +183,8 @@ def _occupancy_numpy(td: TensorDictBase, S: int, A: int, gamma: float, step_boun
     tail = np.bincount((row + s2).ravel(), w_exit.ravel(), minlength=nR * S).reshape(nR, S, 1)
     mu += tail / A
     mu /= n_ep.reshape(nR, 1, 1)
-    return torch.from_numpy(mu).view(*lead, S, A).to(dtype)
+    out = torch.from_numpy(mu).view(*lead, S, A)
+    return out if dtype == torch.float64 else out.to(dtype)
 
 
 def first_episode_mask(td: TensorDictBase) -> torch.Tensor:

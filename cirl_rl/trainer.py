@@ -336,7 +336,12 @@ class CIRLTrainer:
             else:  # closed-form gradient, plain SGD step in place (eq. (2.19)), no optimiser overhead
                 self.q_step.grad_(batch)
                 Q = self.qvalue.Q
-                Q.data.add_(Q.grad, alpha=-self.q_optim.param_groups[0]["lr"])
+                lr = self.q_optim.param_groups[0]["lr"]
+                if self._PhiT is not None:  # CPU: in place on numpy views
+                    q = Q.detach().numpy()
+                    q -= lr * Q.grad.numpy()
+                else:
+                    Q.data.add_(Q.grad, alpha=-lr)
         else:
             info.update(self.q_step.step(self._system))
         # policy step, NPG (eq. (2.10), (2.20))
@@ -359,8 +364,14 @@ class CIRLTrainer:
             # averaging window grows as the steps shrink: tail averaging)
             rate = self.average * (self._schedule(self.iteration) if self.average_follows_schedule else 1.0)
             a = max(rate, 1.0 / (self.iteration + 1))
-            self.pi_avg.lerp_(self.policy.log_probs.exp(), a)
-            self.w_avg.lerp_(self.reward.w.detach(), a)
+            if self._PhiT is not None:  # CPU: x_avg += a (x - x_avg) on numpy views
+                p = self.pi_avg.numpy()
+                p += a * (np.exp(self.policy.log_probs.numpy()) - p)
+                wa = self.w_avg.numpy()
+                wa += a * (self.reward.w.detach().numpy() - wa)
+            else:
+                self.pi_avg.lerp_(self.policy.log_probs.exp(), a)
+                self.w_avg.lerp_(self.reward.w.detach(), a)
         return info
 
     # ------------------------------------------------------------------ results

@@ -43,9 +43,10 @@ class NPGStep:
         self.keep = 1.0 - self.eta * self.beta / (1.0 - self.gamma)
         self.scale = self.eta / (1.0 - self.gamma)
 
-    @torch.no_grad()
     def __call__(self, log_pi: torch.Tensor, Q: torch.Tensor) -> torch.Tensor:
         """New normalised log-probabilities ``[R, S, A]`` from ``log_pi[R, S, A]`` and ``Q[R, S, A]``."""
+        if torch.is_grad_enabled():
+            log_pi, Q = log_pi.detach(), Q.detach()
         z = Q * self.scale if self.keep == 0.0 else torch.add(Q * self.scale, log_pi, alpha=self.keep)
         return torch.log_softmax(z, -1)  # z - log Z_s, one fused kernel
 

@@ -141,7 +141,6 @@ class SoftQLoss(LossModule):
         loss = (0.5 * w * err.pow(2)).sum()
         return TensorDict({"loss_qvalue": loss, "td_error": (w * err.abs()).sum(1).mean().detach()}, batch_size=[])
 
-    @torch.no_grad()
     def grad_(self, td: TensorDictBase) -> torch.Tensor:
         """Write ``d loss_qvalue / d Q`` into ``Q.grad`` in closed form (eq. (2.17)); returns the TD errors.
 
@@ -152,6 +151,10 @@ class SoftQLoss(LossModule):
         Q = self.qvalue.Q
         if Q.device.type == "cpu" and self._terminal is not None and self._terminal.shape[0] == Q.shape[1]:
             return self._grad_numpy(td)
+        with torch.no_grad():
+            return self._grad_torch(td)
+
+    def _grad_torch(self, td: TensorDictBase) -> torch.Tensor:
         sa, y, w = self.targets(td)
         Q = self.qvalue.Q
         err = Q.detach().flatten(1).gather(1, sa).sub_(y)
