@@ -12,8 +12,8 @@ successors per row of ``P``; ``g = r * S + s`` is env ``b``'s row in the run-sta
 
 1. the joint law of ``(a_t, s_{t+1})`` given ``(r, s_t)``, ``pi_r(a | s) P(s' | s, a)``, is laid out
    as a cumulative table ``cdf[A * M, R * S]`` (float64) from the live policy, once per batch;
-2. all ``2 * T * B`` uniforms of the batch come from one ``torch.rand`` call on the collector's
-   generator, and all candidate reset states ``s_0 ~ nu0`` from them by the alias method;
+2. all ``2 * T * B`` uniforms of the batch come from one call to the collector's numpy
+   generator (PCG64), and all candidate reset states ``s_0 ~ nu0`` from them by the alias method;
 3. each step is then ~10 vectorised ops on ``[B]`` arrays: the outcome is ``c = #(cdf[:, g] <= u)``
    (compare-and-count over the row, ``c = a * M + k``), one lookup gives the next row (-1 on
    entering an exit), ``done = next < 0 or step_count + 1 >= max_steps``, and done envs jump to
@@ -125,7 +125,7 @@ class TabularCollector:
         total_frames: stop iterating after this many transitions (``-1``: endless), counted like
             ``Collector`` (``prod(batch_size) * T`` per batch).
         max_steps: truncate episodes when ``step_count`` reaches it (``None``: never).
-        seed: seed of the collector's ``torch.Generator`` (``None``: drawn from torch's global RNG).
+        seed: seed of the collector's numpy generator (PCG64) (``None``: drawn from torch's global RNG).
         positions: also return ``"position"`` (metres; needs ``cmdp.world``).
         minimal: return only the minimal keys (see the module docstring).
         track_traj_ids: write ``("collector", "traj_ids")`` like ``Collector``.
@@ -213,12 +213,12 @@ class TabularCollector:
 
     def set_seed(self, seed: int) -> int:
         """Reseed the collector's generator (the env state is kept; call :meth:`reset` too to restart)."""
-        self.rng = torch.Generator().manual_seed(int(seed))
+        self.rng = np.random.Generator(np.random.PCG64(int(seed)))  # numpy: half the cost of torch.rand here
         return seed
 
     def reset(self) -> None:
         """Restart every env at ``s_0 ~ nu0`` with ``step_count = 0`` and fresh trajectory ids."""
-        u = torch.rand(self.B, generator=self.rng, dtype=_DT).numpy()
+        u = self.rng.random(self.B)
         self._g = self._sample_start(u) + self._roff                                 # global row r*S + s
         self._n = np.zeros(self.B, dtype=np.int64)                                    # step_count
         self._prev_cost = np.zeros((self.B, self._K), dtype=np.float32)
@@ -236,7 +236,7 @@ class TabularCollector:
 
         With :meth:`load_state_dict` a resumed collector continues the exact same stream.
         """
-        return {"rng_state": self.rng.get_state(), "g": torch.from_numpy(self._g.copy()),
+        return {"rng_state": self.rng.bit_generator.state, "g": torch.from_numpy(self._g.copy()),
                 "step_count": torch.from_numpy(self._n.copy()), "prev_cost": torch.from_numpy(self._prev_cost.copy()),
                 "traj_ids": torch.from_numpy(self._traj.copy()), "next_traj": self._next_traj, "frames": self._frames}
 
@@ -245,7 +245,7 @@ class TabularCollector:
         if tuple(state["g"].shape) != (self.B,):
             raise ValueError(f"TabularCollector.load_state_dict: the state is for {state['g'].numel()} envs, "
                              f"this collector has {self.B}; build it with the same batch_size")
-        self.rng.set_state(state["rng_state"])
+        self.rng.bit_generator.state = state["rng_state"]
         self._g = state["g"].numpy().copy()
         self._n = state["step_count"].numpy().copy()
         self._prev_cost = state["prev_cost"].numpy().copy()
@@ -313,7 +313,7 @@ class TabularCollector:
         """Collect one batch ``[*batch_size, T]`` and advance the env state (see the module docstring)."""
         T, B = self.T, self.B
         cdf = self._joint_cdf()
-        U = torch.rand(2, T, B, generator=self.rng, dtype=_DT).numpy()
+        U = self.rng.random((2, T, B))
         g0 = self._sample_start(U[1]) + self._roff                                   # reset rows [T, B]
         X = np.empty((T + 1, B), dtype=np.int64)                                     # rows g_t
         X[0] = self._g
