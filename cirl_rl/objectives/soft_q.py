@@ -168,26 +168,26 @@ class SoftQLoss(LossModule):
         per-op overhead of torch on tables of a few hundred entries."""
         import numpy as np
 
-        Q = self.qvalue.Q.detach()
-        R, S, A = Q.shape
-        keys = self.tensor_keys
-        s = td.get(keys.observation).numpy().reshape(R, -1)
-        a = td.get(keys.action).numpy().reshape(R, -1)
-        s2 = td.get(keys.next_observation).numpy().reshape(R, -1)
-        q = Q.numpy()
+        Qp = self.qvalue.Q
+        R, S, A = Qp.shape
+        k_obs, k_act, k_next, k_mask, term = self._np_keys()
+        s = td.get(k_obs).numpy().reshape(R, -1)
+        a = td.get(k_act).numpy().reshape(R, -1)
+        s2 = td.get(k_next).numpy().reshape(R, -1)
+        q = Qp.detach().numpy()
         log_pi = self._log_policy().detach().numpy()
-        r = self._reward().detach().to(Q.dtype).numpy()
+        r = self._reward().detach().numpy().astype(q.dtype, copy=False)
         pi = np.exp(log_pi)
         H = self.beta * np.einsum("rsa,rsa->rs", pi, log_pi)                        # beta sum pi log pi
         V = np.einsum("rsa,rsa->rs", pi, q) - H                                      # eq. (2.16)
         V_exit = (np.einsum("rsa,rsa->rs", pi, r) - H) / (1 - self.gamma)           # exits: V_r^pi / (1 - gamma)
-        V_next = np.where(self._terminal_np, V_exit, V)
+        V_next = np.where(term, V_exit, V)
         row = self._row_offsets(R, S)
         sa = s * A + a
         idx = row * A + sa                                                           # r * S * A + s * A + a
         y = r.reshape(-1)[idx] + self.gamma * V_next.reshape(-1)[row + s2]           # eq. (2.15)
         err = q.reshape(-1)[idx] - y
-        mask = td.get(keys.mask, None)
+        mask = td.get(k_mask, None)
         n_bins = R * S * A
         if self.normalise == "visits":
             m = None if mask is None else mask.numpy().reshape(R, -1).astype(err.dtype)
@@ -202,7 +202,7 @@ class SoftQLoss(LossModule):
             else:
                 werr = err * (m / np.maximum(m.sum(1, keepdims=True), 1))
         g = np.bincount(idx.ravel(), werr.ravel(), minlength=n_bins).astype(q.dtype, copy=False)
-        self.qvalue.Q.grad = torch.from_numpy(g).view(R, S, A)
+        Qp.grad = torch.from_numpy(g).view(R, S, A)
         return torch.from_numpy(err)
 
     def _row_offsets(self, R: int, S: int):
@@ -213,9 +213,15 @@ class SoftQLoss(LossModule):
             off = self._row_cache = np.arange(R).reshape(R, 1) * S
         return off
 
-    @property
-    def _terminal_np(self):
-        return self._terminal.numpy()
+    def _np_keys(self):
+        """``(observation, action, next observation, mask, terminal[S] numpy)``, cached: attribute
+        lookups through ``LossModule`` cost as much as a numpy op on the hot path."""
+        c = self.__dict__.get("_np_key_cache")
+        if c is None or c[-1] is not self._terminal:
+            k = self.tensor_keys
+            c = self.__dict__["_np_key_cache"] = (k.observation, k.action, k.next_observation, k.mask,
+                                                  self._terminal.numpy(), self._terminal)
+        return c[:5]
 
 
 def _mask_weights(mask: torch.Tensor, dtype) -> torch.Tensor:
