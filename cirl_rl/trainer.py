@@ -206,6 +206,7 @@ class CIRLTrainer:
         self.w_avg = self.reward.w.detach().clone()
         self._P, self._nu0 = cmdp.P.to(dt), cmdp.nu0.to(dt)
         self._autograd = bool(cfg.loss.get("autograd", False))
+        self._S, self._A, self._gamma = S, A, gamma
         Phi, Psi = self.reward.Phi, self.constraint.Psi  # [S, A, D], [S, A, K] -> numpy [D, S*A], [K, S*A]
         on_cpu = Phi.device.type == "cpu"
         self._PhiT = Phi.reshape(S * A, -1).T.contiguous().numpy() if on_cpu else None
@@ -345,11 +346,12 @@ class CIRLTrainer:
         else:
             info.update(self.q_step.step(self._system))
         # policy step, NPG (eq. (2.10), (2.20))
-        self.policy.log_probs.copy_(self.policy_step(self.policy.log_probs, self.qvalue.Q.detach()))
+        log_probs = self.policy.log_probs
+        log_probs.copy_(self.policy_step(log_probs, self.qvalue.Q.detach()))
         # dual steps (eq. (2.18), (2.21) or (2.11))
         if self.occupancy_source == "sampled":
             # the collector truncates episodes at max_steps, so every step counts: step_bound, no mask
-            mu_pi = empirical_occupancy(batch, self.cmdp.n_states, self.cmdp.n_actions, self.cmdp.gamma,
+            mu_pi = empirical_occupancy(batch, self._S, self._A, self._gamma,
                                         step_bound=self.max_steps + 1, dtype=self.dtype)
         else:
             # factor I - gamma P_pi once for pi_{t+1}: its occupancy now, its Q at the next iteration
@@ -366,7 +368,7 @@ class CIRLTrainer:
             a = max(rate, 1.0 / (self.iteration + 1))
             if self._PhiT is not None:  # CPU: x_avg += a (x - x_avg) on numpy views
                 p = self.pi_avg.numpy()
-                p += a * (np.exp(self.policy.log_probs.numpy()) - p)
+                p += a * (np.exp(log_probs.numpy()) - p)
                 wa = self.w_avg.numpy()
                 wa += a * (self.reward.w.detach().numpy() - wa)
             else:
