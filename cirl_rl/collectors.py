@@ -452,31 +452,35 @@ def make_torchrl_collector(cmdp: TabularCMDP, policy: TabularPolicy, batch_size:
                      total_frames=total_frames, **collector_kwargs)
 
 
-def simulated_occupancy(cmdp: TabularCMDP, pi: torch.Tensor, n_episodes: int, max_steps: int, *,
-                        seed: int = 0, chunk: int = 2000) -> torch.Tensor:
-    """Occupancy ``mu[*R, S, A]`` (float64) of the policy ``pi[*R, S, A]`` from ``n_episodes`` simulated
-    episodes per run, each from ``s_0 ~ nu0`` and truncated at ``max_steps`` steps (eq. (2.9)).
+def simulated_occupancy(cmdp: TabularCMDP, pi: torch.Tensor, n_transitions: int, max_steps: int | None, *,
+                        seed: int = 0, n_envs: int = 2000, frames: int = 50) -> torch.Tensor:
+    """Occupancy ``mu[*R, S, A]`` (float64) of the policy ``pi[*R, S, A]``, estimated from about
+    ``n_transitions`` simulated transitions per run (eq. (2.9)); episodes start at ``s_0 ~ nu0`` and
+    are truncated at ``max_steps``.
 
-    The model-free way to score a policy that is known as a table: only the simulator (this
-    collector) touches ``P``. Episodes are sampled ``chunk`` at a time to bound memory. Used for
-    the ``cloned`` dual target of SGDA-CIRL (the occupancy of the cloned expert policy), where it
-    has to be estimated exactly like the learner's own occupancy: same ``nu0``, same truncation.
+    The model-free way to score a policy known as a table: only the simulator (this collector)
+    touches ``P``. ``n_envs`` auto-resetting envs per run stream ``frames`` steps per batch; every
+    simulated step counts, and the estimate is the renewal ratio of the summed discounted visits to
+    the number of episode starts over all batches (consistent; the episodes still running at the end
+    bias it by about one episode in ``n_transitions / (n_envs * mean episode length)``). Used for
+    the ``cloned`` dual target of SGDA-CIRL, which must be estimated like the learner's own occupancy:
+    same ``nu0``, same truncation.
     """
-    from .estimation import empirical_occupancy, first_episode_mask
+    from .estimation import empirical_occupancy
 
     pi = torch.as_tensor(pi, dtype=torch.float64)
     R = list(pi.shape[:-2])
-    if n_episodes < 1:
-        raise ValueError(f"simulated_occupancy: n_episodes must be >= 1, got {n_episodes}")
-    total, done = None, 0
-    k = 0
-    while done < n_episodes:
-        n = min(chunk, n_episodes - done)
-        col = TabularCollector(cmdp, pi, batch_size=[*R, n], frames_per_batch=int(max_steps),
-                               max_steps=int(max_steps), seed=seed + k, minimal=True, track_traj_ids=False)
+    if n_transitions < 1:
+        raise ValueError(f"simulated_occupancy: n_transitions must be >= 1, got {n_transitions}")
+    n_envs = max(1, min(int(n_envs), int(n_transitions)))
+    col = TabularCollector(cmdp, pi, batch_size=[*R, n_envs], frames_per_batch=int(frames), max_steps=max_steps,
+                           seed=seed, minimal=True, track_traj_ids=False)
+    bound = (int(max_steps) if max_steps is not None else 10 ** 9) + 1
+    total, starts = 0.0, 0
+    for _ in range(max(1, -(-int(n_transitions) // (n_envs * int(frames))))):
         td = col.rollout()
-        td.set("mask", first_episode_mask(td))
-        mu = empirical_occupancy(td, cmdp.n_states, cmdp.n_actions, cmdp.gamma) * n
-        total = mu if total is None else total + mu
-        done, k = done + n, k + 1
-    return total / n_episodes
+        n0 = (td.get("step_count") == 0).flatten(-3).sum(-1).to(torch.float64)            # [*R]
+        mu = empirical_occupancy(td, cmdp.n_states, cmdp.n_actions, cmdp.gamma, step_bound=bound)
+        total = total + mu * n0[..., None, None]
+        starts = starts + n0
+    return total / starts[..., None, None]

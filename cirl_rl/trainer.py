@@ -222,7 +222,7 @@ class CIRLTrainer:
           demonstrations are truncated at ``collector.max_steps``, like the policy's episodes.
         * ``cloned``: the occupancy of the cloned expert policy ``pi_hat(a|s) = n(s, a) / n(s)``
           (:func:`~cirl_rl.estimation.cloned_policy`), exact for GDA-CIRL, and from
-          ``expert.cloned_episodes`` simulated episodes per run for SGDA-CIRL (estimated exactly like
+          ``expert.cloned_transitions`` simulated transitions per run for SGDA-CIRL (estimated exactly like
           the policy's own occupancy, so only the simulator touches ``P``). The maximum-likelihood
           estimate of ``mu_E`` when the dynamics are known or simulated: it keeps what the
           demonstrations say about the expert's actions and drops their start-state and transition
@@ -242,9 +242,9 @@ class CIRLTrainer:
                 return exact.occupancy(cmdp.P, cmdp.nu0, pi_hat, cmdp.gamma)
             from .collectors import simulated_occupancy
 
-            n = int(self.cfg.expert.get("cloned_episodes", 20000))
+            n = int(float(self.cfg.expert.get("cloned_transitions", 2_000_000)))
             if n < 1:
-                raise ConfigError(f"config key 'expert.cloned_episodes' must be >= 1, got {n}")
+                raise ConfigError(f"config key 'expert.cloned_transitions' must be >= 1, got {n}")
             return simulated_occupancy(cmdp, pi_hat, n, self.max_steps, seed=int(self.cfg.seed) + 104729)
         raise ConfigError(f"config key 'expert.target': unknown {self.expert_target!r}; "
                           f"choose 'empirical' (eq. (2.9)) or 'cloned' (occupancy of the cloned expert policy)")

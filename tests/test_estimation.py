@@ -87,10 +87,10 @@ def test_simulated_occupancy_is_consistent(cmdp6):
     from cirl_rl.collectors import simulated_occupancy
 
     pi, mu = _exact_soft(cmdp6)
-    est = simulated_occupancy(cmdp6, pi.expand(2, -1, -1), n_episodes=8000, max_steps=100, seed=3, chunk=3000)
+    est = simulated_occupancy(cmdp6, pi.expand(2, -1, -1), n_transitions=400_000, max_steps=100, seed=3, n_envs=500)
     assert est.shape == (2, cmdp6.n_states, cmdp6.n_actions)
     l1 = (est - mu).abs().sum((-1, -2))
-    assert (l1 < 0.05).all(), l1                # 8000 episodes: ~0.02
+    assert (l1 < 0.02).all(), l1                # 400k transitions: ~0.005
     assert not torch.equal(est[0], est[1])      # the runs are sampled independently
 
 

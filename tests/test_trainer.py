@@ -160,7 +160,7 @@ def test_expert_target_from_the_config(tiny_setup, tmp_path):
     emp = _trainer(tiny_setup, "gda_cirl", ["expert.target=empirical"], tmp_path)
     torch.testing.assert_close(emp.expert_mu_matched, empirical_occupancy(demos, S, A, cmdp.gamma))
     # SGDA: simulated with the collector's truncation; near the exact cloned occupancy for long episodes
-    sg = _trainer(tiny_setup, "sgda_cirl", ["expert.target=cloned", "expert.cloned_episodes=4000",
+    sg = _trainer(tiny_setup, "sgda_cirl", ["expert.target=cloned", "expert.cloned_transitions=100000",
                                             "collector.max_steps=60"], tmp_path)
     assert ((sg.expert_mu_matched - want).abs().sum((-1, -2)) < 0.06).all()
     with pytest.raises(ConfigError, match="expert.target"):

@@ -23,7 +23,7 @@ expert:
   demos: null                # a demonstrations file (e.g. robot recordings) shared by all runs; null: sample per run
   seed: 1000                 # run k samples its demonstrations with seed + k
   target: cloned             # the dual target: cloned (occupancy of pi_hat(a|s) = n(s,a)/n(s), simulated) | empirical (eq. 2.9)
-  cloned_episodes: 20000     # simulated episodes per run that estimate the cloned target (sampled occupancy only)
+  cloned_transitions: 2000000  # simulated transitions per run that estimate the cloned target (sampled occupancy only)
 
 collector:
   kind: tabular              # tabular: fused TabularCollector | torchrl: Collector over TabularEnv
