@@ -453,18 +453,18 @@ def make_torchrl_collector(cmdp: TabularCMDP, policy: TabularPolicy, batch_size:
 
 
 def simulated_occupancy(cmdp: TabularCMDP, pi: torch.Tensor, n_transitions: int, max_steps: int | None, *,
-                        seed: int = 0, n_envs: int = 2000, frames: int = 50) -> torch.Tensor:
+                        seed: int = 0, n_envs: int = 10000, frames: int = 10) -> torch.Tensor:
     """Occupancy ``mu[*R, S, A]`` (float64) of the policy ``pi[*R, S, A]``, estimated from about
     ``n_transitions`` simulated transitions per run (eq. (2.9)); episodes start at ``s_0 ~ nu0`` and
     are truncated at ``max_steps``.
 
     The model-free way to score a policy known as a table: only the simulator (this collector)
-    touches ``P``. ``n_envs`` auto-resetting envs per run stream ``frames`` steps per batch; every
-    simulated step counts, and the estimate is the renewal ratio of the summed discounted visits to
-    the number of episode starts over all batches (consistent; the episodes still running at the end
-    bias it by about one episode in ``n_transitions / (n_envs * mean episode length)``). Used for
-    the ``cloned`` dual target of SGDA-CIRL, which must be estimated like the learner's own occupancy:
-    same ``nu0``, same truncation.
+    touches ``P``. ``n_envs`` auto-resetting envs per run stream ``frames`` steps per batch, the way
+    the learner's own collector does. After a warm-up of ``2 * max_steps`` steps (at least 200) the
+    streams are stationary, and the renewal ratio -- summed discounted visits over the number of
+    episode starts, over all later batches -- is consistent for the per-episode occupancy, with no
+    bias from episodes cut at either end of the window. Used for the ``cloned`` dual target of
+    SGDA-CIRL, which must be estimated like the learner's occupancy: same ``nu0``, same truncation.
     """
     from .estimation import empirical_occupancy
 
@@ -472,12 +472,15 @@ def simulated_occupancy(cmdp: TabularCMDP, pi: torch.Tensor, n_transitions: int,
     R = list(pi.shape[:-2])
     if n_transitions < 1:
         raise ValueError(f"simulated_occupancy: n_transitions must be >= 1, got {n_transitions}")
-    n_envs = max(1, min(int(n_envs), int(n_transitions)))
-    col = TabularCollector(cmdp, pi, batch_size=[*R, n_envs], frames_per_batch=int(frames), max_steps=max_steps,
+    n_envs, frames = max(1, min(int(n_envs), int(n_transitions))), int(frames)
+    col = TabularCollector(cmdp, pi, batch_size=[*R, n_envs], frames_per_batch=frames, max_steps=max_steps,
                            seed=seed, minimal=True, track_traj_ids=False)
+    warm = -(-max(200, 2 * (int(max_steps) if max_steps is not None else 100)) // frames)
+    for _ in range(warm):
+        col.rollout()
     bound = (int(max_steps) if max_steps is not None else 10 ** 9) + 1
     total, starts = 0.0, 0
-    for _ in range(max(1, -(-int(n_transitions) // (n_envs * int(frames))))):
+    for _ in range(max(1, -(-int(n_transitions) // (n_envs * frames)))):
         td = col.rollout()
         n0 = (td.get("step_count") == 0).flatten(-3).sum(-1).to(torch.float64)            # [*R]
         mu = empirical_occupancy(td, cmdp.n_states, cmdp.n_actions, cmdp.gamma, step_bound=bound)
