@@ -44,7 +44,7 @@ def _gamma_pow(gamma: float, dtype: torch.dtype, n: int) -> torch.Tensor:
 
 
 def discount_weights(td: TensorDictBase, gamma: float, max_steps: int | None = None,
-                     dtype: torch.dtype = torch.float64, step_bound: int | None = None):
+                     dtype: torch.dtype = torch.float64, step_bound: int | None = None, check: bool = True):
     """Per-step weights of the estimator.
 
     ``step_bound`` promises that every ``step_count`` is below it (a collector's ``max_steps``),
@@ -79,9 +79,9 @@ def discount_weights(td: TensorDictBase, gamma: float, max_steps: int | None = N
         w_step = torch.where(valid, (1 - gamma) * g, 0.0)
         w_exit = torch.where(term, gamma * g, 0.0)
         n_ep = ((t == 0) & valid).flatten(-2).sum(-1)
-    if not n_ep.all():
+    if check and not n_ep.all():
         raise ValueError("empirical_occupancy: a run has no episode start (step_count == 0) in the batch; "
-                         "pass whole trajectories (reset at step_count 0)")
+                         "pass whole trajectories (reset at step_count 0), or normalise=False for streams")
     return w_step, w_exit, valid, n_ep  # valid is None when every step counts
 
 
@@ -106,7 +106,7 @@ def empirical_state_occupancy(td: TensorDictBase, n_states: int, gamma: float,
 def empirical_occupancy(td: TensorDictBase, n_states: int, n_actions: int, gamma: float,
                         exit_action_probs: torch.Tensor | None = None,
                         max_steps: int | None = None, dtype: torch.dtype = torch.float64,
-                        step_bound: int | None = None) -> torch.Tensor:
+                        step_bound: int | None = None, normalise: bool = True):
     """Normalised state-action occupancy ``mu_hat[*R, S, A]`` from trajectories (eq. (2.9)).
 
     Args:
@@ -121,13 +121,16 @@ def empirical_occupancy(td: TensorDictBase, n_states: int, n_actions: int, gamma
 
         dtype: float64 (default) for scoring, float32 on the training hot path.
         step_bound: a known bound on ``step_count`` (a collector's ``max_steps``); skips a reduction.
+        normalise: False returns ``(sum, n_episodes[*R])``, the discounted visits before the division
+            by the episode starts (for streams, whose batches may hold no start: the trainer divides
+            by a running mean of the starts instead).
 
     Returns:
         ``mu_hat[*R, S, A]``. Sums to 1 when every episode ends in an exit.
     """
     if step_bound is not None and max_steps is None and exit_action_probs is None:
-        return _occupancy_numpy(td, n_states, n_actions, gamma, int(step_bound), dtype)
-    w_step, w_exit, _, n_ep = discount_weights(td, gamma, max_steps, dtype, step_bound)
+        return _occupancy_numpy(td, n_states, n_actions, gamma, int(step_bound), dtype, normalise)
+    w_step, w_exit, _, n_ep = discount_weights(td, gamma, max_steps, dtype, step_bound, check=normalise)
     s = td.get("observation").reshape(w_step.shape).long()
     a = td.get("action").reshape(w_step.shape).long()
     s2 = td.get(("next", "observation")).reshape(w_step.shape)
@@ -137,6 +140,8 @@ def empirical_occupancy(td: TensorDictBase, n_states: int, n_actions: int, gamma
         mu = mu + tail.unsqueeze(-1) / n_actions
     else:
         mu = mu + tail.unsqueeze(-1) * torch.as_tensor(exit_action_probs, dtype=dtype)
+    if not normalise:
+        return mu, n_ep
     return mu / n_ep.reshape(*n_ep.shape, 1, 1).to(dtype)
 
 
@@ -144,7 +149,7 @@ _NP_POW: dict = {}
 
 
 def _occupancy_numpy(td: TensorDictBase, S: int, A: int, gamma: float, step_bound: int,
-                     dtype: torch.dtype) -> torch.Tensor:
+                     dtype: torch.dtype, normalise: bool = True):
     """:func:`empirical_occupancy` on numpy views (the training hot path: a collector batch whose
     ``step_count`` is below ``step_bound``). Same estimator, a third of the per-op overhead of
     torch on arrays of a few thousand entries (``bench/bench_sgda.py``); tested equal to the torch path."""
@@ -175,16 +180,18 @@ def _occupancy_numpy(td: TensorDictBase, S: int, A: int, gamma: float, step_boun
         w_exit *= m
         start &= m
     n_ep = start.sum(-1)
-    if not n_ep.all():
+    if normalise and not n_ep.all():
         raise ValueError("empirical_occupancy: a run has no episode start (step_count == 0) in the batch; "
-                         "pass whole trajectories (reset at step_count 0)")
+                         "pass whole trajectories (reset at step_count 0), or normalise=False for streams")
     row = np.arange(nR).reshape(nR, 1) * S
     mu = np.bincount(((row + s) * A + a).ravel(), w_step.ravel(), minlength=nR * S * A).reshape(nR, S, A)
     tail = np.bincount((row + s2).ravel(), w_exit.ravel(), minlength=nR * S).reshape(nR, S, 1)
     mu += tail / A
-    mu /= n_ep.reshape(nR, 1, 1)
+    if normalise:
+        mu /= n_ep.reshape(nR, 1, 1)
     out = torch.from_numpy(mu).view(*lead, S, A)
-    return out if dtype == torch.float64 else out.to(dtype)
+    out = out if dtype == torch.float64 else out.to(dtype)
+    return out if normalise else (out, torch.from_numpy(n_ep).view(lead))
 
 
 def first_episode_mask(td: TensorDictBase) -> torch.Tensor:

@@ -118,6 +118,7 @@ class CIRLTrainer:
     """
 
     name = "cirl"
+    STARTS_RATE = 0.02  # EMA rate of the episode starts per batch (a window of ~50 iterations)
 
     def __init__(self, cfg: Config, cmdp: TabularCMDP, expert: ExpertInfo, demos, output_dir: str | Path,
                  hooks: list[Hook] | None = None):
@@ -213,6 +214,7 @@ class CIRLTrainer:
         self._PsiT = Psi.reshape(S * A, -1).T.contiguous().numpy() if on_cpu else None
         self._system = None  # exact.PolicySystem of the current policy (exact occupancy only)
         self.last_batch = None  # the latest policy batch (hooks log the TD loss on it)
+        self._starts = None  # running mean of the episode starts per batch, [R] (sampled occupancy)
 
     # ------------------------------------------------------------------ pieces
     def _expert_target(self, demos) -> torch.Tensor:
@@ -350,9 +352,17 @@ class CIRLTrainer:
         log_probs.copy_(self.policy_step(log_probs, self.qvalue.Q.detach()))
         # dual steps (eq. (2.18), (2.21) or (2.11))
         if self.occupancy_source == "sampled":
-            # the collector truncates episodes at max_steps, so every step counts: step_bound, no mask
-            mu_pi = empirical_occupancy(batch, self._S, self._A, self._gamma,
-                                        step_bound=self.max_steps + 1, dtype=self.dtype)
+            # eq. (2.18) on a stream: every step counts with its own step_count (step_bound, no mask),
+            # and the discounted visits are divided by a running mean of the episode starts per
+            # batch (the renewal ratio; a batch of long episodes may hold no start at all)
+            mu_sum, n0 = empirical_occupancy(batch, self._S, self._A, self._gamma, step_bound=self.max_steps + 1,
+                                             dtype=self.dtype, normalise=False)
+            starts = self._starts
+            if starts is None:
+                starts = self._starts = n0.to(self.dtype).clamp_min(1.0)
+            else:
+                starts.lerp_(n0.to(self.dtype), self.STARTS_RATE)
+            mu_pi = mu_sum / starts.clamp_min(1e-3).view(-1, 1, 1)
         else:
             # factor I - gamma P_pi once for pi_{t+1}: its occupancy now, its Q at the next iteration
             self._system = exact.PolicySystem(self._P, self.policy.probs(), self.cmdp.gamma)
@@ -432,6 +442,8 @@ class CIRLTrainer:
         }
         if self.collector is not None:
             st["collector"] = self.collector.state_dict()
+        if self._starts is not None:
+            st["occupancy_starts"] = self._starts.clone()
         return st
 
     def load_state_dict(self, st: dict[str, Any]) -> None:
@@ -449,6 +461,7 @@ class CIRLTrainer:
             h.load_state_dict(hs)
         if self.collector is not None and "collector" in st:
             self.collector.load_state_dict(st["collector"])
+        self._starts = st["occupancy_starts"].clone() if "occupancy_starts" in st else None
         self._system = None
 
     def checkpoint(self) -> dict[str, Any]:

@@ -127,3 +127,12 @@ def test_numpy_hot_path_equals_the_torch_estimator(cmdp6, masked):
         f32 = empirical_occupancy(td, cmdp6.n_states, cmdp6.n_actions, cmdp6.gamma, step_bound=25,
                                   dtype=torch.float32)
         assert f32.dtype == torch.float32
+
+
+def test_unnormalised_estimate_returns_sums_and_starts(cmdp6):
+    pi, _ = _exact_soft(cmdp6, beta=1.0)
+    demos = sample_demonstrations(cmdp6, pi, 50, horizon=40, seed=1, runs=2)
+    mu = empirical_occupancy(demos, cmdp6.n_states, cmdp6.n_actions, cmdp6.gamma)
+    total, n = empirical_occupancy(demos, cmdp6.n_states, cmdp6.n_actions, cmdp6.gamma, normalise=False)
+    assert n.tolist() == [50, 50]
+    torch.testing.assert_close(total / n.view(2, 1, 1), mu)

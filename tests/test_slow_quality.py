@@ -33,3 +33,11 @@ def test_gda_default_l2(tmp_path):
     l1 = np.asarray(tr.history["occupancy_l1"][-1])
     assert l1.mean() <= 0.05, l1
     assert np.asarray(tr.history["constraint_violation"][-1]).max() <= 1e-3
+
+
+def test_gda_l1_cloned_target_recovers_the_reward(tmp_path):
+    """The cloned dual target (expert.target: cloned) with the L1 ball: reward distance <= 0.40
+    (measured 0.28 at 20k; eq. (2.9) as the target gives 0.65 converged)."""
+    tr = _run("gda_cirl", ["config=gda_cirl_l1", "max_iter=20000", "hooks.eval_every=1000"], tmp_path)
+    assert np.asarray(tr.history["reward_distance"][-1]).mean() <= 0.40
+    assert np.asarray(tr.history["occupancy_l1"][-1]).mean() <= 0.05

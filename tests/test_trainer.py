@@ -173,3 +173,13 @@ def test_episodes_continue_across_iterations_when_max_steps_exceeds_a_batch(tiny
     assert b1.batch_size[-1] == 5
     steps = torch.cat([b1["step_count"], b2["step_count"]], -2).squeeze(-1)
     assert int(steps.max()) >= 5  # some episode went on into the second batch
+
+
+def test_streams_whose_batches_hold_no_episode_start_do_not_break_the_estimate(tiny_setup, tmp_path):
+    """Two steps per batch, episodes of up to 60: most batches hold no start for a run; the
+    occupancy is then the discounted visits over a running mean of the starts (renewal ratio)."""
+    tr = _trainer(tiny_setup, "sgda_cirl", ["collector.batch_size=1", "collector.frames_per_batch=2",
+                                            "collector.max_steps=60", "max_iter=300", "hooks.eval_every=100"],
+                  tmp_path).run()
+    assert tr.iteration == 300 and tr._starts is not None and (tr._starts < 1).all()
+    assert np.isfinite(np.asarray(tr.history["occupancy_l1"][-1])).all()
