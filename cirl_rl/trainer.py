@@ -353,16 +353,20 @@ class CIRLTrainer:
         # dual steps (eq. (2.18), (2.21) or (2.11))
         if self.occupancy_source == "sampled":
             # eq. (2.18) on a stream: every step counts with its own step_count (step_bound, no mask),
-            # and the discounted visits are divided by a running mean of the episode starts per
-            # batch (the renewal ratio; a batch of long episodes may hold no start at all)
+            # divided by the batch's episode starts (the renewal ratio). A batch of long episodes may
+            # hold no start for a run; that run divides by its running mean of starts per batch.
             mu_sum, n0 = empirical_occupancy(batch, self._S, self._A, self._gamma, step_bound=self.max_steps + 1,
                                              dtype=self.dtype, normalise=False)
+            n0 = n0.to(self.dtype)
             starts = self._starts
             if starts is None:
-                starts = self._starts = n0.to(self.dtype).clamp_min(1.0)
+                starts = self._starts = n0.clamp_min(1.0)
             else:
-                starts.lerp_(n0.to(self.dtype), self.STARTS_RATE)
-            mu_pi = mu_sum / starts.clamp_min(1e-3).view(-1, 1, 1)
+                starts.lerp_(n0, self.STARTS_RATE)
+            if bool((n0 > 0).all()):
+                mu_pi = mu_sum / n0.view(-1, 1, 1)
+            else:
+                mu_pi = mu_sum / torch.where(n0 > 0, n0, starts.clamp_min(1e-3)).view(-1, 1, 1)
         else:
             # factor I - gamma P_pi once for pi_{t+1}: its occupancy now, its Q at the next iteration
             self._system = exact.PolicySystem(self._P, self.policy.probs(), self.cmdp.gamma)

@@ -5,6 +5,7 @@ config_name: sgda_cirl_lab
 world: envs/lab_maze.json
 max_iter: 50000
 collector:
+  frames_per_batch: 40       # 40-step trajectories, each from s0 (the far cells are > 10 steps away)
   max_steps: 40
 projection:
   kind: l1_ball
