@@ -65,7 +65,8 @@ class RewardDualStep:
         if PhiT is not None and not torch.is_grad_enabled() and mu_pi.device.type == "cpu":
             # hot path: the same step on numpy views (w is updated in place)
             w = rw.w.detach().numpy()
-            grad = mu_pi.numpy().reshape(w.shape[0], -1) @ PhiT.T
+            expectation = getattr(trainer, "_feature_expectation_np", None) or (lambda m: m @ PhiT.T)
+            grad = expectation(mu_pi.numpy().reshape(w.shape[0], -1))
             grad -= trainer.expert_features.numpy()
             w -= self.eta * grad
             w[...] = project(torch.from_numpy(w), self.projection, self.radius).numpy()

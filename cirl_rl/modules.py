@@ -69,6 +69,28 @@ class LinearReward(nn.Module):
         S, A, D = self.Phi.shape
         return (w @ self.Phi.reshape(S * A, D).T).view(-1, S, A)
 
+    def numpy_ops(self):
+        """``(table, expectation)``: numpy versions of :meth:`forward` (``w[R, D] -> r[R, S*A]``) and
+        :meth:`feature_expectation` (``mu[R, S*A] -> [R, D]``) for the CPU hot path; one-hot state
+        features use broadcasts and sums instead of dense ``[D, S*A]`` matmuls (a 496-state world
+        would spend milliseconds in those)."""
+        import numpy as np
+
+        S, A, D = self.Phi.shape
+        if self._state_onehot:
+            col = None if self._all_cols else self._col.numpy()
+
+            def table(w):
+                wc = w if col is None else w * col
+                return np.repeat(wc, A, axis=-1)
+
+            def expectation(mu):
+                m = mu.reshape(mu.shape[0], S, A).sum(-1)
+                return m if col is None else m * col
+            return table, expectation
+        PhiT = self.Phi.reshape(S * A, D).T.contiguous().numpy()
+        return (lambda w: w @ PhiT), (lambda mu: mu @ PhiT.T)
+
     def feature_expectation(self, mu: torch.Tensor) -> torch.Tensor:
         """``Phi^T mu``, ``[R, D]`` for an occupancy ``mu[R, S, A]`` (or ``[S, A]``)."""
         mu = mu.to(self.Phi.dtype)

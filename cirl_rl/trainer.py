@@ -212,6 +212,7 @@ class CIRLTrainer:
         on_cpu = Phi.device.type == "cpu"
         self._PhiT = Phi.reshape(S * A, -1).T.contiguous().numpy() if on_cpu else None
         self._PsiT = Psi.reshape(S * A, -1).T.contiguous().numpy() if on_cpu else None
+        self._reward_table_np, self._feature_expectation_np = self.reward.numpy_ops() if on_cpu else (None, None)
         self._system = None  # exact.PolicySystem of the current policy (exact occupancy only)
         self.last_batch = None  # the latest policy batch (hooks log the TD loss on it)
         self._starts = None  # running mean of the episode starts per batch, [R] (sampled occupancy)
@@ -259,7 +260,7 @@ class CIRLTrainer:
         if torch.is_grad_enabled() or self._PhiT is None:
             return self.reward() - self.constraint()
         # hot path (no autograd, CPU): two small numpy matmuls instead of two module calls
-        r = self.reward.w.detach().numpy() @ self._PhiT
+        r = self._reward_table_np(self.reward.w.detach().numpy())
         r -= self.constraint.xi.detach().numpy() @ self._PsiT
         return torch.from_numpy(r).view(self.R, self.cmdp.n_states, self.cmdp.n_actions)
 
@@ -357,16 +358,15 @@ class CIRLTrainer:
             # hold no start for a run; that run divides by its running mean of starts per batch.
             mu_sum, n0 = empirical_occupancy(batch, self._S, self._A, self._gamma, step_bound=self.max_steps + 1,
                                              dtype=self.dtype, normalise=False)
-            n0 = n0.to(self.dtype)
-            starts = self._starts
+            n0 = n0.numpy()
+            starts = self._starts  # numpy [R], float64
             if starts is None:
-                starts = self._starts = n0.clamp_min(1.0)
+                starts = self._starts = np.maximum(n0, 1).astype(np.float64)
             else:
-                starts.lerp_(n0, self.STARTS_RATE)
-            if bool((n0 > 0).all()):
-                mu_pi = mu_sum / n0.view(-1, 1, 1)
-            else:
-                mu_pi = mu_sum / torch.where(n0 > 0, n0, starts.clamp_min(1e-3)).view(-1, 1, 1)
+                starts += self.STARTS_RATE * (n0 - starts)
+            mu_np = mu_sum.numpy()  # a fresh array: divide in place
+            mu_np /= (n0 if n0.all() else np.where(n0 > 0, n0, np.maximum(starts, 1e-3)))[:, None, None]
+            mu_pi = mu_sum
         else:
             # factor I - gamma P_pi once for pi_{t+1}: its occupancy now, its Q at the next iteration
             self._system = exact.PolicySystem(self._P, self.policy.probs(), self.cmdp.gamma)
@@ -447,7 +447,7 @@ class CIRLTrainer:
         if self.collector is not None:
             st["collector"] = self.collector.state_dict()
         if self._starts is not None:
-            st["occupancy_starts"] = self._starts.clone()
+            st["occupancy_starts"] = torch.from_numpy(self._starts.copy())
         return st
 
     def load_state_dict(self, st: dict[str, Any]) -> None:
@@ -465,7 +465,7 @@ class CIRLTrainer:
             h.load_state_dict(hs)
         if self.collector is not None and "collector" in st:
             self.collector.load_state_dict(st["collector"])
-        self._starts = st["occupancy_starts"].clone() if "occupancy_starts" in st else None
+        self._starts = st["occupancy_starts"].numpy().copy() if "occupancy_starts" in st else None
         self._system = None
 
     def checkpoint(self) -> dict[str, Any]:

@@ -196,3 +196,17 @@ def test_shaped_reward_and_projection_registry():
     x = torch.tensor([[3.0, -4.0]])
     assert torch.allclose(project(x, "l2_ball", 1.0).norm(), torch.tensor(1.0))
     assert torch.equal(project(x, "none", 1.0), x)
+
+
+@pytest.mark.parametrize("features", ["states", "states_unconstrained", "state_actions"])
+def test_linear_reward_numpy_ops_equal_the_module(cmdp6, features):
+    from cirl_rl.features import make_features
+
+    rw = LinearReward(make_features(features, cmdp6), runs=3, dtype=torch.float64)
+    rw.w.data.normal_(generator=torch.Generator().manual_seed(0))
+    table, expectation = rw.numpy_ops()
+    w = rw.w.detach()
+    np_r = table(w.numpy())
+    torch.testing.assert_close(torch.from_numpy(np_r).view(3, 36, 4), rw())
+    mu = torch.softmax(torch.randn(3, 144, dtype=torch.float64), -1)
+    torch.testing.assert_close(torch.from_numpy(expectation(mu.numpy())), rw.feature_expectation(mu.view(3, 36, 4)))
