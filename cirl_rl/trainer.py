@@ -209,7 +209,7 @@ class CIRLTrainer:
         self._autograd = bool(cfg.loss.get("autograd", False))
         self._S, self._A, self._gamma = S, A, gamma
         Phi, Psi = self.reward.Phi, self.constraint.Psi  # [S, A, D], [S, A, K] -> numpy [D, S*A], [K, S*A]
-        on_cpu = Phi.device.type == "cpu"
+        on_cpu = self._numpy = Phi.device.type == "cpu"  # the hot path runs on numpy views of the tensors
         self._PhiT = Phi.reshape(S * A, -1).T.contiguous().numpy() if on_cpu else None
         self._PsiT = Psi.reshape(S * A, -1).T.contiguous().numpy() if on_cpu else None
         self._reward_table_np, self._feature_expectation_np = self.reward.numpy_ops() if on_cpu else (None, None)
@@ -257,7 +257,7 @@ class CIRLTrainer:
 
     def shaped_reward(self) -> torch.Tensor:
         """``r = Phi w - Psi xi``, ``[R, S, A]`` (Algorithm 1 and 2)."""
-        if torch.is_grad_enabled() or self._PhiT is None:
+        if torch.is_grad_enabled() or not self._numpy:
             return self.reward() - self.constraint()
         # hot path (no autograd, CPU): two small numpy matmuls instead of two module calls
         r = self._reward_table_np(self.reward.w.detach().numpy())
@@ -341,7 +341,7 @@ class CIRLTrainer:
                 self.q_step.grad_(batch)
                 Q = self.qvalue.Q
                 lr = self.q_optim.param_groups[0]["lr"]
-                if self._PhiT is not None:  # CPU: in place on numpy views
+                if self._numpy:  # CPU: in place on numpy views
                     q = Q.detach().numpy()
                     q -= lr * Q.grad.numpy()
                 else:
@@ -380,7 +380,7 @@ class CIRLTrainer:
             # averaging window grows as the steps shrink: tail averaging)
             rate = self.average * (self._schedule(self.iteration) if self.average_follows_schedule else 1.0)
             a = max(rate, 1.0 / (self.iteration + 1))
-            if self._PhiT is not None:  # CPU: x_avg += a (x - x_avg) on numpy views
+            if self._numpy:  # CPU: x_avg += a (x - x_avg) on numpy views
                 p = self.pi_avg.numpy()
                 p += a * (np.exp(log_probs.numpy()) - p)
                 wa = self.w_avg.numpy()
