@@ -27,7 +27,7 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDictBase
 
-__all__ = ["cloned_policy", "discount_weights", "first_episode_mask", "empirical_occupancy", "empirical_state_occupancy"]
+__all__ = ["cloned_policy", "discount_weights", "empirical_occupancy", "empirical_state_occupancy", "first_episode_mask"]
 
 
 _POW: dict = {}

@@ -16,14 +16,15 @@ from . import constrained, exact
 from .cmdp import TabularCMDP
 from .config import Config, ConfigError
 from .demos import load_demonstrations
-from .estimation import first_episode_mask
 from .envs.tabular import TabularEnv
+from .estimation import first_episode_mask
 from .features import is_state_only
 from .hooks import pm5_convergence
 from .io import atomic_write_json, atomic_write_text
 from .policy import TabularPolicy
 from .trainer import CIRLTrainer, ExpertInfo
 from .world import load_world
+
 
 def user_errors() -> tuple[type[BaseException], ...]:
     """Errors caused by bad input (a file, a field, a config key): recipes print their message, no traceback."""
@@ -46,14 +47,14 @@ def run_cli(main, argv) -> None:
 
 
 __all__ = [
-    "run_cli",
-    "user_errors",
     "first_episode_mask",
     "make_expert",
     "output_dir_for",
     "prepare",
+    "run_cli",
     "sample_demonstrations",
     "summarise",
+    "user_errors",
     "write_outputs",
 ]
 
