@@ -61,11 +61,10 @@ class RewardDualStep:
 
     def __call__(self, trainer: CIRLTrainer, mu_pi: torch.Tensor) -> dict[str, torch.Tensor]:
         rw = trainer.reward
-        PhiT = getattr(trainer, "_PhiT", None)
-        if PhiT is not None and not torch.is_grad_enabled() and mu_pi.device.type == "cpu":
+        expectation = getattr(trainer, "_feature_expectation_np", None)  # Phi^T mu in numpy (trainer, CPU)
+        if expectation is not None and not torch.is_grad_enabled() and mu_pi.device.type == "cpu":
             # hot path: the same step on numpy views (w is updated in place)
             w = rw.w.detach().numpy()
-            expectation = getattr(trainer, "_feature_expectation_np", None) or (lambda m: m @ PhiT.T)
             grad = expectation(mu_pi.numpy().reshape(w.shape[0], -1))
             grad -= trainer.expert_features.numpy()
             w -= self.eta * grad

@@ -208,10 +208,10 @@ class CIRLTrainer:
         self._P, self._nu0 = cmdp.P.to(dt), cmdp.nu0.to(dt)
         self._autograd = bool(cfg.loss.get("autograd", False))
         self._S, self._A, self._gamma = S, A, gamma
-        Phi, Psi = self.reward.Phi, self.constraint.Psi  # [S, A, D], [S, A, K] -> numpy [D, S*A], [K, S*A]
-        on_cpu = self._numpy = Phi.device.type == "cpu"  # the hot path runs on numpy views of the tensors
-        self._PhiT = Phi.reshape(S * A, -1).T.contiguous().numpy() if on_cpu else None
-        self._PsiT = Psi.reshape(S * A, -1).T.contiguous().numpy() if on_cpu else None
+        # the hot path runs on numpy views of the tensors (CPU): Phi as broadcasts or a matmul
+        # (LinearReward.numpy_ops), Psi as a dense [K, S*A] matrix (K is a handful of constraints)
+        on_cpu = self._numpy = self.reward.Phi.device.type == "cpu"
+        self._PsiT = self.constraint.Psi.reshape(S * A, -1).T.contiguous().numpy() if on_cpu else None
         self._reward_table_np, self._feature_expectation_np = self.reward.numpy_ops() if on_cpu else (None, None)
         self._system = None  # exact.PolicySystem of the current policy (exact occupancy only)
         self.last_batch = None  # the latest policy batch (hooks log the TD loss on it)
@@ -259,7 +259,7 @@ class CIRLTrainer:
         """``r = Phi w - Psi xi``, ``[R, S, A]`` (Algorithm 1 and 2)."""
         if torch.is_grad_enabled() or not self._numpy:
             return self.reward() - self.constraint()
-        # hot path (no autograd, CPU): two small numpy matmuls instead of two module calls
+        # hot path (no autograd, CPU): numpy on the parameters' memory instead of two module calls
         r = self._reward_table_np(self.reward.w.detach().numpy())
         r -= self.constraint.xi.detach().numpy() @ self._PsiT
         return torch.from_numpy(r).view(self.R, self.cmdp.n_states, self.cmdp.n_actions)

@@ -129,7 +129,7 @@ class _FastTrainer(_Trainer):
     def __init__(self, cmdp, runs=2):
         super().__init__(cmdp, runs)
         S, A = cmdp.n_states, cmdp.n_actions
-        self._PhiT = self.reward.Phi.reshape(S * A, -1).T.contiguous().numpy()
+        self._feature_expectation_np = self.reward.numpy_ops()[1]
         self._PsiT = self.constraint.Psi.reshape(S * A, -1).T.contiguous().numpy()
 
 

@@ -188,29 +188,27 @@ class SoftQLoss(LossModule):
         y = r.reshape(-1)[idx] + self.gamma * V_next.reshape(-1)[row + s2]           # eq. (2.15)
         err = q.reshape(-1)[idx] - y
         mask = td.get(k_mask, None)
+        m = None if mask is None else mask.numpy().reshape(R, -1).astype(err.dtype)
         n_bins = R * S * A
-        if self.normalise == "visits":
-            m = None if mask is None else mask.numpy().reshape(R, -1).astype(err.dtype)
-            n = np.bincount(idx.ravel(), m.ravel() if m is not None else None, minlength=n_bins)
+        if self.normalise == "visits":  # 1 / n(s, a): each visited pair moves to its mean target
+            n = np.bincount(idx.ravel(), None if m is None else m.ravel(), minlength=n_bins)
             werr = err / np.maximum(n[idx], 1)
-            if m is not None:
-                werr *= m
-        else:
-            m = None if mask is None else mask.numpy().reshape(R, -1).astype(err.dtype)
-            if m is None:
-                werr = err / err.shape[1]
-            else:
-                werr = err * (m / np.maximum(m.sum(1, keepdims=True), 1))
+        else:                           # 1 / |B|, eq. (2.17)
+            werr = err / (err.shape[1] if m is None else np.maximum(m.sum(1, keepdims=True), 1))
+        if m is not None:
+            werr *= m
         g = np.bincount(idx.ravel(), werr.ravel(), minlength=n_bins).astype(q.dtype, copy=False)
         Qp.grad = torch.from_numpy(g).view(R, S, A)
         return torch.from_numpy(err)
 
     def _row_offsets(self, R: int, S: int):
+        """``[R, 1]`` offsets ``r * S`` of each run's rows in the flattened tables (cached per shape)."""
         import numpy as np
 
-        off = getattr(self, "_row_cache", None)
-        if off is None or off.shape[0] != R or off[-1, 0] != (R - 1) * S:
-            off = self._row_cache = np.arange(R).reshape(R, 1) * S
+        cache = self.__dict__.setdefault("_row_cache", {})
+        off = cache.get((R, S))
+        if off is None:
+            off = cache[(R, S)] = np.arange(R).reshape(R, 1) * S
         return off
 
     def _np_keys(self):
