@@ -164,6 +164,19 @@ class TabularCollector:
             raise ValueError("TabularCollector: batch_size has no envs")
         self.nR = nR = math.prod(R)
         self._policy_probs()  # validates S, A now rather than at the first batch
+        # exploring envs (TabularPolicy.explore_eps > 0): the trailing explore_envs of the last batch
+        # dim act with (1 - eps) pi + eps / A. They get their own block of rows in the tables
+        # (block nR + r for run r), so the step loop is the same for every env.
+        p = policy
+        self._explore = isinstance(p, TabularPolicy) and p.explore_eps > 0 and p.explore_envs != 0
+        n_last = self.batch_size[-1] if len(self.batch_size) else 1
+        if self._explore:
+            n_exp = n_last if p.explore_envs is None else min(int(p.explore_envs), n_last)
+            explores = (np.arange(B) % n_last) >= n_last - n_exp
+        else:
+            explores = np.zeros(B, dtype=bool)
+        self._explores = explores
+        self._nblocks = nb = 2 * nR if self._explore else nR
 
         tab = TransitionTables(cmdp)
         self._tab = tab
@@ -175,20 +188,21 @@ class TabularCollector:
         # within-(s, a) cdf of the successors, exactly 1 from the last successor on (padding included)
         cdfP = np.where(np.arange(M) >= self._last_k[..., None], 1.0, prob.cumsum(-1))
         self._cdfP_T = np.ascontiguousarray(cdfP.transpose(1, 2, 0))                # [A, M, S]
-        last_full = np.tile((A - 1) * M + self._last_k[:, -1], nR)                   # last outcome, pi > 0
-        self._tail_full = np.arange(A * M)[:, None] >= last_full[None, :]            # [A*M, nR*S]
-        self._cdf_buf = np.empty((A, M, nR, S))
+        last_full = np.tile((A - 1) * M + self._last_k[:, -1], nb)                   # last outcome, pi > 0
+        self._tail_full = np.arange(A * M)[:, None] >= last_full[None, :]            # [A*M, nb*S]
+        self._cdf_buf = np.empty((A, M, nb, S))
         self._succ = tab.succ.numpy()
         self._term = tab.terminated.numpy()
         self._reward = tab.reward.numpy()
         self._cost = tab.cost.numpy()
         self._action_of = (np.arange(S * self._AM) // M) % A
-        self._roff = (np.arange(B) // (B // nR)) * S                                # run offset of env b's rows
         self._run_of_env = np.arange(B) // (B // nR)
-        # next global row g' = r * S + s' per (global row, outcome), -1 on entering an exit
+        self._block_of_env = self._run_of_env + nR * explores                         # row block of env b
+        self._roff = self._block_of_env * S                                          # its rows' offset
+        # next global row g' = block * S + s' per (global row, outcome), -1 on entering an exit
         code = np.where(self._term, -1, self._succ).reshape(1, S, self._AM)
-        rows = np.arange(nR).reshape(nR, 1, 1) * S
-        self._code = np.where(code < 0, -1, code + rows).reshape(nR * S, self._AM)
+        rows = np.arange(nb).reshape(nb, 1, 1) * S
+        self._code = np.where(code < 0, -1, code + rows).reshape(nb * S, self._AM)
         self._code_flat = self._code.ravel()
         self._t1 = np.arange(1, self.T + 1).reshape(self.T, 1)
         nu_prob, nu_alias = alias_table(cmdp.nu0.numpy()[tab.nu_states.numpy()])
@@ -273,13 +287,21 @@ class TabularCollector:
                              f"build a new collector for a new batch layout")
         return pi.reshape(self.nR, S, A)
 
+    def _behaviour_probs(self) -> np.ndarray:
+        """``[nb, S, A]``: the policy's rows, then (exploring envs) ``(1 - eps) pi + eps / A``."""
+        pi = self._policy_probs()
+        if not self._explore:
+            return pi
+        eps = 0.0 if self.policy.is_greedy() else self.policy.explore_eps  # greedy: no exploration
+        return np.concatenate([pi, pi * (1.0 - eps) + eps / self._A])
+
     def _joint_cdf(self) -> np.ndarray:
-        """``cdf[A * M, nR * S]``: per global row ``g``, the cdf of ``pi(a|s) P(s'|s,a)`` over outcomes ``(a, k)``.
+        """``cdf[A * M, nb * S]``: per global row ``g``, the cdf of ``pi(a|s) P(s'|s,a)`` over outcomes ``(a, k)``.
 
         From the row's last positive outcome on the entries are 2, so ``#(cdf <= u)`` for ``u < 1``
         is always an outcome of positive probability (never padding, never a zero-probability action).
         """
-        pi = self._policy_probs()                                                    # [nR, S, A]
+        pi = self._behaviour_probs()                                                 # [nb, S, A]
         positive = pi > 0
         piT = np.ascontiguousarray(pi.transpose(2, 0, 1))                            # [A, nR, S]
         before = np.zeros_like(piT)                                                  # mass of the earlier actions
@@ -294,7 +316,7 @@ class TabularCollector:
         else:
             if not positive.any(-1).all():
                 raise ValueError("TabularCollector: the policy gives probability 0 to every action of some state")
-            a_last = self._A - 1 - np.argmax(positive[..., ::-1], -1)                # [nR, S]
+            a_last = self._A - 1 - np.argmax(positive[..., ::-1], -1)                # [nb, S]
             last = a_last * self._M + self._last_k[np.arange(self._S), a_last]
             tail = np.arange(self._AM)[:, None] >= last.reshape(1, -1)
         np.copyto(cdf, 2.0, where=tail)
@@ -405,8 +427,11 @@ class TabularCollector:
             nxt["position"] = tt(self._pos[s2], 2)
         p = self.policy
         if isinstance(p, TabularPolicy) and p.return_log_prob:
-            lp = p.log_probs.detach().reshape(self.nR, self._S * self._A).cpu().numpy()
-            root[p.log_prob_key] = tt(lp[self._run_of_env[:, None], obs * self._A + act])
+            # the behaviour's log-probability (the policy's own where no env explores)
+            with np.errstate(divide="ignore"):
+                lp = np.log(self._behaviour_probs()).astype(np.float32 if p.log_probs.dtype == torch.float32
+                                                            else np.float64).reshape(self._nblocks, -1)
+            root[p.log_prob_key] = tt(lp[self._block_of_env[:, None], obs * self._A + act])
         if self.track_traj_ids:
             ids = np.ascontiguousarray(self._traj_ids(D).T)
             root["collector"] = new({"traj_ids": tt(ids)}, batch_size=bs, names=names)

@@ -67,6 +67,12 @@ class TabularPolicy(TensorDictModuleBase):
         observation_key: the state-index key read (``"observation"``).
         action_key: the action-index key written (``"action"``).
         generator: optional ``torch.Generator`` for the action draws (default: torch's global RNG).
+        explore_eps: exploration of the *behaviour*: exploring envs act with
+            ``(1 - eps) pi + eps / A`` (the distribution of TorchRL's ``EGreedyModule`` at that
+            ``eps``), while ``log_probs`` stays the target policy ``pi``. 0: off.
+        explore_envs: which envs explore: the last ``explore_envs`` along the tensordict's last
+            batch dim (``None``: all). SGDA-CIRL feeds them to the Q step only, so the critic
+            sees every action while the occupancy estimates stay on-policy.
 
     Attributes:
         log_probs: the ``[*R, S, A]`` normalised table (a buffer: in ``state_dict``, moves with ``.to``).
@@ -79,8 +85,15 @@ class TabularPolicy(TensorDictModuleBase):
 
     def __init__(self, log_probs: torch.Tensor, *, deterministic: bool = False, return_log_prob: bool = False,
                  log_prob_key: str = "action_log_prob", observation_key: str = "observation",
-                 action_key: str = "action", generator: torch.Generator | None = None):
+                 action_key: str = "action", generator: torch.Generator | None = None,
+                 explore_eps: float = 0.0, explore_envs: int | None = None):
         super().__init__()
+        if not 0.0 <= float(explore_eps) <= 1.0:
+            raise ValueError(f"TabularPolicy: explore_eps must be in [0, 1], got {explore_eps}")
+        if explore_envs is not None and int(explore_envs) < 0:
+            raise ValueError(f"TabularPolicy: explore_envs must be >= 0 or None (all envs), got {explore_envs}")
+        self.explore_eps = float(explore_eps)
+        self.explore_envs = None if explore_envs is None else int(explore_envs)
         self.register_buffer("log_probs", _normalise(log_probs))
         self.deterministic = bool(deterministic)
         self.return_log_prob = bool(return_log_prob)
@@ -149,6 +162,24 @@ class TabularPolicy(TensorDictModuleBase):
         run = torch.arange(lp.shape[0], device=o.device).unsqueeze(-1)
         return lp[run, o].reshape(*obs.shape, A)
 
+    def behaviour_probs(self, probs: torch.Tensor) -> torch.Tensor:
+        """The exploring behaviour ``(1 - eps) pi + eps / A`` of target probabilities ``probs[..., A]``."""
+        return probs * (1.0 - self.explore_eps) + self.explore_eps / probs.shape[-1]
+
+    def explores(self) -> bool:
+        """True if some envs act with the exploring behaviour (``explore_eps > 0``, not greedy)."""
+        return self.explore_eps > 0 and self.explore_envs != 0 and not self.is_greedy()
+
+    def _explore_rows(self, rows: torch.Tensor) -> torch.Tensor:
+        """``log`` of the behaviour rows: the exploring envs (trailing ``explore_envs`` of the last
+        batch dim, all if None) mixed with the uniform, the others ``pi`` itself."""
+        mixed = self.behaviour_probs(rows.exp()).log()
+        n = self.explore_envs
+        if n is None or rows.ndim < 2 or n >= rows.shape[-2]:
+            return mixed
+        env = torch.arange(rows.shape[-2], device=rows.device) >= rows.shape[-2] - n
+        return torch.where(env.unsqueeze(-1), mixed, rows)
+
     def is_greedy(self) -> bool:
         """True if actions are argmax (``deterministic`` or a greedy interaction type is set)."""
         return self.deterministic or interaction_type() in _GREEDY_TYPES
@@ -159,6 +190,8 @@ class TabularPolicy(TensorDictModuleBase):
         if obs.dtype not in (torch.int64, torch.int32, torch.int16, torch.uint8):
             raise TypeError(f"TabularPolicy: '{self.observation_key}' must hold integer state indices, got {obs.dtype}")
         rows = self._rows(obs.long())
+        if self.explores():
+            rows = self._explore_rows(rows)
         if self.is_greedy():
             a = rows.argmax(-1)
         else:
@@ -167,10 +200,11 @@ class TabularPolicy(TensorDictModuleBase):
             u = torch.rand(obs.shape, generator=self.generator, dtype=torch.float64, device=obs.device)
             a = (u.unsqueeze(-1) >= cdf).sum(-1)
         tensordict.set(self.action_key, a)
-        if self.return_log_prob:
+        if self.return_log_prob:  # the behaviour's log-probability (the target's where no env explores)
             tensordict.set(self.log_prob_key, rows.gather(-1, a.unsqueeze(-1)).squeeze(-1))
         return tensordict
 
     def extra_repr(self) -> str:
         return (f"R={list(self.run_shape)}, S={self.n_states}, A={self.n_actions}, dtype={self.log_probs.dtype}, "
-                f"deterministic={self.deterministic}")
+                f"deterministic={self.deterministic}"
+                + (f", explore_eps={self.explore_eps:g}, explore_envs={self.explore_envs}" if self.explore_eps else ""))

@@ -3,7 +3,8 @@
 One iteration, in the order of Algorithm 2 (Algorithm 1 replaces sampling by exact quantities):
 
 1. the current policy samples ``collector.batch_size`` trajectories of ``collector.frames_per_batch``
-   steps per run (``TabularCollector`` or TorchRL ``Collector``; skipped when nothing needs samples).
+   steps per run (``TabularCollector`` or TorchRL ``Collector``; skipped when nothing needs samples),
+   plus ``collector.explore_batch`` exploring ones for the Q step alone (``docs/equations.md``).
    Episodes are truncated at ``collector.max_steps``; when that is longer than a batch, the envs
    carry on across iterations (TorchRL's auto-reset streams) and the estimators count every step
    with its own ``step_count``;
@@ -146,7 +147,6 @@ class CIRLTrainer:
         self.qvalue = TabularSoftQ(R, S, A, dtype=dt)
         with torch.no_grad():  # an optimistic start makes every action worth trying once
             self.qvalue.Q.fill_(float(cfg.loss.get("q_init", 0.0)))
-        self.policy = TabularPolicy.uniform(R, S, A, dtype=dt)
         self.budget = cmdp.budget.to(dt)
 
         # expert targets --------------------------------------------------------
@@ -195,6 +195,19 @@ class CIRLTrainer:
                           "eta_pi": float(cfg.optim.eta_pi), "eta_q": float(cfg.optim.eta_q)}
         self.weight_decay_w = float(cfg.optim.get("weight_decay_w", 0.0))
         self.needs_samples = self.occupancy_source == "sampled" or isinstance(self.q_step, SoftQLoss)
+        # exploring envs for the critic: collector.explore_batch extra trajectories per run act with
+        # (1 - eps) pi + eps / A; only the TD Q step reads them (its target averages over pi, so it is
+        # off-policy correct), the occupancy estimates of the dual steps read the on-policy envs alone
+        self.explore_batch = int(cfg.collector.get("explore_batch", 0) or 0) if isinstance(self.q_step, SoftQLoss) else 0
+        eps = float(cfg.collector.get("explore_eps", 0.0) or 0.0)
+        if self.explore_batch < 0 or not 0.0 <= eps <= 1.0:
+            raise ConfigError(f"config keys 'collector.explore_batch' ({self.explore_batch}) and 'collector.explore_eps' "
+                              f"({eps}): need explore_batch >= 0 and 0 <= explore_eps <= 1")
+        if self.explore_batch and eps == 0.0:
+            raise ConfigError("config key 'collector.explore_eps' is 0 but 'collector.explore_batch' is "
+                              f"{self.explore_batch}: set explore_eps in (0, 1] or explore_batch=0")
+        self.policy = TabularPolicy.uniform(R, S, A, dtype=dt, explore_eps=eps if self.explore_batch else 0.0,
+                                            explore_envs=self.explore_batch)
         self.collector = self._make_collector() if self.needs_samples else None
         self.hooks: list[Hook] = self._make_hooks() + list(hooks or [])
         # iterate averaging (Polyak-Ruppert): an EMA of the policy probabilities and of w, reported
@@ -274,13 +287,13 @@ class CIRLTrainer:
         if c.kind == "tabular":
             from .collectors import TabularCollector
 
-            return TabularCollector(self.cmdp, self.policy, batch_size=[self.R, int(c.batch_size)],
+            return TabularCollector(self.cmdp, self.policy, batch_size=[self.R, int(c.batch_size) + self.explore_batch],
                                     frames_per_batch=frames, max_steps=self.max_steps, seed=seed,
                                     minimal=bool(c.get("minimal", True)))
         if c.kind == "torchrl":
             from .collectors import make_torchrl_collector
 
-            return make_torchrl_collector(self.cmdp, self.policy, batch_size=[self.R, int(c.batch_size)],
+            return make_torchrl_collector(self.cmdp, self.policy, batch_size=[self.R, int(c.batch_size) + self.explore_batch],
                                           frames_per_batch=frames, max_steps=self.max_steps, seed=seed)
         raise ConfigError(f"config key 'collector.kind': unknown collector {c.kind!r}; choose 'tabular' or 'torchrl'")
 
@@ -353,6 +366,8 @@ class CIRLTrainer:
         log_probs.copy_(self.policy_step(log_probs, self.qvalue.Q.detach()))
         # dual steps (eq. (2.18), (2.21) or (2.11))
         if self.occupancy_source == "sampled":
+            if self.explore_batch:  # the on-policy envs only
+                batch = batch[:, : batch.batch_size[1] - self.explore_batch]
             # eq. (2.18) on a stream: every step counts with its own step_count (step_bound, no mask),
             # divided by the batch's episode starts (the renewal ratio). A batch of long episodes may
             # hold no start for a run; that run divides by its running mean of starts per batch.

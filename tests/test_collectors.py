@@ -269,3 +269,57 @@ def test_state_dict_resume_and_make_torchrl_collector(cmdp6):
     col = make_torchrl_collector(cmdp6, pol, [2, 10], frames_per_batch=6, max_steps=9, seed=0, total_frames=240)
     batches = list(col)
     assert len(batches) == 2 and layout(batches[0]) == layout(x)
+
+
+# ----------------------------------------------------------------------------- exploring envs
+def _action_law_pvalue(td, probs, run_of, n_envs):
+    """Chi-square p-value of the actions given the states against ``probs[R, S, A]`` (pooled over states)."""
+    s, a = td["observation"].reshape(-1, n_envs, td.shape[-1]), td["action"].reshape(-1, n_envs, td.shape[-1])
+    R, S, A = probs.shape
+    counts = np.zeros((R, S, A))
+    np.add.at(counts, (np.broadcast_to(run_of[:, None, None], s.shape), s.numpy(), a.numpy()), 1)
+    n = counts.sum(-1, keepdims=True)
+    expected = n * probs.numpy()
+    keep = (n[..., 0] > 20)
+    stat = (((counts - expected) ** 2 / np.where(expected > 0, expected, 1))[keep]).sum()
+    return stats.chi2.sf(stat, keep.sum() * (A - 1))
+
+
+@pytest.mark.parametrize("kind", ["tabular", "torchrl"])
+def test_exploring_envs_act_with_the_mixture(kind, cmdp6):
+    """The trailing ``explore_envs`` envs act with ``(1 - eps) pi + eps / A``, the others with ``pi``,
+    under both collectors; ``return_log_prob`` gives the behaviour's log-probability."""
+    m, R, N, ne, eps, T = cmdp6, 2, 30, 10, 0.5, 20
+    g = torch.Generator().manual_seed(5)
+    pol = TabularPolicy(3 * torch.randn(R, m.n_states, m.n_actions, generator=g), explore_eps=eps,
+                        explore_envs=ne, return_log_prob=True)
+    pi = pol.probs().double()
+    mixed = pol.behaviour_probs(pi)
+    if kind == "tabular":
+        col = TabularCollector(m, pol, [R, N], frames_per_batch=T, max_steps=50, seed=1)
+        td = torch.cat([col.rollout() for _ in range(8)], -1)
+    else:
+        td = torch.cat(torchrl_batches(m, pol, [R, N], T, 8, max_steps=50, seed=1), -1)
+    run = torch.arange(R)
+    on, off = td[:, : N - ne], td[:, N - ne:]
+    assert _action_law_pvalue(on, pi, run.numpy(), N - ne) > 1e-4
+    assert _action_law_pvalue(off, mixed, run.numpy(), ne) > 1e-4
+    assert _action_law_pvalue(off, pi, run.numpy(), ne) < 1e-8  # the mixture is not pi itself
+    lp = td["action_log_prob"].double()
+    ri = run.view(R, 1, 1).expand_as(td["observation"])
+    want = torch.where((torch.arange(N) >= N - ne).view(1, N, 1),
+                       mixed.log()[ri, td["observation"], td["action"]], pi.log()[ri, td["observation"], td["action"]])
+    torch.testing.assert_close(lp, want, rtol=1e-5, atol=1e-5)
+
+
+def test_exploration_off_when_greedy_or_zero(cmdp6):
+    """``explore_eps=0`` builds no extra row block; a greedy policy does not explore."""
+    m = cmdp6
+    pol = random_policy([2], m.n_states, m.n_actions, explore_eps=0.0, explore_envs=3)
+    assert TabularCollector(m, pol, [2, 5], frames_per_batch=3, seed=0)._nblocks == 2
+    greedy = random_policy([2], m.n_states, m.n_actions, explore_eps=0.5, deterministic=True)
+    td = TabularCollector(m, greedy, [2, 5], frames_per_batch=30, seed=0).rollout()
+    best = greedy.log_probs.argmax(-1)
+    assert (td["action"] == best[torch.arange(2).view(2, 1, 1), td["observation"]]).all()
+    with pytest.raises(ValueError, match="explore_eps"):
+        random_policy([2], m.n_states, m.n_actions, explore_eps=1.5)

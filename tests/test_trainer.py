@@ -183,3 +183,35 @@ def test_streams_whose_batches_hold_no_episode_start_do_not_break_the_estimate(t
                   tmp_path).run()
     assert tr.iteration == 300 and tr._starts is not None and (tr._starts < 1).all()
     assert np.isfinite(np.asarray(tr.history["occupancy_l1"][-1])).all()
+
+
+def test_exploring_trajectories_feed_the_q_step_only(tiny_setup, tmp_path):
+    """collector.explore_batch adds exploring envs after the on-policy ones: the Q step sees the
+    whole batch, the dual steps the occupancy of the on-policy envs alone."""
+    from cirl_rl.estimation import empirical_occupancy
+
+    tr = _trainer(tiny_setup, "sgda_cirl", ["collector.batch_size=6", "collector.explore_batch=3",
+                                            "collector.explore_eps=0.5", "max_iter=1"], tmp_path)
+    assert tr.policy.explore_eps == 0.5 and tr.policy.explore_envs == 3
+    seen = {}
+    q_grad, dual = tr.q_step.grad_, tr.reward_step.__call__
+
+    def spy_q(batch):
+        seen["q"] = batch.batch_size
+        return q_grad(batch)
+
+    def spy_dual(trainer, mu):
+        seen["mu"] = mu.clone()
+        return dual(trainer, mu)
+
+    tr.q_step.grad_, tr.reward_step = spy_q, spy_dual
+    tr.step()
+    T = tr.collector.frames_per_batch
+    assert tuple(seen["q"]) == (2, 9, T) and tuple(tr.last_batch.batch_size) == (2, 9, T)
+    on = tr.last_batch[:, :6]
+    mu_sum, n0 = empirical_occupancy(on, 12, 4, tr.cmdp.gamma, normalise=False, step_bound=tr.max_steps + 1)
+    torch.testing.assert_close(seen["mu"].double(), (mu_sum / n0[:, None, None]).double(), rtol=1e-5, atol=1e-7)
+    with pytest.raises(ConfigError, match="explore_eps"):
+        _trainer(tiny_setup, "sgda_cirl", ["collector.explore_batch=2", "collector.explore_eps=0.0"], tmp_path)
+    # GDA-CIRL (exact Q) has no critic to feed: no exploring envs
+    assert _trainer(tiny_setup, "gda_cirl", ["max_iter=1"], tmp_path).explore_batch == 0

@@ -31,6 +31,8 @@ collector:
   frames_per_batch: 10       # steps per trajectory per iteration (Table B.1)
   max_steps: 100             # episode truncation; > frames_per_batch: episodes go on across iterations
   minimal: true              # tabular only: yield just the keys the losses read (same values, faster)
+  explore_batch: 4           # extra trajectories per run for the Q step only, acting (1 - eps) pi + eps / A
+  explore_eps: 0.3           # their exploration; 0 trajectories: the critic sees the on-policy batch alone
 
 reward:
   features: states_unconstrained  # states ("everywhere", Table B.1) | states_unconstrained (§4.1.5) | state_actions
@@ -44,8 +46,8 @@ loss:
 
 optim:
   eta_q: 0.6                 # Q step (eq. 2.19); with q_normalise=visits, the fraction of the way to the target
-  eta_pi: 0.05               # NPG step (eq. 2.10); (1-gamma)/beta = soft policy iteration
-  eta_w: 0.04                # reward dual step (eq. 2.21)
+  eta_pi: 0.15               # NPG step (eq. 2.10); (1-gamma)/beta = soft policy iteration
+  eta_w: 0.12                # reward dual step (eq. 2.21)
   eta_xi: 1.0                # constraint dual step
   schedule: inverse          # constant | inverse_sqrt | inverse: decay of the steps in 'decay'
   schedule_t0: 5000          # iterations before the decay halves (inverse) the steps

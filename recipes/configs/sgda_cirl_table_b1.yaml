@@ -20,3 +20,4 @@ expert:
   target: empirical          # eq. (2.9), as the thesis
 collector:
   max_steps: 10              # Table B.1: 10-step trajectories, each from s0
+  explore_batch: 0           # the thesis's Q step sees the on-policy batch alone
