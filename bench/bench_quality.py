@@ -50,8 +50,11 @@ def report(name: str, summary: dict, out: Path, targets) -> None:
         v = vals[key]
         ok = v["mean"] <= thr if op == "<=" else v["mean"] < thr
         print(f"  {key:32s} {v['mean']:10.4g} ± {v['std']:<9.3g} target {op} {thr:<8g} {'met' if ok else 'NOT met'}")
-    for key in ("occupancy_l1_empirical_expert", "reward_gap", "expert_sample_error_l1"):
+    for key in ("occupancy_l1_empirical_expert", "best_response_occupancy_l1", "reward_gap", "expert_sample_error_l1"):
         print(f"  {key:32s} {vals[key]['mean']:10.4g} ± {vals[key]['std']:.3g}")
+    conv = np.asarray(vals["iterations_to_convergence_pm5"]["per_run"])
+    print(f"  ±5 % convergence per run: median {np.median(conv):.0f}, min {conv.min():.0f}; "
+          f"of the mean curve: {summary['iterations_to_convergence_pm5_mean_curve']}")
     print(f"  reward distance measured over: {summary['reward_distance']['measured_over']}")
 
 

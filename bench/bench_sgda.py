@@ -9,6 +9,10 @@ the ratio against the thesis-style baseline (bench/thesis_baseline.py: per-step 
 the registered env made with gymnasium.make, as appendix A.1 does,
 np.add.at), timed in the same command, interleaved with ours so that load changes hit both.
 Evaluation, logging and checkpoint hooks are off: this is the iteration itself.
+
+Two rows per setting: "B.1" samples exactly the 20 x 10 transitions of Table B.1
+(``collector.explore_batch=0``), the speed target's setting; "default" adds the default config's 4
+exploring trajectories per run for the Q step (24 x 10 transitions sampled).
 """
 
 from __future__ import annotations
@@ -22,14 +26,13 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import gymnasium as gym
 from thesis_baseline import ThesisStyleSGDA
 
+import cirl_rl.envs  # noqa: F401  (registers the gym ids)
 from cirl_rl.config import load_config
 from cirl_rl.experiment import prepare
 from cirl_rl.trainer import CIRLTrainer
-import gymnasium as gym
-
-import cirl_rl.envs  # noqa: F401  (registers the gym ids)
 
 QUIET = ["hooks.tensorboard=false", "hooks.progress=false", "hooks.checkpoint_every=0", "hooks.eval_every=10000000"]
 
@@ -41,8 +44,8 @@ def time_loop(step, iters: int) -> float:
     return (time.perf_counter() - t) / iters
 
 
-def make_trainer(name, world, runs):
-    cfg = load_config(name, [f"world={world}", f"runs={runs}", "expert.n_trajectories=1000"] + QUIET)
+def make_trainer(name, world, runs, extra=()):
+    cfg = load_config(name, [f"world={world}", f"runs={runs}", "expert.n_trajectories=1000"] + QUIET + list(extra))
     cmdp, expert, demos, _ = prepare(cfg)
     return CIRLTrainer(cfg, cmdp, expert, demos, "/tmp/cirl_bench"), cmdp, cfg
 
@@ -80,26 +83,31 @@ def main():
     for world in args.worlds:
         base = lean = None
         for runs in (1, 10):
-            tr, cmdp, cfg = make_trainer("sgda_cirl", world, runs)
+            tr, cmdp, cfg = make_trainer("sgda_cirl", world, runs, ["collector.explore_batch=0"])
+            dflt = make_trainer("sgda_cirl", world, runs)[0]
             if base is None:
                 base, lean = make_baseline(tr, cmdp, cfg), make_baseline(tr, cmdp, cfg, gym_env=False)
-            ours, theirs, leans = [], [], []
-            time_loop(tr.step, 50), time_loop(base.update, 20), time_loop(lean.update, 20)
-            for _ in range(args.repeats):  # interleaved, so load changes hit all three
+            ours, mine, theirs, leans = [], [], [], []
+            time_loop(tr.step, 50), time_loop(dflt.step, 50), time_loop(base.update, 20), time_loop(lean.update, 20)
+            for _ in range(args.repeats):  # interleaved, so load changes hit all of them
                 ours.append(time_loop(tr.step, args.iters) / runs)
+                mine.append(time_loop(dflt.step, args.iters) / runs)
                 theirs.append(time_loop(base.update, max(args.iters // 5, 50)))
                 leans.append(time_loop(lean.update, max(args.iters // 5, 50)))
-            o, b, ln = statistics.median(ours), statistics.median(theirs), statistics.median(leans)
-            ratio = statistics.median([bb / oo for oo, bb in zip(ours, theirs, strict=True)])
-            ratio_lean = statistics.median([bb / oo for oo, bb in zip(ours, leans, strict=True)])
-            print(f"SGDA-CIRL {Path(world).stem:14s} R={runs:<3d} ours {o * 1e3:7.4f} ms/run-iter | thesis-style "
-                  f"(gym env) {b * 1e3:6.3f} ms/iter x{ratio:5.1f} | lean numpy loop {ln * 1e3:6.3f} ms/iter "
-                  f"x{ratio_lean:5.1f}  (medians of {args.repeats})", flush=True)
+            b, ln = statistics.median(theirs), statistics.median(leans)
+            for label, xs in (("B.1    ", ours), ("default", mine)):
+                o = statistics.median(xs)
+                ratio = statistics.median([bb / oo for oo, bb in zip(xs, theirs, strict=True)])
+                ratio_lean = statistics.median([bb / oo for oo, bb in zip(xs, leans, strict=True)])
+                print(f"SGDA-CIRL {Path(world).stem:14s} R={runs:<3d} {label} ours {o * 1e3:7.4f} ms/run-iter | "
+                      f"thesis-style (gym env) {b * 1e3:6.3f} ms/iter x{ratio:5.1f} | lean numpy loop "
+                      f"{ln * 1e3:6.3f} ms/iter x{ratio_lean:5.1f}  (medians of {args.repeats})", flush=True)
         tr, cmdp, cfg = make_trainer("gda_cirl", world, 10)
         g = [time_loop(tr.step, max(args.iters // (10 if cmdp.n_states > 100 else 1), 20)) / 10 for _ in range(args.repeats)]
         print(f"{'GDA-CIRL ' + Path(world).stem + ' R=10':34s} ours {statistics.median(g) * 1e3:8.4f} ms/run-iter "
               f"(min {min(g) * 1e3:.4f}, max {max(g) * 1e3:.4f})", flush=True)
-    print("\ntargets: SGDA <= 0.1 ms/run-iter and >= 15x the thesis-style loop at R=10 (6x6); GDA R=10 <= 0.05 ms/run-iter")
+    print("\ntargets (B.1 rows): SGDA <= 0.1 ms/run-iter and >= 15x the thesis-style loop at R=10 (6x6); "
+          "GDA R=10 <= 0.05 ms/run-iter")
 
 
 if __name__ == "__main__":

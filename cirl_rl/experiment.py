@@ -159,6 +159,9 @@ def summarise(trainer: CIRLTrainer) -> dict[str, Any]:
                             "measured_over": "state vector r[S] (state-only features)" if st
                             else "state-action vector r[S*A]"},
         "constraint_violation": _stats(final["constraint_violation"]),
+        "best_response_occupancy_l1": {**_stats(_best_response_l1(trainer)),
+                                       "meaning": "occupancy L1 to the exact expert of the soft-optimal policy for the "
+                                                  "learned r = Phi w - Psi xi (0: the expert is optimal for it)"},
         "iterations_to_convergence_pm5": {**_stats(conv), "rule": "per run: first evaluation after which occupancy L1 "
                                           "stays within +-5% of its final value (thesis §4.2.1)"},
         "iterations_to_convergence_pm5_mean_curve": int(pm5_convergence(l1.mean(1, keepdims=True), steps)[0])
@@ -167,6 +170,16 @@ def summarise(trainer: CIRLTrainer) -> dict[str, Any]:
         "expert_sample_error_l1": _stats(
             (trainer.expert_mu_full - trainer.expert.mu).abs().sum((-1, -2)).numpy()),
     }
+
+
+def _best_response_l1(trainer: CIRLTrainer) -> np.ndarray:
+    """:func:`~cirl_rl.metrics.best_response_l1` of the reported reward and the last ``xi``, per run."""
+    from .metrics import best_response_l1
+
+    cm = trainer.cmdp
+    with torch.no_grad():
+        r = trainer.output_reward().double() - trainer.constraint().detach().double()
+    return best_response_l1(cm.P, cm.nu0, r, trainer.expert.mu, cm.gamma, trainer.beta).numpy()
 
 
 def write_outputs(trainer: CIRLTrainer, out: Path, extra: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -215,7 +228,8 @@ def print_summary(summary: dict[str, Any], out: Path, file=sys.stdout) -> None:
     print(f"\n{summary['algorithm']} on {summary['world']}: {summary['runs']} runs x {summary['iterations']} iterations "
           f"({summary['stop_reason']})", file=file)
     for k in ("occupancy_l1_exact_expert", "occupancy_l1_empirical_expert", "reward_distance", "reward_gap",
-              "constraint_violation", "iterations_to_convergence_pm5", "expert_sample_error_l1"):
+              "constraint_violation", "best_response_occupancy_l1", "iterations_to_convergence_pm5",
+              "expert_sample_error_l1"):
         print(f"  {k:32s} {f(k)}", file=file)
     t = summary["time_per_iteration_s"]
     print(f"  {'time per run-iteration':32s} {t['per_run'] * 1e3:.4f} ms", file=file)

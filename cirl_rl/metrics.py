@@ -8,9 +8,10 @@ from __future__ import annotations
 
 import torch
 
-from .exact import as64, constraint_values
+from .exact import as64, constraint_values, occupancy, soft_policy_iteration
 
-__all__ = ["constraint_violation", "occupancy_l1", "reward_distance", "reward_gap", "state_reward"]
+__all__ = ["best_response_l1", "constraint_violation", "occupancy_l1", "reward_distance", "reward_gap",
+           "state_reward"]
 
 
 def reward_gap(mu_pi, mu_E, r_E) -> torch.Tensor:
@@ -52,3 +53,19 @@ def constraint_violation(mu_pi, Psi, b, gamma: float) -> torch.Tensor:
     if c.shape[-1] == 0:
         return torch.zeros(c.shape[:-1], dtype=torch.float64)
     return c.clamp_min(0).max(-1).values
+
+
+def best_response_l1(P, nu0, r, mu_E, gamma: float, beta: float) -> torch.Tensor:
+    """``||mu(pi*_r) - mu_E||_1``, ``[*]``: how far the soft-optimal policy of the learned Lagrangian
+    reward ``r = Phi w - Psi xi`` (eq. (2.3); ``pi*`` by eq. (2.5)-(2.7)) is from the expert.
+
+    This is the IRL criterion itself: 0 iff the expert is soft-optimal for what was learned. The
+    learned *policy* can match ``mu_E`` while this stays large, when the policy is not the best
+    response to the learned reward (a stale critic, ``docs/equations.md``).
+
+    Args:
+        P: ``[S, A, S']``. nu0: ``[S]``. r: ``[*, S, A]`` the learned shaped reward.
+        mu_E: ``[S, A]`` or ``[*, S, A]``. gamma, beta: discount and the learner's temperature.
+    """
+    pi = soft_policy_iteration(P, r, gamma, beta).pi
+    return occupancy_l1(occupancy(P, nu0, pi, gamma), mu_E)

@@ -29,3 +29,15 @@ def test_occupancy_metrics_and_violation(cmdp6):
     assert v.item() > 0 and math.isclose(v.item(), expected.item(), rel_tol=1e-12)
     both = metrics.constraint_violation(torch.stack([mu, mu]), cmdp6.Psi, cmdp6.b * 0 + 100, cmdp6.gamma)
     assert torch.equal(both, torch.zeros(2, dtype=torch.float64))
+
+
+def test_best_response_l1_is_zero_for_the_expert_and_not_for_a_wrong_reward(cmdp6):
+    """The expert's own Lagrangian reward r_E - Psi xi_E has the expert as its soft-optimal policy;
+    a reward that ignores the constraint (xi = 0) does not."""
+    from cirl_rl.experiment import make_expert
+
+    ex = make_expert(cmdp6, beta=0.1)
+    shaped = cmdp6.r - torch.einsum("sak,k->sa", cmdp6.Psi.double(), ex.xi.double())
+    r = torch.stack([shaped, cmdp6.r.double()])
+    l1 = metrics.best_response_l1(cmdp6.P, cmdp6.nu0, r, ex.mu, cmdp6.gamma, 0.1)
+    assert l1[0] < 1e-3 and l1[1] > 0.05, l1

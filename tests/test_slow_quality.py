@@ -22,10 +22,29 @@ def _run(name, overrides, tmp_path):
 
 
 def test_sgda_default_converges_within_20k(tmp_path):
+    """Measured at 20k: occupancy L1 0.012, reward distance 0.20, best-response L1 ~0.012."""
+    from cirl_rl.experiment import _best_response_l1
+
     tr = _run("sgda_cirl", ["max_iter=20000", "hooks.eval_every=1000"], tmp_path)
     l1 = np.asarray(tr.history["occupancy_l1"][-1])
-    assert l1.mean() <= 0.08, l1
+    assert l1.mean() <= 0.05, l1
     assert np.asarray(tr.history["constraint_violation"][-1]).max() <= 1e-3
+    assert np.asarray(tr.history["reward_distance"][-1]).mean() <= 0.40
+    # the expert is (nearly) soft-optimal for the learned r_w - Psi xi: the critic is not stale
+    assert _best_response_l1(tr).mean() <= 0.05
+
+
+def test_sgda_without_exploring_trajectories_has_a_stale_critic(tmp_path):
+    """The same run with collector.explore_batch=0: the soft-optimal policy of its learned reward is
+    far from the expert (the stale critic, docs/equations.md). With the previous default steps
+    (eta_w 0.04, eta_pi 0.05) its policy still matched mu_E (L1 0.04) while that best response sat
+    at 0.17; with the default steps the loop fails outright (L1 0.19 at 20k)."""
+    from cirl_rl.experiment import _best_response_l1
+
+    tr = _run("sgda_cirl", ["max_iter=20000", "hooks.eval_every=1000", "collector.explore_batch=0"], tmp_path)
+    br = _best_response_l1(tr)
+    print("occupancy L1", np.asarray(tr.history["occupancy_l1"][-1]).mean(), "best response L1", br.mean())
+    assert br.mean() >= 0.10, br
 
 
 def test_gda_default_l2(tmp_path):
