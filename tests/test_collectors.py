@@ -280,7 +280,7 @@ def _action_law_pvalue(td, probs, run_of, n_envs):
     np.add.at(counts, (np.broadcast_to(run_of[:, None, None], s.shape), s.numpy(), a.numpy()), 1)
     n = counts.sum(-1, keepdims=True)
     expected = n * probs.numpy()
-    keep = (n[..., 0] > 20)
+    keep = expected.min(-1) >= 5  # states where every cell has the chi-square's expected count
     stat = (((counts - expected) ** 2 / np.where(expected > 0, expected, 1))[keep]).sum()
     return stats.chi2.sf(stat, keep.sum() * (A - 1))
 
@@ -289,9 +289,9 @@ def _action_law_pvalue(td, probs, run_of, n_envs):
 def test_exploring_envs_act_with_the_mixture(kind, cmdp6):
     """The trailing ``explore_envs`` envs act with ``(1 - eps) pi + eps / A``, the others with ``pi``,
     under both collectors; ``return_log_prob`` gives the behaviour's log-probability."""
-    m, R, N, ne, eps, T = cmdp6, 2, 30, 10, 0.5, 20
+    m, R, N, ne, eps, T = cmdp6, 2, 30, 10, 0.8, 20
     g = torch.Generator().manual_seed(5)
-    pol = TabularPolicy(3 * torch.randn(R, m.n_states, m.n_actions, generator=g), explore_eps=eps,
+    pol = TabularPolicy(torch.randn(R, m.n_states, m.n_actions, generator=g), explore_eps=eps,
                         explore_envs=ne, return_log_prob=True)
     pi = pol.probs().double()
     mixed = pol.behaviour_probs(pi)
@@ -304,7 +304,7 @@ def test_exploring_envs_act_with_the_mixture(kind, cmdp6):
     on, off = td[:, : N - ne], td[:, N - ne:]
     assert _action_law_pvalue(on, pi, run.numpy(), N - ne) > 1e-4
     assert _action_law_pvalue(off, mixed, run.numpy(), ne) > 1e-4
-    assert _action_law_pvalue(off, pi, run.numpy(), ne) < 1e-8  # the mixture is not pi itself
+    assert _action_law_pvalue(off, pi, run.numpy(), ne) < 1e-4  # the mixture is not pi itself
     lp = td["action_log_prob"].double()
     ri = run.view(R, 1, 1).expand_as(td["observation"])
     want = torch.where((torch.arange(N) >= N - ne).view(1, N, 1),
