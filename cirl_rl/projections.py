@@ -110,7 +110,9 @@ def _l1_ball_numpy(x, r: float):
     css -= r
     j = np.arange(1, x.shape[-1] + 1, dtype=x.dtype)
     rho = np.maximum(np.count_nonzero(u * j > css, axis=-1), 1)[..., None]   # u_j > css_j / j is monotone
-    theta = np.take_along_axis(css, rho - 1, axis=-1) / rho.astype(x.dtype)
+    flat = css.reshape(-1, css.shape[-1])                                       # plain indexing: take_along_axis
+    theta = (flat[np.arange(flat.shape[0]), rho.reshape(-1) - 1].reshape(rho.shape)  # costs 4x as much here
+             / rho.astype(x.dtype))
     y = np.sign(x) * np.maximum(a - theta, 0)
     return np.where(inside, x, y).astype(x.dtype, copy=False)
 
