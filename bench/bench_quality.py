@@ -53,8 +53,10 @@ def report(name: str, summary: dict, out: Path, targets) -> None:
     for key in ("occupancy_l1_empirical_expert", "best_response_occupancy_l1", "reward_gap", "expert_sample_error_l1"):
         print(f"  {key:32s} {vals[key]['mean']:10.4g} ± {vals[key]['std']:.3g}")
     conv = np.asarray(vals["iterations_to_convergence_pm5"]["per_run"])
+    emp = summary["iterations_to_convergence_pm5_empirical_expert"]
     print(f"  ±5 % convergence per run: median {np.median(conv):.0f}, min {conv.min():.0f}; "
-          f"of the mean curve: {summary['iterations_to_convergence_pm5_mean_curve']}")
+          f"of the mean curve: {summary['iterations_to_convergence_pm5_mean_curve']}; "
+          f"on the L1 to the empirical expert (thesis §4.1.4): {emp['mean']:.0f} ± {emp['std']:.0f}")
     print(f"  reward distance measured over: {summary['reward_distance']['measured_over']}")
 
 

@@ -166,6 +166,12 @@ def summarise(trainer: CIRLTrainer) -> dict[str, Any]:
                                           "stays within +-5% of its final value (thesis §4.2.1)"},
         "iterations_to_convergence_pm5_mean_curve": int(pm5_convergence(l1.mean(1, keepdims=True), steps)[0])
         if len(steps) > 1 else 0,
+        # the thesis scored against the Monte Carlo expert of eq. (2.9) (§4.1.4): the same rule on that L1
+        "iterations_to_convergence_pm5_empirical_expert": {
+            **_stats(pm5_convergence(np.stack(h["occupancy_l1_empirical"]), steps) if len(steps) > 1
+                     else np.zeros(trainer.R)),
+            "rule": "as iterations_to_convergence_pm5, on the occupancy L1 to the empirical expert (eq. 2.9), "
+                    "the metric of the thesis's §4.1.4"},
         "time_per_iteration_s": {"all_runs": tpi, "per_run": tpi / trainer.R},
         "expert_sample_error_l1": _stats(
             (trainer.expert_mu_full - trainer.expert.mu).abs().sum((-1, -2)).numpy()),

@@ -32,7 +32,8 @@ def test_recipe_writes_every_output(config, tiny_file, tmp_path):
     s = json.loads((out / "summary.json").read_text())
     assert s == json.loads(json.dumps(summary))
     for k in ("reward_gap", "occupancy_l1_exact_expert", "occupancy_l1_empirical_expert", "reward_distance",
-              "constraint_violation", "iterations_to_convergence_pm5"):
+              "constraint_violation", "iterations_to_convergence_pm5", "best_response_occupancy_l1",
+              "iterations_to_convergence_pm5_empirical_expert"):
         assert len(s[k]["per_run"]) == 2 and "mean" in s[k] and "std" in s[k]
     assert s["reward_distance"]["measured_over"].startswith("state vector")
     assert s["time_per_iteration_s"]["per_run"] > 0
