@@ -61,6 +61,7 @@ from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Rectangle
+from matplotlib.ticker import FuncFormatter
 
 from .io import atomic_write
 from .world import World, load_world
@@ -599,6 +600,14 @@ def _log_keys(log, keys: Sequence[str]) -> set[str]:
     return chosen
 
 
+def _short_number(x: float, _pos=None) -> str:
+    """Tick label ``50k`` / ``1.5M`` for large counts, the plain number otherwise."""
+    for div, suffix in ((1e6, "M"), (1e3, "k")):
+        if abs(x) >= div:
+            return f"{x / div:g}{suffix}"
+    return f"{x:g}"
+
+
 def plot_curves(history: Mapping[str, Any], steps=None, path: str | Path | None = None, *,
                 log: bool | str | Iterable[str] | Mapping[str, bool] | None = None,
                 reference: Mapping[str, float] | None = None, ncols: int | None = None,
@@ -688,6 +697,7 @@ def plot_curves(history: Mapping[str, Any], steps=None, path: str | Path | None 
             ax.set_yscale("log")
         ax.set_title(k, fontsize=10)
         ax.set_xlabel(xlabel, fontsize=9)
+        ax.xaxis.set_major_formatter(FuncFormatter(_short_number))  # 200k, not 200000 (labels overlap)
         ax.tick_params(labelsize=8)
         ax.grid(True, alpha=0.3, linewidth=0.5)
         if label or k in reference:

@@ -288,6 +288,11 @@ def test_curves(tmp_path):
     assert np.allclose(mean.get_ydata(), hist["loss"].mean(0))
     assert np.allclose(mean.get_xdata(), np.arange(50) * 10)
     assert (tmp_path / "c" / "curves.png").read_bytes().startswith(PNG_MAGIC)
+    # iteration ticks are short (200k, not 200000: long labels overlapped)
+    big = plot_curves({"x": np.ones(5)}, steps=np.arange(5) * 50_000)
+    big.canvas.draw()
+    labels = [t.get_text() for t in big.axes[0].get_xticklabels() if t.get_text()]
+    assert "200k" in labels and not any(len(t) > 5 for t in labels), labels
     # NaN entries (metrics not evaluated every iteration) are skipped
     a = np.full((2, 10), np.nan)
     a[:, ::3] = 1.0
