@@ -22,7 +22,7 @@ def _run(name, overrides, tmp_path):
 
 
 def test_sgda_default_converges_within_20k(tmp_path):
-    """Measured at 20k: occupancy L1 0.012, reward distance 0.20, best-response L1 ~0.012."""
+    """Measured at 20k: occupancy L1 0.013, reward distance 0.10 (seeds 0 and 1)."""
     from cirl_rl.experiment import _best_response_l1
 
     tr = _run("sgda_cirl", ["max_iter=20000", "hooks.eval_every=1000"], tmp_path)
@@ -38,7 +38,7 @@ def test_sgda_without_exploring_trajectories_has_a_stale_critic(tmp_path):
     """The same run with collector.explore_batch=0: the soft-optimal policy of its learned reward is
     far from the expert (the stale critic, docs/equations.md). With the previous default steps
     (eta_w 0.04, eta_pi 0.05) its policy still matched mu_E (L1 0.04) while that best response sat
-    at 0.17; with the default steps the loop fails outright (L1 0.19 at 20k)."""
+    at 0.17; with the default steps the loop fails outright (L1 0.57, best response 0.78 at 20k)."""
     from cirl_rl.experiment import _best_response_l1
 
     tr = _run("sgda_cirl", ["max_iter=20000", "hooks.eval_every=1000", "collector.explore_batch=0"], tmp_path)

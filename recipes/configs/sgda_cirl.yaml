@@ -46,12 +46,13 @@ loss:
 
 optim:
   eta_q: 0.6                 # Q step (eq. 2.19); with q_normalise=visits, the fraction of the way to the target
-  eta_pi: 0.15               # NPG step (eq. 2.10); (1-gamma)/beta = soft policy iteration
-  eta_w: 0.12                # reward dual step (eq. 2.21)
+  eta_pi: 0.5                # NPG step (eq. 2.10); (1-gamma)/beta = soft policy iteration
+  eta_w: 0.3                 # reward dual step (eq. 2.21)
   eta_xi: 1.0                # constraint dual step
   schedule: inverse          # constant | inverse_sqrt | inverse: decay of the steps in 'decay'
-  schedule_t0: 5000          # iterations before the decay halves (inverse) the steps
-  decay: [eta_w, eta_xi, eta_q, eta_pi]  # which steps the schedule scales
+  schedule_t0: 1000          # iterations before the decay halves (inverse) the steps
+  decay: [eta_w, eta_xi]     # which steps the schedule scales: the dual steps average their noise out,
+                             # the Q and policy steps stay constant and track the current duals
   weight_decay_w: 0.0        # ridge on w: w <- (1 - eta_w * wd) w before the dual step
 
 projection:

@@ -1,5 +1,5 @@
 # SGDA-CIRL with non-negative rewards in the L1 ball (a goal-reaching reward class): on the 6x6
-# world, reward distance 0.13 and occupancy L1 0.010 at 50k iterations (docs/results.md).
+# world, reward distance 0.088 and occupancy L1 0.011 at 50k iterations (docs/results.md).
 base: sgda_cirl
 config_name: sgda_cirl_l1_nonneg
 projection:
