@@ -427,10 +427,13 @@ class TabularCollector:
             nxt["position"] = tt(self._pos[s2], 2)
         p = self.policy
         if isinstance(p, TabularPolicy) and p.return_log_prob:
-            # the behaviour's log-probability (the policy's own where no env explores)
-            with np.errstate(divide="ignore"):
-                lp = np.log(self._behaviour_probs()).astype(np.float32 if p.log_probs.dtype == torch.float32
-                                                            else np.float64).reshape(self._nblocks, -1)
+            # the behaviour's log-probability, as TabularPolicy.forward writes it: the policy's own
+            # table, and log((1 - eps) pi + eps / A) in the exploring envs unless the policy is greedy
+            lp = p.log_probs.detach().reshape(self.nR, self._S * self._A).cpu().numpy()
+            if self._explore:
+                pi = np.exp(lp).reshape(self.nR, self._S, self._A)
+                mixed = lp if p.is_greedy() else np.log(p.behaviour_probs(pi)).reshape(lp.shape).astype(lp.dtype)
+                lp = np.concatenate([lp, mixed])
             root[p.log_prob_key] = tt(lp[self._block_of_env[:, None], obs * self._A + act])
         if self.track_traj_ids:
             ids = np.ascontiguousarray(self._traj_ids(D).T)

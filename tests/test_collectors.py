@@ -317,9 +317,12 @@ def test_exploration_off_when_greedy_or_zero(cmdp6):
     m = cmdp6
     pol = random_policy([2], m.n_states, m.n_actions, explore_eps=0.0, explore_envs=3)
     assert TabularCollector(m, pol, [2, 5], frames_per_batch=3, seed=0)._nblocks == 2
-    greedy = random_policy([2], m.n_states, m.n_actions, explore_eps=0.5, deterministic=True)
+    greedy = random_policy([2], m.n_states, m.n_actions, explore_eps=0.5, deterministic=True, return_log_prob=True)
     td = TabularCollector(m, greedy, [2, 5], frames_per_batch=30, seed=0).rollout()
+    run = torch.arange(2).view(2, 1, 1)
     best = greedy.log_probs.argmax(-1)
-    assert (td["action"] == best[torch.arange(2).view(2, 1, 1), td["observation"]]).all()
+    assert (td["action"] == best[run, td["observation"]]).all()
+    # the log-probability is the table's, as TabularPolicy.forward writes it in greedy mode
+    torch.testing.assert_close(td["action_log_prob"], greedy.log_probs[run, td["observation"], td["action"]])
     with pytest.raises(ValueError, match="explore_eps"):
         random_policy([2], m.n_states, m.n_actions, explore_eps=1.5)
