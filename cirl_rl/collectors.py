@@ -292,8 +292,8 @@ class TabularCollector:
         pi = self._policy_probs()
         if not self._explore:
             return pi
-        eps = 0.0 if self.policy.is_greedy() else self.policy.explore_eps  # greedy: no exploration
-        return np.concatenate([pi, pi * (1.0 - eps) + eps / self._A])
+        p = self.policy
+        return np.concatenate([pi, pi if p.is_greedy() else p.behaviour_probs(pi)])  # greedy: no exploration
 
     def _joint_cdf(self) -> np.ndarray:
         """``cdf[A * M, nb * S]``: per global row ``g``, the cdf of ``pi(a|s) P(s'|s,a)`` over outcomes ``(a, k)``.

@@ -23,7 +23,7 @@ import torch
 from . import exact, metrics
 from .features import is_state_only
 from .io import atomic_torch_save
-from .projections import _l1_ball_numpy, project
+from .projections import project, project_numpy
 
 if TYPE_CHECKING:  # pragma: no cover
     from .trainer import CIRLTrainer
@@ -68,10 +68,7 @@ class RewardDualStep:
             grad = expectation(mu_pi.numpy().reshape(w.shape[0], -1))
             grad -= trainer.expert_features.numpy()
             w -= self.eta * grad
-            if self.projection == "l1_ball":  # the default: straight to the numpy projection
-                w[...] = _l1_ball_numpy(w, self.radius)
-            else:
-                w[...] = project(torch.from_numpy(w), self.projection, self.radius).numpy()
+            w[...] = project_numpy(w, self.projection, self.radius)
             return {"grad_w": torch.from_numpy(grad)}
         with torch.no_grad():
             grad = rw.feature_expectation(mu_pi) - trainer.expert_features  # [R, D]

@@ -34,6 +34,7 @@ __all__ = [
     "project_l2_ball",
     "project_linf_ball",
     "project_none",
+    "project_numpy",
     "project_nonneg",
 ]
 
@@ -210,3 +211,16 @@ def project(x: torch.Tensor, kind: str, radius: Radius | None = None) -> torch.T
         raise ProjectionError(f"unknown projection kind {kind!r}; valid kinds: {', '.join(sorted(PROJECTIONS))}") \
             from None
     return fn(x, radius)
+
+
+def project_numpy(x, kind: str, radius: float | None = None):
+    """:func:`project` on a numpy array ``x[*, D]`` with a float radius, for the CPU hot path of the
+    dual steps: the L1 balls go straight to their numpy projection (no tensor round trip, no radius
+    broadcast checks); the other kinds, already a single torch op, run through :func:`project`."""
+    import numpy as np
+
+    if kind == "l1_ball" and radius is not None:
+        return _l1_ball_numpy(x, float(radius))
+    if kind == "l1_ball_nonneg" and radius is not None:
+        return _l1_ball_numpy(np.maximum(x, 0), float(radius))
+    return project(torch.from_numpy(x), kind, radius).numpy()

@@ -51,6 +51,18 @@ def test_float_radius_numpy_path_matches_cvxpy(kind, dtype):
         np.testing.assert_allclose(y[i].numpy(), cvx_project(x[i].double().numpy(), kind, 1.3), atol=1e-5)
 
 
+@pytest.mark.parametrize("kind", sorted(PROJECTIONS))
+def test_project_numpy_matches_cvxpy(kind):
+    """project_numpy (the dual steps' hot path, numpy in and out) projects every kind correctly."""
+    from cirl_rl.projections import project_numpy
+
+    x = 2.0 * np.random.default_rng(5).standard_normal((5, 8)).astype(np.float32)
+    y = project_numpy(x.copy(), kind, 1.1)
+    assert isinstance(y, np.ndarray) and y.shape == x.shape and y.dtype == x.dtype
+    for i in range(5):
+        np.testing.assert_allclose(y[i], cvx_project(x[i].astype(np.float64), kind, 1.1), atol=1e-5)
+
+
 @pytest.mark.parametrize("kind", sorted(BALLS))
 def test_float_radius_and_result_on_boundary(kind):
     x = 5.0 * torch.randn(16, 5, generator=torch.Generator().manual_seed(1))
