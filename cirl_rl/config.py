@@ -81,6 +81,16 @@ def _check_types(where: str, key: str, new: Any, old: Any) -> Any:
             raise ConfigError(f"{where}: key '{key}' expects true/false, got {new!r}")
         return new
     if isinstance(old, (int, float)) and not isinstance(old, bool):
+        if isinstance(new, str):
+            # YAML 1.1 reads 1e-3 (no dot) as a string; take it as the number it means
+            try:
+                f = float(new)
+            except ValueError:
+                f = None
+            if f is not None and isinstance(old, int) and f.is_integer():
+                new = int(f)  # max_iter=2e5
+            elif f is not None:
+                new = f
         if isinstance(new, bool) or not isinstance(new, (int, float)):
             raise ConfigError(f"{where}: key '{key}' expects a number, got {new!r}")
         return int(new) if isinstance(old, int) and isinstance(new, int) else (float(new) if isinstance(old, float) else new)

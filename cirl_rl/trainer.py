@@ -216,6 +216,10 @@ class CIRLTrainer:
         if not 0.0 <= self.average < 1.0:
             raise ConfigError(f"config key 'average' must be in [0, 1) (EMA rate; 0 = off), got {self.average}")
         self.average_follows_schedule = bool(cfg.get("average_follows_schedule", True))
+        # polynomial-decay averaging: the running mean weighs iterate t by ~ t^k (k = 0: uniform)
+        self.average_power = float(cfg.get("average_power", 0.0))
+        if self.average_power < 0:
+            raise ConfigError(f"config key 'average_power' must be >= 0 (0: plain running mean), got {self.average_power}")
         self.pi_avg = self.policy.probs().clone()
         self.w_avg = self.reward.w.detach().clone()
         self._P, self._nu0 = cmdp.P.to(dt), cmdp.nu0.to(dt)
@@ -394,7 +398,8 @@ class CIRLTrainer:
             # running mean first, then an EMA whose rate follows the step-size schedule (so the
             # averaging window grows as the steps shrink: tail averaging)
             rate = self.average * (self._schedule(self.iteration) if self.average_follows_schedule else 1.0)
-            a = max(rate, 1.0 / (self.iteration + 1))
+            k = self.average_power
+            a = max(rate, (k + 1.0) / (self.iteration + k + 1.0))
             if self._numpy:  # CPU: x_avg += a (x - x_avg) on numpy views
                 p = self.pi_avg.numpy()
                 p += a * (np.exp(log_probs.numpy()) - p)

@@ -34,6 +34,17 @@ def test_bad_values_and_syntax():
         load_config("sgda_cirl", ["config=does_not_exist"])
 
 
+def test_scientific_notation_is_a_number(tmp_path):
+    # YAML 1.1 reads 1e-3 (no dot) as a string; the override and a config file both mean the number
+    cfg = load_config("sgda_cirl", ["optim.eta_w=1e-3", "max_iter=2e5"])
+    assert cfg.optim.eta_w == 0.001 and cfg.max_iter == 200000 and isinstance(cfg.max_iter, int)
+    f = tmp_path / "mine.yaml"
+    f.write_text("base: sgda_cirl\nconfig_name: mine\noptim:\n  eta_q: 5e-2\n")
+    assert load_config(str(f)).optim.eta_q == 0.05
+    with pytest.raises(ConfigError, match="'runs' expects a number"):
+        load_config("sgda_cirl", ["runs=1.5e"])
+
+
 def test_recipes_report_bad_input_without_a_traceback(capsys):
     from cirl_rl.experiment import run_cli
 

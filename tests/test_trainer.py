@@ -110,6 +110,31 @@ def test_iterate_averaging_is_reported_and_saved(tiny_setup, tmp_path):
     torch.testing.assert_close(lp.probs, avg[0].double())
 
 
+@pytest.mark.parametrize("power", [0.0, 1.0, 2.0])
+def test_average_power_weighs_iterates_polynomially(tiny_setup, tmp_path, power):
+    """``average_power = k``: the reported policy is sum_t c_t pi_t / sum_t c_t with c_t = C(t + k, k)
+    (~ t^k / k!: uniform for k = 0, linear for k = 1), the recursion x += (k+1)/(t+k+1) (x_t - x)."""
+    from math import comb
+
+    tr = _trainer(tiny_setup, "sgda_cirl", ["max_iter=40", "average=1e-9", f"average_power={power}",
+                                            "hooks.eval_every=1000"], tmp_path)
+    iterates = []
+    for t in range(40):
+        tr.step()
+        tr.iteration = t + 1  # as run() counts
+        iterates.append(tr.policy.probs().double().clone())
+    c = torch.tensor([comb(t + int(power), int(power)) for t in range(40)], dtype=torch.float64)
+    want = (torch.stack(iterates) * c[:, None, None, None]).sum(0) / c.sum()
+    torch.testing.assert_close(tr.output_policy().double(), want, rtol=1e-5, atol=1e-6)
+    if power:  # the weighting matters: the plain running mean differs
+        assert not torch.allclose(tr.output_policy().double(), torch.stack(iterates).mean(0), atol=1e-4)
+
+
+def test_average_power_rejects_negative(tiny_setup, tmp_path):
+    with pytest.raises(ConfigError, match="average_power"):
+        _trainer(tiny_setup, "sgda_cirl", ["average_power=-1"], tmp_path)
+
+
 def test_pm5_convergence_rule():
     from cirl_rl.hooks import pm5_convergence
 

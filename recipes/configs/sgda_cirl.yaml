@@ -14,6 +14,7 @@ threads: 1                   # torch intra-op threads; tiny tensors run fastest 
 occupancy: sampled           # sampled (eq. 2.18) | exact (eq. 2.11): what the dual steps see
 average: 0.0005              # EMA rate of iterate averaging (policy, w) for the reported result; 0: last iterate
 average_follows_schedule: true  # scale that rate by the step-size schedule (the window grows as steps shrink)
+average_power: 0.0           # the running mean under the EMA weighs iterate t by ~ t^k: 0 uniform, 1 linear (forgets the transient faster)
 
 expert:
   beta: 0.1                  # expert's temperature (§4.1.1)
