@@ -480,6 +480,35 @@ def make_torchrl_collector(cmdp: TabularCMDP, policy: TabularPolicy, batch_size:
                      total_frames=total_frames, **collector_kwargs)
 
 
+def torchrl_collector_state(collector) -> dict:
+    """What resumes a :func:`make_torchrl_collector` collector on the exact same stream: TorchRL's own
+    ``state_dict`` (frame and iteration counters), the env state it carries between batches (the
+    current observations and step counts), the env's generator and torch's global generator (the
+    :class:`~cirl_rl.policy.TabularPolicy` draws its actions from it unless given a generator)."""
+    # plain dicts and tensors, so that checkpoints load with torch.load(weights_only=True)
+    carrier = collector._carrier
+    return {"torchrl": collector.state_dict(), "carrier": carrier.clone().to_dict(),
+            "carrier_batch_size": list(carrier.batch_size),
+            "env_rng": collector.env.rng.get_state(), "action_rng": _action_generator(collector).get_state()}
+
+
+def load_torchrl_collector_state(collector, state: dict) -> None:
+    """Restore what :func:`torchrl_collector_state` saved (same CMDP and batch layout)."""
+    carrier = TensorDict(state["carrier"], batch_size=state["carrier_batch_size"])
+    if carrier.batch_size != collector._carrier.batch_size:
+        raise ValueError(f"load_torchrl_collector_state: the state is for envs {list(carrier.batch_size)}, "
+                         f"this collector has {list(collector._carrier.batch_size)}; build it with the same batch_size")
+    collector.load_state_dict(state["torchrl"])
+    collector._carrier.update_(carrier)
+    collector.env.rng.set_state(state["env_rng"])
+    _action_generator(collector).set_state(state["action_rng"])
+
+
+def _action_generator(collector) -> torch.Generator:
+    gen = getattr(collector.policy, "generator", None)
+    return gen if gen is not None else torch.default_generator
+
+
 def simulated_occupancy(cmdp: TabularCMDP, pi: torch.Tensor, n_transitions: int, max_steps: int | None, *,
                         seed: int = 0, n_envs: int = 10000, frames: int = 10) -> torch.Tensor:
     """Occupancy ``mu[*R, S, A]`` (float64) of the policy ``pi[*R, S, A]``, estimated from about

@@ -20,7 +20,7 @@ from .envs.tabular import TabularEnv
 from .estimation import first_episode_mask
 from .features import is_state_only
 from .hooks import pm5_convergence
-from .io import atomic_write_json, atomic_write_text
+from .io import atomic_write_json, atomic_write_text, torch_load
 from .policy import TabularPolicy
 from .trainer import CIRLTrainer, ExpertInfo
 from .world import load_world
@@ -51,6 +51,7 @@ __all__ = [
     "make_expert",
     "output_dir_for",
     "prepare",
+    "resume_from",
     "run_cli",
     "sample_demonstrations",
     "summarise",
@@ -127,6 +128,49 @@ def prepare(cfg: Config) -> tuple[TabularCMDP, ExpertInfo, TensorDict, dict[str,
                                       seed=int(cfg.expert.seed), runs=int(cfg.runs))
         info["demos"] = f"sampled: {int(cfg.runs)} x {int(cfg.expert.n_trajectories)} x {int(cfg.expert.horizon)}"
     return cmdp, expert, demos, info
+
+
+#: config keys a resumed run may change: how long it runs, what it writes and shows
+_RESUME_FREE = ("max_iter", "resume", "output", "hooks", "threads", "world")  # world: by fingerprint
+
+
+def _flat(d: dict, prefix: str = "") -> dict[str, Any]:
+    out = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        out.update(_flat(v, key + ".") if isinstance(v, dict) else {key: v})
+    return out
+
+
+def resume_from(trainer: CIRLTrainer, path: str | Path) -> CIRLTrainer:
+    """Continue ``trainer`` from the checkpoint at ``path`` (the ``resume`` config key).
+
+    The checkpoint must come from the same world and the same config, apart from ``max_iter``, the
+    hooks, the output and ``threads``; the run then continues bit-identically to one that was never
+    interrupted (tests/test_trainer.py). A mismatch is a :class:`ConfigError` naming the keys.
+    """
+    try:
+        ck = torch_load(path, "checkpoint")
+    except ValueError as e:
+        raise ConfigError(f"config key 'resume': {e}") from None
+    if not isinstance(ck, dict) or "state" not in ck or "config" not in ck:
+        raise ConfigError(f"config key 'resume': {path} is not a cirl-rl training checkpoint (no state/config); "
+                          f"pass the checkpoint.pt a recipe wrote")
+    if ck.get("fingerprint") != trainer.cmdp.fingerprint():
+        raise ConfigError(f"config key 'resume': {path} was trained on another world "
+                          f"({(ck.get('world') or {}).get('name', 'unknown')}); resume with its world= setting")
+    old, new = _flat(ck["config"]), _flat(trainer.cfg.to_dict())
+    diff = sorted(k for k in set(old) | set(new) if not k.startswith(_RESUME_FREE) and old.get(k) != new.get(k))
+    if diff:
+        shown = ", ".join(f"{k}: {old.get(k)!r} -> {new.get(k)!r}" for k in diff[:6])
+        raise ConfigError(f"config key 'resume': {path} was trained with another config ({shown}); "
+                          f"resume with the same settings (only max_iter, hooks.*, output.* and threads may change)")
+    done = int(ck["state"]["iteration"])
+    if done > trainer.max_iter:
+        raise ConfigError(f"config key 'resume': {path} is at iteration {done}, past max_iter={trainer.max_iter}; "
+                          f"raise max_iter to continue")
+    trainer.load_state_dict(ck["state"])
+    return trainer
 
 
 def _stats(x: np.ndarray) -> dict[str, Any]:

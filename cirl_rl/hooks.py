@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from . import exact, metrics
+from .config import ConfigError
 from .features import is_state_only
 from .io import atomic_torch_save
 from .projections import project, project_numpy
@@ -32,6 +33,7 @@ __all__ = [
     "DUAL_CONSTRAINT_STEPS",
     "DUAL_REWARD_STEPS",
     "HOOKS",
+    "METRICS",
     "CheckpointHook",
     "ConstraintDualStep",
     "EarlyStopHook",
@@ -133,6 +135,11 @@ class Hook:
     def load_state_dict(self, state: dict[str, Any]) -> None: ...
 
 
+#: the keys :func:`evaluate` returns: what ``trainer.history`` holds and ``hooks.early_stop_metric`` may name
+METRICS = ("reward_gap", "occupancy_l1", "occupancy_l1_empirical", "reward_distance", "constraint_violation",
+           "w_norm", "xi")
+
+
 def evaluate(trainer: CIRLTrainer) -> dict[str, torch.Tensor]:
     """Exact metrics of the reported iterate (§4.1.4), each ``[R]``: the only place the model is used
     by a model-free algorithm (footnote 2 of §4.1.4). The reported iterate is the last one, or the
@@ -214,8 +221,10 @@ class TensorBoardHook(Hook):
         if trainer.last_batch is not None and hasattr(loss, "tensor_keys") and "loss_qvalue" not in info:
             with torch.no_grad():  # the TD loss of the latest batch (after its update), eq. (2.14)
                 out = loss(trainer.last_batch)
-            w.add_scalar("losses/loss_qvalue", float(out["loss_qvalue"]) / trainer.R, step)
-            w.add_scalar("losses/td_error", float(out["td_error"]), step)
+            for k in out.keys():  # loss_* and diagnostics such as td_error (scalars)
+                if out.get(k).numel() == 1:
+                    scale = trainer.R if k == "loss_qvalue" else 1  # per run: the loss sums the runs
+                    w.add_scalar(f"losses/{k}", float(out.get(k)) / scale, step)
         if trainer.last_eval is not None and trainer.history["iteration"][-1] == step:
             for k, v in trainer.last_eval.items():
                 w.add_scalar(f"metrics/{k}", float(v.mean()), step)
@@ -271,6 +280,8 @@ class EarlyStopHook(Hook):
     run, or has changed by less than ``tol`` (absolute) over that window. Needs the evaluation hook."""
 
     def __init__(self, metric: str = "occupancy_l1", band: float = 0.05, patience: int = 20, tol: float = 0.0):
+        if metric not in METRICS:
+            raise ConfigError(f"config key 'hooks.early_stop_metric': unknown metric {metric!r}; choose one of {list(METRICS)}")
         self.metric, self.band, self.patience, self.tol = metric, float(band), int(patience), float(tol)
 
     def after_iteration(self, trainer, it, info):

@@ -208,7 +208,7 @@ def project(x: torch.Tensor, kind: str, radius: Radius | None = None) -> torch.T
     try:
         fn = PROJECTIONS[kind]
     except (KeyError, TypeError):
-        raise ProjectionError(f"unknown projection kind {kind!r}; valid kinds: {', '.join(sorted(PROJECTIONS))}") \
+        raise ProjectionError(f"projection.kind: unknown projection kind {kind!r}; valid kinds: {', '.join(sorted(PROJECTIONS))}") \
             from None
     return fn(x, radius)
 

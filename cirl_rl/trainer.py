@@ -21,7 +21,9 @@ Every tensor carries the run dimension ``R`` in front.
 
 from __future__ import annotations
 
+import inspect
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -36,7 +38,7 @@ from .estimation import cloned_policy, empirical_occupancy
 from .features import make_features
 from .hooks import DUAL_CONSTRAINT_STEPS, DUAL_REWARD_STEPS, HOOKS, Hook
 from .modules import ConstraintTerm, LinearReward, TabularSoftQ
-from .objectives import Q_STEPS, ExactSoftQEvaluation, SoftQLoss, make_policy_step
+from .objectives import Q_STEPS, make_policy_step
 from .policy import TabularPolicy
 
 __all__ = ["CHECKPOINT_FORMAT", "CIRLTrainer", "ExpertInfo"]
@@ -102,7 +104,46 @@ def make_trajectory_buffer(trajectories, batch_size: int = 20):
 
 
 def _dtype(name: str) -> torch.dtype:
-    return {"float32": torch.float32, "float64": torch.float64}[name]
+    dtypes = {"float32": torch.float32, "float64": torch.float64}
+    if name not in dtypes:
+        raise ConfigError(f"config key 'dtype': {name!r}; choose one of {sorted(dtypes)}")
+    return dtypes[name]
+
+
+@contextmanager
+def _config_errors(key: str):
+    """Re-raise a ``ValueError`` of a piece the config builds as a :class:`ConfigError` naming ``key``
+    (the recipes print a ConfigError as one line, without a traceback)."""
+    try:
+        yield
+    except ConfigError:
+        raise
+    except ValueError as e:
+        msg = str(e)
+        raise ConfigError(msg if msg.startswith(key) or f"'{key}'" in msg else f"config key '{key}': {msg}") from None
+
+
+def _check_numbers(cfg: Config) -> None:
+    """The numeric keys whose bad values would otherwise fail deep inside a step (or silently)."""
+    def need(key: str, ok, what: str):
+        node = cfg
+        for part in key.split("."):
+            node = node.get(part) if hasattr(node, "get") else None
+        if node is not None and not ok(node):
+            raise ConfigError(f"config key '{key}' must be {what}, got {node!r}")
+
+    for key in ("hooks.eval_every", "hooks.log_every", "collector.batch_size", "collector.max_steps"):
+        need(key, lambda v: int(v) >= 1, "an integer >= 1")
+    need("collector.frames_per_batch", lambda v: int(v) >= 1, "an integer >= 1 (or null: max_steps)")
+    for key in ("hooks.checkpoint_every", "collector.explore_batch"):
+        need(key, lambda v: int(v) >= 0, "an integer >= 0 (0: off)")
+    need("hooks.early_stop_patience", lambda v: int(v) >= 2, "an integer >= 2")
+    for key in ("optim.eta_q", "optim.eta_pi"):
+        need(key, lambda v: float(v) > 0, "> 0")
+    for key in ("optim.eta_w", "optim.eta_xi", "optim.weight_decay_w", "hooks.early_stop_tol"):
+        need(key, lambda v: float(v) >= 0, ">= 0")
+    need("beta", lambda v: float(v) > 0, "> 0 (the learner's temperature)")
+    need("max_iter", lambda v: int(v) >= 0, "an integer >= 0")
 
 
 class CIRLTrainer:
@@ -127,6 +168,7 @@ class CIRLTrainer:
         self.output_dir = Path(output_dir)
         self.name = str(cfg.get("algorithm", "cirl")).upper() + "-CIRL"
         R, S, A = int(cfg.runs), cmdp.n_states, cmdp.n_actions
+        _check_numbers(cfg)
         if R < 1:
             raise ConfigError(f"config key 'runs' must be >= 1, got {R}")
         self.R = R
@@ -142,7 +184,8 @@ class CIRLTrainer:
 
         # modules -------------------------------------------------------------
         self.feature_class = cfg.reward.features
-        self.reward = LinearReward(make_features(self.feature_class, cmdp), R, dtype=dt)
+        with _config_errors("reward.features"):
+            self.reward = LinearReward(make_features(self.feature_class, cmdp), R, dtype=dt)
         self.constraint = ConstraintTerm(cmdp.Psi, R, dtype=dt)
         self.qvalue = TabularSoftQ(R, S, A, dtype=dt)
         with torch.no_grad():  # an optimistic start makes every action worth trying once
@@ -172,33 +215,50 @@ class CIRLTrainer:
         q_name = cfg.loss.q
         if q_name not in Q_STEPS:
             raise ConfigError(f"config key 'loss.q': unknown Q step {q_name!r}; choose one of {sorted(Q_STEPS)}")
-        if q_name == "exact":
-            self.q_step = ExactSoftQEvaluation(self.qvalue, self._log_pi, self.shaped_reward, beta, cmdp)
+        q_cls = Q_STEPS[q_name]
+        if hasattr(q_cls, "step"):  # model-based: exact evaluation through the model (Algorithm 1)
+            self.q_step = q_cls(self.qvalue, self._log_pi, self.shaped_reward, beta, cmdp)
             self.q_optim = None
-        else:
-            self.q_step = Q_STEPS[q_name](self.qvalue, self._log_pi, self.shaped_reward, beta,
-                                          normalise=cfg.loss.get("q_normalise", "batch"))
+        else:  # a TD loss on sampled transitions (docs/extending.md, "A new Q loss")
+            options = {"normalise": cfg.loss.get("q_normalise", "batch")}
+            params = inspect.signature(q_cls).parameters
+            if not any(p.kind is p.VAR_KEYWORD for p in params.values()):
+                options = {k: v for k, v in options.items() if k in params}
+            try:
+                self.q_step = q_cls(self.qvalue, self._log_pi, self.shaped_reward, beta, **options)
+            except ValueError as e:
+                raise ConfigError(f"config section 'loss': {e}") from None
             self.q_step.make_value_estimator(gamma=gamma)
-            self.q_step.set_terminal(cmdp.terminal)
+            if hasattr(self.q_step, "set_terminal"):
+                self.q_step.set_terminal(cmdp.terminal)
             self.q_optim = torch.optim.SGD(self.qvalue.parameters(), lr=float(cfg.optim.eta_q))
-        self.policy_step = make_policy_step(cfg.loss.policy, float(cfg.optim.eta_pi), beta, gamma)
+        self._td_critic = self.q_optim is not None  # the Q step learns from samples
+        with _config_errors("loss.policy"):
+            self.policy_step = make_policy_step(cfg.loss.policy, float(cfg.optim.eta_pi), beta, gamma)
         for key, reg in (("dual.reward", DUAL_REWARD_STEPS), ("dual.constraint", DUAL_CONSTRAINT_STEPS)):
             name = cfg.dual[key.split(".")[1]]
             if name not in reg:
                 raise ConfigError(f"config key '{key}': unknown dual step {name!r}; choose one of {sorted(reg)}")
-        self.reward_step = DUAL_REWARD_STEPS[cfg.dual.reward](
-            float(cfg.optim.eta_w), projection=cfg.projection.kind, radius=float(cfg.projection.radius)) \
-            if cfg.dual.reward != "none" else DUAL_REWARD_STEPS["none"]()
-        self.constraint_step = DUAL_CONSTRAINT_STEPS[cfg.dual.constraint](float(cfg.optim.eta_xi))
-        self._schedule = StepSchedule.from_config(cfg.optim)
+        with _config_errors("projection.kind"):
+            self.reward_step = DUAL_REWARD_STEPS[cfg.dual.reward](
+                float(cfg.optim.eta_w), projection=cfg.projection.kind, radius=float(cfg.projection.radius)) \
+                if cfg.dual.reward != "none" else DUAL_REWARD_STEPS["none"]()
+        with _config_errors("dual.constraint"):
+            self.constraint_step = DUAL_CONSTRAINT_STEPS[cfg.dual.constraint](float(cfg.optim.eta_xi))
+        with _config_errors("optim.schedule"):
+            self._schedule = StepSchedule.from_config(cfg.optim)
+        if cfg.loss.policy == "soft_policy_iteration" and self._schedule.kind != "constant" \
+                and "eta_pi" in self._schedule.keys:
+            raise ConfigError("config key 'optim.decay' names eta_pi, but loss.policy=soft_policy_iteration has "
+                              "no step size (eta = (1-gamma)/beta); drop eta_pi from optim.decay or use loss.policy=npg")
         self._base_eta = {"eta_w": float(cfg.optim.eta_w), "eta_xi": float(cfg.optim.eta_xi),
                           "eta_pi": float(cfg.optim.eta_pi), "eta_q": float(cfg.optim.eta_q)}
         self.weight_decay_w = float(cfg.optim.get("weight_decay_w", 0.0))
-        self.needs_samples = self.occupancy_source == "sampled" or isinstance(self.q_step, SoftQLoss)
+        self.needs_samples = self.occupancy_source == "sampled" or self._td_critic
         # exploring envs for the critic: collector.explore_batch extra trajectories per run act with
         # (1 - eps) pi + eps / A; only the TD Q step reads them (its target averages over pi, so it is
         # off-policy correct), the occupancy estimates of the dual steps read the on-policy envs alone
-        self.explore_batch = int(cfg.collector.get("explore_batch", 0) or 0) if isinstance(self.q_step, SoftQLoss) else 0
+        self.explore_batch = int(cfg.collector.get("explore_batch", 0) or 0) if self._td_critic else 0
         eps = float(cfg.collector.get("explore_eps", 0.0) or 0.0)
         if self.explore_batch < 0 or not 0.0 <= eps <= 1.0:
             raise ConfigError(f"config keys 'collector.explore_batch' ({self.explore_batch}) and 'collector.explore_eps' "
@@ -206,8 +266,11 @@ class CIRLTrainer:
         if self.explore_batch and eps == 0.0:
             raise ConfigError("config key 'collector.explore_eps' is 0 but 'collector.explore_batch' is "
                               f"{self.explore_batch}: set explore_eps in (0, 1] or explore_batch=0")
+        # the policy's own generator for its action draws (TorchRL's Collector samples through it), seeded
+        # from the config: a run does not depend on torch's global RNG, and a checkpoint resumes it
+        self._action_rng = torch.Generator().manual_seed(int(cfg.seed) + 7727)
         self.policy = TabularPolicy.uniform(R, S, A, dtype=dt, explore_eps=eps if self.explore_batch else 0.0,
-                                            explore_envs=self.explore_batch)
+                                            explore_envs=self.explore_batch, generator=self._action_rng)
         self.collector = self._make_collector() if self.needs_samples else None
         self.hooks: list[Hook] = self._make_hooks() + list(hooks or [])
         # iterate averaging (Polyak-Ruppert): an EMA of the policy probabilities and of w, reported
@@ -336,8 +399,8 @@ class CIRLTrainer:
 
     def step(self) -> dict[str, Any]:
         """One iteration of Algorithm 2 (or 1); returns scalars for logging."""
-        if self._autograd:
-            return self._step()
+        if self._autograd or (self._td_critic and not hasattr(self.q_step, "grad_")):
+            return self._step()  # the Q step backpropagates through its loss
         with torch.no_grad():  # every update is closed form: no autograd bookkeeping
             return self._step()
 
@@ -347,8 +410,8 @@ class CIRLTrainer:
         batch = self.collector.next() if self.collector is not None else None
         self.last_batch = batch
         # Q step (eq. (2.17), (2.19)) or exact evaluation (Algorithm 1)
-        if isinstance(self.q_step, SoftQLoss):
-            if self._autograd:
+        if self._td_critic:
+            if self._autograd or not hasattr(self.q_step, "grad_"):
                 self.q_optim.zero_grad(set_to_none=True)
                 out = self.q_step(batch)
                 out["loss_qvalue"].backward()
@@ -462,10 +525,15 @@ class CIRLTrainer:
             "w_avg": self.w_avg.clone(),
             "history": {k: (torch.as_tensor(np.stack(v)) if k != "iteration" else torch.as_tensor(v))
                         for k, v in self.history.items()},
-            "hooks": [h.state_dict() for h in self.hooks],
+            "hooks": {type(h).__name__: h.state_dict() for h in self.hooks},  # by class: hooks may differ on resume
         }
         if self.collector is not None:
-            st["collector"] = self.collector.state_dict()
+            if self.cfg.collector.kind == "torchrl":
+                from .collectors import torchrl_collector_state
+
+                st["collector"] = torchrl_collector_state(self.collector)
+            else:
+                st["collector"] = self.collector.state_dict()
         if self._starts is not None:
             st["occupancy_starts"] = torch.from_numpy(self._starts.copy())
         return st
@@ -481,10 +549,18 @@ class CIRLTrainer:
             self.w_avg.copy_(st["w_avg"])
         self.iteration = int(st["iteration"])
         self.history = {k: (v.tolist() if k == "iteration" else [x.numpy() for x in v]) for k, v in st["history"].items()}
-        for h, hs in zip(self.hooks, st.get("hooks", [])):
-            h.load_state_dict(hs)
+        hooks = st.get("hooks", {})
+        for i, h in enumerate(self.hooks):
+            hs = hooks.get(type(h).__name__) if isinstance(hooks, dict) else (hooks[i] if i < len(hooks) else None)
+            if hs is not None:
+                h.load_state_dict(hs)
         if self.collector is not None and "collector" in st:
-            self.collector.load_state_dict(st["collector"])
+            if self.cfg.collector.kind == "torchrl":
+                from .collectors import load_torchrl_collector_state
+
+                load_torchrl_collector_state(self.collector, st["collector"])
+            else:
+                self.collector.load_state_dict(st["collector"])
         self._starts = st["occupancy_starts"].numpy().copy() if "occupancy_starts" in st else None
         self._system = None
 

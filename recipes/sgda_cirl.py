@@ -4,6 +4,7 @@
     python recipes/sgda_cirl.py world=envs/lab_maze.json runs=10 optim.eta_q=0.05
     python recipes/sgda_cirl.py config=sgda_cirl_table_b1         # the thesis's Table B.1
     python recipes/sgda_cirl.py expert.demos=robot_demos.pt       # train from recorded demonstrations
+    python recipes/sgda_cirl.py max_iter=400000 resume=outputs/sgda_cirl/<stamp>/checkpoint.pt  # continue
 
 Writes into the output folder: TensorBoard events, config.yaml, checkpoint.pt, summary.json, figures.
 """
@@ -11,7 +12,7 @@ Writes into the output folder: TensorBoard events, config.yaml, checkpoint.pt, s
 import sys
 
 from cirl_rl.config import load_config
-from cirl_rl.experiment import output_dir_for, prepare, print_summary, run_cli, write_outputs
+from cirl_rl.experiment import output_dir_for, prepare, print_summary, resume_from, run_cli, write_outputs
 from cirl_rl.trainer import CIRLTrainer
 
 
@@ -20,6 +21,8 @@ def main(argv: list[str], default_config: str = "sgda_cirl") -> dict:
     out = output_dir_for(cfg)
     cmdp, expert, demos, info = prepare(cfg)                 # world, LP sanity check, expert, demonstrations
     trainer = CIRLTrainer(cfg, cmdp, expert, demos, out)     # modules, losses, dual steps, hooks
+    if cfg.get("resume"):
+        resume_from(trainer, cfg.resume)                     # continue a checkpoint bit-identically
     trainer.run()                                            # Algorithm 2 until max_iter or early stop
     summary = write_outputs(trainer, out, info)              # summary.json, config.yaml, figures
     print_summary(summary, out)

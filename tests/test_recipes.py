@@ -39,12 +39,40 @@ def test_recipe_writes_every_output(config, tiny_file, tmp_path):
     assert s["time_per_iteration_s"]["per_run"] > 0
     ev = EventAccumulator(str(next((out / "tensorboard").glob("events.*")))).Reload()
     tags = ev.Tags()["scalars"]
-    assert "metrics/occupancy_l1" in tags and "charts/iterations_per_second" in tags
+    for tag in ("metrics/occupancy_l1", "metrics/w_norm", "metrics/xi", "metrics/reward_distance",
+                "charts/iterations_per_second"):
+        assert tag in tags, tag
     if config == "sgda_cirl":
         assert "losses/loss_qvalue" in tags and "train/grad_w_norm" in tags
     assert len(ev.Scalars("metrics/occupancy_l1")) == 4
     ck = torch.load(out / "checkpoint.pt", weights_only=True)
     assert ck["config"]["world"] == str(tiny_file) and ck["state"]["iteration"] == 400
+
+
+def test_recipe_resumes_a_checkpoint_bit_identically(tiny_file, tmp_path):
+    from sgda_cirl import main
+
+    from cirl_rl.config import ConfigError
+
+    common = [f"world={tiny_file}", "runs=2", "hooks.eval_every=50", "expert.n_trajectories=200", "expert.horizon=40",
+              "hooks.progress=false", "hooks.tensorboard=false", "output.figures=false"]
+    main(common + ["max_iter=200", f"output.dir={tmp_path / 'full'}"])
+    main(common + ["max_iter=100", f"output.dir={tmp_path / 'half'}"])
+    half = tmp_path / "half" / "checkpoint.pt"
+    main(common + ["max_iter=200", f"resume={half}", f"output.dir={tmp_path / 'resumed'}"])
+    a = torch.load(tmp_path / "full" / "checkpoint.pt", weights_only=True)["state"]
+    b = torch.load(tmp_path / "resumed" / "checkpoint.pt", weights_only=True)["state"]
+    for k in ("Q", "policy_log_probs", "w", "xi", "policy_avg_probs", "w_avg"):
+        assert torch.equal(a[k], b[k]), k
+    assert torch.equal(a["history"]["occupancy_l1"], b["history"]["occupancy_l1"])
+    with pytest.raises(ConfigError, match=r"another config \(optim.eta_w"):
+        main(common + ["max_iter=200", "optim.eta_w=0.1", f"resume={half}", f"output.dir={tmp_path / 'x'}"])
+    with pytest.raises(ConfigError, match="past max_iter"):
+        main(common + ["max_iter=50", f"resume={half}", f"output.dir={tmp_path / 'y'}"])
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(ConfigError, match="resume"):
+        main(common + ["max_iter=200", f"resume={bad}", f"output.dir={tmp_path / 'z'}"])
 
 
 def test_make_expert_recipe(tmp_path):

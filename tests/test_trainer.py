@@ -4,6 +4,8 @@ bit-identically, and swaps pieces from the config."""
 import numpy as np
 import pytest
 import torch
+from tensordict import TensorDict
+from torchrl.objectives import LossModule
 
 from cirl_rl import exact
 from cirl_rl.checkpoint import load_policy
@@ -51,22 +53,29 @@ def test_sgda_learns_tiny_world(tiny_setup, tmp_path):
     assert (tr.reward.w.detach().argmax(-1) == exit_s).all()
 
 
-def test_checkpoint_round_trip_and_bit_identical_resume(tiny_setup, tmp_path):
-    ov = ["max_iter=400", "hooks.eval_every=100"]
+@pytest.mark.parametrize("kind", ["tabular", "torchrl"])
+def test_checkpoint_round_trip_and_bit_identical_resume(tiny_setup, tmp_path, kind):
+    n = 400 if kind == "tabular" else 60
+    ov = [f"max_iter={n}", f"hooks.eval_every={n // 4}", f"collector.kind={kind}"]
     full = _trainer(tiny_setup, "sgda_cirl", ov, tmp_path / "a").run()
-    _trainer(tiny_setup, "sgda_cirl", ["max_iter=200", "hooks.eval_every=100"], tmp_path / "b").run()
+    _trainer(tiny_setup, "sgda_cirl", [f"max_iter={n // 2}", f"hooks.eval_every={n // 4}", f"collector.kind={kind}"],
+             tmp_path / "b").run()
+    torch.manual_seed(12345)  # the resumed process starts from another global RNG state
     ck = torch_load(tmp_path / "b" / "checkpoint.pt")
-    assert ck["format"].startswith("cirl_rl.checkpoint") and ck["state"]["iteration"] == 200
-    assert ck["config"]["max_iter"] == 200 and ck["world"] is not None
+    assert ck["format"].startswith("cirl_rl.checkpoint") and ck["state"]["iteration"] == n // 2
+    assert ck["config"]["max_iter"] == n // 2 and ck["world"] is not None
     for k in ("Q", "policy_log_probs", "w", "xi", "reward"):
         assert ck["state"][k].shape[0] == 2
     resumed = _trainer(tiny_setup, "sgda_cirl", ov, tmp_path / "c")
     resumed.load_state_dict(ck["state"])
     resumed.run()
     for a, b in ((full.qvalue.Q, resumed.qvalue.Q), (full.policy.log_probs, resumed.policy.log_probs),
-                 (full.reward.w, resumed.reward.w), (full.constraint.xi, resumed.constraint.xi)):
+                 (full.reward.w, resumed.reward.w), (full.constraint.xi, resumed.constraint.xi),
+                 (full.pi_avg, resumed.pi_avg), (full.w_avg, resumed.w_avg)):
         assert torch.equal(a.detach(), b.detach())
     assert full.history["iteration"] == resumed.history["iteration"]
+    for k in ("occupancy_l1", "reward_distance"):
+        np.testing.assert_array_equal(np.stack(full.history[k]), np.stack(resumed.history[k]))
 
 
 def test_policy_from_checkpoint_rolls_out(tiny_setup, tmp_path):
@@ -95,6 +104,86 @@ def test_swaps_from_config(tiny_setup, tmp_path):
         _trainer(tiny_setup, "sgda_cirl", ["loss.q=nope"], tmp_path)
     with pytest.raises(ValueError, match="projection"):
         _trainer(tiny_setup, "sgda_cirl", ["projection.kind=l3_ball"], tmp_path)
+
+
+class _PlainTDLoss(LossModule):
+    """A user's Q loss as docs/extending.md describes it: forward only (autograd), no grad_, no
+    normalise option, no set_terminal. Plain TD(0) on the soft target, exits bootstrapped as states."""
+
+    def __init__(self, qvalue, log_policy, reward, beta):
+        super().__init__()
+        self.qvalue, self._log_policy, self._reward, self.beta, self.calls = qvalue, log_policy, reward, beta, 0
+
+    def make_value_estimator(self, value_type=None, gamma=0.9, **kw):
+        self.gamma = gamma
+        return self
+
+    def forward(self, td):
+        self.calls += 1
+        Q = self.qvalue.Q
+        R = Q.shape[0]
+        s, a = td["observation"].reshape(R, -1), td["action"].reshape(R, -1)
+        s2 = td["next", "observation"].reshape(R, -1)
+        lp = self._log_policy().detach()
+        V = (lp.exp() * (Q.detach() - self.beta * lp)).sum(-1)
+        r = self._reward().detach().to(Q.dtype)
+        y = r.flatten(1).gather(1, s * Q.shape[2] + a) + self.gamma * V.gather(1, s2)
+        q = Q.flatten(1).gather(1, s * Q.shape[2] + a)
+        return TensorDict({"loss_qvalue": 0.5 * ((q - y) ** 2).mean(-1).sum()}, [])
+
+
+def test_a_registered_q_loss_runs_from_the_config(tiny_setup, tmp_path, monkeypatch):
+    from cirl_rl import objectives
+
+    monkeypatch.setitem(objectives.Q_STEPS, "plain_td", _PlainTDLoss)
+    tr = _trainer(tiny_setup, "sgda_cirl", ["max_iter=30", "loss.q=plain_td", "hooks.eval_every=10",
+                                            "hooks.tensorboard=true"], tmp_path)
+    assert isinstance(tr.q_step, _PlainTDLoss) and tr.explore_batch > 0  # a TD critic: it gets exploring envs
+    q0 = tr.qvalue.Q.detach().clone()
+    tr.run()
+    assert tr.q_step.calls >= 30  # the trainer stepped it (forward + backward + SGD), and TensorBoard logged it
+    assert not torch.equal(tr.qvalue.Q.detach(), q0)
+
+
+def test_policy_step_swaps_from_the_config(tiny_setup, tmp_path):
+    beta = 0.1
+    for name in ("soft_policy_iteration", "npg"):
+        tr = _trainer(tiny_setup, "gda_cirl", ["max_iter=3", f"loss.policy={name}", "optim.eta_pi=0.01",
+                                               "optim.eta_w=1"], tmp_path)
+        for _ in range(3):  # after the first dual step the reward, and so Q, is no longer flat
+            tr.step()
+        Q = tr.qvalue.Q.detach()  # the exact Q^pi the last policy step read (the duals do not touch Q)
+        assert (Q.max(-1).values - Q.min(-1).values).max() > 0.1
+        spi = torch.log_softmax(Q / beta, -1)
+        same = torch.allclose(tr.policy.log_probs.detach(), spi, atol=1e-6)
+        assert same == (name == "soft_policy_iteration"), name  # eq. (2.10) with eta = (1-gamma)/beta only
+    with pytest.raises(ConfigError, match="soft_policy_iteration"):
+        _trainer(tiny_setup, "sgda_cirl", ["loss.policy=soft_policy_iteration", "optim.decay=[eta_pi]"], tmp_path)
+
+
+@pytest.mark.parametrize("override, key", [
+    ("dtype=float16", "dtype"),
+    ("hooks.eval_every=0", "hooks.eval_every"),
+    ("hooks.log_every=0", "hooks.log_every"),
+    ("hooks.early_stop=true", None),  # fine on its own
+    ("hooks.early_stop_metric=foo", "hooks.early_stop_metric"),
+    ("collector.batch_size=0", "collector.batch_size"),
+    ("optim.eta_q=-1", "optim.eta_q"),
+    ("optim.eta_w=-0.1", "optim.eta_w"),
+    ("beta=0", "beta"),
+    ("loss.q_normalise=nope", "q_normalise"),
+    ("loss.policy=nope", "loss.policy"),
+    ("optim.eta_pi=5", "optim.eta_pi"),
+    ("reward.features=nope", "reward.features"),
+    ("projection.kind=l3_ball", "projection.kind"),
+])
+def test_bad_config_values_are_config_errors_naming_the_key(tiny_setup, tmp_path, override, key):
+    extra = ["hooks.early_stop=true"] if "early_stop_metric" in override else []
+    if key is None:
+        _trainer(tiny_setup, "sgda_cirl", [override], tmp_path)
+        return
+    with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+        _trainer(tiny_setup, "sgda_cirl", [override] + extra, tmp_path)
 
 
 def test_iterate_averaging_is_reported_and_saved(tiny_setup, tmp_path):

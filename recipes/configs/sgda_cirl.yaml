@@ -11,6 +11,7 @@ max_iter: 200000
 beta: 0.1                    # learner's temperature (the expert's, §4.1.1)
 dtype: float32
 threads: 1                   # torch intra-op threads; tiny tensors run fastest on one
+resume: null                 # a checkpoint.pt to continue (same config; max_iter, hooks, output may change)
 occupancy: sampled           # sampled (eq. 2.18) | exact (eq. 2.11): what the dual steps see
 average: 0.0005              # EMA rate of iterate averaging (policy, w) for the reported result; 0: last iterate
 average_follows_schedule: true  # scale that rate by the step-size schedule (the window grows as steps shrink)
