@@ -1,4 +1,5 @@
-"""Loading a policy to roll out: from a training checkpoint or an expert/demonstrations file."""
+"""Loading what training produced: a whole checkpoint (:func:`load_checkpoint`), or a policy to roll
+out from a training checkpoint or an expert/demonstrations file (:func:`load_policy`)."""
 
 from __future__ import annotations
 
@@ -7,10 +8,70 @@ from pathlib import Path
 
 import torch
 
+from .config import Config
 from .io import torch_load
 from .world import World, world_from_dict
 
-__all__ = ["LoadedPolicy", "load_policy"]
+__all__ = ["LoadedCheckpoint", "LoadedPolicy", "load_checkpoint", "load_policy"]
+
+
+@dataclass
+class LoadedCheckpoint:
+    """Everything a training checkpoint holds, as the trainer reported it. Tables have the run dim ``R``.
+
+    Attributes:
+        config: the resolved config. world: the world (``None`` for a CMDP built from arrays).
+        reward: the learned reward ``r_w = Phi w`` ``[R, S, A]`` (from the averaged ``w`` when the run averaged).
+        policy: the reported policy ``[R, S, A]`` (probabilities; averaged iterate when the run averaged).
+        Q: ``[R, S, A]``. w: ``[R, D]`` (the reported one). xi: ``[R, K]``. iteration: iterations done.
+        history: the evaluation history (``iteration`` and a ``[E, R]`` tensor per metric).
+        expert: the exact expert's ``r``, ``pi`` and ``mu``. state: the raw state (for resuming).
+    """
+
+    config: Config
+    world: World | None
+    reward: torch.Tensor
+    policy: torch.Tensor
+    Q: torch.Tensor
+    w: torch.Tensor
+    xi: torch.Tensor
+    iteration: int
+    history: dict
+    expert: dict
+    state: dict
+    source: str
+
+    @property
+    def runs(self) -> int:
+        return int(self.policy.shape[0])
+
+    def policy_of(self, run: int = 0) -> LoadedPolicy:
+        """Run ``run``'s policy with its world, ready to roll out (as :func:`load_policy`)."""
+        if not 0 <= run < self.runs:
+            raise ValueError(f"{self.source}: run={run} out of range, the checkpoint holds {self.runs} runs")
+        if self.world is None:
+            raise ValueError(f"{self.source}: the checkpoint holds no world (a CMDP built from arrays); "
+                             f"roll the policy out in that CMDP directly")
+        return LoadedPolicy(world=self.world, probs=self.policy[run].to(torch.float64), source=self.source)
+
+
+def load_checkpoint(path: str | Path) -> LoadedCheckpoint:
+    """Load a training checkpoint (``checkpoint.pt`` of a recipe): reward, policy, Q, w, xi, the config
+    and the world. Raises ``ValueError`` naming the file when it is not one."""
+    path = Path(path)
+    data = torch_load(path, "training checkpoint")
+    fmt = data.get("format", "") if isinstance(data, dict) else ""
+    if not fmt.startswith("cirl_rl.checkpoint"):
+        raise ValueError(f"{path}: not a cirl-rl training checkpoint (field 'format' is {fmt!r}); "
+                         f"pass the checkpoint.pt a recipe wrote")
+    st, cfg = data["state"], Config.wrap(data["config"])
+    averaged = bool(cfg.get("average", 0.0)) and "policy_avg_probs" in st
+    world = world_from_dict(data["world"], source=f"{path}[world]") if data.get("world") is not None else None
+    return LoadedCheckpoint(
+        config=cfg, world=world, reward=st["reward"],
+        policy=st["policy_avg_probs"] if averaged else st["policy_log_probs"].exp(),
+        Q=st["Q"], w=st["w_avg"] if averaged else st["w"], xi=st["xi"], iteration=int(st["iteration"]),
+        history=dict(st["history"]), expert=dict(data.get("expert", {})), state=st, source=str(path))
 
 
 @dataclass

@@ -149,12 +149,16 @@ def apply_overrides(cfg: dict, overrides: list[str]) -> dict:
     return cfg
 
 
-def _load_file(path: Path, config_dir: Path, depth: int = 0) -> dict:
-    """Read a config file, resolving ``base: <name>`` chains (the base is the schema)."""
+def _load_file(path: Path, config_dir: Path, depth: int = 0, default_base: str | None = None) -> dict:
+    """Read a config file, resolving ``base: <name>`` chains (the base is the schema). A file without
+    ``base`` is merged onto ``default_base`` (the recipe's default config), so its keys are checked too."""
     if depth > 10:
         raise ConfigError(f"{path}: 'base' chain is too deep (a cycle?)")
     data = _read(path)
     base_name = data.pop("base", None)
+    if base_name is None and default_base is not None \
+            and _resolve(default_base, config_dir).resolve() != Path(path).resolve():
+        base_name = default_base
     if base_name is None:
         return data
     cfg = _load_file(_resolve(base_name, config_dir), config_dir, depth + 1)
@@ -168,9 +172,12 @@ def load_config(name: str, overrides: list[str] | None = None, config_dir: Path 
     variant, rest = None, []
     for ov in overrides or []:
         if ov.startswith("config="):
+            if variant is not None:
+                raise ConfigError(f"override '{ov}': config= is already '{variant}'; name one config (a variant "
+                                  f"can build on another with 'base: <name>' in its file)")
             variant = ov.split("=", 1)[1]
         else:
             rest.append(ov)
-    cfg = _load_file(_resolve(variant or name, config_dir), config_dir)
+    cfg = _load_file(_resolve(variant or name, config_dir), config_dir, default_base=name if variant else None)
     cfg = apply_overrides(cfg, rest)
     return Config.wrap(cfg)

@@ -193,8 +193,7 @@ def summarise(trainer: CIRLTrainer) -> dict[str, Any]:
         "world": str(trainer.cfg.world),
         "runs": trainer.R,
         "iterations": int(trainer.iteration),
-        "reported_iterate": (f"averaged (EMA rate {trainer.average:g} of policy and w)" if trainer.average
-                             else "last"),
+        "reported_iterate": trainer.averaging_rule(),
         "stop_reason": trainer.stop_reason,
         "reward_gap": _stats(final["reward_gap"]),
         "occupancy_l1_exact_expert": _stats(final["occupancy_l1"]),

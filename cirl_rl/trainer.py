@@ -474,6 +474,22 @@ class CIRLTrainer:
         return info
 
     # ------------------------------------------------------------------ results
+    def averaging_rule(self) -> str:
+        """What the reported iterate is, in words (``summary.json``'s ``reported_iterate``)."""
+        if not self.average:
+            return "last iterate"
+        k = self.average_power
+        t = np.arange(max(self.max_iter, 1), dtype=np.float64)
+        ema = self.average * (self._schedule(t) if self.average_follows_schedule else np.ones_like(t))
+        poly = (k + 1.0) / (t + k + 1.0)
+        weights = "uniform" if k == 0 else f"~ t^{k:g}"
+        if (ema <= poly).all():
+            return (f"averaged policy and w: the running mean of all iterates, weights {weights} "
+                    f"(average_power {k:g}; the EMA rate {self.average:g} x schedule stays below it)")
+        t_switch = int(t[np.argmax(ema > poly)])
+        return (f"averaged policy and w: the running mean (weights {weights}) until iteration {t_switch}, then an EMA "
+                f"of rate {self.average:g}" + (" x the step schedule" if self.average_follows_schedule and self._schedule.kind != "constant" else ""))
+
     def output_policy(self) -> torch.Tensor:
         """The policy reported and saved as the result, ``[R, S, A]``: the averaged iterate when
         ``average > 0``, else the last one."""

@@ -45,6 +45,18 @@ def test_scientific_notation_is_a_number(tmp_path):
         load_config("sgda_cirl", ["runs=1.5e"])
 
 
+def test_a_config_file_without_base_is_checked_against_the_recipe_default(tmp_path):
+    f = tmp_path / "mine.yaml"
+    f.write_text("optim:\n  eta_qq: 0.1\n")
+    with pytest.raises(ConfigError, match=r"unknown config key 'optim.eta_qq'.*did you mean 'optim.eta_q'"):
+        load_config("sgda_cirl", [f"config={f}"])
+    f.write_text("optim:\n  eta_q: 0.1\n")
+    cfg = load_config("sgda_cirl", [f"config={f}"])
+    assert cfg.optim.eta_q == 0.1 and cfg.optim.eta_w == load_config("sgda_cirl").optim.eta_w  # the rest: defaults
+    with pytest.raises(ConfigError, match="already"):
+        load_config("sgda_cirl", ["config=sgda_cirl_l2", "config=sgda_cirl_lab"])
+
+
 def test_recipes_report_bad_input_without_a_traceback(capsys):
     from cirl_rl.experiment import run_cli
 

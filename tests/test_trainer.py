@@ -79,14 +79,45 @@ def test_checkpoint_round_trip_and_bit_identical_resume(tiny_setup, tmp_path, ki
 
 
 def test_policy_from_checkpoint_rolls_out(tiny_setup, tmp_path):
-    _trainer(tiny_setup, "gda_cirl", ["max_iter=300", "hooks.eval_every=100"], tmp_path).run()
+    from cirl_rl.cmdp import TabularCMDP
+
+    tr = _trainer(tiny_setup, "gda_cirl", ["max_iter=1500", "hooks.eval_every=500"], tmp_path).run()
     lp = load_policy(tmp_path / "checkpoint.pt", run=1)
-    assert lp.probs.shape == (12, 4)
-    cm = tiny_setup[0]
-    td = sample_demonstrations(cm.with_reward(cm.r) if lp.world is None else cm, lp.probs, 50, horizon=40, seed=1)
-    assert td.get(("next", "terminated")).any()  # the learned policy reaches the exit
+    torch.testing.assert_close(lp.probs, tr.output_policy()[1].double())
+    env_cmdp = TabularCMDP.from_world(lp.world)  # the world the checkpoint carries, not the fixture's CMDP
+    assert env_cmdp.fingerprint() == tiny_setup[0].fingerprint()
+
+    def mean_length(pi):  # steps to the exit over 400 sampled episodes
+        td = sample_demonstrations(env_cmdp, pi, 400, horizon=60, seed=3)
+        return float(td.get("mask").sum()) / 400
+
+    learned, expert = mean_length(lp.probs), mean_length(tiny_setup[1].pi)
+    uniform = mean_length(torch.full_like(lp.probs, 0.25))
+    assert abs(learned - expert) < 0.3 * abs(uniform - expert), (learned, expert, uniform)  # it acts like the expert
     with pytest.raises(ValueError, match="run=5 out of range"):
         load_policy(tmp_path / "checkpoint.pt", run=5)
+
+
+def test_load_checkpoint_gives_back_everything(tiny_setup, tmp_path):
+    from cirl_rl.checkpoint import load_checkpoint
+
+    tr = _trainer(tiny_setup, "sgda_cirl", ["max_iter=200", "hooks.eval_every=100"], tmp_path).run()
+    ck = load_checkpoint(tmp_path / "checkpoint.pt")
+    assert ck.iteration == 200 and ck.runs == 2 and ck.config.to_dict() == tr.cfg.to_dict()
+    assert ck.world.fingerprint() == tr.cmdp.fingerprint()
+    torch.testing.assert_close(ck.reward, tr.output_reward())
+    torch.testing.assert_close(ck.policy, tr.output_policy())
+    torch.testing.assert_close(ck.w, tr.w_avg)  # the reported (averaged) w
+    for a, b in ((ck.Q, tr.qvalue.Q), (ck.xi, tr.constraint.xi)):
+        assert torch.equal(a, b.detach())
+    assert ck.history["iteration"].tolist() == tr.history["iteration"]
+    torch.testing.assert_close(ck.policy_of(1).probs, tr.output_policy()[1].double())
+    with pytest.raises(ValueError, match="out of range"):
+        ck.policy_of(2)
+    bad = tmp_path / "x.pt"
+    torch.save({"format": "something else"}, bad)
+    with pytest.raises(ValueError, match="not a cirl-rl training checkpoint"):
+        load_checkpoint(bad)
 
 
 def test_swaps_from_config(tiny_setup, tmp_path):
@@ -217,6 +248,14 @@ def test_average_power_weighs_iterates_polynomially(tiny_setup, tmp_path, power)
     torch.testing.assert_close(tr.output_policy().double(), want, rtol=1e-5, atol=1e-6)
     if power:  # the weighting matters: the plain running mean differs
         assert not torch.allclose(tr.output_policy().double(), torch.stack(iterates).mean(0), atol=1e-4)
+
+
+def test_averaging_rule_says_what_is_reported(tiny_setup, tmp_path):
+    tr = _trainer(tiny_setup, "sgda_cirl", [], tmp_path)  # default: 0.0005 x inverse schedule < 1/(t+1)
+    assert tr.averaging_rule().startswith("averaged policy and w: the running mean of all iterates")
+    tr = _trainer(tiny_setup, "sgda_cirl", ["average=0.01", "optim.schedule=constant"], tmp_path)
+    assert tr.averaging_rule().endswith("until iteration 100, then an EMA of rate 0.01")  # 1/(t+1) < 0.01 from 100
+    assert _trainer(tiny_setup, "gda_cirl", [], tmp_path).averaging_rule() == "last iterate"
 
 
 def test_average_power_rejects_negative(tiny_setup, tmp_path):

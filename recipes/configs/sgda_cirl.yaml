@@ -13,9 +13,10 @@ dtype: float32
 threads: 1                   # torch intra-op threads; tiny tensors run fastest on one
 resume: null                 # a checkpoint.pt to continue (same config; max_iter, hooks, output may change)
 occupancy: sampled           # sampled (eq. 2.18) | exact (eq. 2.11): what the dual steps see
-average: 0.0005              # EMA rate of iterate averaging (policy, w) for the reported result; 0: last iterate
-average_follows_schedule: true  # scale that rate by the step-size schedule (the window grows as steps shrink)
-average_power: 0.0           # the running mean under the EMA weighs iterate t by ~ t^k: 0 uniform, 1 linear (forgets the transient faster)
+average: 0.0005              # iterate averaging (policy, w) for the reported result; 0: last iterate. The rate is
+                             # max(average x schedule, (k+1)/(t+k+1)): with these defaults always the running mean
+average_follows_schedule: true  # scale the EMA rate by the step-size schedule (the window grows as steps shrink)
+average_power: 0.0           # k: the running mean weighs iterate t by ~ t^k (0 uniform; 1 linear forgets the transient faster)
 
 expert:
   beta: 0.1                  # expert's temperature (§4.1.1)
