@@ -73,12 +73,12 @@ def _frames(cfg) -> int:
 GYM_IDS = {"gridworld_6x6.json": "cirl_rl/Gridworld-v0", "lab_maze.json": "cirl_rl/LabMaze-v0"}
 
 
-def main():
+def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--iters", type=int, default=1000)
     ap.add_argument("--worlds", nargs="+", default=["envs/gridworld_6x6.json", "envs/lab_maze.json"])
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     torch.set_num_threads(1)
     for world in args.worlds:
         base = lean = None

@@ -175,7 +175,7 @@ def resume_from(trainer: CIRLTrainer, path: str | Path) -> CIRLTrainer:
 
 def _stats(x: np.ndarray) -> dict[str, Any]:
     x = np.asarray(x, dtype=np.float64)
-    return {"per_run": x.tolist(), "mean": float(x.mean()), "std": float(x.std())}
+    return {"per_run": x.tolist(), "mean": float(x.mean()), "std": float(x.std())}  # std over runs, ddof 0
 
 
 def summarise(trainer: CIRLTrainer) -> dict[str, Any]:
@@ -200,7 +200,8 @@ def summarise(trainer: CIRLTrainer) -> dict[str, Any]:
         "occupancy_l1_empirical_expert": _stats(final["occupancy_l1_empirical"]),
         "reward_distance": {**_stats(final["reward_distance"]),
                             "measured_over": "state vector r[S] (state-only features)" if st
-                            else "state-action vector r[S*A]"},
+                            else "state-action vector r[S*A]",
+                            "definition": "min_k ||r - (r_E + k)||_2 (Table 4.2): the norm of the centred difference"},
         "constraint_violation": _stats(final["constraint_violation"]),
         "best_response_occupancy_l1": {**_stats(_best_response_l1(trainer)),
                                        "meaning": "occupancy L1 to the exact expert of the soft-optimal policy for the "

@@ -1,4 +1,5 @@
-"""The benchmarks run: a tiny setting of each one that has a command line."""
+"""The benchmarks run: a tiny setting of bench_gda_demos and bench_sgda (the others are timed loops of
+the same code paths the unit tests cover)."""
 
 import importlib.util
 import sys
@@ -25,3 +26,13 @@ def test_bench_gda_demos_prints_rows_and_draws(tmp_path, capsys):
         rd20, rdmin, rdend = float(r[1]), float(r[2]), float(r[4])
         assert 0 < rdmin <= min(rd20, rdend) + 1e-9  # the minimum along training is a minimum
     assert fig.exists() and fig.stat().st_size > 10_000
+
+
+def test_bench_sgda_prints_every_row(capsys):
+    _load("bench_sgda").main(["--iters", "10", "--repeats", "1", "--worlds", str(ROOT / "envs" / "gridworld_6x6.json")])
+    out = capsys.readouterr().out
+    rows = [line for line in out.splitlines() if line.startswith(("SGDA-CIRL", "GDA-CIRL"))]
+    assert len(rows) == 5, out  # R = 1 and 10, B.1 and default; GDA R = 10
+    for line in rows:
+        ms = float(line.split("ours")[1].split()[0])
+        assert 0 < ms < 50, line

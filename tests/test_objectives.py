@@ -210,3 +210,24 @@ def test_linear_reward_numpy_ops_equal_the_module(cmdp6, features):
     torch.testing.assert_close(torch.from_numpy(np_r).view(3, 36, 4), rw())
     mu = torch.softmax(torch.randn(3, 144, dtype=torch.float64), -1)
     torch.testing.assert_close(torch.from_numpy(expectation(mu.numpy())), rw.feature_expectation(mu.view(3, 36, 4)))
+
+
+def test_exact_soft_q_evaluation_is_the_linear_solve(cmdp6):
+    """Algorithm 1's Q step (ExactSoftQEvaluation, with or without the trainer's factored system) sets
+    Q to the soft Q^pi of eq. (2.12)-(2.13) for the current reward, per run."""
+    from cirl_rl.objectives import ExactSoftQEvaluation
+
+    g, beta, R = cmdp6.gamma, 0.1, 2
+    q = TabularSoftQ(R, 36, 4, dtype=torch.float64)
+    gen = torch.Generator().manual_seed(0)
+    log_pi = torch.log_softmax(torch.randn(R, 36, 4, generator=gen, dtype=torch.float64), -1)
+    r = torch.randn(R, 36, 4, generator=gen, dtype=torch.float64)
+    step = ExactSoftQEvaluation(q, lambda: log_pi, lambda: r, beta, cmdp6)
+    step.step()
+    for k in range(R):
+        Q_ref, _ = exact.soft_policy_evaluation(cmdp6.P, r[k], log_pi[k].exp(), g, beta)
+        torch.testing.assert_close(q.Q.detach()[k], Q_ref, rtol=1e-10, atol=1e-10)
+    q.Q.data.zero_()
+    step.step(exact.PolicySystem(cmdp6.P.double(), log_pi.exp(), g))  # the trainer's path
+    Q_ref, _ = exact.soft_policy_evaluation(cmdp6.P, r[1], log_pi[1].exp(), g, beta)
+    torch.testing.assert_close(q.Q.detach()[1], Q_ref, rtol=1e-10, atol=1e-10)

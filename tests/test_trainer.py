@@ -42,6 +42,18 @@ def test_gda_learns_tiny_world(tiny_setup, tmp_path):
     exit_s = int(torch.nonzero(cm.terminal)[0])
     w = tr.reward.w.detach()
     assert (w.argmax(-1) == exit_s).all()  # the exit is the rewarding state: the known answer
+    _assert_constraint_and_reward_learned(tr)
+
+
+def _assert_constraint_and_reward_learned(tr):
+    # the expert's multiplier is 0.246: the constraint binds, so xi must be learned, not left at 0,
+    # and the reward must be close to r_E (a zero reward is at distance ~1 on this world)
+    xi = tr.constraint.xi.detach().flatten()
+    assert ((xi > 0.1) & (xi < 1.0)).all(), xi
+    assert (tr.history["reward_distance"][-1] < 0.45).all(), tr.history["reward_distance"][-1]
+    from cirl_rl import metrics
+    zero = metrics.reward_distance(torch.zeros_like(tr.cmdp.r).mean(-1), tr.cmdp.r.double().mean(-1))
+    assert float(zero) > 0.8
 
 
 def test_sgda_learns_tiny_world(tiny_setup, tmp_path):
@@ -51,6 +63,7 @@ def test_sgda_learns_tiny_world(tiny_setup, tmp_path):
     cm = tiny_setup[0]
     exit_s = int(torch.nonzero(cm.terminal)[0])
     assert (tr.reward.w.detach().argmax(-1) == exit_s).all()
+    _assert_constraint_and_reward_learned(tr)
 
 
 @pytest.mark.parametrize("kind", ["tabular", "torchrl"])
@@ -96,6 +109,41 @@ def test_policy_from_checkpoint_rolls_out(tiny_setup, tmp_path):
     assert abs(learned - expert) < 0.3 * abs(uniform - expert), (learned, expert, uniform)  # it acts like the expert
     with pytest.raises(ValueError, match="run=5 out of range"):
         load_policy(tmp_path / "checkpoint.pt", run=5)
+
+
+def test_checkpoint_write_is_atomic(tiny_setup, tmp_path, monkeypatch):
+    """A write that fails half-way leaves the previous checkpoint whole and no temporary file behind."""
+    tr = _trainer(tiny_setup, "sgda_cirl", ["max_iter=20", "hooks.eval_every=10"], tmp_path).run()
+    path = tmp_path / "checkpoint.pt"
+    before = path.read_bytes()
+    real_save = torch.save
+
+    def failing_save(obj, f, *a, **k):
+        real_save({"partial": torch.zeros(1000)}, f)  # some bytes reach the file, then the disk fills up
+        raise OSError("No space left on device")
+
+    monkeypatch.setattr(torch, "save", failing_save)
+    tr.max_iter = 40
+    with pytest.raises(OSError, match="No space"):
+        tr.run()
+    assert path.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir() if p.is_file()) == ["checkpoint.pt"]
+    monkeypatch.undo()
+    assert torch_load(path)["state"]["iteration"] == 20
+
+
+def test_early_stop_tolerance_stops_a_flat_run(tiny_setup, tmp_path):
+    # band 0 would never hold for noisy SGDA; an absolute tolerance on the occupancy L1 does
+    tr = _trainer(tiny_setup, "gda_cirl", ["max_iter=20000", "hooks.eval_every=100", "hooks.early_stop=true",
+                                           "hooks.early_stop_patience=5", "hooks.early_stop_tol=1e-3",
+                                           "hooks.early_stop_metric=occupancy_l1"], tmp_path)
+    from cirl_rl.hooks import EarlyStopHook
+
+    next(h for h in tr.hooks if isinstance(h, EarlyStopHook)).band = 0.0  # only the tolerance can stop it
+    tr.run()
+    assert tr.iteration < 20000 and tr.stop_reason.startswith("early stop")
+    win = np.stack(tr.history["occupancy_l1"][-5:])
+    assert (win.max(0) - win.min(0) <= 1e-3).all()
 
 
 def test_load_checkpoint_gives_back_everything(tiny_setup, tmp_path):
