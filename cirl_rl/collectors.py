@@ -108,7 +108,8 @@ def alias_table(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 class TabularCollector:
-    """Sample ``[R, N, T]`` batches of a tabular CMDP under a tabular policy, without ``EnvBase``.
+    """Sample ``[R, N, T]`` batches of a tabular CMDP under a tabular policy, without ``EnvBase``:
+    the batches of eq. (2.17) and (2.18), and the exploring envs' own row block when the policy explores.
 
     Args:
         cmdp: the CMDP to sample.

@@ -45,7 +45,7 @@ def _gamma_pow(gamma: float, dtype: torch.dtype, n: int) -> torch.Tensor:
 
 def discount_weights(td: TensorDictBase, gamma: float, max_steps: int | None = None,
                      dtype: torch.dtype = torch.float64, step_bound: int | None = None, check: bool = True):
-    """Per-step weights of the estimator.
+    """Per-step weights of the estimator, with the Gamma vector of eq. (3.1) on exit steps.
 
     ``step_bound`` promises that every ``step_count`` is below it (a collector's ``max_steps``),
     which spares the hot path a reduction over ``step_count``.
@@ -107,7 +107,8 @@ def empirical_occupancy(td: TensorDictBase, n_states: int, n_actions: int, gamma
                         exit_action_probs: torch.Tensor | None = None,
                         max_steps: int | None = None, dtype: torch.dtype = torch.float64,
                         step_bound: int | None = None, normalise: bool = True):
-    """Normalised state-action occupancy ``mu_hat[*R, S, A]`` from trajectories (eq. (2.9)).
+    """Normalised state-action occupancy ``mu_hat[*R, S, A]`` from trajectories: eq. (2.9) on the
+    demonstrations, eq. (2.18) on the policy's batch (the Monte Carlo dual gradient).
 
     Args:
         td: TensorDict ``[*R, N, T]`` in the TorchRL layout (see the module docstring).

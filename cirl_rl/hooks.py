@@ -216,7 +216,9 @@ class TensorBoardHook(Hook):
                 w.add_scalar("train/grad_w_norm", float(v.norm(dim=-1).mean()), step)
             elif torch.is_tensor(v) or isinstance(v, (float, int)):
                 v = torch.as_tensor(v, dtype=torch.float64)
-                w.add_scalar(f"losses/{k}" if k.startswith("loss") else f"train/{k}", float(v.mean()), step)
+                v = v / trainer.R if k == "loss_qvalue" else v  # per run: the Q loss sums the runs
+                w.add_scalar(f"losses/{k}" if k.startswith("loss") or k == "td_error" else f"train/{k}",
+                             float(v.mean()), step)
         loss = getattr(trainer, "q_step", None)
         if trainer.last_batch is not None and hasattr(loss, "tensor_keys") and "loss_qvalue" not in info:
             with torch.no_grad():  # the TD loss of the latest batch (after its update), eq. (2.14)

@@ -46,7 +46,8 @@ class TabularSoftQ(nn.Module):
 
 
 class LinearReward(nn.Module):
-    """Linear reward ``r_w(s, a) = Phi(s, a)^T w`` with ``w[R, D]`` and fixed features ``Phi[S, A, D]``."""
+    """Linear reward ``r_w(s, a) = Phi(s, a)^T w`` with ``w[R, D]`` and fixed features ``Phi[S, A, D]``
+    (the reward class of eq. (2.8))."""
 
     def __init__(self, features: torch.Tensor, runs: int, dtype: torch.dtype = torch.float32):
         super().__init__()

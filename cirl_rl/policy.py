@@ -54,6 +54,9 @@ def _normalise(log_probs: torch.Tensor) -> torch.Tensor:
 class TabularPolicy(TensorDictModuleBase):
     """Tabular stochastic policy ``pi(a | s)`` with optional run dims, sampled from log-probabilities.
 
+    ``explore_eps``/``explore_envs`` make the last envs of a batch act with ``(1 - eps) pi + eps / A``:
+    the exploring trajectories the Q step of eq. (2.17) also reads (``docs/equations.md``).
+
     Args:
         log_probs: ``[*R, S, A]`` log-probabilities (normalised on the way in; ``-inf`` marks an
             impossible action). Its dtype is kept (float32 or float64).

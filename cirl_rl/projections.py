@@ -1,6 +1,7 @@
 """Euclidean projections onto simple convex sets, batched over leading run dimensions.
 
-These are the ``P_{B_c}`` and ``P_{[0, inf)}`` of Algorithm 1 and eq. (2.21): the reward weights
+These are the ``P_{B_c}`` and ``P_{[0, inf)}`` of Algorithm 1 and eq. (2.21), the ball ``||w|| <= c`` of the
+reward class of eq. (2.8): the reward weights
 ``w[R, D]`` are projected onto a norm ball ``B_c = {w : ||w|| <= c}`` and the constraint duals
 ``xi[R, K]`` onto the non-negative orthant.
 

@@ -336,7 +336,7 @@ class CIRLTrainer:
         return self.policy.log_probs
 
     def shaped_reward(self) -> torch.Tensor:
-        """``r = Phi w - Psi xi``, ``[R, S, A]`` (Algorithm 1 and 2)."""
+        """The Lagrangian reward of eq. (2.3), ``r = Phi w - Psi xi``, ``[R, S, A]`` (Algorithm 1 and 2)."""
         if torch.is_grad_enabled() or not self._numpy:
             return self.reward() - self.constraint()
         # hot path (no autograd, CPU): numpy on the parameters' memory instead of two module calls
@@ -415,7 +415,8 @@ class CIRLTrainer:
                 self.q_optim.zero_grad(set_to_none=True)
                 out = self.q_step(batch)
                 out["loss_qvalue"].backward()
-                info["loss_qvalue"] = out["loss_qvalue"].detach()
+                # every scalar the loss returns (loss_qvalue, td_error, ...) is logged
+                info.update({k: v.detach() for k, v in out.items() if torch.is_tensor(v) and v.numel() == 1})
                 self.q_optim.step()
             else:  # closed-form gradient, plain SGD step in place (eq. (2.19)), no optimiser overhead
                 self.q_step.grad_(batch)

@@ -215,13 +215,17 @@ def test_a_registered_q_loss_runs_from_the_config(tiny_setup, tmp_path, monkeypa
     from cirl_rl import objectives
 
     monkeypatch.setitem(objectives.Q_STEPS, "plain_td", _PlainTDLoss)
-    tr = _trainer(tiny_setup, "sgda_cirl", ["max_iter=30", "loss.q=plain_td", "hooks.eval_every=10",
+    tr = _trainer(tiny_setup, "sgda_cirl", ["max_iter=30", "loss.q=plain_td", "hooks.eval_every=10", "hooks.log_every=10",
                                             "hooks.tensorboard=true"], tmp_path)
     assert isinstance(tr.q_step, _PlainTDLoss) and tr.explore_batch > 0  # a TD critic: it gets exploring envs
     q0 = tr.qvalue.Q.detach().clone()
     tr.run()
     assert tr.q_step.calls >= 30  # the trainer stepped it (forward + backward + SGD), and TensorBoard logged it
     assert not torch.equal(tr.qvalue.Q.detach(), q0)
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    ev = EventAccumulator(str(next((tmp_path / "tensorboard").glob("events.*")))).Reload()
+    assert "losses/loss_qvalue" in ev.Tags()["scalars"]
 
 
 def test_policy_step_swaps_from_the_config(tiny_setup, tmp_path):

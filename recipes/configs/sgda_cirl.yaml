@@ -11,7 +11,7 @@ max_iter: 200000
 beta: 0.1                    # learner's temperature (the expert's, §4.1.1)
 dtype: float32
 threads: 1                   # torch intra-op threads; tiny tensors run fastest on one
-resume: null                 # a checkpoint.pt to continue (same config; max_iter, hooks, output may change)
+resume: null                 # a checkpoint.pt to continue (same config; max_iter, hooks, output, threads may change)
 occupancy: sampled           # sampled (eq. 2.18) | exact (eq. 2.11): what the dual steps see
 average: 0.0005              # iterate averaging (policy, w) for the reported result; 0: last iterate. The rate is
                              # max(average x schedule, (k+1)/(t+k+1)): with these defaults always the running mean
@@ -24,7 +24,7 @@ expert:
   n_trajectories: 1000       # demonstrations per run (§4.1.2)
   horizon: 100               # demonstration length (gamma^100 ~ 3e-5 of mass left out)
   demos: null                # a demonstrations file (e.g. robot recordings) shared by all runs; null: sample per run
-  seed: 1000                 # run k samples its demonstrations with seed + k
+  seed: 1000                 # all runs' demonstrations are drawn in one [runs, N] batch from this seed
   target: cloned             # the dual target: cloned (occupancy of pi_hat(a|s) = n(s,a)/n(s), simulated) | empirical (eq. 2.9)
   cloned_transitions: 2000000  # simulated transitions per run that estimate the cloned target (sampled occupancy only)
 
@@ -59,7 +59,7 @@ optim:
   weight_decay_w: 0.0        # ridge on w: w <- (1 - eta_w * wd) w before the dual step
 
 projection:
-  kind: l1_ball              # l1_ball | l2_ball | linf_ball | nonneg | none (config=sgda_cirl_l2: the thesis's L2 ball)
+  kind: l1_ball              # l1_ball | l2_ball | linf_ball | nonneg | l1_ball_nonneg | none (config=sgda_cirl_l2: the thesis's L2 ball)
   radius: 2.0                # ||r_E||_1 of the 6x6 world (two exits of reward 1)
 
 dual:

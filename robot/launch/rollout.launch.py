@@ -21,8 +21,17 @@ ARGS = {
     "max_steps": ("100", int, "step limit"),
     "max_pose_age": ("0.5", float, "stale-pose limit, s"),
     "use_header_stamp": ("true", bool, "pose age from the header stamp (synced clocks) or receive time"),
+    "startup_timeout": ("5.0", float, "s to wait for the first pose"),
+    "stop_before_constrained": ("true", bool, "stop instead of stepping into a constrained cell"),
+    "t_turn": ("0.5", float, "the one-cell move: turn by t_turn, s"),
+    "t_arrive": ("2.0", float, "the one-cell move: arrive by t_arrive, s"),
+    "move_timeout": ("3.0", float, "s after t_arrive without a result -> stop"),
+    "rate_hz": ("10.0", float, "control loop rate, Hz"),
     "out_dir": ("robot_runs", str, "where trajectories are written"),
     "display": ("topic", str, "projector: topic | fullscreen | both | off"),
+    "display_height": ("720", int, "projector image height, px"),
+    "watch_policy": ("true", bool, "reload the checkpoint when it changes, redraw the display"),
+    "watch_period": ("2.0", float, "s between checks of the checkpoint file"),
     "seed": ("0", int, "seed of the action sampling"),
 }
 

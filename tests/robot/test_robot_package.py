@@ -39,8 +39,12 @@ def test_launch_file_and_node_compile_and_agree_on_parameters(tmp_path):
                   if isinstance(n, ast.Assign) and getattr(n.targets[0], "id", "") == "PARAMETERS")
     launch_tree = ast.parse((PKG / "launch" / "rollout.launch.py").read_text())
     args = next(n.value for n in launch_tree.body if isinstance(n, ast.Assign) and n.targets[0].id == "ARGS")
-    launch_names = {k.value for k in args.keys}
-    assert launch_names <= set(params), launch_names - set(params)
+    launch = {k.value: ast.literal_eval(v.elts[0]) for k, v in zip(args.keys, args.values)}
+    assert set(launch) == set(params), set(launch) ^ set(params)  # every node parameter is a launch argument
+    for name, default in params.items():  # and with the node's default
+        text = launch[name]
+        got = (text == "true") if isinstance(default, bool) else type(default)(text)
+        assert got == default, (name, text, default)
     yaml_names = {line.split(":")[0].strip() for line in (PKG / "config" / "rollout.yaml").read_text().splitlines()
                   if line.startswith("    ") and ":" in line}
     assert yaml_names == set(params)
