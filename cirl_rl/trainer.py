@@ -111,15 +111,17 @@ def _dtype(name: str) -> torch.dtype:
 
 
 @contextmanager
-def _config_errors(key: str):
+def _config_errors(key: str, by_word: dict[str, str] | None = None):
     """Re-raise a ``ValueError`` of a piece the config builds as a :class:`ConfigError` naming ``key``
-    (the recipes print a ConfigError as one line, without a traceback)."""
+    (or ``by_word[w]`` when the message mentions ``w``); the recipes print a ConfigError as one line,
+    without a traceback."""
     try:
         yield
     except ConfigError:
         raise
     except ValueError as e:
         msg = str(e)
+        key = next((k for w, k in (by_word or {}).items() if w in msg), key)
         raise ConfigError(msg if msg.startswith(key) or f"'{key}'" in msg else f"config key '{key}': {msg}") from None
 
 
@@ -239,7 +241,7 @@ class CIRLTrainer:
             name = cfg.dual[key.split(".")[1]]
             if name not in reg:
                 raise ConfigError(f"config key '{key}': unknown dual step {name!r}; choose one of {sorted(reg)}")
-        with _config_errors("projection.kind"):
+        with _config_errors("projection.kind", {"radius": "projection.radius"}):
             self.reward_step = DUAL_REWARD_STEPS[cfg.dual.reward](
                 float(cfg.optim.eta_w), projection=cfg.projection.kind, radius=float(cfg.projection.radius)) \
                 if cfg.dual.reward != "none" else DUAL_REWARD_STEPS["none"]()

@@ -259,6 +259,7 @@ def test_policy_step_swaps_from_the_config(tiny_setup, tmp_path):
     ("optim.eta_pi=5", "optim.eta_pi"),
     ("reward.features=nope", "reward.features"),
     ("projection.kind=l3_ball", "projection.kind"),
+    ("projection.radius=-1", "projection.radius"),
 ])
 def test_bad_config_values_are_config_errors_naming_the_key(tiny_setup, tmp_path, override, key):
     extra = ["hooks.early_stop=true"] if "early_stop_metric" in override else []
