@@ -64,7 +64,12 @@ def load_checkpoint(path: str | Path) -> LoadedCheckpoint:
     if not fmt.startswith("cirl_rl.checkpoint"):
         raise ValueError(f"{path}: not a cirl-rl training checkpoint (field 'format' is {fmt!r}); "
                          f"pass the checkpoint.pt a recipe wrote")
+    return _from_data(data, path)
+
+
+def _from_data(data: dict, path: Path) -> LoadedCheckpoint:
     st, cfg = data["state"], Config.wrap(data["config"])
+    # the reported result: the averaged iterate when training averaged, else the last one
     averaged = bool(cfg.get("average", 0.0)) and "policy_avg_probs" in st
     world = world_from_dict(data["world"], source=f"{path}[world]") if data.get("world") is not None else None
     return LoadedCheckpoint(
@@ -94,14 +99,7 @@ def load_policy(path: str | Path, run: int = 0) -> LoadedPolicy:
                              f"regenerate it with recipes/make_expert.py")
         probs = data["expert"]["pi"]
     elif fmt.startswith("cirl_rl.checkpoint"):
-        st = data["state"]
-        # the reported result: the averaged policy when training averaged iterates, else the last one
-        averaged = bool(data.get("config", {}).get("average", 0.0)) and "policy_avg_probs" in st
-        probs = st["policy_avg_probs"] if averaged else st["policy_log_probs"].exp()
-        if probs.ndim == 3:
-            if not 0 <= run < probs.shape[0]:
-                raise ValueError(f"{path}: run={run} out of range, the checkpoint holds {probs.shape[0]} runs")
-            probs = probs[run]
+        return _from_data(data, path).policy_of(run)
     else:
         raise ValueError(f"{path}: neither a cirl-rl checkpoint nor a demonstrations file (field 'format' is {fmt!r})")
     world = world_from_dict(data["world"], source=f"{path}[world]")

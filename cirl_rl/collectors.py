@@ -83,7 +83,8 @@ from .cmdp import TabularCMDP
 from .envs.tabular import TransitionTables
 from .policy import TabularPolicy
 
-__all__ = ["TabularCollector", "alias_table", "make_torchrl_collector", "simulated_occupancy"]
+__all__ = ["TabularCollector", "alias_table", "collector_state", "load_collector_state", "make_torchrl_collector",
+           "simulated_occupancy"]
 
 _DT = torch.float64
 
@@ -481,11 +482,14 @@ def make_torchrl_collector(cmdp: TabularCMDP, policy: TabularPolicy, batch_size:
                      total_frames=total_frames, **collector_kwargs)
 
 
-def torchrl_collector_state(collector) -> dict:
-    """What resumes a :func:`make_torchrl_collector` collector on the exact same stream: TorchRL's own
-    ``state_dict`` (frame and iteration counters), the env state it carries between batches (the
-    current observations and step counts), the env's generator and torch's global generator (the
-    :class:`~cirl_rl.policy.TabularPolicy` draws its actions from it unless given a generator)."""
+def collector_state(collector) -> dict:
+    """What resumes ``collector`` on the exact same stream: :meth:`TabularCollector.state_dict`, or for
+    a :func:`make_torchrl_collector` collector TorchRL's own ``state_dict`` (frame and iteration
+    counters), the env state it carries between batches (the current observations and step counts),
+    the env's generator and the generator the :class:`~cirl_rl.policy.TabularPolicy` draws its
+    actions from (torch's global one if it has none)."""
+    if isinstance(collector, TabularCollector):
+        return collector.state_dict()
     # plain dicts and tensors, so that checkpoints load with torch.load(weights_only=True)
     carrier = collector._carrier
     return {"torchrl": collector.state_dict(), "carrier": carrier.clone().to_dict(),
@@ -493,11 +497,14 @@ def torchrl_collector_state(collector) -> dict:
             "env_rng": collector.env.rng.get_state(), "action_rng": _action_generator(collector).get_state()}
 
 
-def load_torchrl_collector_state(collector, state: dict) -> None:
-    """Restore what :func:`torchrl_collector_state` saved (same CMDP and batch layout)."""
+def load_collector_state(collector, state: dict) -> None:
+    """Restore what :func:`collector_state` saved (same collector kind, CMDP and batch layout)."""
+    if isinstance(collector, TabularCollector):
+        collector.load_state_dict(state)
+        return
     carrier = TensorDict(state["carrier"], batch_size=state["carrier_batch_size"])
     if carrier.batch_size != collector._carrier.batch_size:
-        raise ValueError(f"load_torchrl_collector_state: the state is for envs {list(carrier.batch_size)}, "
+        raise ValueError(f"load_collector_state: the state is for envs {list(carrier.batch_size)}, "
                          f"this collector has {list(collector._carrier.batch_size)}; build it with the same batch_size")
     collector.load_state_dict(state["torchrl"])
     collector._carrier.update_(carrier)

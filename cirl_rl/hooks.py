@@ -207,6 +207,14 @@ class TensorBoardHook(Hook):
         self.writer = SummaryWriter(str(logdir), purge_step=trainer.iteration or None)
         self._t, self._it0 = time.perf_counter(), trainer.iteration
 
+    def _scalar(self, trainer, k: str, v, step: int) -> None:
+        """``losses/loss_*`` (``loss_qvalue`` per run: the Q loss sums the runs), ``losses/td_error``,
+        ``train/*`` for the rest; the mean over runs of a per-run tensor."""
+        v = torch.as_tensor(v, dtype=torch.float64)
+        v = v / trainer.R if k == "loss_qvalue" else v
+        tag = f"losses/{k}" if k.startswith("loss") or k == "td_error" else f"train/{k}"
+        self.writer.add_scalar(tag, float(v.mean()), step)
+
     def after_iteration(self, trainer, it, info):
         if (it + 1) % self.every:
             return
@@ -215,18 +223,14 @@ class TensorBoardHook(Hook):
             if k == "grad_w":  # [R, D]: log its norm
                 w.add_scalar("train/grad_w_norm", float(v.norm(dim=-1).mean()), step)
             elif torch.is_tensor(v) or isinstance(v, (float, int)):
-                v = torch.as_tensor(v, dtype=torch.float64)
-                v = v / trainer.R if k == "loss_qvalue" else v  # per run: the Q loss sums the runs
-                w.add_scalar(f"losses/{k}" if k.startswith("loss") or k == "td_error" else f"train/{k}",
-                             float(v.mean()), step)
+                self._scalar(trainer, k, v, step)
         loss = getattr(trainer, "q_step", None)
         if trainer.last_batch is not None and hasattr(loss, "tensor_keys") and "loss_qvalue" not in info:
             with torch.no_grad():  # the TD loss of the latest batch (after its update), eq. (2.14)
                 out = loss(trainer.last_batch)
             for k in out.keys():  # loss_* and diagnostics such as td_error (scalars)
                 if out.get(k).numel() == 1:
-                    scale = trainer.R if k == "loss_qvalue" else 1  # per run: the loss sums the runs
-                    w.add_scalar(f"losses/{k}", float(out.get(k)) / scale, step)
+                    self._scalar(trainer, k, out.get(k), step)
         if trainer.last_eval is not None and trainer.history["iteration"][-1] == step:
             for k, v in trainer.last_eval.items():
                 w.add_scalar(f"metrics/{k}", float(v.mean()), step)

@@ -33,6 +33,7 @@ import torch
 
 from . import exact
 from .cmdp import TabularCMDP
+from .collectors import collector_state, load_collector_state
 from .config import Config, ConfigError
 from .estimation import cloned_policy, empirical_occupancy
 from .features import make_features
@@ -226,10 +227,8 @@ class CIRLTrainer:
             params = inspect.signature(q_cls).parameters
             if not any(p.kind is p.VAR_KEYWORD for p in params.values()):
                 options = {k: v for k, v in options.items() if k in params}
-            try:
+            with _config_errors("loss.q_normalise"):
                 self.q_step = q_cls(self.qvalue, self._log_pi, self.shaped_reward, beta, **options)
-            except ValueError as e:
-                raise ConfigError(f"config section 'loss': {e}") from None
             self.q_step.make_value_estimator(gamma=gamma)
             if hasattr(self.q_step, "set_terminal"):
                 self.q_step.set_terminal(cmdp.terminal)
@@ -350,9 +349,7 @@ class CIRLTrainer:
         c = self.cfg.collector
         seed = int(self.cfg.seed)
         frames = c.get("frames_per_batch", None)  # steps per env and iteration (null: max_steps)
-        frames = self.max_steps if frames is None else int(frames)
-        if frames < 1:
-            raise ConfigError(f"config key 'collector.frames_per_batch' must be >= 1, got {frames}")
+        frames = self.max_steps if frames is None else int(frames)  # >= 1: _check_numbers
         if c.kind == "tabular":
             from .collectors import TabularCollector
 
@@ -547,12 +544,7 @@ class CIRLTrainer:
             "hooks": {type(h).__name__: h.state_dict() for h in self.hooks},  # by class: hooks may differ on resume
         }
         if self.collector is not None:
-            if self.cfg.collector.kind == "torchrl":
-                from .collectors import torchrl_collector_state
-
-                st["collector"] = torchrl_collector_state(self.collector)
-            else:
-                st["collector"] = self.collector.state_dict()
+            st["collector"] = collector_state(self.collector)
         if self._starts is not None:
             st["occupancy_starts"] = torch.from_numpy(self._starts.copy())
         return st
@@ -574,12 +566,7 @@ class CIRLTrainer:
             if hs is not None:
                 h.load_state_dict(hs)
         if self.collector is not None and "collector" in st:
-            if self.cfg.collector.kind == "torchrl":
-                from .collectors import load_torchrl_collector_state
-
-                load_torchrl_collector_state(self.collector, st["collector"])
-            else:
-                self.collector.load_state_dict(st["collector"])
+            load_collector_state(self.collector, st["collector"])
         self._starts = st["occupancy_starts"].numpy().copy() if "occupancy_starts" in st else None
         self._system = None
 
