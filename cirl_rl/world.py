@@ -21,7 +21,9 @@ so ``dimensions = [5, 5]`` with ``gridsize = 1`` is the thesis's 6 x 6 grid: the
 along an axis is ``dimensions / gridsize + 1``. A thesis settings file that wraps this object as
 ``{"gridworld": {...}, "gamma": ...}`` loads too. Optional extra fields: ``description``,
 ``action_names``, ``exit_reward`` (a number or one per exit), ``nu0`` (a list of ``[i, j]``
-start cells), ``source`` (free-form provenance), ``b_units``.
+start cells), ``source`` (free-form provenance), ``b_units``, ``drift`` (wind:
+``{"move": [dx, dy], "probability": p}``; with probability ``p`` the step moves by ``move`` instead
+of the noisy action's move, so ``P = (1 - p) P_noise + p P_drift``; absent: no wind).
 
 Thresholds. By the framework's convention (``shared/GUIDE.md``) ``b`` bounds the expected
 discounted cumulative cost ``E[sum_t gamma^t psi_k]``, i.e. ``Psi^T mu <= (1 - gamma) b`` for the
@@ -51,7 +53,7 @@ __all__ = ["World", "WorldError", "load_world", "rasterise_segment", "world_from
 _ALLOWED_FIELDS = {
     "gamma", "gridsize", "dimensions", "infer_dimensions", "offset", "noise", "actions",
     "reward_class", "b_values", "exits", "obstacles", "description", "action_names",
-    "exit_reward", "nu0", "source", "name", "b_units",
+    "exit_reward", "nu0", "source", "name", "b_units", "drift",
 }
 _REQUIRED_FIELDS = ("gridsize", "noise", "actions", "exits", "obstacles")
 _TOL = 1e-9
@@ -112,6 +114,8 @@ class World:
         nu0_cells: optional start cells (None: uniform over free cells).
         spec: the normalised dict the world was built from (what fingerprints it).
         source: where it was loaded from.
+        drift: optional wind ``((dx, dy), p)``: with probability ``p`` a step moves by ``(dx, dy)``
+            instead of the noisy action's move (world field ``drift``); None: no wind.
     """
 
     shape: tuple[int, int]
@@ -128,6 +132,7 @@ class World:
     nu0_cells: tuple[tuple[int, int], ...] | None
     spec: dict[str, Any] = field(repr=False)
     source: str = "<dict>"
+    drift: tuple[tuple[int, int], float] | None = None
 
     # ----------------------------------------------------------------- sizes and indices
     @property
@@ -217,7 +222,8 @@ class World:
 
         The intended move has probability ``1 - noise``; otherwise the move of one of the other
         ``A - 1`` actions, uniformly (thesis Fig. 3.4). A move off the grid stays in place.
-        Exits are absorbing.
+        With a ``drift`` ``((dx, dy), p)`` this law has weight ``1 - p`` and the wind's move
+        ``(dx, dy)`` weight ``p``. Exits are absorbing.
         """
         S, A = self.n_states, self.n_actions
         succ = np.array([[self.move(s, a) for a in range(A)] for s in range(S)])  # [S, A]
@@ -228,6 +234,15 @@ class World:
                 p = (1.0 - self.noise) if a2 == a else other
                 if p:
                     np.add.at(P, (np.arange(S), a, succ[:, a2]), p)
+        if self.drift is not None:
+            (dx, dy), pd = self.drift
+            nx, ny = self.shape
+            ii, jj = np.divmod(np.arange(S), ny)
+            ni, nj = ii + dx, jj + dy
+            inside = (ni >= 0) & (ni < nx) & (nj >= 0) & (nj < ny)
+            wind = np.where(inside, ni * ny + nj, np.arange(S))  # [S] off the grid: stay
+            P *= 1.0 - pd
+            P[np.arange(S), :, wind] += pd
         for s in np.flatnonzero(self.exit_mask()):
             P[s] = 0.0
             P[s, :, s] = 1.0
@@ -443,6 +458,20 @@ def world_from_dict(data: dict[str, Any], source: str = "<dict>", **overrides: A
             raise _err(where, f"b_values[{cid!r}]", f"needs a threshold >= 0 (or a 'default'), got {v!r}")
         b[cid] = float(v) * scale
 
+    drift = None
+    if data.get("drift") is not None:
+        dr = data["drift"]
+        fix = 'expected {"move": [dx, dy], "probability": p} with integer cells dx, dy and 0 <= p < 1'
+        if not isinstance(dr, dict) or set(dr) != {"move", "probability"}:
+            raise _err(where, "drift", f"{fix}, got {dr!r}")
+        mv, pd = dr["move"], dr["probability"]
+        if not (isinstance(mv, list) and len(mv) == 2 and all(isinstance(x, int) and not isinstance(x, bool)
+                                                               for x in mv)):
+            raise _err(where, "drift.move", f"{fix}, got move={mv!r}")
+        if isinstance(pd, bool) or not isinstance(pd, (int, float)) or not 0 <= pd < 1:
+            raise _err(where, "drift.probability", f"{fix}, got probability={pd!r}")
+        drift = ((int(mv[0]), int(mv[1])), float(pd))
+
     nu0_cells = None
     if data.get("nu0") is not None:
         raw = data["nu0"]
@@ -470,6 +499,8 @@ def world_from_dict(data: dict[str, Any], source: str = "<dict>", **overrides: A
         spec["exit_reward"] = [float(x) for x in er]
     if nu0_cells is not None:
         spec["nu0"] = [list(c) for c in nu0_cells]
+    if drift is not None:  # only when present, so worlds without wind keep their fingerprint
+        spec["drift"] = {"move": list(drift[0]), "probability": drift[1]}
     for f in ("description", "source", "name"):
         if f in data:
             spec[f] = data[f]
@@ -477,7 +508,7 @@ def world_from_dict(data: dict[str, Any], source: str = "<dict>", **overrides: A
         shape=shape, gridsize=gridsize, origin=(float(origin[0]), float(origin[1])),
         actions=np.asarray(acts, dtype=np.int64), action_names=tuple(names), noise=noise,
         exits=tuple(exit_cells), exit_rewards=exit_rewards, constraints=constraints, b=b,
-        gamma=gamma, nu0_cells=nu0_cells, spec=spec, source=source,
+        gamma=gamma, nu0_cells=nu0_cells, spec=spec, source=source, drift=drift,
     )
     if not world.free_mask().any() and nu0_cells is None:
         raise _err(where, "obstacles", "every cell is an exit or constrained, so the default nu0 is empty; "
