@@ -39,14 +39,18 @@ them and pays the constraint cost ``psi_k(s, a) = 1`` there (the CMDP of eq. (2.
 
 from __future__ import annotations
 
+import difflib
 import hashlib
 import json
 import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from .io import InputError, fmt_num, fmt_value, load_json_text, read_text
 
 __all__ = ["World", "WorldError", "load_world", "rasterise_segment", "world_from_dict"]
 
@@ -59,7 +63,7 @@ _REQUIRED_FIELDS = ("gridsize", "noise", "actions", "exits", "obstacles")
 _TOL = 1e-9
 
 
-class WorldError(ValueError):
+class WorldError(InputError):
     """A world file or dict is malformed. The message names the file, the field and the fix."""
 
 
@@ -226,7 +230,11 @@ class World:
         ``(dx, dy)`` weight ``p``. Exits are absorbing.
         """
         S, A = self.n_states, self.n_actions
-        succ = np.array([[self.move(s, a) for a in range(A)] for s in range(S)])  # [S, A]
+        ii, jj = np.divmod(np.arange(S), self.shape[1])
+        ni = ii[:, None] + self.actions[None, :, 0]
+        nj = jj[:, None] + self.actions[None, :, 1]
+        inside = (ni >= 0) & (ni < self.shape[0]) & (nj >= 0) & (nj < self.shape[1])
+        succ = np.where(inside, ni * self.shape[1] + nj, np.arange(S)[:, None])  # [S, A], as move(s, a)
         P = np.zeros((S, A, S))
         other = self.noise / (A - 1) if A > 1 else 0.0
         for a in range(A):
@@ -278,8 +286,48 @@ class World:
 
 
 # --------------------------------------------------------------------------- loading
+#: bound on the magnitude of every number in a world file (coordinates, rewards, thresholds): larger ones
+#: overflow the discounted sums (r / (1 - gamma)) or are typos
+_BIG = 1e9
+#: working copies of P[S, A, S] that building and solving a world's CMDP holds at once (numpy, torch, checks)
+_P_COPIES = 3
+
+
+def memory_budget() -> int:
+    """Bytes a world's tensors may take: ``CIRL_RL_MAX_MEMORY`` (bytes, e.g. ``8e9``) or the memory available."""
+    env = os.environ.get("CIRL_RL_MAX_MEMORY")
+    if env:
+        try:
+            return int(float(env))
+        except ValueError:
+            raise WorldError(f"environment variable CIRL_RL_MAX_MEMORY={env!r}: expected a number of bytes, "
+                             f"e.g. 8e9") from None
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_AVPHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):
+        return 8 * 2 ** 30
+
+
+def _bytes(n: float) -> str:
+    for unit, f in (("TiB", 2 ** 40), ("GiB", 2 ** 30), ("MiB", 2 ** 20), ("KiB", 2 ** 10)):
+        if n >= f:
+            return f"{n / f:.3g} {unit}"
+    return f"{int(n)} bytes"
+
+
 def load_world(path: str | Path, **overrides: Any) -> World:
-    """Load and validate a world JSON file. ``overrides`` replace top-level fields (e.g. noise)."""
+    """Load and validate a world JSON file. ``overrides`` replace top-level fields (e.g. noise).
+
+    The file goes through the one safe reader (:func:`cirl_rl.io.read_text`): a directory, a binary or
+    non-UTF-8 file, invalid JSON or a key given twice is a :class:`WorldError` naming the file.
+    """
     path = Path(path)
     if not path.exists() and not path.is_absolute():
         # a relative path such as "envs/lab_maze.json" also resolves against the repository root,
@@ -291,35 +339,83 @@ def load_world(path: str | Path, **overrides: Any) -> World:
         shipped = sorted(p.name for p in (Path(__file__).resolve().parent.parent / "envs").glob("*.json"))
         raise WorldError(f"{path}: no such world file; pass a path to a world JSON, e.g. one of envs/{shipped}")
     try:
-        data = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise WorldError(f"{path}: not valid JSON ({e}); fix the syntax at line {e.lineno}") from None
+        data = load_json_text(read_text(path, "world file"), str(path), "world file")
+    except InputError as e:
+        raise WorldError(str(e)) from None
     return world_from_dict(data, source=str(path), **overrides)
 
 
-def _point(where, fld, p, ) -> np.ndarray:
-    arr = np.asarray(p, dtype=float) if isinstance(p, (list, tuple)) else None
-    if arr is None or arr.shape != (2,) or not np.all(np.isfinite(arr)):
-        raise _err(where, fld, f"expected a point [x, y] in metres, got {p!r}")
-    return arr
+def _number(where: str, fld: str, v: Any, lo: float | None = -_BIG, hi: float | None = _BIG,
+            lo_open: bool = False, hi_open: bool = False, integer: bool = False, what: str = "a number") -> float:
+    """The one numeric check of every world field: a finite number (not a bool, not a string) in range."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise _err(where, fld, f"expected {what}, got {fmt_value(v)}")
+    if integer and not isinstance(v, int) and not (math.isfinite(v) and float(v).is_integer()):
+        raise _err(where, fld, f"expected a whole number, got {fmt_num(v)}")
+    try:
+        f = float(v)
+    except OverflowError:
+        f = math.inf
+    if not math.isfinite(f):
+        raise _err(where, fld, f"must be a finite number, got {fmt_num(f)}")
+    if lo is not None and (f < lo or (lo_open and f == lo)):
+        raise _err(where, fld, f"must be {'>' if lo_open else '>='} {fmt_num(lo)}, got {fmt_num(v)}")
+    if hi is not None and (f > hi or (hi_open and f == hi)):
+        raise _err(where, fld, f"must be {'<' if hi_open else '<='} {fmt_num(hi)}, got {fmt_num(v)}")
+    return f
+
+
+def _point(where, fld, p) -> np.ndarray:
+    if not (isinstance(p, (list, tuple)) and len(p) == 2):
+        raise _err(where, fld, f"expected a point [x, y] in metres, got {fmt_value(p)}")
+    return np.array([_number(where, fld, x, what="a point [x, y] of numbers (metres)") for x in p], dtype=float)
+
+
+def _is_point(x) -> bool:
+    return isinstance(x, list) and len(x) == 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                                       for v in x)
 
 
 def _segments(where, fld, segs) -> list[tuple[np.ndarray, np.ndarray]]:
     if not isinstance(segs, list):
-        raise _err(where, fld, f"expected a list of segments [[x0, y0], [x1, y1]], got {segs!r}")
+        raise _err(where, fld, f"expected a list of segments [[x0, y0], [x1, y1]], got {fmt_value(segs)}")
     out = []
     for k, seg in enumerate(segs):
         f = f"{fld}[{k}]"
-        if isinstance(seg, list) and len(seg) == 2 and all(isinstance(x, (int, float)) for x in seg):
+        if _is_point(seg):
             seg = [seg, seg]  # a bare point [x, y]
         if not (isinstance(seg, list) and len(seg) == 2):
-            raise _err(where, f, f"expected a segment [[x0, y0], [x1, y1]] or a point [x, y], got {seg!r}")
+            raise _err(where, f, f"expected a segment [[x0, y0], [x1, y1]] or a point [x, y], got {fmt_value(seg)}")
         out.append((_point(where, f, seg[0]), _point(where, f, seg[1])))
     return out
 
 
+def _check_size(where: str, cells: np.ndarray, n_actions: int, gridsize: float) -> None:
+    """Refuse, before any allocation, a grid whose transition law ``P[S, A, S]`` does not fit in memory."""
+    nx, ny = float(cells[0]), float(cells[1])
+    S = nx * ny
+    need = _P_COPIES * 8.0 * S * S * n_actions
+    budget = memory_budget()
+    if need <= budget and S < 2 ** 31:
+        return
+    side = max(int((budget / (_P_COPIES * 8.0 * n_actions)) ** 0.25), 1)  # need = copies * 8 * A * side^4
+    while _P_COPIES * 8.0 * n_actions * (side + 1) ** 4 <= budget:
+        side += 1
+    span = fmt_num((side - 1) * gridsize)
+    raise _err(where, "dimensions", f"a {fmt_num(nx)} x {fmt_num(ny)} grid ({fmt_num(S)} states, {n_actions} actions) "
+               f"needs {_bytes(need)} for its transition law P[S, A, S] (float64, {_P_COPIES} working copies of "
+               f"{_bytes(need / _P_COPIES)}), more than the {_bytes(budget)} of memory available; the largest square "
+               f"grid that fits is {side} x {side} (dimensions [{span}, {span}] at gridsize {fmt_num(gridsize)}): "
+               f"shrink dimensions or enlarge gridsize")
+
+
 def world_from_dict(data: dict[str, Any], source: str = "<dict>", **overrides: Any) -> World:
-    """Validate a world dict (see the module docstring) and rasterise it into a :class:`World`."""
+    """Validate a world dict (see the module docstring) and rasterise it into a :class:`World`.
+
+    Every number goes through one check (finite, in range, the field named); the size of the grid is
+    checked against the memory its transition law needs before anything is allocated; cells claimed
+    twice with different meanings (two exits with different rewards, a start cell on an exit) are refused.
+    """
     where = source
     if not isinstance(data, dict):
         raise WorldError(f"{where}: expected a JSON object with the gridworld fields, got {type(data).__name__}")
@@ -330,29 +426,28 @@ def world_from_dict(data: dict[str, Any], source: str = "<dict>", **overrides: A
         if "gamma" in outer and "gamma" not in data:
             data["gamma"] = outer["gamma"]
     data.update(overrides)
-    unknown = sorted(set(data) - _ALLOWED_FIELDS)
+    unknown = sorted(str(k) for k in set(data) - _ALLOWED_FIELDS)
     if unknown:
-        raise _err(where, unknown[0], f"unknown field; allowed fields are {sorted(_ALLOWED_FIELDS)}")
+        close = difflib.get_close_matches(unknown[0], sorted(_ALLOWED_FIELDS), n=1)
+        hint = f"did you mean '{close[0]}'? " if close else ""
+        raise _err(where, unknown[0], f"unknown field; {hint}allowed fields are {sorted(_ALLOWED_FIELDS)}")
     for f in _REQUIRED_FIELDS:
         if f not in data:
             raise _err(where, f, "missing; add it (see envs/gridworld_6x6.json for an example)")
 
     def num(f, lo=None, hi=None, lo_open=False, hi_open=False, default=None):
-        v = data.get(f, default)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise _err(where, f, f"expected a number, got {v!r}")
-        if lo is not None and (v < lo or (lo_open and v == lo)):
-            raise _err(where, f, f"must be {'>' if lo_open else '>='} {lo}, got {v}")
-        if hi is not None and (v > hi or (hi_open and v == hi)):
-            raise _err(where, f, f"must be {'<' if hi_open else '<='} {hi}, got {v}")
-        return float(v)
+        return _number(where, f, data.get(f, default), lo=lo, hi=hi, lo_open=lo_open, hi_open=hi_open)
 
-    gridsize = num("gridsize", lo=0, lo_open=True)
+    gridsize = num("gridsize", lo=0, hi=_BIG, lo_open=True)
     noise = num("noise", lo=0, hi=1, hi_open=True)
     gamma = num("gamma", lo=0, hi=1, lo_open=True, hi_open=True, default=0.9)
     reward_class = data.get("reward_class", 0)
-    if reward_class != 0:
-        raise _err(where, "reward_class", f"only reward class 0 (exit_reward on every exit) exists, got {reward_class!r}")
+    if isinstance(reward_class, bool) or reward_class != 0:
+        raise _err(where, "reward_class",
+                   f"only reward class 0 (exit_reward on every exit) exists, got {fmt_value(reward_class)}")
+    infer = data.get("infer_dimensions", False)
+    if not isinstance(infer, bool):
+        raise _err(where, "infer_dimensions", f"expected true or false, got {fmt_value(infer)}")
 
     actions = data["actions"]
     if not isinstance(actions, list) or len(actions) == 0:
@@ -360,7 +455,9 @@ def world_from_dict(data: dict[str, Any], source: str = "<dict>", **overrides: A
     acts = []
     for k, a in enumerate(actions):
         if not (isinstance(a, list) and len(a) == 2 and all(isinstance(x, int) and not isinstance(x, bool) for x in a)):
-            raise _err(where, f"actions[{k}]", f"expected a move [dx, dy] of integers (cells), got {a!r}")
+            raise _err(where, f"actions[{k}]", f"expected a move [dx, dy] of integers (cells), got {fmt_value(a)}")
+        for x in a:
+            _number(where, f"actions[{k}]", x, lo=-1e6, hi=1e6)
         acts.append(a)
     if len({tuple(a) for a in acts}) != len(acts):
         raise _err(where, "actions", "contains the same move twice; remove the duplicate")
@@ -380,10 +477,12 @@ def world_from_dict(data: dict[str, Any], source: str = "<dict>", **overrides: A
 
     # ------------------------------------------------------------- geometry
     pts = [p for segs in list(obstacles.values()) + [exits] for seg in segs for p in seg]
-    if data.get("infer_dimensions", False):
+    if infer:
         lo = np.min(pts, axis=0)
         hi = np.max(pts, axis=0)
-        n = np.floor((hi - lo) / gridsize + 1e-9).astype(int) + 1
+        ratio = (hi - lo) / gridsize
+        _check_size(where, np.floor(ratio + 1e-9) + 1, len(acts), gridsize)
+        n = np.floor(ratio + 1e-9).astype(int) + 1
         dims = (n - 1) * gridsize
         offset = lo + dims / 2
     else:
@@ -393,10 +492,12 @@ def world_from_dict(data: dict[str, Any], source: str = "<dict>", **overrides: A
         dims = _point(where, "dimensions", data["dimensions"])
         offset = _point(where, "offset", data["offset"])
         if np.any(dims < 0):
-            raise _err(where, "dimensions", f"must be >= 0, got {list(dims)}")
+            raise _err(where, "dimensions", f"must be >= 0, got {fmt_value(dims.tolist())}")
         ratio = dims / gridsize
+        _check_size(where, np.round(ratio) + 1, len(acts), gridsize)
         if np.any(np.abs(ratio - np.round(ratio)) > 1e-6):
-            raise _err(where, "dimensions", f"must be a whole number of gridsize ({gridsize}) steps, got {list(dims)}")
+            raise _err(where, "dimensions", f"must be a whole number of gridsize ({fmt_num(gridsize)}) steps, "
+                       f"got {fmt_value(dims.tolist())}")
         n = np.round(ratio).astype(int) + 1
     origin = offset - dims / 2  # centre of cell (0, 0)
     shape = (int(n[0]), int(n[1]))
@@ -411,13 +512,23 @@ def world_from_dict(data: dict[str, Any], source: str = "<dict>", **overrides: A
         for k, (p0, p1) in enumerate(segs):
             for p in (p0, p1):
                 if np.any(p < lo_b - 1e-9) or np.any(p > hi_b + 1e-9):
-                    raise _err(where, f"{fld}[{k}]", f"point {list(p)} lies outside the world bounds "
+                    raise _err(where, f"{fld}[{k}]", f"point {fmt_value(p.tolist())} lies outside the world bounds "
                                f"x in [{lo_b[0]:g}, {hi_b[0]:g}], y in [{lo_b[1]:g}, {hi_b[1]:g}]; "
                                f"move it inside or enlarge dimensions/offset")
             cells |= rasterise_segment(to_grid(p0), to_grid(p1), shape)
         return cells
 
     constraints = {cid: tuple(sorted(raster(f"obstacles[{cid!r}]", segs))) for cid, segs in obstacles.items()}
+
+    er = data.get("exit_reward", 1.0)
+    if isinstance(er, list):
+        if len(er) != len(exits):
+            raise _err(where, "exit_reward", f"expected a number or a list of {len(exits)} numbers (one per exit "
+                       f"segment), got a list of {len(er)}")
+        seg_rewards = [_number(where, f"exit_reward[{k}]", x, lo=-1e6, hi=1e6) for k, x in enumerate(er)]
+    else:
+        seg_rewards = [_number(where, "exit_reward", er, lo=-1e6, hi=1e6,
+                               what=f"a number or a list of {len(exits)} numbers (one per exit)")] * len(exits)
     exit_cells: list[tuple[int, int]] = []
     exit_src: list[int] = []
     for k, seg in enumerate(exits):
@@ -425,6 +536,14 @@ def world_from_dict(data: dict[str, Any], source: str = "<dict>", **overrides: A
             if c not in exit_cells:
                 exit_cells.append(c)
                 exit_src.append(k)
+            else:
+                k0 = exit_src[exit_cells.index(c)]
+                if seg_rewards[k0] != seg_rewards[k]:
+                    raise _err(where, f"exits[{k}]", f"cell {c} is also in exits[{k0}], with another reward "
+                               f"(exit_reward[{k0}] = {fmt_num(seg_rewards[k0])}, exit_reward[{k}] = "
+                               f"{fmt_num(seg_rewards[k])}); a cell has one reward: make the segments disjoint "
+                               f"or give them the same reward")
+    exit_rewards = tuple(seg_rewards[k] for k in exit_src)
     for cid, cells in constraints.items():
         bad = sorted(set(cells) & set(exit_cells))
         if bad:
@@ -432,56 +551,44 @@ def world_from_dict(data: dict[str, Any], source: str = "<dict>", **overrides: A
             raise _err(where, f"exits[{k}]", f"cell {bad[0]} lies inside obstacle '{cid}'; an exit cannot be "
                        f"constrained: move the exit or the obstacle segment")
 
-    er = data.get("exit_reward", 1.0)
-    if isinstance(er, (int, float)) and not isinstance(er, bool):
-        exit_rewards = tuple(float(er) for _ in exit_cells)
-    elif isinstance(er, list) and len(er) == len(exits) and all(isinstance(x, (int, float)) for x in er):
-        exit_rewards = tuple(float(er[k]) for k in exit_src)
-    else:
-        raise _err(where, "exit_reward", f"expected a number or a list of {len(exits)} numbers (one per exit)")
-
     bv = data.get("b_values", {"default": 5e-3})
     if not isinstance(bv, dict):
-        raise _err(where, "b_values", "expected {'default': value, '<id>': value, ...}")
+        raise _err(where, "b_values", f"expected {{'default': value, '<id>': value, ...}}, got {fmt_value(bv)}")
     for k in bv:
         if k != "default" and str(k) not in constraints:
             raise _err(where, f"b_values[{k!r}]", f"names no obstacle; constraint ids are {sorted(constraints)}")
     b_units = data.get("b_units", "expected_cost")
     if b_units not in ("expected_cost", "occupancy"):
         raise _err(where, "b_units", f"must be 'expected_cost' (b bounds E[sum_t gamma^t psi]) or 'occupancy' "
-                   f"(b bounds Psi^T mu, the thesis's eq. (2.1) as printed), got {b_units!r}")
+                   f"(b bounds Psi^T mu, the thesis's eq. (2.1) as printed), got {fmt_value(b_units)}")
     scale = 1.0 / (1.0 - gamma) if b_units == "occupancy" else 1.0
+    checked = {str(k): _number(where, f"b_values[{k!r}]", v, lo=0, hi=_BIG,
+                               what="a threshold >= 0") for k, v in bv.items()}
     b = {}
     for cid in constraints:
-        v = bv.get(cid, bv.get("default"))
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or v < 0:
-            raise _err(where, f"b_values[{cid!r}]", f"needs a threshold >= 0 (or a 'default'), got {v!r}")
-        b[cid] = float(v) * scale
-
-    drift = None
-    if data.get("drift") is not None:
-        dr = data["drift"]
-        fix = 'expected {"move": [dx, dy], "probability": p} with integer cells dx, dy and 0 <= p < 1'
-        if not isinstance(dr, dict) or set(dr) != {"move", "probability"}:
-            raise _err(where, "drift", f"{fix}, got {dr!r}")
-        mv, pd = dr["move"], dr["probability"]
-        if not (isinstance(mv, list) and len(mv) == 2 and all(isinstance(x, int) and not isinstance(x, bool)
-                                                               for x in mv)):
-            raise _err(where, "drift.move", f"{fix}, got move={mv!r}")
-        if isinstance(pd, bool) or not isinstance(pd, (int, float)) or not 0 <= pd < 1:
-            raise _err(where, "drift.probability", f"{fix}, got probability={pd!r}")
-        drift = ((int(mv[0]), int(mv[1])), float(pd))
+        if cid not in checked and "default" not in checked:
+            raise _err(where, f"b_values[{cid!r}]", "missing: constraint "
+                       f"'{cid}' needs a threshold >= 0; give b_values['{cid}'] or b_values['default']")
+        b[cid] = checked.get(cid, checked.get("default")) * scale
 
     nu0_cells = None
     if data.get("nu0") is not None:
         raw = data["nu0"]
         if not isinstance(raw, list) or not raw:
-            raise _err(where, "nu0", "expected a non-empty list of start cells [i, j]")
+            raise _err(where, "nu0", f"expected a non-empty list of start cells [i, j], got {fmt_value(raw)}")
         nu0_cells = []
+        exit_set = set(exit_cells)
         for k, c in enumerate(raw):
-            if not (isinstance(c, list) and len(c) == 2 and all(isinstance(x, int) for x in c)
+            if not (isinstance(c, list) and len(c) == 2 and all(isinstance(x, int) and not isinstance(x, bool)
+                                                                for x in c)
                     and 0 <= c[0] < shape[0] and 0 <= c[1] < shape[1]):
-                raise _err(where, f"nu0[{k}]", f"expected a cell [i, j] inside the {shape[0]}x{shape[1]} grid, got {c!r}")
+                raise _err(where, f"nu0[{k}]", f"expected a cell [i, j] of integers inside the {shape[0]}x{shape[1]} "
+                           f"grid (0 <= i < {shape[0]}, 0 <= j < {shape[1]}), got {fmt_value(c)}")
+            if tuple(c) in exit_set:
+                raise _err(where, f"nu0[{k}]", f"cell {tuple(c)} is an exit (absorbing: an episode starting there "
+                           f"ends at once); start from a cell that is not an exit")
+            if tuple(c) in nu0_cells:
+                raise _err(where, f"nu0[{k}]", f"cell {tuple(c)} is listed twice; list each start cell once")
             nu0_cells.append(tuple(c))
         nu0_cells = tuple(nu0_cells)
 
@@ -490,17 +597,15 @@ def world_from_dict(data: dict[str, Any], source: str = "<dict>", **overrides: A
         "offset": [float(x) for x in offset], "noise": noise, "actions": acts,
         "action_names": list(names), "reward_class": 0,
         "exit_reward": list(exit_rewards) if len(set(exit_rewards)) > 1 else (exit_rewards[0] if exit_rewards else 1.0),
-        "b_values": {"default": float(bv.get("default", 5e-3)) * scale, **{c: b[c] for c in b}},
+        "b_values": {"default": checked.get("default", 5e-3) * scale, **{c: b[c] for c in b}},
         "exits": [[[float(x) for x in p0], [float(x) for x in p1]] for p0, p1 in exits],
         "obstacles": {cid: [[[float(x) for x in p0], [float(x) for x in p1]] for p0, p1 in segs]
                       for cid, segs in obstacles.items()},
     }
     if isinstance(er, list):
-        spec["exit_reward"] = [float(x) for x in er]
+        spec["exit_reward"] = [float(x) for x in seg_rewards]
     if nu0_cells is not None:
         spec["nu0"] = [list(c) for c in nu0_cells]
-    if drift is not None:  # only when present, so worlds without wind keep their fingerprint
-        spec["drift"] = {"move": list(drift[0]), "probability": drift[1]}
     for f in ("description", "source", "name"):
         if f in data:
             spec[f] = data[f]
@@ -508,7 +613,7 @@ def world_from_dict(data: dict[str, Any], source: str = "<dict>", **overrides: A
         shape=shape, gridsize=gridsize, origin=(float(origin[0]), float(origin[1])),
         actions=np.asarray(acts, dtype=np.int64), action_names=tuple(names), noise=noise,
         exits=tuple(exit_cells), exit_rewards=exit_rewards, constraints=constraints, b=b,
-        gamma=gamma, nu0_cells=nu0_cells, spec=spec, source=source, drift=drift,
+        gamma=gamma, nu0_cells=nu0_cells, spec=spec, source=source,
     )
     if not world.free_mask().any() and nu0_cells is None:
         raise _err(where, "obstacles", "every cell is an exit or constrained, so the default nu0 is empty; "
