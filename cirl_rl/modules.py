@@ -15,7 +15,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-__all__ = ["ConstraintTerm", "LinearReward", "TabularSoftQ", "soft_state_value"]
+__all__ = ["ConstraintTerm", "LinearReward", "TabularCostQ", "TabularSoftQ", "soft_state_value"]
 
 
 def soft_state_value(Q: torch.Tensor, log_pi: torch.Tensor, beta: float) -> torch.Tensor:
@@ -118,3 +118,32 @@ class ConstraintTerm(nn.Module):
         """``Psi^T mu``, ``[R, K]``."""
         S, A, K = self.Psi.shape
         return mu.to(self.Psi.dtype).reshape(*mu.shape[:-2], S * A) @ self.Psi.reshape(S * A, K)
+
+
+class TabularCostQ(nn.Module):
+    """A tabular constraint Q-function ``Q_Psi[R, S, A, K]`` (eq. (2.23), learned by eq. (2.29)-(2.31)).
+
+    ``Q_Psi(s, a)[k]`` is the expected discounted cumulative cost ``psi_k`` of taking ``a`` in ``s`` and
+    following ``pi`` after (unregularised). Q-CIRL's policy is ``softmax((Q_r - xi^T Q_Psi) / beta)`` (eq. (2.24)).
+
+    Examples:
+        >>> q = TabularCostQ(runs=2, n_states=3, n_actions=4, n_constraints=1)
+        >>> q.Q.shape
+        torch.Size([2, 3, 4, 1])
+    """
+
+    def __init__(self, runs: int, n_states: int, n_actions: int, n_constraints: int,
+                 dtype: torch.dtype = torch.float32):
+        super().__init__()
+        self.Q = nn.Parameter(torch.zeros(runs, n_states, n_actions, n_constraints, dtype=dtype))
+
+    def forward(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """``Q_Psi[r, state, action, :]`` for index tensors ``[R, ...]``, shape ``[*state.shape, K]``."""
+        R, S, A, K = self.Q.shape
+        flat = self.Q.reshape(R, S * A, K)
+        idx = (state * A + action).reshape(R, -1, 1).expand(-1, -1, K)
+        return flat.gather(1, idx).reshape(*state.shape, K)
+
+    def combined(self, Q_r: torch.Tensor, xi: torch.Tensor) -> torch.Tensor:
+        """The overall soft Q of eq. (2.24), ``Q_r - xi^T Q_Psi``, ``[R, S, A]`` for ``xi[R, K]``."""
+        return Q_r - torch.einsum("rsak,rk->rsa", self.Q, xi.to(self.Q.dtype))
