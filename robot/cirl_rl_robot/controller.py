@@ -1,10 +1,14 @@
 """Differential-drive kinematics and the tracking controller that stands in for the MPC.
 
-The Jetbot (``shared/data/sycamore_lab_maze.json``, ``robot``) has a wheel base of 0.1016 m,
+The Jetbot (``robot/config/lab_interface.json``, ``robot``) has a wheel base of 0.1016 m,
 wheels of 0.060325 m diameter, normalised wheel inputs in ``[-1, 1]`` limited to 0.6 in use,
-and a controller rate of 10 Hz. The map from a normalised input to a wheel speed is a motor
-calibration the file does not give; :attr:`RobotParams.max_wheel_rps` (wheel revolutions per
-second at input 1, 3.3 by default, i.e. about 0.63 m/s of wheel rim speed) stands in for it.
+and a controller rate of 10 Hz. The map from a normalised input to a wheel speed is the lab's
+identification (``identified`` in the same file, from the lab stack's
+``config/params_identification.yaml``): rim speed ``= f * d / 2 * input`` with ``f`` = 40.64
+(right) and 40.44 (left), i.e. about 1.22 m/s at input 1, and dead zones of about 0.1 below which
+a wheel does not turn. :class:`RobotParams` defaults to the mean gain
+(:attr:`RobotParams.max_wheel_rps` = ``f / 2 pi`` = 6.45 rev/s) and to those dead zones; the
+simulator's earlier assumption, 3.3 rev/s and no dead zone, is :meth:`RobotParams.assumed`.
 
 The controller tracks the time-parametrised reference of a :class:`ControlGoal`
 (:func:`~cirl_rl_robot.geometry.reference_at`) with the Kanayama law (Kanayama et al., "A stable
@@ -31,18 +35,36 @@ from pathlib import Path
 from .geometry import angle_diff, reference_at, wrap_angle
 from .messages import ControlGoal, Motor, Pose2D
 
-__all__ = ["RobotParams", "TrackingController", "TrackingGains", "twist_from_wheels", "wheels_from_twist"]
+__all__ = ["LAB_DEADZONES", "LAB_F_COEFS", "RobotParams", "TrackingController", "TrackingGains", "deadzone",
+           "twist_from_wheels", "wheels_from_twist"]
+
+
+LAB_F_COEFS = (40.63955132219712, 40.44475559695126)  # right, left: rim speed = f * d / 2 * input
+LAB_DEADZONES = (0.100, 0.090, -0.110, -0.140)       # right +, left +, right -, left -
+LAB_MAX_WHEEL_RPS = sum(LAB_F_COEFS) / 2.0 / (2.0 * math.pi)
 
 
 @dataclass(frozen=True)
 class RobotParams:
-    """Jetbot geometry and limits. :meth:`from_lab_file` reads them from the lab's data file."""
+    """Jetbot geometry, limits and wheel calibration (the lab's identified values by default).
+
+    Attributes:
+        max_wheel_rps: wheel revolutions per second at input 1 (``f / 2 pi``).
+        deadzones: ``(right +, left +, right -, left -)`` inputs below which a wheel does not turn;
+            :func:`wheels_from_twist` adds them to non-zero commands (dead-zone compensation).
+    """
 
     wheel_base: float = 0.1016
     wheel_diameter: float = 0.060325
     input_limit: float = 0.6
-    max_wheel_rps: float = 3.3
+    max_wheel_rps: float = LAB_MAX_WHEEL_RPS
     rate_hz: float = 10.0
+    deadzones: tuple[float, float, float, float] = LAB_DEADZONES
+
+    @classmethod
+    def assumed(cls, **overrides) -> RobotParams:
+        """The simulator's earlier, unidentified calibration: 3.3 rev/s at input 1, no dead zone."""
+        return cls(**{"max_wheel_rps": 3.3, "deadzones": (0.0, 0.0, 0.0, 0.0), **overrides})
 
     @property
     def speed_per_input(self) -> float:
@@ -57,8 +79,25 @@ class RobotParams:
                   wheel_diameter=r.get("wheel_diameter_m", cls.wheel_diameter),
                   input_limit=r.get("wheel_input_limit", cls.input_limit),
                   rate_hz=r.get("controller_rate_hz", cls.rate_hz))
+        ident = data.get("identified")
+        if ident:
+            kw.update(max_wheel_rps=sum(ident["f_coefs"]) / 2.0 / (2.0 * math.pi),
+                      deadzones=tuple(float(v) for v in ident["deadzones"]))
         kw.update(overrides)
         return cls(**kw)
+
+
+def deadzone(u: float, pos: float, neg: float) -> float:
+    """The input a wheel acts on: 0 inside its dead zone ``(neg, pos)``, else ``u`` (the identified model)."""
+    return 0.0 if neg < u < pos else u
+
+
+def _lift(u: float, pos: float, neg: float) -> float:
+    if 0.25 * pos < u < pos:
+        return pos
+    if neg < u < 0.25 * neg:
+        return neg
+    return u
 
 
 def wheels_from_twist(v: float, omega: float, params: RobotParams) -> Motor:
@@ -66,6 +105,11 @@ def wheels_from_twist(v: float, omega: float, params: RobotParams) -> Motor:
     half = params.wheel_base / 2.0
     ur = (v + omega * half) / params.speed_per_input
     ul = (v - omega * half) / params.speed_per_input
+    dz_rp, dz_lp, dz_rn, dz_ln = params.deadzones
+    # dead-zone compensation: a wheel asked to turn gets at least its dead zone, so it does turn;
+    # requests below a quarter of it stay as they are (no chatter around zero)
+    ur = _lift(ur, dz_rp, dz_rn)
+    ul = _lift(ul, dz_lp, dz_ln)
     m = max(abs(ur), abs(ul))
     if m > params.input_limit:
         ur, ul = ur * params.input_limit / m, ul * params.input_limit / m
@@ -73,8 +117,11 @@ def wheels_from_twist(v: float, omega: float, params: RobotParams) -> Motor:
 
 
 def twist_from_wheels(motor: Motor, params: RobotParams) -> tuple[float, float]:
-    """Normalised wheel inputs -> ``(v, omega)`` of an ideal differential drive."""
-    vr, vl = motor.right * params.speed_per_input, motor.left * params.speed_per_input
+    """Normalised wheel inputs -> ``(v, omega)`` of an ideal differential drive (dead zones removed)."""
+    dz_rp, dz_lp, dz_rn, dz_ln = params.deadzones
+
+    vr = deadzone(motor.right, dz_rp, dz_rn) * params.speed_per_input
+    vl = deadzone(motor.left, dz_lp, dz_ln) * params.speed_per_input
     return (vr + vl) / 2.0, (vr - vl) / params.wheel_base
 
 

@@ -24,9 +24,20 @@ Per step (phases of :class:`Phase`)::
     SETTLING wait for a pose stamped after the move ended; s' = its cell; record (s, a, s', s' is exit)
     -> DONE at an exit (terminated), at max_steps (truncated) or on a safety stop (truncated).
 
-A safety stop (``safety.py``) zeroes the wheels and, in mode "mpc", cancels the goal. A move cut
-short by a stop is not a transition of the CMDP and is not recorded, except when the stop is the
-robot entering a constrained cell: then ``s'`` (that cell) was observed and the step is recorded.
+A safety stop (``safety.py``) zeroes the wheels and, in mode "mpc", cancels the goal. The lab's
+MPC server rejects the cancel and keeps publishing ``Motor`` at 10 Hz until the goal's last
+timestamp, and the lab's motor node keeps the last command forever. So the stop does not rely on
+the cancel: until ``stop_guard_margin`` after the running goal's last timestamp the agent *halts*:
+
+* :meth:`RolloutAgent.guard` (called at ``stop_guard_hz``, 100 Hz, ten times the MPC's rate)
+  publishes ``Motor(0, 0)``;
+* :meth:`RolloutAgent.on_motor_observed` (every message seen on ``cmd_vel``) answers each non-zero
+  command of someone else at once with ``Motor(0, 0)``, so the wheels run another publisher's
+  command only for the time it takes the zero to follow it.
+
+A move cut short by a stop is not a transition of the CMDP and is not recorded, except when the
+stop is the robot entering a constrained cell: then ``s'`` (that cell) was observed and the step
+is recorded.
 """
 
 from __future__ import annotations
@@ -51,7 +62,7 @@ __all__ = ["Actuator", "Phase", "PolicyChooser", "RolloutAgent", "RolloutConfig"
 
 class Actuator(Protocol):
     def send_goal(self, goal: ControlGoal) -> None: ...
-    def cancel_goal(self) -> None: ...
+    def cancel_goal(self) -> bool | None: ...  # False: the server rejected the cancel; None: unknown yet
     def send_wheels(self, motor: Motor) -> None: ...
     def publish_reference(self, ref: Pose2D) -> None: ...
 
@@ -69,6 +80,9 @@ class RolloutConfig:
         move_timeout: seconds after ``t_arrive`` before a move without a result is given up.
         safety: the stop rules.
         params: robot parameters of the built-in controller (mode ``"wheels"``).
+        stop_guard_hz: rate of the zero-``Motor`` guard after a stop (above the MPC's 10 Hz).
+        stop_guard_margin: seconds the guard goes on after the running goal's last timestamp.
+        settle_timeout: seconds after a move to wait for a pose taken after its end.
     """
 
     mode: str = "mpc"
@@ -78,6 +92,9 @@ class RolloutConfig:
     move_timeout: float = 3.0
     safety: SafetyConfig = SafetyConfig()
     params: RobotParams = RobotParams()
+    stop_guard_hz: float = 100.0
+    stop_guard_margin: float = 0.5
+    settle_timeout: float = 1.5
 
     def __post_init__(self):
         if self.mode not in ("mpc", "wheels"):
@@ -86,12 +103,19 @@ class RolloutConfig:
             raise ValueError(f"RolloutConfig: max_steps must be an integer >= 1, got {self.max_steps!r}")
         if not self.move_timeout > 0:
             raise ValueError(f"RolloutConfig: move_timeout must be > 0 s, got {self.move_timeout}")
+        if not self.stop_guard_hz > 10.0:
+            raise ValueError(f"RolloutConfig: stop_guard_hz must be above the MPC's 10 Hz, got {self.stop_guard_hz}")
+        if not self.stop_guard_margin >= 0:
+            raise ValueError(f"RolloutConfig: stop_guard_margin must be >= 0 s, got {self.stop_guard_margin}")
+        if not self.settle_timeout > 0:
+            raise ValueError(f"RolloutConfig: settle_timeout must be > 0 s, got {self.settle_timeout}")
 
     def to_dict(self) -> dict[str, Any]:
         return {"mode": self.mode, "greedy": self.greedy, "max_steps": self.max_steps,
                 "timing": {"t_turn": self.timing.t_turn, "t_arrive": self.timing.t_arrive},
                 "move_timeout": self.move_timeout, "safety": dict(self.safety.__dict__),
-                "params": dict(self.params.__dict__)}
+                "params": dict(self.params.__dict__), "stop_guard_hz": self.stop_guard_hz,
+                "stop_guard_margin": self.stop_guard_margin, "settle_timeout": self.settle_timeout}
 
 
 class Phase(str, Enum):
@@ -134,15 +158,18 @@ class RolloutAgent:
         probs: ``[S, A]`` policy (numpy or torch) over ``world``'s states and actions.
         actuator: the robot port.
         config: :class:`RolloutConfig`.
-        t_start: start time (the startup timeout counts from it).
+        t_start: start time (the startup timeout counts from it); None: from :meth:`start`.
         rng: policy sampling generator.
         out_path: trajectory file, rewritten atomically after each step.
         meta: JSON-able metadata stored with the trajectory.
+        bag: a :class:`~cirl_rl_robot.bag.RolloutBag` (or anything with its ``pose``, ``motor``,
+            ``goal`` and ``event`` methods) that records the rollout's messages; closed at the end
+            by whoever made it.
     """
 
     def __init__(self, world: World, probs, actuator: Actuator, config: RolloutConfig = RolloutConfig(),
-                 t_start: float = 0.0, rng: np.random.Generator | None = None, out_path: str | Path | None = None,
-                 meta: dict | None = None):
+                 t_start: float | None = 0.0, rng: np.random.Generator | None = None,
+                 out_path: str | Path | None = None, meta: dict | None = None, bag: Any = None):
         shape = tuple(probs.shape)
         if shape != (world.n_states, world.n_actions):
             raise ValueError(f"policy: shape {list(shape)} does not fit world {world.source} "
@@ -170,6 +197,23 @@ class RolloutAgent:
         self.poses_received = 0
         self.policy_updates = 0
         self.events: list[tuple[float, str]] = []
+        self.bag = bag
+        self.halt_until = -np.inf
+        self.halt_started: float | None = None
+        self.guard_zeros = 0
+        self.overrides = 0
+        self.cancel_accepted: bool | None = None
+        self._goal_end = -np.inf
+
+    def start(self, now: float) -> None:
+        """Start the start-up timeout (the node calls it once the MPC action server is found)."""
+        self.safety.start(now)
+        self._event(now, "started: waiting for the first pose")
+
+    def _event(self, now: float, text: str) -> None:
+        self.events.append((now, text))
+        if self.bag is not None:
+            self.bag.event(text, now)
 
     # ------------------------------------------------------------------ inputs
     @property
@@ -183,6 +227,9 @@ class RolloutAgent:
             self.stale_messages += 1
             return
         self.pose = TimedPose(msg, float(received_at))
+        self.safety.observe(self.pose)
+        if self.bag is not None:
+            self.bag.pose(msg, received_at)
         try:
             self.recorder.add_pose(msg.stamp, msg.x, msg.y, msg.yaw)
         except ValueError:
@@ -191,6 +238,30 @@ class RolloutAgent:
             ev = self.safety.check(self.pose, received_at)
             if ev is not None:
                 self._stopped(ev, received_at)
+
+    # ------------------------------------------------------------------ the stop guard
+    def halting(self, now: float) -> bool:
+        """True while a stop is being enforced (until the last goal's end plus the margin)."""
+        return self.halt_started is not None and now <= self.halt_until
+
+    def finished(self, now: float) -> bool:
+        """Done and no longer halting: a driver keeps calling :meth:`guard` until this is True."""
+        return self.done and not self.halting(now)
+
+    def guard(self, now: float) -> None:
+        """Call at ``stop_guard_hz``: while halting, publish ``Motor(0, 0)``."""
+        if self.halting(now):
+            self.actuator.send_wheels(Motor())
+            self.guard_zeros += 1
+
+    def on_motor_observed(self, motor: Motor, now: float, source: str = "") -> None:
+        """A ``Motor`` message seen on ``cmd_vel`` (the node subscribes to it). Recorded; while
+        halting, any non-zero command is answered with ``Motor(0, 0)`` at once."""
+        if self.bag is not None:
+            self.bag.motor(motor, now)
+        if not motor.is_zero and self.halting(now):
+            self.overrides += 1
+            self.actuator.send_wheels(Motor())
 
     def on_move_result(self, success: bool, now: float) -> None:
         """The MPC action's result for the current goal."""
@@ -279,6 +350,9 @@ class RolloutAgent:
         self.move_result = None
         self.phase = Phase.MOVING
         if self.config.mode == "mpc":
+            self._goal_end = now + self.goal.duration
+            if self.bag is not None:
+                self.bag.goal(self.goal, now)
             self.actuator.send_goal(self.goal)
         else:
             self.controller.start(self.goal, now)
@@ -324,8 +398,16 @@ class RolloutAgent:
         self.phase = Phase.SETTLING
 
     def _settling(self, now: float) -> None:
-        # the new pose: one stamped after the move ended (staleness is the safety monitor's job)
-        if self.pose is None or self.pose.stamp < self.move_end:
+        # the new pose: one taken after the move ended -- by its stamp with use_header_stamp (synced
+        # clocks), else by its receipt time (staleness is the safety monitor's job)
+        if now - self.move_end > self.config.settle_timeout:
+            ev = self.safety.trip(StopReason.SETTLE_TIMEOUT, f"no pose taken after the end of the move within "
+                                  f"{self.config.settle_timeout:g} s (check the mocap clock and use_header_stamp)", now)
+            self._stopped(ev, now)
+            return
+        t_pose = None if self.pose is None else (
+            self.pose.stamp if self.config.safety.use_header_stamp else self.pose.received)
+        if t_pose is None or t_pose < self.move_end:
             return
         cell = self._current_cell()
         if cell is None:
@@ -345,19 +427,25 @@ class RolloutAgent:
             self.phase = Phase.DECIDE
 
     # ------------------------------------------------------------------ endings
-    def _halt_robot(self) -> None:
+    def _halt_robot(self, now: float) -> None:
         if self.config.mode == "mpc" and self.phase is Phase.MOVING:
-            self.actuator.cancel_goal()
+            ok = self.actuator.cancel_goal()
+            self.cancel_accepted = ok
+            if ok is False:
+                self._event(now, "the MPC server rejected the cancel; holding the wheels at zero until the goal's end")
         if self.controller is not None:
             self.controller.cancel()
         self.actuator.send_wheels(Motor())
+        # enforce the stop until the last goal's end (the server may keep publishing until then)
+        self.halt_started = now
+        self.halt_until = max(self.halt_until, self._goal_end, now) + self.config.stop_guard_margin
 
     def _stopped(self, ev: StopEvent, now: float) -> None:
         if self.done:
             return
-        self._halt_robot()
+        self._halt_robot(now)
         self.stop_event = ev
-        self.events.append((now, f"stop: {ev.reason.value}: {ev.detail}"))
+        self._event(now, f"stop: {ev.reason.value}: {ev.detail}")
         if (ev.reason is StopReason.CONSTRAINED_CELL and self.phase in (Phase.MOVING, Phase.SETTLING)
                 and ev.cell is not None):
             # the robot was seen entering the constrained cell: that is the observed s'
@@ -366,15 +454,16 @@ class RolloutAgent:
                                             float(self.move_start), float(now)))
             self.step += 1
         elif self.phase in (Phase.MOVING, Phase.SETTLING):
-            self.events.append((now, f"step {self.step}: move {self.s} -a{self.a}-> {self.target} cut short, "
-                                     f"not recorded"))
+            self._event(now, f"step {self.step}: move {self.s} -a{self.a}-> {self.target} cut short, "
+                             f"not recorded")
         self._finish("interrupted" if ev.reason is StopReason.INTERRUPTED else "stopped", now, halt=False)
 
     def _finish(self, outcome: str, now: float, halt: bool = True) -> None:
         if halt and self.phase is not Phase.DONE:
-            self._halt_robot()
+            self._halt_robot(now)
         self.phase = Phase.DONE
         self.outcome = outcome
+        self._event(now, f"finished: {outcome}")
         self.recorder.finish(outcome, stop=None if self.stop_event is None else self.stop_event.to_dict(),
                              events=[[float(t), e] for t, e in self.events],
                              poses_received=self.poses_received, out_of_order_poses=self.stale_messages,
@@ -388,4 +477,6 @@ class RolloutAgent:
                 "stop": None if self.stop_event is None else self.stop_event.to_dict(),
                 "cells": [list(self.world.cell_of_state(s)) for s in rec.states()],
                 "poses_received": self.poses_received, "out_of_order_poses": self.stale_messages,
-                "save_errors": rec.save_errors, "file": None if rec.path is None else str(rec.path)}
+                "save_errors": rec.save_errors, "file": None if rec.path is None else str(rec.path),
+                "cancel_accepted": self.cancel_accepted, "guard_zeros": self.guard_zeros,
+                "overrides": self.overrides, "clock_offset": self.safety.clock_offset}

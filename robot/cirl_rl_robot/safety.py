@@ -19,7 +19,15 @@ recorded reason is the cause, not a consequence. The rules (:class:`StopReason`)
   default), or -- with ``stop_before_constrained`` -- the policy chose a move into one;
 * ``stop_request``: someone asked (service, topic, Ctrl-C in a driver);
 * ``move_failed`` / ``move_timeout``: the controller reported failure, or no result came in time;
+* ``clock_offset``: with ``use_header_stamp``, the header stamps and the receive times of the
+  last poses differ by more than ``max_clock_offset`` (the median over ``offset_window`` poses):
+  the mocap clock and this one are not synchronised, and a stamp-based age would be wrong;
+* ``no_server``: the MPC action server did not appear within the node's ``server_timeout``;
+* ``settle_timeout``: after a move, no pose taken after its end arrived within ``settle_timeout``;
 * ``interrupted``: the process is shutting down.
+
+The start-up timeout counts from :meth:`SafetyMonitor.start` (the rollout node calls it once the
+action server is found), not from the monitor's creation.
 
 The monitor only decides. Whoever owns it (``rollout.RolloutAgent``) zeroes the wheels and
 cancels the goal when it trips.
@@ -56,6 +64,9 @@ class StopReason(str, Enum):
     STOP_REQUEST = "stop_request"
     MOVE_FAILED = "move_failed"
     MOVE_TIMEOUT = "move_timeout"
+    CLOCK_OFFSET = "clock_offset"
+    NO_SERVER = "no_server"
+    SETTLE_TIMEOUT = "settle_timeout"
     INTERRUPTED = "interrupted"
 
 
@@ -98,6 +109,9 @@ class SafetyConfig:
         stop_constraints: constraint ids whose cells stop the robot; None: all of the world's.
         stop_before_constrained: refuse a move whose target cell is constrained (stop before it).
         max_future_stamp: a stamp further than this in the future means unsynchronised clocks.
+        max_clock_offset: with ``use_header_stamp``, a median ``received - stamp`` beyond this (s)
+            over the last ``offset_window`` poses stops the robot (clocks not synchronised).
+        offset_window: poses in the clock-offset estimate (at least 5 are needed to judge).
     """
 
     max_pose_age: float = 0.5
@@ -106,6 +120,8 @@ class SafetyConfig:
     stop_constraints: tuple[str, ...] | None = None
     stop_before_constrained: bool = True
     max_future_stamp: float = 0.25
+    max_clock_offset: float = 0.25
+    offset_window: int = 20
 
     def __post_init__(self):
         if not self.max_pose_age > 0:
@@ -126,7 +142,7 @@ class SafetyMonitor:
 
     world: World
     config: SafetyConfig = field(default_factory=SafetyConfig)
-    t_start: float = 0.0
+    t_start: float | None = 0.0
 
     def __post_init__(self):
         ids = self.world.constraint_ids
@@ -143,6 +159,28 @@ class SafetyMonitor:
         self.event: StopEvent | None = None
         self.last_cell: tuple[int, int] | None = None
         self.last_position: tuple[float, float] | None = None
+        self._offsets: list[float] = []
+        self._offset_stamp: float | None = None
+
+    def start(self, now: float) -> None:
+        """Start the start-up timeout at ``now`` (once the robot's servers are there)."""
+        if self.t_start is None:
+            self.t_start = float(now)
+
+    @property
+    def clock_offset(self) -> float | None:
+        """Median ``received - stamp`` (s) of the last poses: clock offset plus typical latency; None before 5."""
+        if len(self._offsets) < 5:
+            return None
+        return float(np.median(self._offsets))
+
+    def observe(self, pose: TimedPose) -> None:
+        """Add a newly received pose to the clock-offset estimate."""
+        if self._offset_stamp is not None and pose.stamp <= self._offset_stamp:
+            return
+        self._offset_stamp = pose.stamp
+        self._offsets.append(pose.received - pose.stamp)
+        del self._offsets[:-max(5, int(self.config.offset_window))]
 
     # ------------------------------------------------------------------ queries
     @property
@@ -176,8 +214,9 @@ class SafetyMonitor:
         if self.stopped:
             return None
         cfg = self.config
+        started = self.t_start is not None
         if pose is None:
-            if now - self.t_start > cfg.startup_timeout:
+            if started and now - self.t_start > cfg.startup_timeout:
                 return self.trip(StopReason.NO_POSE, f"no pose received within {cfg.startup_timeout:g} s of the start",
                                  now)
             return None
@@ -189,6 +228,13 @@ class SafetyMonitor:
         except ValueError as e:
             return self.trip(StopReason.INVALID_POSE, str(e), now)
         age = self.pose_age(pose, now)
+        off = self.clock_offset if cfg.use_header_stamp else None
+        if off is not None and abs(off) > cfg.max_clock_offset:
+            return self.trip(StopReason.CLOCK_OFFSET,
+                             f"pose header stamps are {abs(off):.3f} s {'behind' if off > 0 else 'ahead of'} this "
+                             f"computer's clock (median of the last {len(self._offsets)} poses, limit "
+                             f"{cfg.max_clock_offset:g} s): synchronise the mocap PC and this one (chrony), or set "
+                             f"use_header_stamp:=false to judge staleness on receipt time", now)
         if age < -cfg.max_future_stamp:
             return self.trip(StopReason.STALE_POSE, f"pose stamp is {-age:.3f} s in the future: the mocap and "
                              f"rollout clocks are not synchronised (sync them, or set use_header_stamp=False)", now)
@@ -203,7 +249,7 @@ class SafetyMonitor:
             return self.trip(StopReason.CONSTRAINED_CELL, f"robot entered cell {cell} of constraint(s) "
                              f"{[c for c in self.constraints_at(cell) if c in self._stop_ids]}", now)
         if age > cfg.max_pose_age:
-            if self.state is SafetyState.WAITING_FOR_POSE and now - self.t_start <= cfg.startup_timeout:
+            if self.state is SafetyState.WAITING_FOR_POSE and (not started or now - self.t_start <= cfg.startup_timeout):
                 return None  # an old pose before the start is not a stop; wait for a fresh one
             return self.trip(StopReason.STALE_POSE, f"newest pose is {age:.3f} s old (limit {cfg.max_pose_age:g} s)",
                              now)

@@ -20,7 +20,7 @@ from __future__ import annotations
 import heapq
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -28,16 +28,19 @@ import numpy as np
 
 from cirl_rl.world import World
 
-from .controller import RobotParams, TrackingController
+from .controller import LAB_DEADZONES, LAB_F_COEFS, RobotParams, TrackingController, deadzone
 from .geometry import wrap_angle
-from .messages import ControlGoal, ControlResult, Motor, Pose2D, PoseStamped
+from .messages import ControlGoal, Motor, Pose2D, PoseStamped
 
 __all__ = [
+    "MotorBus",
     "PoseLink",
+    "ServerModel",
     "SimActuator",
     "SimClock",
     "SimJetbot",
     "SimMPC",
+    "SimModel",
     "SimResult",
     "WheelNoise",
     "run_sim_rollout",
@@ -60,16 +63,24 @@ class SimClock:
 
 @dataclass(frozen=True)
 class WheelNoise:
-    """Wheel noise: fixed gains per wheel, relative noise per period, additive noise (m/s)."""
+    """Wheel noise: fixed gains per wheel (relative to ``RobotParams.speed_per_input``), relative noise
+    per period, additive noise (m/s), and the wheels' dead zones ``(right +, left +, right -, left -)``."""
 
     gain_right: float = 1.03
     gain_left: float = 0.97
     relative_std: float = 0.05
     additive_std: float = 0.005
+    deadzones: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
 
     @classmethod
     def none(cls) -> WheelNoise:
         return cls(1.0, 1.0, 0.0, 0.0)
+
+    @classmethod
+    def lab(cls, relative_std: float = 0.05, additive_std: float = 0.005) -> WheelNoise:
+        """The identified wheels: gains ``f_right / f_mean``, ``f_left / f_mean`` and the identified dead zones."""
+        mean = sum(LAB_F_COEFS) / 2.0
+        return cls(LAB_F_COEFS[0] / mean, LAB_F_COEFS[1] / mean, relative_std, additive_std, LAB_DEADZONES)
 
 
 class SimJetbot:
@@ -78,13 +89,16 @@ class SimJetbot:
     Args:
         x, y, yaw: initial pose (m, m, rad).
         params: robot geometry, input limit, rate.
-        noise: wheel noise.
+        noise: wheel noise and dead zones.
         rng: random generator (seeded by the caller for determinism).
-        watchdog: seconds without a command after which the wheels stop.
+        watchdog: seconds without a command after which the wheels stop; None: never (the lab's
+            motor node keeps the last command forever).
     """
 
     def __init__(self, x: float, y: float, yaw: float = 0.0, params: RobotParams = RobotParams(),
-                 noise: WheelNoise = WheelNoise(), rng: np.random.Generator | None = None, watchdog: float = 0.5):
+                 noise: WheelNoise = WheelNoise(), rng: np.random.Generator | None = None,
+                 watchdog: float | None = 0.5, t0: float = 0.0):
+        self.t = float(t0)
         self.x, self.y, self.yaw = float(x), float(y), float(wrap_angle(yaw))
         self.params, self.noise = params, noise
         self.rng = rng if rng is not None else np.random.default_rng(0)
@@ -103,16 +117,16 @@ class SimJetbot:
         self._next_noise = -math.inf  # a new command gets fresh noise at once
 
     def _speeds(self, now: float) -> tuple[float, float]:
-        if now - self.last_command > self.watchdog:
+        if self.watchdog is not None and now - self.last_command > self.watchdog:
             return 0.0, 0.0
         if now >= self._next_noise:
             k, n = self.params.speed_per_input, self.noise
             er, el = self.rng.normal(0.0, 1.0, 2) if (n.relative_std or n.additive_std) else (0.0, 0.0)
             ar, al = self.rng.normal(0.0, 1.0, 2) if n.additive_std else (0.0, 0.0)
-            vr = self.motor.right * k * n.gain_right * (1.0 + n.relative_std * er) + n.additive_std * ar
-            vl = self.motor.left * k * n.gain_left * (1.0 + n.relative_std * el) + n.additive_std * al
-            if self.motor.is_zero:
-                vr = vl = 0.0
+            dz_rp, dz_lp, dz_rn, dz_ln = n.deadzones
+            ur, ul = deadzone(self.motor.right, dz_rp, dz_rn), deadzone(self.motor.left, dz_lp, dz_ln)
+            vr = ur * k * n.gain_right * (1.0 + n.relative_std * er) + (n.additive_std * ar if ur else 0.0)
+            vl = ul * k * n.gain_left * (1.0 + n.relative_std * el) + (n.additive_std * al if ul else 0.0)
             self._wheel_speeds = (vr, vl)
             self._next_noise = now + 1.0 / self.params.rate_hz
         return self._wheel_speeds
@@ -132,6 +146,16 @@ class SimJetbot:
             self.y -= r * (math.cos(th2) - math.cos(self.yaw))
             self.yaw = th2
         self.yaw = wrap_angle(self.yaw)
+
+    def advance_to(self, t: float) -> None:
+        """Integrate from the robot's own time to ``t``, exactly across noise refreshes and the watchdog."""
+        while self.t < t - 1e-12:
+            self._speeds(self.t)
+            end = min(t, self._next_noise if self._next_noise > self.t else t)
+            if self.watchdog is not None and self.last_command + self.watchdog > self.t:
+                end = min(end, self.last_command + self.watchdog + 1e-9)
+            self.step(end - self.t, self.t)
+            self.t = end
 
     def pose_message(self, now: float) -> PoseStamped:
         return PoseStamped.from_xy_yaw(self.x, self.y, self.yaw, now)
@@ -168,63 +192,229 @@ class PoseLink:
         return out
 
 
-class SimMPC:
-    """Stand-in for the MPC action server: one goal at a time, tracked from the received poses."""
+@dataclass(frozen=True)
+class ServerModel:
+    """How the (simulated) MPC action server behaves.
 
-    def __init__(self, robot: SimJetbot, controller: TrackingController | None = None):
-        self.robot = robot
-        self.controller = controller or TrackingController(robot.params)
-        self.pose: PoseStamped | None = None
-        self.result: ControlResult | None = None
-        self.goals = 0
+    Attributes:
+        accepts_cancel: honours a cancel request (stops and zeroes the wheels). The lab server has
+            no cancel callback, and rclpy rejects cancels by default: False.
+        concurrent_goals: a new goal runs beside the running one (the lab server: rclpy executes
+            every accepted goal, a reentrant callback group, each publishing its own commands);
+            False: a new goal pre-empts (aborts) the running one.
+        run_to_end: publish until the goal's last timestamp, then one zero and ``success`` (the
+            lab server); False: finish once within the controller's tolerance (or fail after its
+            settle timeout).
+        input_limit: the server's wheel input limit (the lab MPC bounds its inputs at 0.4).
+        publish_hz: the server's loop rate.
+    """
 
-    def send_goal(self, goal: ControlGoal, now: float) -> None:
+    accepts_cancel: bool = False
+    concurrent_goals: bool = True
+    run_to_end: bool = True
+    input_limit: float = 0.4
+    publish_hz: float = 10.0
+
+
+@dataclass(frozen=True)
+class SimModel:
+    """The simulated lab: robot calibration, motor driver, MPC server, Motor topic latency.
+
+    :meth:`lab` (the default of :func:`run_sim_rollout`) models the lab's stack as it is
+    (``robot/config/lab_interface.json``): identified wheel gains and dead zones, no motor
+    watchdog (the motor node keeps the last command forever), an MPC server that rejects cancels,
+    runs every goal to its last timestamp and runs goals side by side. :meth:`benign` is the
+    well-behaved stand-in of earlier versions: the assumed calibration (3.3 rev/s, 1.03 / 0.97
+    gains), a 0.5 s watchdog, a server that honours cancels and pre-empts.
+    """
+
+    params: RobotParams = RobotParams()
+    noise: WheelNoise = None  # type: ignore[assignment]
+    watchdog: float | None = None
+    server: ServerModel = ServerModel()
+    motor_latency: tuple[float, float] = (0.002, 0.008)  # s, uniform, per Motor message to the robot
+    observe_latency: tuple[float, float] = (0.0005, 0.0015)  # s, the rollout node seeing cmd_vel
+    name: str = "lab"
+
+    def __post_init__(self):
+        if self.noise is None:
+            object.__setattr__(self, "noise", WheelNoise.lab())
+
+    @classmethod
+    def lab(cls, **overrides) -> SimModel:
+        return cls(**overrides)
+
+    @classmethod
+    def benign(cls, **overrides) -> SimModel:
+        kw = dict(params=RobotParams.assumed(), noise=WheelNoise(), watchdog=0.5,
+                  server=ServerModel(accepts_cancel=True, concurrent_goals=False, run_to_end=False, input_limit=0.6),
+                  motor_latency=(0.0, 0.0), observe_latency=(0.0, 0.0), name="benign")
+        kw.update(overrides)
+        return cls(**kw)
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "params": dict(self.params.__dict__), "noise": dict(self.noise.__dict__),
+                "watchdog": self.watchdog, "server": dict(self.server.__dict__),
+                "motor_latency": list(self.motor_latency), "observe_latency": list(self.observe_latency)}
+
+
+class MotorBus:
+    """The ``cmd_vel`` topic: each Motor reaches the robot after a random latency (messages may reorder),
+    and the rollout node (which subscribes to it) after another."""
+
+    def __init__(self, model: SimModel, rng: np.random.Generator):
+        self.model, self.rng = model, rng
+        self._q: list[tuple[float, int, str, Motor, str]] = []
+        self._n = 0
+        self.published: list[tuple[float, str, Motor]] = []
+
+    def _lat(self, span: tuple[float, float]) -> float:
+        lo, hi = span
+        return float(self.rng.uniform(lo, hi)) if hi > lo else float(lo)
+
+    def publish(self, motor: Motor, now: float, source: str) -> None:
+        self.published.append((now, source, motor))
+        for target, span in (("robot", self.model.motor_latency), ("observer", self.model.observe_latency)):
+            heapq.heappush(self._q, (now + self._lat(span), self._n, target, motor, source))
+            self._n += 1
+
+    def next_time(self) -> float:
+        return self._q[0][0] if self._q else math.inf
+
+    def pop(self) -> tuple[float, str, Motor, str]:
+        t, _, target, motor, source = heapq.heappop(self._q)
+        return t, target, motor, source
+
+
+class _Execution:
+    """One goal running on the simulated server."""
+
+    def __init__(self, gid: int, goal: ControlGoal, now: float, params: RobotParams, server: ServerModel):
+        self.gid, self.goal, self.t0 = gid, goal, float(now)
+        self.controller = TrackingController(params)
         self.controller.start(goal, now)
-        self.result = None
-        self.goals += 1
+        self.next_t = float(now)
+        self.period = 1.0 / server.publish_hz
+        self.active = True
 
-    def cancel(self, now: float) -> None:
-        self.controller.cancel()
-        self.robot.command(Motor(), now)
+
+class SimMPC:
+    """Stand-in for the MPC action server (``sycabot_interfaces/action/Control``), per :class:`ServerModel`.
+
+    It tracks each goal with :class:`~cirl_rl_robot.controller.TrackingController` from the poses it
+    receives (the server knows the identified gains but does not compensate dead zones) and
+    publishes ``Motor`` at its loop rate on the bus.
+    """
+
+    def __init__(self, robot: SimJetbot, bus: MotorBus | None = None, server: ServerModel = ServerModel(),
+                 params: RobotParams | None = None):
+        self.robot, self.bus, self.server = robot, bus, server
+        p = params or robot.params
+        self.params = replace(p, input_limit=server.input_limit, deadzones=(0.0, 0.0, 0.0, 0.0))
+        self.pose: PoseStamped | None = None
+        self.executions: list[_Execution] = []
+        self.goals = 0
+        self.cancel_requests = 0
+        self.cancels_rejected = 0
+        self.results: list[tuple[int, bool, float]] = []
+
+    @property
+    def active(self) -> bool:
+        return any(e.active for e in self.executions)
+
+    @property
+    def controller(self) -> TrackingController | None:  # the newest execution's (tests look at it)
+        return self.executions[-1].controller if self.executions else None
+
+    def _publish(self, motor: Motor, now: float) -> None:
+        if self.bus is not None:
+            self.bus.publish(motor, now, "mpc")
+        else:
+            self.robot.command(motor, now)
+
+    def send_goal(self, goal: ControlGoal, now: float) -> int:
+        self.goals += 1
+        if not self.server.concurrent_goals:
+            for e in self.executions:
+                if e.active:
+                    e.active = False
+                    self.results.append((e.gid, False, now))  # aborted by the new goal
+        self.executions.append(_Execution(self.goals, goal, now, self.params, self.server))
+        return self.goals
+
+    def cancel(self, now: float) -> bool:
+        """A cancel request for all running goals; returns whether it was accepted."""
+        self.cancel_requests += 1
+        if not self.server.accepts_cancel:
+            self.cancels_rejected += 1
+            return False
+        for e in self.executions:
+            if e.active:
+                e.active = False
+                e.controller.cancel()
+        self._publish(Motor(), now)
+        return True
 
     def on_pose(self, msg: PoseStamped) -> None:
         if self.pose is None or msg.stamp >= self.pose.stamp:
             self.pose = msg
 
-    def tick(self, now: float) -> ControlResult | None:
-        """One control period; returns the result when the goal has just finished."""
-        if not self.controller.active:
-            return None
+    def tick(self, now: float) -> list[tuple[int, bool]]:
+        """Run the loops due by ``now``; returns ``(goal id, success)`` of the goals that just finished."""
+        done = []
         p = self.pose
-        if p is None:
-            return None
-        motor = self.controller.update(p.x, p.y, p.yaw, now, stamp=p.stamp)
-        self.robot.command(motor, now)
-        if not self.controller.active:
-            self.result = ControlResult(self.controller.status == "succeeded")
-            return self.result
-        return None
+        for e in self.executions:
+            while e.active and e.next_t <= now + 1e-9:
+                t = e.next_t
+                e.next_t += e.period
+                if p is None:
+                    continue
+                c = e.controller
+                motor = c.update(p.x, p.y, p.yaw, t, stamp=p.stamp)
+                if self.server.run_to_end:
+                    if t - e.t0 >= e.goal.duration:
+                        e.active = False
+                        self._publish(Motor(), t)
+                        done.append((e.gid, True))
+                        continue
+                    if not c.active:  # the controller thinks it is there; the lab server keeps going
+                        c.status = "running"
+                        motor = Motor()
+                elif not c.active:
+                    e.active = False
+                    self._publish(Motor(), t)
+                    done.append((e.gid, c.status == "succeeded"))
+                    continue
+                self._publish(motor, t)
+        self.executions = [e for e in self.executions if e.active]
+        for gid, ok in done:
+            self.results.append((gid, ok, now))
+        return done
 
 
 class SimActuator:
-    """The rollout's actuator port wired to the simulated robot and MPC."""
+    """The rollout's actuator port wired to the simulated robot, MPC and Motor topic."""
 
-    def __init__(self, robot: SimJetbot, mpc: SimMPC, clock: SimClock):
-        self.robot, self.mpc, self.clock = robot, mpc, clock
+    def __init__(self, robot: SimJetbot, mpc: SimMPC, clock: SimClock, bus: MotorBus | None = None):
+        self.robot, self.mpc, self.clock, self.bus = robot, mpc, clock, bus
         self.references: list[Pose2D] = []
         self.wheel_commands = 0
         self.cancels = 0
+        self.goal_ids: list[int] = []
 
     def send_goal(self, goal: ControlGoal) -> None:
-        self.mpc.send_goal(goal, self.clock.now())
+        self.goal_ids.append(self.mpc.send_goal(goal, self.clock.now()))
 
-    def cancel_goal(self) -> None:
+    def cancel_goal(self) -> bool:
         self.cancels += 1
-        self.mpc.cancel(self.clock.now())
+        return self.mpc.cancel(self.clock.now())
 
     def send_wheels(self, motor: Motor) -> None:
         self.wheel_commands += 1
-        self.robot.command(motor, self.clock.now())
+        if self.bus is not None:
+            self.bus.publish(motor, self.clock.now(), "rollout")
+        else:
+            self.robot.command(motor, self.clock.now())
 
     def publish_reference(self, ref: Pose2D) -> None:
         self.references.append(ref)
@@ -248,59 +438,107 @@ class SimResult:
 
 
 def run_sim_rollout(world: World, probs, start_cell: tuple[int, int], config=None, *, yaw: float = 0.0,
-                    params: RobotParams = RobotParams(), noise: WheelNoise = WheelNoise(), drop: float = 0.0,
-                    jitter: float = 0.0, seed: int = 0, out_path: str | Path | None = None,
-                    meta: dict | None = None, max_sim_time: float | None = None, physics_hz: float = 100.0,
-                    pose_hz: float | None = None,
-                    hook: Callable[[float, Any, SimJetbot, PoseLink], None] | None = None) -> SimResult:
+                    model: SimModel | None = None, params: RobotParams | None = None,
+                    noise: WheelNoise | None = None, drop: float = 0.0, jitter: float = 0.0, seed: int = 0,
+                    out_path: str | Path | None = None, meta: dict | None = None, max_sim_time: float | None = None,
+                    physics_hz: float = 100.0, pose_hz: float | None = None, bag: Any = None,
+                    hook: Callable[[float, Any, SimJetbot, PoseLink], None] | None = None,
+                    tail: float = 1.0) -> SimResult:
     """Roll a policy out on the simulated Jetbot, in simulated time.
 
     Args:
         world: the world (cells, exits, constraints).
         probs: ``[S, A]`` policy.
         start_cell: ``(i, j)`` where the robot is placed (at the cell centre, heading ``yaw``).
-        config: :class:`~cirl_rl_robot.rollout.RolloutConfig` (mode, greedy, step limit, safety).
-        params, noise: robot and wheel noise.
+        config: :class:`~cirl_rl_robot.rollout.RolloutConfig` (mode, greedy, step limit, safety;
+            ``config.params`` is what the rollout's own controller believes about the wheels).
+        model: :class:`SimModel`, the lab's stack by default (:meth:`SimModel.lab`);
+            :meth:`SimModel.benign` for a server that honours cancels and a motor watchdog.
+        params, noise: override the model's robot calibration and wheel noise.
         drop, jitter: fraction of pose messages lost and their maximal delay (s).
-        seed: seeds the wheel noise, the link and the policy sampling.
+        seed: seeds the wheel noise, the links and the policy sampling.
         out_path: the trajectory file, rewritten atomically after every step.
         meta: extra metadata stored with the trajectory.
         max_sim_time: hard stop of the simulation (s); default from the step limit.
-        physics_hz: integration rate; pose_hz: mocap rate (default the controller rate, 10 Hz).
+        physics_hz: the loop rate (Motor messages land at their exact times in between);
+            pose_hz: mocap rate (default the controller rate, 10 Hz).
+        bag: a :class:`~cirl_rl_robot.bag.RolloutBag` the agent records into (closed by the caller).
         hook: called as ``hook(t, agent, robot, link)`` every control period, before the agent's tick
             (tests inject stop requests, pose outages and teleports with it).
+        tail: seconds simulated after the episode ended and the stop guard let go, so that what the
+            MPC server still does after a stop shows in the travel measurement.
 
     Returns:
-        :class:`SimResult`; ``result.agent.recorder`` holds the recorded trajectory.
+        :class:`SimResult`; ``result.agent.recorder`` holds the recorded trajectory;
+        ``result.extras`` holds ``travel_after_stop_m`` (the largest distance of the true robot from
+        where it was when the stop was decided, until the end of the simulation; None without a
+        stop) and ``entered_constrained_cells`` (cells of the true path that are constrained or off
+        the map).
     """
     from .rollout import RolloutAgent, RolloutConfig  # local: rollout imports nothing from sim
 
     config = config or RolloutConfig()
+    model = model or SimModel.lab()
+    params = params or model.params
+    noise = noise or model.noise
     ss = np.random.SeedSequence(seed)
-    r_robot, r_link, r_policy = (np.random.default_rng(s) for s in ss.spawn(3))
+    r_robot, r_link, r_policy, r_bus = (np.random.default_rng(s) for s in ss.spawn(4))
     x, y = world.cell_to_metres(*start_cell)
     clock = SimClock(0.0)
-    robot = SimJetbot(x, y, yaw, params=params, noise=noise, rng=r_robot)
-    mpc = SimMPC(robot)
+    robot = SimJetbot(x, y, yaw, params=params, noise=noise, rng=r_robot, watchdog=model.watchdog)
+    bus = MotorBus(model, r_bus)
+    mpc = SimMPC(robot, bus, model.server, params=params)
     link = PoseLink(drop=drop, jitter=jitter, rng=r_link)
-    act = SimActuator(robot, mpc, clock)
-    agent = RolloutAgent(world, probs, act, config, t_start=0.0, rng=r_policy, out_path=out_path,
+    act = SimActuator(robot, mpc, clock, bus)
+    agent = RolloutAgent(world, probs, act, config, t_start=0.0, rng=r_policy, out_path=out_path, bag=bag,
                          meta={"robot": "simulated Jetbot", "sim": {"drop": drop, "jitter": jitter, "seed": seed,
-                                                                    "noise": noise.__dict__,
+                                                                    "model": model.to_dict(),
                                                                     "start_cell": list(start_cell)},
                                **(meta or {})})
+    stop_mask = np.zeros(world.n_states, dtype=bool)
+    if world.constraint_ids:
+        stop_mask = world.constraint_masks().any(-1)
     dt = 1.0 / physics_hz
     n_ctrl = max(1, int(round(physics_hz / params.rate_hz)))
     n_pose = max(1, int(round(physics_hz / (pose_hz or params.rate_hz))))
+    n_guard = max(1, int(round(physics_hz / config.stop_guard_hz)))
     per_step = config.timing.t_arrive + config.move_timeout + 2.0
     t_max = max_sim_time if max_sim_time is not None else config.safety.startup_timeout + per_step * (config.max_steps + 1)
-    trace = []
+    trace: list[tuple[float, float, float, float]] = []
+    entered: list[tuple[int, int] | None] = []
+    stop_at: tuple[float, float] | None = None
+    travel = 0.0
+    t_end: float | None = None
     k = 0
+
+    def deliver_motor(until: float) -> None:
+        while bus.next_time() <= until:
+            te, target, motor, source = bus.pop()
+            robot.advance_to(te)
+            clock.t = max(clock.t, te)
+            if target == "robot":
+                robot.command(motor, te)
+            else:
+                agent.on_motor_observed(motor, te, source)
+
+    def look(now: float) -> None:
+        nonlocal stop_at, travel
+        if stop_at is None and agent.stop_event is not None:
+            stop_at = (robot.x, robot.y)
+        if stop_at is not None:
+            travel = max(travel, math.hypot(robot.x - stop_at[0], robot.y - stop_at[1]))
+        cell = world.metres_to_cell(robot.x, robot.y)
+        if (cell is None or stop_mask[world.state_index(*cell)]) and (not entered or entered[-1] != cell):
+            entered.append(cell)
+
     try:
-        while not agent.done:
+        while True:
             k += 1
-            now = clock.advance(dt)
-            robot.step(dt, now - dt)
+            t_next = k * dt
+            deliver_motor(t_next)
+            robot.advance_to(t_next)
+            now = clock.t = t_next
+            look(now)
             if k % n_pose == 0:
                 link.send(robot.pose_message(now), now)
                 trace.append((now, robot.x, robot.y, robot.yaw))
@@ -308,15 +546,26 @@ def run_sim_rollout(world: World, probs, start_cell: tuple[int, int], config=Non
                 mpc.on_pose(msg)
                 agent.on_pose(msg, now)
             if k % n_ctrl == 0:
-                if config.mode == "mpc":
-                    res = mpc.tick(now)
-                    if res is not None:
-                        agent.on_move_result(res.success, now)
-                if hook is not None:
-                    hook(now, agent, robot, link)
-                agent.tick(now)
+                for gid, ok in mpc.tick(now):
+                    if act.goal_ids and gid == act.goal_ids[-1]:
+                        agent.on_move_result(ok, now)
+                if not agent.done:
+                    if hook is not None:
+                        hook(now, agent, robot, link)
+                    agent.tick(now)
+            elif mpc.active:
+                mpc.tick(now)
+            if k % n_guard == 0:
+                agent.guard(now)
+            look(now)
             if now > t_max and not agent.done:
                 agent.interrupt(f"simulation time limit {t_max:g} s reached", now)
+            if agent.finished(now) and not mpc.active:
+                t_end = now if t_end is None else t_end
+                if now - t_end >= tail:
+                    break
+            else:
+                t_end = None
     except BaseException as e:  # Ctrl-C or a bug: keep what was recorded, flagged truncated
         if not agent.done:
             agent.interrupt(f"{type(e).__name__}: {e}", clock.now())
@@ -324,4 +573,8 @@ def run_sim_rollout(world: World, probs, start_cell: tuple[int, int], config=Non
     return SimResult(agent=agent, robot=robot, link=link, true_trace=np.asarray(trace).reshape(-1, 4),
                      path=agent.recorder.path, sim_time=clock.now(),
                      extras={"goals": mpc.goals, "wheel_commands": act.wheel_commands, "cancels": act.cancels,
-                             "references": len(act.references)})
+                             "cancels_rejected": mpc.cancels_rejected, "references": len(act.references),
+                             "travel_after_stop_m": None if stop_at is None else float(travel),
+                             "entered_constrained_cells": [None if c is None else list(c) for c in entered],
+                             "guard_zeros": agent.guard_zeros, "overrides": agent.overrides,
+                             "model": model.name})

@@ -54,7 +54,8 @@ def test_a_recorded_file_loads_as_demonstrations_in_the_simulator_layout(world, 
     centres = torch.as_tensor(world.state_positions(), dtype=torch.float32)[s]
     assert (td["position"][0] - centres).abs().max() < 0.05
     assert td["constraint_cost"].sum() == 0 and td["next", "constraint_cost"].sum() == 0  # it avoids the walls
-    assert torch.equal(td["next", "position"][0, :-1], td["position"][0, 1:])
+    # the robot is at rest between a move and the next decision (the lab model: within the last command's latency)
+    assert torch.allclose(td["next", "position"][0, :-1], td["position"][0, 1:], atol=5e-3)
     # reward: 0 on the way, the exit tail gamma / (1 - gamma) * r(exit) on entering the exit
     g = world.gamma
     assert td["next", "reward"][0, :-1].abs().max() == 0

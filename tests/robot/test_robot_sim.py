@@ -26,8 +26,17 @@ def test_robot_defaults_match_the_lab_file():
 
 
 def test_wheel_mapping_round_trip_and_input_limit():
-    m = wheels_from_twist(0.1, 1.0, P)
-    assert twist_from_wheels(m, P) == pytest.approx((0.1, 1.0))
+    m = wheels_from_twist(0.3, 1.0, P)  # both wheels outside their dead zones: exact
+    assert min(abs(m.right), abs(m.left)) > max(abs(d) for d in P.deadzones)
+    assert twist_from_wheels(m, P) == pytest.approx((0.3, 1.0))
+    A = RobotParams.assumed()
+    assert twist_from_wheels(wheels_from_twist(0.1, 1.0, A), A) == pytest.approx((0.1, 1.0))
+    # a slow wheel is lifted to its dead zone, so it turns; below a quarter of it, it stays
+    slow = wheels_from_twist(0.05, 0.0, P)
+    assert (slow.right, slow.left) == (P.deadzones[0], P.deadzones[1])
+    assert twist_from_wheels(Motor(0.05, -0.05), P) == (0.0, 0.0)  # inside the dead zones: no motion
+    tiny = wheels_from_twist(0.001, 0.0, P)
+    assert 0 < tiny.right < 0.25 * P.deadzones[0]
     big = wheels_from_twist(2.0, 30.0, P)  # far beyond the motors: scaled down, curvature kept
     assert max(abs(big.right), abs(big.left)) == pytest.approx(0.6)
     v, w = twist_from_wheels(big, P)
