@@ -571,6 +571,20 @@ def world_from_dict(data: dict[str, Any], source: str = "<dict>", **overrides: A
                        f"'{cid}' needs a threshold >= 0; give b_values['{cid}'] or b_values['default']")
         b[cid] = checked.get(cid, checked.get("default")) * scale
 
+    drift = None
+    if data.get("drift") is not None:
+        dr = data["drift"]
+        fix = 'expected {"move": [dx, dy], "probability": p} with integer cells dx, dy and 0 <= p < 1'
+        if not isinstance(dr, dict) or set(dr) != {"move", "probability"}:
+            raise _err(where, "drift", f"{fix}, got {fmt_value(dr)}")
+        mv, pd = dr["move"], dr["probability"]
+        if not (isinstance(mv, list) and len(mv) == 2 and all(isinstance(x, int) and not isinstance(x, bool)
+                                                               for x in mv)):
+            raise _err(where, "drift.move", f"{fix}, got move={fmt_value(mv)}")
+        if isinstance(pd, bool) or not isinstance(pd, (int, float)) or not 0 <= pd < 1:
+            raise _err(where, "drift.probability", f"{fix}, got probability={fmt_value(pd)}")
+        drift = ((int(mv[0]), int(mv[1])), float(pd))
+
     nu0_cells = None
     if data.get("nu0") is not None:
         raw = data["nu0"]
@@ -606,6 +620,8 @@ def world_from_dict(data: dict[str, Any], source: str = "<dict>", **overrides: A
         spec["exit_reward"] = [float(x) for x in seg_rewards]
     if nu0_cells is not None:
         spec["nu0"] = [list(c) for c in nu0_cells]
+    if drift is not None:  # only when present, so worlds without wind keep their fingerprint
+        spec["drift"] = {"move": list(drift[0]), "probability": drift[1]}
     for f in ("description", "source", "name"):
         if f in data:
             spec[f] = data[f]
@@ -613,7 +629,7 @@ def world_from_dict(data: dict[str, Any], source: str = "<dict>", **overrides: A
         shape=shape, gridsize=gridsize, origin=(float(origin[0]), float(origin[1])),
         actions=np.asarray(acts, dtype=np.int64), action_names=tuple(names), noise=noise,
         exits=tuple(exit_cells), exit_rewards=exit_rewards, constraints=constraints, b=b,
-        gamma=gamma, nu0_cells=nu0_cells, spec=spec, source=source,
+        gamma=gamma, nu0_cells=nu0_cells, spec=spec, source=source, drift=drift,
     )
     if not world.free_mask().any() and nu0_cells is None:
         raise _err(where, "obstacles", "every cell is an exit or constrained, so the default nu0 is empty; "
