@@ -37,9 +37,9 @@ def test_wheel_mapping_round_trip_and_input_limit():
     assert twist_from_wheels(Motor(0.05, -0.05), P) == (0.0, 0.0)  # inside the dead zones: no motion
     tiny = wheels_from_twist(0.001, 0.0, P)
     assert 0 < tiny.right < 0.25 * P.deadzones[0]
-    big = wheels_from_twist(2.0, 30.0, P)  # far beyond the motors: scaled down, curvature kept
+    big = wheels_from_twist(2.0, 30.0, A)  # far beyond the motors: scaled down, curvature kept
     assert max(abs(big.right), abs(big.left)) == pytest.approx(0.6)
-    v, w = twist_from_wheels(big, P)
+    v, w = twist_from_wheels(big, A)
     assert w / v == pytest.approx(30.0 / 2.0)
 
 
