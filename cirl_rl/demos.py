@@ -79,6 +79,10 @@ def load_demonstrations(path: str | Path, world: World | None = None) -> Demonst
         ValueError: the file is not a demonstrations file.
     """
     path = Path(path)
+    from .bag_demos import is_rosbag2, load_bag_demonstrations  # a ROS 2 bag: poses -> cells (bag_demos.py)
+
+    if is_rosbag2(path):
+        return load_bag_demonstrations(path, world)
     data = torch_load(path, "demonstrations file")
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise ValueError(f"{path}: not a cirl-rl demonstrations file (field 'format' should be {FORMAT!r}); "

@@ -51,9 +51,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 from tensordict import TensorDict
 
+from cirl_rl.bag_demos import episode_tensordict, exit_tails
 from cirl_rl.demos import save_demonstrations
 from cirl_rl.world import World
 
@@ -74,45 +74,14 @@ class Transition:
     t_end: float
 
 
-def exit_tails(world: World) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(r_tail [S], psi_tail [S, K])``: ``gamma / (1 - gamma) * mean_a`` of the reward / cost on exits, else 0."""
-    g = world.gamma / (1.0 - world.gamma)
-    ex = torch.as_tensor(world.exit_mask())
-    r = torch.as_tensor(world.reward(), dtype=torch.float64).mean(-1)
-    psi = torch.as_tensor(world.constraint_masks(), dtype=torch.float64)
-    return torch.where(ex, g * r, 0.0), torch.where(ex.unsqueeze(-1), g * psi, 0.0)
-
-
 def transitions_to_tensordict(world: World, steps: list[Transition], truncated: bool) -> TensorDict:
-    """``[1, T]`` TensorDict of ``steps`` (module docstring); ``truncated`` flags the last step if not terminated."""
-    T = len(steps)
-    K = len(world.constraint_ids)
-    psi = torch.as_tensor(world.constraint_masks(), dtype=torch.float64)  # [S, K], the same for every action
-    r = torch.as_tensor(world.reward(), dtype=torch.float64)              # [S, A]
-    r_tail, psi_tail = exit_tails(world)
-    s = torch.tensor([st.s for st in steps], dtype=torch.int64).reshape(1, T)
-    a = torch.tensor([st.a for st in steps], dtype=torch.int64).reshape(1, T)
-    s2 = torch.tensor([st.s2 for st in steps], dtype=torch.int64).reshape(1, T)
-    term = torch.tensor([st.terminated for st in steps], dtype=torch.bool).reshape(1, T, 1)
-    trunc = torch.zeros(1, T, 1, dtype=torch.bool)
-    if T and truncated and not steps[-1].terminated:
-        trunc[0, -1, 0] = True
-    t = torch.arange(T, dtype=torch.int64).reshape(1, T, 1)
-    pos = torch.tensor([st.position for st in steps], dtype=torch.float32).reshape(1, T, 2)
-    pos2 = torch.tensor([st.next_position for st in steps], dtype=torch.float32).reshape(1, T, 2)
-    fs, fs2, fa = s.reshape(-1), s2.reshape(-1), a.reshape(-1)
-    cost = (psi[fs] + psi_tail[fs2]).to(torch.float32).reshape(1, T, K)
-    reward = (r[fs, fa] + r_tail[fs2]).to(torch.float32).reshape(1, T, 1)
-    prev_cost = torch.cat([torch.zeros(1, min(T, 1), K), cost[:, :-1]], dim=1) if T else torch.zeros(1, 0, K)
-    false = torch.zeros(1, T, 1, dtype=torch.bool)
-    return TensorDict({
-        "observation": s, "action": a, "step_count": t, "position": pos, "constraint_cost": prev_cost,
-        "done": false.clone(), "terminated": false.clone(), "truncated": false.clone(),
-        "mask": torch.ones(1, T, dtype=torch.bool),
-        "next": TensorDict({"observation": s2, "position": pos2, "constraint_cost": cost, "reward": reward,
-                            "terminated": term, "truncated": trunc, "done": term | trunc, "step_count": t + 1},
-                           batch_size=[1, T]),
-    }, batch_size=[1, T])
+    """``[1, T]`` TensorDict of ``steps`` (module docstring); ``truncated`` flags the last step if not terminated.
+
+    The layout is :func:`cirl_rl.bag_demos.episode_tensordict`'s, shared with demonstrations read from bags.
+    """
+    return episode_tensordict(world, [st.s for st in steps], [st.a for st in steps], [st.s2 for st in steps],
+                              [st.position for st in steps], [st.next_position for st in steps],
+                              [st.terminated for st in steps], truncated)
 
 
 class TrajectoryRecorder:
