@@ -16,7 +16,7 @@ budget ``(1 - gamma) b`` carry the same factor ``(1 - gamma)``, this one ``xi`` 
 sensitivity ``d(r^T mu*) / d((1 - gamma) b)`` and the sensitivity of the expected discounted
 return ``d(r^T mu* / (1 - gamma)) / db``: there is no unit conversion to make.
 
-Solvers are cvxpy + Clarabel. Exact side only: these functions read ``P``.
+Solvers are cvxpy + Clarabel (imported when a solve first runs). Exact side only: these functions read ``P``.
 """
 
 from __future__ import annotations
@@ -25,13 +25,27 @@ import math
 import warnings
 from dataclasses import dataclass, field
 
-import cvxpy as cp
 import numpy as np
 import scipy.sparse as sp
 import torch
 
 from . import exact
 from .cmdp import TabularCMDP
+
+
+class _LazyModule:
+    """cvxpy, imported on first use (1-2 s): only a command that runs an LP or a convex solve pays for it."""
+
+    def __init__(self, name: str):
+        self._name = name
+
+    def __getattr__(self, attr):
+        import importlib
+
+        return getattr(importlib.import_module(self._name), attr)
+
+
+cp = _LazyModule("cvxpy")
 
 __all__ = [
     "ConstraintInfeasibleError",
@@ -435,9 +449,13 @@ class _Lagrangian:
     grad: torch.Tensor   # [K] gradient of g: (1 - gamma) b - Psi^T mu
 
 
-def _lagrangian(cmdp: TabularCMDP, r: torch.Tensor, beta: float, xi: torch.Tensor) -> _Lagrangian:
-    """Exact soft solve of ``r - Psi xi`` (eq. (2.3)) and the dual function ``g(xi) = max_pi L(pi, xi)``."""
-    sol = exact.soft_policy_iteration(cmdp.P, r - torch.einsum("sak,k->sa", cmdp.Psi, xi), cmdp.gamma, beta)
+def _lagrangian(cmdp: TabularCMDP, r: torch.Tensor, beta: float, xi: torch.Tensor,
+                warm: _Lagrangian | None = None) -> _Lagrangian:
+    """Exact soft solve of ``r - Psi xi`` (eq. (2.3)) and the dual function ``g(xi) = max_pi L(pi, xi)``.
+
+    ``warm``: the solve at nearby duals; its policy starts soft policy iteration (fewer Newton steps)."""
+    sol = exact.soft_policy_iteration(cmdp.P, r - torch.einsum("sak,k->sa", cmdp.Psi, xi), cmdp.gamma, beta,
+                                      pi0=None if warm is None else warm.sol.pi)
     sigma = exact.state_occupancy(cmdp.P, cmdp.nu0, sol.pi, cmdp.gamma)
     mu = sigma.unsqueeze(-1) * sol.pi
     costs = exact.constraint_values(mu, cmdp.Psi)
@@ -568,7 +586,7 @@ def _gradient_step(cmdp: TabularCMDP, r: torch.Tensor, beta: float, lag: _Lagran
     """The thesis's projected step ``xi <- max(0, xi - eta grad g)``, halving ``eta`` until ``g`` decreases enough."""
     slack = 1e-13 * (1 + abs(lag.g))
     for _ in range(60):
-        new = _lagrangian(cmdp, r, beta, (lag.xi - eta * lag.grad).clamp_min(0))
+        new = _lagrangian(cmdp, r, beta, (lag.xi - eta * lag.grad).clamp_min(0), warm=lag)
         dx = new.xi - lag.xi
         if new.g <= lag.g + float(lag.grad @ dx) + float(dx @ dx) / (2 * eta) + slack:
             break
@@ -591,7 +609,7 @@ def _newton_step(cmdp: TabularCMDP, r: torch.Tensor, beta: float, lag: _Lagrangi
     slack = 1e-13 * (1 + abs(lag.g))           # g is only known to rounding
     t = 1.0
     for _ in range(60):
-        new = _lagrangian(cmdp, r, beta, (xi + t * d).clamp_min(0))
+        new = _lagrangian(cmdp, r, beta, (xi + t * d).clamp_min(0), warm=lag)
         if new.g <= lag.g + 1e-4 * float(grad @ (new.xi - xi)) + slack:
             return new
         t /= 2

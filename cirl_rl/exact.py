@@ -13,6 +13,7 @@ entropy term kept, as in the thesis's ``soft.pi_values``:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -88,23 +89,25 @@ def soft_value_iteration(P, r, gamma: float, beta: float, tol: float = 1e-12,
                          max_iter: int = 100_000) -> SoftSolution:
     """Soft value iteration to the soft Bellman optimality fixed point (eq. (2.5)-(2.7)).
 
-    Stops when the sup-norm error bound ``gamma / (1 - gamma) * ||V_k+1 - V_k||_inf`` falls below ``tol``
-    for every run in the batch.
+    Stops when the sup-norm error bound ``gamma / (1 - gamma) * ||V_k+1 - V_k||_inf`` falls below
+    ``tol * max(1, ||V||_inf)`` (relative to the value scale, floored at the rounding error) for every run.
 
     Args:
         P: ``[S, A, S']``. r: ``[*, S, A]``. gamma: discount. beta: temperature (0: hard max).
     """
     P, r = as64(P), as64(r)
     V = torch.zeros(r.shape[:-1], dtype=_DT)
+    floor = 64 * torch.finfo(_DT).eps / (1 - gamma)  # rounding floor of the fixed point
     for k in range(1, max_iter + 1):
         Q = soft_bellman_q(P, r, V, gamma)
         V_new = soft_value(Q, beta)
         err = (V_new - V).abs().max().item() * gamma / (1 - gamma)
         V = V_new
-        if err < tol:
+        if err <= max(tol, floor) * max(1.0, V.abs().max().item()):
             break
     else:
-        raise RuntimeError(f"soft_value_iteration: no convergence to tol={tol} in {max_iter} iterations")
+        raise RuntimeError(f"soft_value_iteration: no convergence to tol={tol} (relative) in {max_iter} iterations "
+                           f"at gamma={gamma:g}; raise max_iter or use soft_policy_iteration")
     Q = soft_bellman_q(P, r, V, gamma)
     return SoftSolution(Q=Q, V=soft_value(Q, beta), pi=softmax_policy(Q, beta), iterations=k)
 
@@ -129,25 +132,39 @@ def soft_policy_evaluation(P, r, pi, gamma: float, beta: float) -> tuple[torch.T
 
 
 def soft_policy_iteration(P, r, gamma: float, beta: float, tol: float = 1e-12,
-                          max_iter: int = 1_000) -> SoftSolution:
+                          max_iter: int = 1_000, pi0: torch.Tensor | None = None) -> SoftSolution:
     """Soft policy iteration: exact evaluation, then ``pi <- softmax(Q / beta)``, to a tolerance.
 
-    This is NPG (eq. (2.10)) with step ``eta = (1 - gamma) / beta`` (footnote 2 of §2.3).
-    Stops when ``||Q_k+1 - Q_k||_inf < tol``. Requires ``beta > 0``.
+    This is NPG (eq. (2.10)) with step ``eta = (1 - gamma) / beta`` (footnote 2 of §2.3), i.e. Newton's
+    method on the soft Bellman equation: quadratic convergence near the fixed point, for every ``beta > 0``.
+
+    Stopping is relative to the value scale, so that it holds across temperatures (``|Q|`` grows like
+    ``beta log A / (1 - gamma)``): ``||Q_k+1 - Q_k||_inf <= max(tol, eps_floor) * max(1, ||Q||_inf)``,
+    where ``eps_floor = 64 eps / (1 - gamma)`` is the rounding floor of the linear solve (its condition
+    number is at most ``(1 + gamma) / (1 - gamma)``). Requires ``beta > 0``.
+
+    Args:
+        pi0: ``[*, S, A]`` policy to start from (a warm start, e.g. the solution for nearby duals);
+            default uniform.
     """
-    if beta <= 0:
+    if not beta > 0:
         raise ValueError("soft_policy_iteration needs beta > 0; use soft_value_iteration(beta=0) for the hard max")
     P, r = as64(P), as64(r)
-    pi = torch.full_like(r, 1.0 / r.shape[-1])
-    Q_old = None
+    pi = torch.full_like(r, 1.0 / r.shape[-1]) if pi0 is None else as64(pi0).expand_as(r).clone()
+    rel = max(float(tol), 64 * torch.finfo(_DT).eps / (1 - gamma))
+    Q_old, change = None, math.inf
     for k in range(1, max_iter + 1):
         Q, V = soft_policy_evaluation(P, r, pi, gamma, beta)
         pi = softmax_policy(Q, beta)
-        if Q_old is not None and (Q - Q_old).abs().max().item() < tol:
-            break
+        if Q_old is not None:
+            change = (Q - Q_old).abs().max().item()
+            if change <= rel * max(1.0, Q.abs().max().item()):
+                break
         Q_old = Q
     else:
-        raise RuntimeError(f"soft_policy_iteration: no convergence to tol={tol} in {max_iter} iterations")
+        raise RuntimeError(f"soft_policy_iteration: no convergence in {max_iter} iterations at beta={beta:g} "
+                           f"(last change of Q {change:.3g}, |Q| up to {Q.abs().max().item():.3g}); raise max_iter, "
+                           f"or use soft_value_iteration")
     Q, V = soft_policy_evaluation(P, r, pi, gamma, beta)
     return SoftSolution(Q=Q, V=V, pi=pi, iterations=k)
 
