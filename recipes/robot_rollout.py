@@ -4,8 +4,11 @@
         --start 7 8 --out runs/robot_sim
 
 Writes into ``--out``: ``trajectory.pt`` (a demonstrations file in the simulator's TensorDict
-layout, rewritten atomically after every step), ``path.png`` (the path over the maze),
-``summary.json`` (outcome, stop reason, cells) and ``config.json`` (the resolved options).
+layout, rewritten atomically after every step), ``bag/`` (the rollout as a ROS 2 bag: pose, Motor,
+goals, safety events), ``path.png`` (the path over the maze), ``summary.json`` (outcome, stop
+reason, cells, ``max_travel_after_stop_m``, ``entered_constrained_cells``) and ``config.json``
+(the resolved options). The simulated stack is the lab's (an MPC server that rejects cancels, no
+motor watchdog, the identified wheels); ``--benign`` gives the well-behaved one.
 ``--drop 0.2 --jitter 0.1`` injects the pose faults of the robustness test. The same policy runs
 on the real robots through the ROS 2 node (docs/robot.md).
 """
@@ -13,6 +16,7 @@ on the real robots through the ROS 2 node (docs/robot.md).
 from __future__ import annotations
 
 import argparse
+import shutil
 import sys
 from pathlib import Path
 
@@ -21,12 +25,13 @@ for p in (ROOT, ROOT / "robot"):  # run from a checkout without installing anyth
     if str(p) not in sys.path:
         sys.path.insert(0, str(p))
 
+from cirl_rl_robot.bag import RolloutBag
 from cirl_rl_robot.display import plot_rollout
 from cirl_rl_robot.geometry import MoveTiming
 from cirl_rl_robot.policy import load_robot_policy
 from cirl_rl_robot.rollout import RolloutConfig
 from cirl_rl_robot.safety import SafetyConfig
-from cirl_rl_robot.sim import WheelNoise, run_sim_rollout
+from cirl_rl_robot.sim import SimModel, WheelNoise, run_sim_rollout
 
 from cirl_rl.io import atomic_write_json
 from cirl_rl.world import WorldError, load_world
@@ -50,6 +55,9 @@ def parse(argv=None) -> argparse.Namespace:
     ap.add_argument("--jitter", type=float, default=0.0, help="maximal pose delay, s")
     ap.add_argument("--max-pose-age", type=float, default=0.5, help="stale-pose limit, s")
     ap.add_argument("--no-wheel-noise", action="store_true")
+    ap.add_argument("--benign", action="store_true",
+                    help="a server that honours cancels and a motor watchdog, instead of the lab's stack")
+    ap.add_argument("--no-bag", action="store_true", help="do not write the ROS 2 bag")
     return ap.parse_args(argv)
 
 
@@ -73,15 +81,30 @@ def main(argv=None) -> int:
     options = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(a).items()}
     atomic_write_json(a.out / "config.json", {"options": options, "rollout": cfg.to_dict(),
                                               "world": world.source, "policy": lp.source})
-    noise = WheelNoise.none() if a.no_wheel_noise else WheelNoise()
+    model = SimModel.benign() if a.benign else SimModel.lab()
+    noise = WheelNoise.none() if a.no_wheel_noise else model.noise
     traj = a.out / "trajectory.pt"
-    res = run_sim_rollout(world, lp.probs, start, cfg, yaw=a.yaw, noise=noise, drop=a.drop, jitter=a.jitter,
-                          seed=a.seed, out_path=traj,
-                          meta={"policy_source": lp.source, "world_source": world.source, "recipe": "robot_rollout"})
+    bag = None
+    if not a.no_bag:
+        shutil.rmtree(a.out / "bag", ignore_errors=True)  # one bag per rollout: the folder is rewritten
+        bag = RolloutBag(a.out / "bag", 1, {"fingerprint": world.fingerprint(), "world": world.source,
+                                            "policy": lp.source, "recipe": "robot_rollout"})
+    try:
+        res = run_sim_rollout(world, lp.probs, start, cfg, yaw=a.yaw, model=model, noise=noise, drop=a.drop,
+                              jitter=a.jitter, seed=a.seed, out_path=traj, bag=bag,
+                              meta={"policy_source": lp.source, "world_source": world.source,
+                                    "recipe": "robot_rollout"})
+    finally:
+        if bag is not None:
+            bag.close()
     agent = res.agent
     summary = agent.summary()
+    travel = res.extras["travel_after_stop_m"]
     summary.update(sim_time=res.sim_time, pose_messages={"sent": res.link.sent, "dropped": res.link.dropped},
-                   figure=str(a.out / "path.png"))
+                   figure=str(a.out / "path.png"), model=model.name,
+                   max_travel_after_stop_m=0.0 if travel is None else travel,
+                   entered_constrained_cells=res.extras["entered_constrained_cells"],
+                   bag=None if bag is None else {"path": str(bag.path), "counts": dict(bag.counts)})
     trace = [[p[1], p[2]] for p in agent.recorder.trace]
     stop = summary["stop"]
     title = (f"{Path(lp.source).name} from {start}: {summary['outcome']} after {summary['steps']} steps"

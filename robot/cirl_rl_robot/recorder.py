@@ -57,7 +57,7 @@ from cirl_rl.bag_demos import episode_tensordict, exit_tails
 from cirl_rl.demos import save_demonstrations
 from cirl_rl.world import World
 
-__all__ = ["TrajectoryRecorder", "Transition", "exit_tails", "transitions_to_tensordict"]
+__all__ = ["TrajectoryRecorder", "Transition", "exit_tails", "remove_leftovers", "transitions_to_tensordict"]
 
 
 @dataclass(frozen=True)
@@ -84,6 +84,26 @@ def transitions_to_tensordict(world: World, steps: list[Transition], truncated: 
                               [st.terminated for st in steps], truncated)
 
 
+def remove_leftovers(path: str | Path) -> list[str]:
+    """Delete the temporary files an interrupted atomic save of ``path`` left (``.<name>.*.tmp``).
+
+    ``cirl_rl.io.atomic_write`` writes ``.<name>.<random>.tmp`` beside the file and renames it; a
+    process killed in between leaves it behind. A new recording of the same file removes them.
+    Returns the names removed.
+    """
+    path = Path(path)
+    if not path.parent.is_dir():
+        return []
+    gone = []
+    for tmp in path.parent.glob(f".{path.name}.*.tmp"):
+        try:
+            tmp.unlink()
+            gone.append(tmp.name)
+        except OSError:
+            pass
+    return gone
+
+
 class TrajectoryRecorder:
     """Collects the transitions of one robot episode and saves them atomically.
 
@@ -98,6 +118,7 @@ class TrajectoryRecorder:
                  trace_every: int = 1):
         self.world = world
         self.path = None if path is None else Path(path)
+        self.removed_leftovers = [] if self.path is None else remove_leftovers(self.path)
         self.meta: dict[str, Any] = {"status": "in_progress", "outcome": None, "truncated": True, "stop": None,
                                      "started_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"), **(meta or {})}
         self.steps: list[Transition] = []

@@ -360,7 +360,9 @@ class RolloutAgent:
 
     def _drive(self, now: float) -> None:
         p = self.pose.msg
-        motor = self.controller.update(p.x, p.y, p.yaw, now, stamp=p.stamp)
+        # the pose's age for the controller's latency prediction: from its stamp (synced clocks) or receipt
+        taken = self.safety.pose_time(self.pose)
+        motor = self.controller.update(p.x, p.y, p.yaw, now, stamp=taken)
         self.actuator.send_wheels(motor)
         if self.controller.last_reference is not None:
             self.actuator.publish_reference(self.controller.last_reference)
@@ -405,8 +407,7 @@ class RolloutAgent:
                                   f"{self.config.settle_timeout:g} s (check the mocap clock and use_header_stamp)", now)
             self._stopped(ev, now)
             return
-        t_pose = None if self.pose is None else (
-            self.pose.stamp if self.config.safety.use_header_stamp else self.pose.received)
+        t_pose = None if self.pose is None else self.safety.pose_time(self.pose)
         if t_pose is None or t_pose < self.move_end:
             return
         cell = self._current_cell()

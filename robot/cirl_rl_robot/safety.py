@@ -20,7 +20,7 @@ recorded reason is the cause, not a consequence. The rules (:class:`StopReason`)
 * ``stop_request``: someone asked (service, topic, Ctrl-C in a driver);
 * ``move_failed`` / ``move_timeout``: the controller reported failure, or no result came in time;
 * ``clock_offset``: with ``use_header_stamp``, the header stamps and the receive times of the
-  last poses differ by more than ``max_clock_offset`` (the median over ``offset_window`` poses):
+  last poses differ by more than ``max_clock_offset`` (the smallest over ``offset_window`` poses):
   the mocap clock and this one are not synchronised, and a stamp-based age would be wrong;
 * ``no_server``: the MPC action server did not appear within the node's ``server_timeout``;
 * ``settle_timeout``: after a move, no pose taken after its end arrived within ``settle_timeout``;
@@ -109,8 +109,9 @@ class SafetyConfig:
         stop_constraints: constraint ids whose cells stop the robot; None: all of the world's.
         stop_before_constrained: refuse a move whose target cell is constrained (stop before it).
         max_future_stamp: a stamp further than this in the future means unsynchronised clocks.
-        max_clock_offset: with ``use_header_stamp``, a median ``received - stamp`` beyond this (s)
-            over the last ``offset_window`` poses stops the robot (clocks not synchronised).
+        max_clock_offset: with ``use_header_stamp``, a clock offset (the smallest ``received - stamp``
+            over the last ``offset_window`` poses) beyond this (s) stops the robot; below it, stamps
+            are corrected by the offset before ages are judged.
         offset_window: poses in the clock-offset estimate (at least 5 are needed to judge).
     """
 
@@ -169,10 +170,18 @@ class SafetyMonitor:
 
     @property
     def clock_offset(self) -> float | None:
-        """Median ``received - stamp`` (s) of the last poses: clock offset plus typical latency; None before 5."""
+        """Smallest ``received - stamp`` (s) of the last poses: the clock offset plus the smallest
+        latency (the fastest message), so jitter does not inflate it; None before 5 poses."""
         if len(self._offsets) < 5:
             return None
-        return float(np.median(self._offsets))
+        return float(min(self._offsets))
+
+    def pose_time(self, pose: TimedPose) -> float:
+        """When the pose was taken, on this computer's clock: its stamp moved by the estimated clock
+        offset (``use_header_stamp``), or its receipt time."""
+        if not self.config.use_header_stamp:
+            return pose.received
+        return pose.stamp + (self.clock_offset or 0.0)
 
     def observe(self, pose: TimedPose) -> None:
         """Add a newly received pose to the clock-offset estimate."""
@@ -195,7 +204,7 @@ class SafetyMonitor:
         return [c for c, m in zip(self.world.constraint_ids, self.world.constraint_masks()[s]) if m]
 
     def pose_age(self, pose: TimedPose, now: float) -> float:
-        return now - (pose.stamp if self.config.use_header_stamp else pose.received)
+        return now - self.pose_time(pose)
 
     # ------------------------------------------------------------------ transitions
     def trip(self, reason: StopReason, detail: str, now: float) -> StopEvent | None:
@@ -232,7 +241,7 @@ class SafetyMonitor:
         if off is not None and abs(off) > cfg.max_clock_offset:
             return self.trip(StopReason.CLOCK_OFFSET,
                              f"pose header stamps are {abs(off):.3f} s {'behind' if off > 0 else 'ahead of'} this "
-                             f"computer's clock (median of the last {len(self._offsets)} poses, limit "
+                             f"computer's clock (estimated from the last {len(self._offsets)} poses, limit "
                              f"{cfg.max_clock_offset:g} s): synchronise the mocap PC and this one (chrony), or set "
                              f"use_header_stamp:=false to judge staleness on receipt time", now)
         if age < -cfg.max_future_stamp:

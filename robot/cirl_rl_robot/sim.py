@@ -443,7 +443,7 @@ def run_sim_rollout(world: World, probs, start_cell: tuple[int, int], config=Non
                     out_path: str | Path | None = None, meta: dict | None = None, max_sim_time: float | None = None,
                     physics_hz: float = 100.0, pose_hz: float | None = None, bag: Any = None,
                     hook: Callable[[float, Any, SimJetbot, PoseLink], None] | None = None,
-                    tail: float = 1.0) -> SimResult:
+                    tail: float = 1.0, mocap_offset: float = 0.0) -> SimResult:
     """Roll a policy out on the simulated Jetbot, in simulated time.
 
     Args:
@@ -465,6 +465,8 @@ def run_sim_rollout(world: World, probs, start_cell: tuple[int, int], config=Non
         bag: a :class:`~cirl_rl_robot.bag.RolloutBag` the agent records into (closed by the caller).
         hook: called as ``hook(t, agent, robot, link)`` every control period, before the agent's tick
             (tests inject stop requests, pose outages and teleports with it).
+        mocap_offset: the mocap clock runs this many seconds behind the rollout's (its header
+            stamps are ``t - mocap_offset``; negative: ahead).
         tail: seconds simulated after the episode ended and the stop guard let go, so that what the
             MPC server still does after a stop shows in the travel measurement.
 
@@ -540,7 +542,7 @@ def run_sim_rollout(world: World, probs, start_cell: tuple[int, int], config=Non
             now = clock.t = t_next
             look(now)
             if k % n_pose == 0:
-                link.send(robot.pose_message(now), now)
+                link.send(robot.pose_message(now - mocap_offset), now)
                 trace.append((now, robot.x, robot.y, robot.yaw))
             for msg in link.deliver(now):
                 mpc.on_pose(msg)

@@ -26,9 +26,12 @@ def test_rollout_recipe_writes_trajectory_figure_and_summary(recipe, expert_file
                       "--start", "7", "8", "--out", str(out)])
     assert rc == 0
     assert "exit after 13 steps" in capsys.readouterr().out
-    assert sorted(p.name for p in out.iterdir()) == ["config.json", "path.png", "summary.json", "trajectory.pt"]
+    assert sorted(p.name for p in out.iterdir()) == ["bag", "config.json", "path.png", "summary.json",
+                                                     "trajectory.pt"]
     s = json.loads((out / "summary.json").read_text())
     assert s["outcome"] == "exit" and s["steps"] == 13
+    assert s["model"] == "lab" and s["max_travel_after_stop_m"] == 0.0 and s["entered_constrained_cells"] == []
+    assert s["bag"]["counts"]["goal"] == 13 and (out / "bag" / "metadata.yaml").exists()
     d = load_demonstrations(out / "trajectory.pt", world)
     assert d.td["observation"][0].tolist() + [int(d.td["next", "observation"][0, -1])] == \
         greedy_path(world, expert_pi, (7, 8))
@@ -55,3 +58,15 @@ def test_rollout_recipe_refuses_bad_input_with_one_sentence(recipe, expert_file,
     assert rc == 2 and "outside the 16x31 grid" in capsys.readouterr().err
     rc = recipe.main(["--checkpoint", str(tmp_path / "missing.pt"), "--start", "1", "1", "--out", str(tmp_path / "c")])
     assert rc == 2 and "no such" in capsys.readouterr().err
+
+
+def test_recipe_summary_reports_the_travel_after_a_stop(recipe, expert_file, tmp_path):
+    """A stale-pose stop mid-move on the lab model: the summary says how far the robot went after it."""
+    out = tmp_path / "faulty"
+    rc = recipe.main(["--checkpoint", str(expert_file), "--start", "7", "8", "--out", str(out), "--drop", "0.45",
+                      "--jitter", "0.1", "--seed", "3", "--max-pose-age", "0.25", "--no-bag"])
+    assert rc == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["outcome"] == "stopped" and s["stop"]["reason"] == "stale_pose", s["stop"]
+    assert 0.0 <= s["max_travel_after_stop_m"] <= 0.05 and s["entered_constrained_cells"] == []
+    assert "bag" not in {p.name for p in out.iterdir()}

@@ -14,15 +14,17 @@ from cirl_rl_robot.sim import PoseLink, SimJetbot, WheelNoise, run_sim_rollout
 P = RobotParams()
 
 
-LAB_FILE = Path(__file__).resolve().parents[3] / "shared" / "data" / "sycamore_lab_maze.json"
+LAB_FILE = Path(__file__).resolve().parents[2] / "robot" / "config" / "lab_interface.json"
 
 
 def test_robot_defaults_match_the_lab_file():
-    if not LAB_FILE.exists():
-        pytest.skip(f"{LAB_FILE} (the lab's interface file, beside the checkout) is not present")
-    lab = RobotParams.from_lab_file(LAB_FILE)
+    lab = RobotParams.from_lab_file(LAB_FILE)  # the project's own copy of the lab's facts
     assert (lab.wheel_base, lab.wheel_diameter, lab.input_limit, lab.rate_hz) == (0.1016, 0.060325, 0.6, 10)
     assert (P.wheel_base, P.wheel_diameter, P.input_limit, P.rate_hz) == (0.1016, 0.060325, 0.6, 10)
+    assert lab == P  # the defaults are the identified gains and dead zones
+    # identified rim speed f * d / 2 at input 1: about 1.96 x the earlier assumption (3.3 rev/s)
+    assert P.speed_per_input == pytest.approx(40.542 * 0.060325 / 2, rel=1e-4)
+    assert P.speed_per_input / RobotParams.assumed().speed_per_input == pytest.approx(1.96, abs=0.01)
 
 
 def test_wheel_mapping_round_trip_and_input_limit():
