@@ -141,7 +141,7 @@ def test_greedy_expert_reaches_an_exit_from_a_start_cell(world, expert_pi, greed
     assert math.dist((res.robot.x, res.robot.y), world.state_to_metres(states[-1])) < 0.03
     # each move takes the pattern's 2 s plus the wait for a fresh pose
     times = np.array([[st.t_start, st.t_end] for st in res.agent.recorder.steps])
-    assert np.all((times[:, 1] - times[:, 0] >= 2.0) & (times[:, 1] - times[:, 0] < 2.6))
+    assert np.all((times[:, 1] - times[:, 0] >= 2.0 - 1e-9) & (times[:, 1] - times[:, 0] < 2.6))
     if mode == "mpc":
         assert res.extras["goals"] == len(states) - 1
     else:
