@@ -119,6 +119,13 @@ def test_iq_needs_an_expert_episode_start():
         loss(TensorDict({"expert": td}, batch_size=[1]))
 
 
+def test_iq_set_keys_renames_the_batches():
+    _, loss = _iq2(divergence="plain", second_term="v0", absorbing="zero")
+    loss.set_keys(expert="demos")
+    out = loss(TensorDict({"demos": EXPERT2}, batch_size=[1]))
+    assert out["loss_qvalue"].item() == pytest.approx(_hand_loss("plain", "v0", False, "zero"))
+
+
 def test_iq_rejects_unknown_options():
     q = TabularSoftQ(1, 2, 2)
     for kw in ({"divergence": "kl"}, {"second_term": "v1"}, {"absorbing": "drop"}, {"alpha": 0.0}):

@@ -1,4 +1,5 @@
-"""TD evaluation of the constraint Q-function ``Q_Psi[R, S, A, K]`` under ``pi`` (Q-CIRL), as a TorchRL ``LossModule``."""
+"""TD evaluation of the constraint Q-function ``Q_Psi[R, S, A, K]`` under ``pi`` (Q-CIRL), as a TorchRL
+``LossModule``."""
 
 from __future__ import annotations
 
@@ -76,7 +77,8 @@ class ConstraintQLoss(LossModule):
                              f"(1/n(s, a): each visited pair moves towards its mean target)")
         R, S, A, K = cost_q.Q.shape
         if tuple(Psi.shape) != (S, A, K):
-            raise ValueError(f"ConstraintQLoss: Psi must have shape [{S}, {A}, {K}] to match Q_Psi, got {tuple(Psi.shape)}")
+            raise ValueError(f"ConstraintQLoss: Psi must have shape [{S}, {A}, {K}] to match Q_Psi, "
+                             f"got {tuple(Psi.shape)}")
         if terminal is not None and tuple(terminal.shape) != (S,):
             raise ValueError(f"ConstraintQLoss: terminal must have shape [{S}], got {tuple(terminal.shape)}")
         self._tensor_keys = self._AcceptedKeys()

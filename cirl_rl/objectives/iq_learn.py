@@ -61,10 +61,14 @@ class IQLearnLoss(LossModule):
 
     ``second_term`` (the ``(1 - gamma) E_{nu0}[V(s_0)]`` of eq. (2.25) and its estimates):
         * ``"v0"``: ``(1 - gamma) E_{nu0}[V_r^pi(s_0)]``, with ``nu0`` exactly if given, else over the
-          expert episodes' start states (``step_count == 0``);
+          expert episodes' start states (``step_count == 0``). With ``use_targets=True`` only ``V(s_0)``
+          carries gradient, so the step is not the gradient of any objective and its fixed point is
+          biased (measured: the imitation error is 4x that of ``"value_expert"``); use it with
+          ``use_targets=False``;
         * ``"value_expert"`` (default): ``E_{mu_E}[V_r^pi(s) - gamma V_r^pi(s')]`` on the expert
-          transitions (eq. (2.27)); on whole trajectories with ``absorbing="self_loop"`` it telescopes to
-          the ``"v0"`` estimate on the expert's start states;
+          transitions (eq. (2.27)); on whole trajectories that end in an exit its value telescopes to
+          the ``"v0"`` estimate on the expert's start states (either absorbing convention), and with
+          ``use_targets=False`` so does its gradient;
         * ``"value"``: the same expectation over the mixture ``rho = (mu_E + mu_pi) / 2`` of the expert
           and the policy transitions (any occupancy from ``nu0`` gives ``(1 - gamma) E_{nu0}[V]``).
 
@@ -191,25 +195,24 @@ class IQLearnLoss(LossModule):
     # ------------------------------------------------------------------ weights (no gradient)
     def _sample_weights(self, td: TensorDictBase, R: int, S: int, A: int, expert: bool) -> dict:
         """Per-transition occupancy weights of one batch, flattened per run (see the class docstring)."""
-        k = self.tensor_keys
-        g = self.gamma
-        s = _flat(td.get(k.observation), R)
-        a = _flat(td.get(k.action), R)
-        s2 = _flat(td.get(k.next_observation), R)
-        t = _flat(td.get(k.step_count), R)
+        k_obs, k_act, k_next, k_term, k_t, k_mask = self._keys()[:6]
+        s = _flat(td.get(k_obs), R)
+        s2 = _flat(td.get(k_next), R)
+        t = _flat(td.get(k_t), R)
         if self._terminal is not None:
-            term = self._terminal[s2]
+            term = np.take(self._terminal, s2)
         else:
-            term = _flat(td.get(k.terminated), R).astype(bool)
-        m = td.get(k.mask, None)
+            term = _flat(td.get(k_term), R).astype(bool)
+        m = td.get(k_mask, None)
         m = None if m is None else _flat(m, R).astype(bool)
-        gt = _gamma_pow(g, int(t.max()) + 2)[t]
-        w = (1 - g) * gt
+        w = np.take(self._pow_table(int(t.max()) + 1), t)                       # (1 - gamma) gamma^t
         if m is not None:
             w *= m
-            term = term & m
-        wx = g * gt * term if self.absorbing == "self_loop" else None
-        row = np.arange(R).reshape(R, 1)
+            term &= m
+        loop = self.absorbing == "self_loop"
+        # exit mass gamma^(t+1) on exit entries, as (1 - gamma) gamma^t * gamma / (1 - gamma)
+        wx = w * term if loop else None
+        x_scale = self.gamma / (1 - self.gamma)
         if expert:
             starts = t == 0
             if m is not None:
@@ -220,21 +223,55 @@ class IQLearnLoss(LossModule):
                                  "feed whole demonstrations (with mask on the padding)")
         else:
             starts = None
-            norm = w.sum(1) + (wx.sum(1) if wx is not None else 0.0)
+            norm = w.sum(1) + (x_scale * wx.sum(1) if loop else 0.0)
             norm[norm == 0] = 1.0
         w /= norm[:, None]
-        out = {"sa": (row * S + s) * A + a, "s": row * S + s, "s2": row * S + s2, "w": w,
-               "c": None if wx is not None else (~term).astype(np.float64), "D": None, "D0": None}
-        if wx is not None:
-            out["D"] = np.bincount(out["s2"].ravel(), (wx / norm[:, None]).ravel(), minlength=R * S).reshape(R, S)
+        off_sa, off_s = self._offsets(R, S, A)
+        sa = s * A
+        sa += _flat(td.get(k_act), R)
+        sa += off_sa
+        s2 = s2 + off_s                                                         # (never in place: views of td)
+        out = {"sa": sa, "s2": s2, "w": w, "c": None if loop else (~term).astype(np.float64), "D": None, "D0": None}
+        if loop:
+            out["D"] = np.bincount(s2.ravel(), wx.ravel(), minlength=R * S).reshape(R, S) * (x_scale / norm[:, None])
         if starts is not None and self.second_term == "v0" and self._nu0 is None:
-            out["D0"] = np.bincount(out["s"].ravel(), (w * starts).ravel(), minlength=R * S).reshape(R, S)
+            out["D0"] = np.bincount(sa.ravel(), (w * starts).ravel(), minlength=R * S * A).reshape(R, S, A).sum(-1)
         return out
+
+    def _pow_table(self, n: int) -> np.ndarray:
+        """``(1 - gamma) gamma^k`` for ``k < n`` at least (cached)."""
+        c = self.__dict__.get("_pow_cache")
+        if c is None or c[0] != self.gamma or c[1].shape[0] < n:
+            c = self.__dict__["_pow_cache"] = (self.gamma, (1 - self.gamma) * _gamma_pow(self.gamma, n))
+        return c[1]
+
+    def _offsets(self, R: int, S: int, A: int):
+        """``[R, 1]`` offsets of each run's rows in the flattened ``[R*S*A]`` and ``[R*S]`` tables (cached)."""
+        cache = self.__dict__.setdefault("_off_cache", {})
+        off = cache.get((R, S, A))
+        if off is None:
+            r = np.arange(R).reshape(R, 1)
+            off = cache[(R, S, A)] = (r * (S * A), r * S)
+        return off
+
+    def _keys(self):
+        """The tensordict keys (cached: attribute lookups through ``LossModule`` cost as much as a numpy op)."""
+        c = self.__dict__.get("_key_cache")
+        if c is None:
+            k = self.tensor_keys
+            c = self.__dict__["_key_cache"] = (k.observation, k.action, k.next_observation, k.terminated,
+                                               k.step_count, k.mask, k.expert, k.policy)
+        return c
+
+    def set_keys(self, **kwargs) -> IQLearnLoss:
+        self.__dict__.pop("_key_cache", None)
+        super().set_keys(**kwargs)
+        return self
 
     def weights(self, td: TensorDictBase) -> dict:
         """The items and coefficients of the loss (numpy, float64), built from the batches.
 
-        ``sa, s, s2 [R, n]``: flat indices of ``(s, a)``, ``s``, ``s'`` into the run-stacked tables; ``c``:
+        ``sa, s2 [R, n]``: flat indices of ``(s, a)`` and ``s'`` into the run-stacked tables; ``c``:
         1 where ``V(s')`` bootstraps (None: everywhere); ``wl``, ``wp``, ``wv [R, n]``: the weights of the
         linear term ``x``, of the penalty ``x^2`` (already divided by ``4 alpha``) and of the value term
         ``V(s) - gamma V(s')``; ``Dl``, ``Dp``, ``Dv [R, S]``: the same for the exit self-transitions
@@ -243,14 +280,14 @@ class IQLearnLoss(LossModule):
         """
         Q = self.qvalue.Q
         R, S, A = Q.shape
-        keys = self.tensor_keys
-        E = self._sample_weights(td.get(keys.expert), R, S, A, expert=True)
-        P = self._sample_weights(td.get(keys.policy), R, S, A, expert=False) if self.needs_policy_batch else None
+        k_expert, k_policy = self._keys()[6:]
+        E = self._sample_weights(td.get(k_expert), R, S, A, expert=True)
+        P = self._sample_weights(td.get(k_policy), R, S, A, expert=False) if self.needs_policy_batch else None
         chi2 = self.divergence == "chi2"
         c4 = 1.0 / (4 * self.alpha) if chi2 else 0.0
         wE = E["w"]
         if P is None:
-            out = {k: E[k] for k in ("sa", "s", "s2", "c")}
+            out = {k: E[k] for k in ("sa", "s2", "c")}
             out["wl"] = wE
             out["wp"] = wE * c4 if chi2 else None
             out["wv"] = wE if self.second_term == "value_expert" else None
@@ -260,7 +297,7 @@ class IQLearnLoss(LossModule):
             out["Dv"] = DE if self.second_term == "value_expert" else None
         else:
             out = {}
-            for k in ("sa", "s", "s2"):
+            for k in ("sa", "s2"):
                 out[k] = np.concatenate([E[k], P[k]], axis=1)
             out["c"] = None if E["c"] is None else np.concatenate([E["c"], P["c"]], axis=1)
             zP = np.zeros_like(P["w"])
@@ -300,7 +337,7 @@ class IQLearnLoss(LossModule):
         pen = torch.zeros_like(lin) if cast["wp"] is None else (cast["wp"] * x * x).sum(1)
         val = torch.zeros_like(lin)
         if cast["wv"] is not None:
-            val = val + (cast["wv"] * (Vf[cast["s"]] - g * Vnext)).sum(1)
+            val = val + (cast["wv"] * (Vf[cast["sa"] // A] - g * Vnext)).sum(1)
         x_mass = cast["wl"].sum(1)
         if cast["Dl"] is not None:                                              # exit self-transitions
             xd = Q - g * Vn.unsqueeze(-1)
@@ -339,14 +376,18 @@ class IQLearnLoss(LossModule):
         pi = np.exp(log_pi)
         V = np.einsum("rsa,rsa->rs", pi, q - self.beta * log_pi)               # eq. (2.26)
         qf, Vf = q.reshape(-1), V.reshape(-1)
-        Vnext = Vf[W["s2"]]
+        Vnext = np.take(Vf, W["s2"])
         c = W["c"]
         if c is not None:
-            Vnext = Vnext * c
-        x = qf[W["sa"]] - g * Vnext
+            Vnext *= c
+        x = np.take(qf, W["sa"])
+        x -= g * Vnext
         gi = -W["wl"] if W["wp"] is None else 2 * W["wp"] * x - W["wl"]
         GQ = np.bincount(W["sa"].ravel(), gi.ravel(), minlength=R * S * A)
-        GV = np.zeros(R * S) if W["wv"] is None else np.bincount(W["s"].ravel(), W["wv"].ravel(), minlength=R * S)
+        if W["wv"] is None:
+            GV = np.zeros(R * S)
+        else:   # the V(s) of the value term: its weights summed over the actions of s
+            GV = np.bincount(W["sa"].ravel(), W["wv"].ravel(), minlength=R * S * A).reshape(R, S, A).sum(-1).ravel()
         if not self.use_targets:
             gn = gi if W["wv"] is None else gi + W["wv"]
             if c is not None:
