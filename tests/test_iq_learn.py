@@ -171,6 +171,19 @@ def test_iq_closed_form_gradient_equals_autograd(tiny_cmdp, divergence, second_t
     torch.testing.assert_close(q.Q.grad, g_auto, rtol=1e-10, atol=1e-12)
 
 
+def test_iq_leaves_the_batches_untouched(tiny_cmdp):
+    """grad_ works on numpy views of the batch: it must not write into them (the buffer reuses them)."""
+    td, Q, log_pi = _batches(tiny_cmdp, 2, 2)
+    before = td.clone()
+    q = TabularSoftQ(2, tiny_cmdp.n_states, tiny_cmdp.n_actions, dtype=torch.float64)
+    q.Q.data.copy_(Q)
+    for kw in ({"second_term": "value", "mixture": True}, {"absorbing": "zero", "second_term": "v0"}):
+        loss = IQLearnLoss(q, lambda: log_pi, 0.3, terminal=tiny_cmdp.terminal, **kw).make_value_estimator(gamma=0.8)
+        loss.grad_(td)
+        loss(td)
+    assert (td == before).all()
+
+
 def test_iq_closed_form_gradient_float32(tiny_cmdp):
     td, Q, log_pi = _batches(tiny_cmdp, 2, 9, dtype=torch.float32)
     q = TabularSoftQ(2, tiny_cmdp.n_states, tiny_cmdp.n_actions)
