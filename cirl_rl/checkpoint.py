@@ -9,7 +9,7 @@ from pathlib import Path
 import torch
 
 from .config import Config
-from .io import torch_load
+from .io import InputError, torch_load
 from .world import World, world_from_dict
 
 __all__ = ["LoadedCheckpoint", "LoadedPolicy", "load_checkpoint", "load_policy"]
@@ -61,14 +61,29 @@ def load_checkpoint(path: str | Path) -> LoadedCheckpoint:
     path = Path(path)
     data = torch_load(path, "training checkpoint")
     fmt = data.get("format", "") if isinstance(data, dict) else ""
+    fmt = fmt if isinstance(fmt, str) else ""
     if not fmt.startswith("cirl_rl.checkpoint"):
-        raise ValueError(f"{path}: not a cirl-rl training checkpoint (field 'format' is {fmt!r}); "
+        raise InputError(f"{path}: not a cirl-rl training checkpoint (field 'format' is {fmt!r}); "
                          f"pass the checkpoint.pt a recipe wrote")
     return _from_data(data, path)
 
 
+_STATE_KEYS = ("reward", "policy_log_probs", "Q", "w", "xi", "iteration", "history")
+
+
 def _from_data(data: dict, path: Path) -> LoadedCheckpoint:
-    st, cfg = data["state"], Config.wrap(data["config"])
+    st, cfg = data.get("state"), data.get("config")
+    if not isinstance(st, dict) or not isinstance(cfg, dict):
+        raise InputError(f"{path}: field '{'state' if not isinstance(st, dict) else 'config'}': missing; "
+                         f"the file is not a complete cirl-rl checkpoint: pass the checkpoint.pt a recipe wrote")
+    missing = [k for k in _STATE_KEYS if k not in st]
+    if missing:
+        raise InputError(f"{path}: field 'state': lacks {missing}; the file is not a complete cirl-rl checkpoint: "
+                         f"pass the checkpoint.pt a recipe wrote")
+    bad = [k for k in ("reward", "policy_log_probs", "Q", "w", "xi") if not isinstance(st[k], torch.Tensor)]
+    if bad:
+        raise InputError(f"{path}: field 'state.{bad[0]}': not a tensor; pass the checkpoint.pt a recipe wrote")
+    cfg = Config.wrap(cfg)
     # the reported result: the averaged iterate when training averaged, else the last one
     averaged = bool(cfg.get("average", 0.0)) and "policy_avg_probs" in st
     world = world_from_dict(data["world"], source=f"{path}[world]") if data.get("world") is not None else None
@@ -93,14 +108,18 @@ def load_policy(path: str | Path, run: int = 0) -> LoadedPolicy:
     path = Path(path)
     data = torch_load(path, "policy checkpoint or demonstrations file")
     fmt = data.get("format", "") if isinstance(data, dict) else ""
+    fmt = fmt if isinstance(fmt, str) else ""
     if fmt.startswith("cirl_rl.demonstrations"):
-        if "pi" not in data.get("expert", {}):
-            raise ValueError(f"{path}: demonstrations file holds no expert policy (field 'expert.pi'); "
+        ex = data.get("expert")
+        if not isinstance(ex, dict) or not isinstance(ex.get("pi"), torch.Tensor) or ex["pi"].ndim != 2 \
+                or not isinstance(data.get("world"), dict):
+            raise InputError(f"{path}: demonstrations file holds no expert policy (field 'expert.pi'); "
                              f"regenerate it with recipes/make_expert.py")
         probs = data["expert"]["pi"]
     elif fmt.startswith("cirl_rl.checkpoint"):
         return _from_data(data, path).policy_of(run)
     else:
-        raise ValueError(f"{path}: neither a cirl-rl checkpoint nor a demonstrations file (field 'format' is {fmt!r})")
+        raise InputError(f"{path}: neither a cirl-rl checkpoint nor a demonstrations file (field 'format' is {fmt!r}); "
+                         f"pass a checkpoint.pt or a demos.pt that cirl-rl wrote")
     world = world_from_dict(data["world"], source=f"{path}[world]")
     return LoadedPolicy(world=world, probs=probs.to(torch.float64), source=str(path))

@@ -547,8 +547,13 @@ def simulated_occupancy(cmdp: TabularCMDP, pi: torch.Tensor, n_transitions: int,
     total, starts = 0.0, 0
     for _ in range(max(1, -(-int(n_transitions) // (n_envs * frames)))):
         td = col.rollout()
-        n0 = (td.get("step_count") == 0).flatten(-3).sum(-1).to(torch.float64)            # [*R]
-        mu = empirical_occupancy(td, cmdp.n_states, cmdp.n_actions, cmdp.gamma, step_bound=bound)
-        total = total + mu * n0[..., None, None]
-        starts = starts + n0
-    return total / starts[..., None, None]
+        # the renewal ratio needs the starts summed over batches only: a batch may hold none (an expert
+        # that rarely reaches an exit runs episodes longer than a batch), so take the unnormalised sums
+        mu, n0 = empirical_occupancy(td, cmdp.n_states, cmdp.n_actions, cmdp.gamma, step_bound=bound,
+                                     normalise=False)
+        total = total + mu
+        starts = starts + n0.to(torch.float64)
+    if not bool((torch.as_tensor(starts) > 0).all()):
+        raise ValueError(f"simulated_occupancy: a run saw no episode start in {n_transitions} transitions "
+                         f"(episodes never end within max_steps={max_steps}); raise n_transitions or lower max_steps")
+    return total / torch.as_tensor(starts)[..., None, None]

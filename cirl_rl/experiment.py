@@ -6,48 +6,170 @@ from __future__ import annotations
 import datetime as _dt
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
-from tensordict import TensorDict
 
-from . import constrained, exact
-from .cmdp import TabularCMDP
-from .config import Config, ConfigError
-from .demos import load_demonstrations
-from .envs.tabular import TabularEnv
-from .estimation import first_episode_mask
-from .features import is_state_only
-from .hooks import pm5_convergence
-from .io import atomic_write_json, atomic_write_text, torch_load
-from .policy import TabularPolicy
-from .trainer import CIRLTrainer, ExpertInfo
-from .world import load_world
+from .config import Config, ConfigError, load_config
+from .io import InputError, atomic_write_json, atomic_write_text, check_output_dir, read_bytes, torch_load
+from .world import World, WorldError, load_world
+
+if TYPE_CHECKING:
+    from tensordict import TensorDict
+
+    from .cmdp import TabularCMDP
+    from .trainer import CIRLTrainer, ExpertInfo
+
+
+class _Lazy:
+    """A module imported on first use. torch, tensordict, cvxpy and the trainer take seconds to import;
+    a recipe checks its config and world (:func:`run_cli`) before any of them loads."""
+
+    def __init__(self, name: str):
+        self._name = name
+
+    def __getattr__(self, attr):
+        import importlib
+
+        return getattr(importlib.import_module(self._name, __package__), attr)
+
+
+torch = _Lazy("torch")
+constrained = _Lazy(".constrained")
+exact = _Lazy(".exact")
+
+
+def pm5_convergence(*args, **kwargs):
+    """:func:`cirl_rl.hooks.pm5_convergence` (imported on first use)."""
+    from .hooks import pm5_convergence as f
+
+    return f(*args, **kwargs)
+
+
+def first_episode_mask(td):
+    """:func:`cirl_rl.estimation.first_episode_mask` (imported on first use)."""
+    from .estimation import first_episode_mask as f
+
+    return f(td)
+
+
+def is_state_only(feature_class) -> bool:
+    """:func:`cirl_rl.features.is_state_only` (imported on first use)."""
+    from .features import is_state_only as f
+
+    return f(feature_class)
 
 
 def user_errors() -> tuple[type[BaseException], ...]:
-    """Errors caused by bad input (a file, a field, a config key): recipes print their message, no traceback."""
-    from .cmdp import CMDPError
-    from .demos import DemoWorldMismatchError
-    from .projections import ProjectionError
-    from .world import WorldError
+    """Errors that bad input causes, which a recipe reports as one line with exit status 2, no traceback.
 
-    return (ConfigError, WorldError, CMDPError, DemoWorldMismatchError, ProjectionError,
-            constrained.ConstraintInfeasibleError, FileNotFoundError)
+    Every input error of the package is a ``ValueError`` naming the file or key, the field and the fix
+    (:class:`~cirl_rl.io.InputError`, ``ConfigError``, ``WorldError``, ``CMDPError``,
+    ``DemoWorldMismatchError``, ``ProjectionError``, ``ConstraintInfeasibleError``); ``UnicodeDecodeError``
+    is one too. ``OSError`` (a path that cannot be read or written) and ``MemoryError`` are input
+    problems at a recipe's level as well. Set ``CIRL_RL_DEBUG=1`` to get the traceback instead.
+    """
+    return (ValueError, OSError, MemoryError)
 
 
-def run_cli(main, argv) -> None:
-    """Run a recipe's ``main(argv)``; bad input exits with status 2 and one readable message."""
+def _one_line(e: BaseException) -> str:
+    """The message of ``e`` as one line, for ``error: ...``."""
+    if isinstance(e, MemoryError) or "can't allocate memory" in str(e) or "out of memory" in str(e).lower():
+        return ("out of memory: the world or the config asks for more than this machine holds; shrink the world "
+                "(field 'dimensions', or a larger 'gridsize'), or lower runs, expert.n_trajectories, "
+                "collector.batch_size")
+    if isinstance(e, OSError) and not isinstance(e, InputError):
+        where = e.filename or "a file"
+        return f"{where}: {e.strerror or type(e).__name__}; check the path and its permissions"
+    msg = " ".join(str(e).split())
+    return msg or type(e).__name__
+
+
+def run_cli(main, argv, check=None) -> None:
+    """Run a recipe's ``main(argv)``; bad input exits with status 2 and one line ``error: ...`` on stderr.
+
+    ``check(argv)``, if given, runs first: the recipe's light checks of its config, its world and the
+    files they name (:func:`check_training_inputs`), before main imports torch and starts the work, so a
+    bad input answers in a fraction of a second and nothing is written.
+    """
+    import os
+
     try:
+        if check is not None:
+            check(argv)
         main(argv)
-    except user_errors() as e:
-        print(f"error: {e}", file=sys.stderr)
+    except (*user_errors(), RuntimeError) as e:
+        memory = isinstance(e, RuntimeError) and ("can't allocate memory" in str(e) or "out of memory" in str(e))
+        if os.environ.get("CIRL_RL_DEBUG") == "1" or (isinstance(e, RuntimeError) and not memory):
+            raise
+        print(f"error: {_one_line(e)}", file=sys.stderr)
         raise SystemExit(2) from None
 
 
+def _get(cfg: dict, dotted: str) -> Any:
+    node: Any = cfg
+    for p in dotted.split("."):
+        if not isinstance(node, dict) or p not in node:
+            return None
+        node = node[p]
+    return node
+
+
+def input_file(cfg: dict, key: str, what: str) -> Path | None:
+    """The file named by config ``key`` (``None`` if unset), checked to be a readable, non-empty regular file;
+    else an :class:`~cirl_rl.io.InputError` naming the key."""
+    value = _get(cfg, key)
+    if value is None or value == "":
+        return None
+    if not isinstance(value, (str, Path)):
+        raise InputError(f"config key '{key}': expected a path to a {what}, got {value!r}")
+    path = Path(value)
+    try:
+        if not path.is_file():
+            read_bytes(path, what)  # raises the reason: missing, a directory, not a regular file, unreadable
+        if path.stat().st_size == 0:
+            raise InputError(f"{path}: is empty (0 bytes), not a {what}; it was not written completely, "
+                             f"regenerate it")
+    except OSError as e:
+        raise InputError(f"config key '{key}': {path}: cannot be read ({e.strerror}); check the path") from None
+    except InputError as e:
+        raise InputError(f"config key '{key}': {e}") from None
+    return path
+
+
+def world_of(cfg: dict, key: str = "world") -> World:
+    """``load_world`` of the config's ``world``; a file that is missing or unreadable names the key too."""
+    value = _get(cfg, key)
+    if not isinstance(value, (str, Path)) or value == "":
+        raise ConfigError(f"config key '{key}': expected a path to a world JSON file (e.g. envs/gridworld_6x6.json), "
+                          f"got {value!r}")
+    try:
+        return load_world(value)
+    except WorldError as e:
+        if "field '" in str(e):
+            raise
+        raise WorldError(f"config key '{key}': {e}") from None
+
+
+def check_training_inputs(argv: list[str], default_config: str = "sgda_cirl") -> tuple[Config, World]:
+    """What a training recipe checks before the heavy imports: the config (keys, types, ranges), the world
+    (fields and size), the files named by ``expert.demos`` and ``resume``, and ``output.dir``.
+
+    Cheap (no torch, a few milliseconds), and the same checks main makes, so an input error answers
+    before any work starts and before anything is written. Raises the error main would raise.
+    """
+    cfg = load_config(default_config, argv)
+    world = world_of(cfg)
+    input_file(cfg, "expert.demos", "demonstrations file")
+    input_file(cfg, "resume", "training checkpoint")
+    output_dir_for(cfg)
+    return cfg, world
+
+
 __all__ = [
+    "check_training_inputs",
     "first_episode_mask",
+    "input_file",
     "make_expert",
     "output_dir_for",
     "prepare",
@@ -56,6 +178,7 @@ __all__ = [
     "sample_demonstrations",
     "summarise",
     "user_errors",
+    "world_of",
     "write_outputs",
 ]
 
@@ -66,6 +189,8 @@ def make_expert(cmdp: TabularCMDP, beta: float, method: str = "dual_ascent") -> 
     ``dual_ascent``: the thesis's dual ascent on ``xi`` over exact soft solves (Newton steps);
     ``convex``: the exact convex program (Clarabel). Both agree to 1e-5 in occupancy (tested).
     """
+    from .trainer import ExpertInfo
+
     if method == "dual_ascent":
         sol = constrained.dual_ascent_expert(cmdp, beta)
         return ExpertInfo(r=cmdp.r.clone(), pi=sol.pi, mu=sol.mu, xi=sol.xi)
@@ -85,6 +210,9 @@ def sample_demonstrations(cmdp: TabularCMDP, pi: torch.Tensor, n: int, horizon: 
     Returns:
         TensorDict ``[n, horizon]`` (or ``[runs, n, horizon]``) in the TorchRL layout plus ``mask``.
     """
+    from .envs.tabular import TabularEnv
+    from .policy import TabularPolicy
+
     batch = [n] if runs is None else [runs, n]
     env = TabularEnv(cmdp, batch_size=batch, max_steps=horizon, seed=seed,
                      positions=cmdp.world is not None)
@@ -99,33 +227,101 @@ def sample_demonstrations(cmdp: TabularCMDP, pi: torch.Tensor, n: int, horizon: 
     return td
 
 
+#: outputs of a finished or running training run: a folder holding one is not written over
+_RUN_OUTPUTS = ("checkpoint.pt", "summary.json")
+
+
 def output_dir_for(cfg: Config) -> Path:
-    if cfg.output.get("dir"):
-        return Path(cfg.output.dir)
+    """The run's output folder: ``output.dir``, or ``outputs/<config_name>/<timestamp>`` (a new one).
+
+    Checked, not created: ``output.dir`` must not be a file (nor lie under one), and a folder that holds
+    another run's outputs (``checkpoint.pt``, ``summary.json``) is refused, so they are never lost, unless
+    this run resumes from that folder's checkpoint. Raises :class:`~cirl_rl.io.InputError` naming ``output.dir``.
+    """
+    out_cfg = cfg.get("output") or {}
+    if out_cfg.get("dir"):
+        out = check_output_dir(out_cfg["dir"], "output.dir")
+        held = [f for f in _RUN_OUTPUTS if (out / f).exists()]
+        resume = cfg.get("resume")
+        if held and not (resume and Path(resume).resolve().parent == out.resolve()):
+            raise InputError(f"config key 'output.dir': {out} already holds the outputs of a run ({', '.join(held)}), "
+                             f"which this run would overwrite; choose a new folder (or leave output.dir unset for a "
+                             f"timestamped one), or continue that run with resume={out / 'checkpoint.pt'}")
+        return out
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    return Path("outputs") / str(cfg.get("config_name", "run")) / stamp
+    out = base = Path("outputs") / str(cfg.get("config_name", "run")) / stamp
+    k = 1
+    while out.exists():  # two runs started in the same second
+        out, k = base.with_name(f"{stamp}-{k}"), k + 1
+    return check_output_dir(out, "output.dir")
+
+
+def _cached_expert(cfg: Config, cmdp: TabularCMDP, world: World) -> tuple[float, ExpertInfo]:
+    """The LP value of the sanity check (§3.4.1) and the expert, through :func:`cirl_rl.cache.cached`."""
+    from .cache import cached
+    from .trainer import ExpertInfo
+
+    fp = world.fingerprint()
+    lp = cached("lp", {"fingerprint": fp}, lambda: {"value": torch.tensor(float(constrained.solve_lp(cmdp).value))})
+    beta, method = float(cfg.expert.beta), str(cfg.expert.method)
+
+    def compute():
+        e = make_expert(cmdp, beta, method)
+        return {"pi": e.pi, "mu": e.mu, **({"xi": e.xi} if e.xi is not None else {})}
+
+    ex = cached("expert", {"fingerprint": fp, "beta": beta, "method": method}, compute)
+    return float(lp["value"]), ExpertInfo(r=cmdp.r.clone(), pi=ex["pi"], mu=ex["mu"], xi=ex.get("xi"))
+
+
+def _cached_demos(cfg: Config, cmdp: TabularCMDP, world: World, expert: ExpertInfo) -> TensorDict:
+    from tensordict import TensorDict
+
+    from .cache import cached
+
+    n, horizon, seed, runs = (int(cfg.expert.n_trajectories), int(cfg.expert.horizon), int(cfg.expert.seed),
+                              int(cfg.runs))
+    key = {"fingerprint": world.fingerprint(), "beta": float(cfg.expert.beta), "method": str(cfg.expert.method),
+           "n": n, "horizon": horizon, "seed": seed, "runs": runs}
+
+    def compute():
+        td = sample_demonstrations(cmdp, expert.pi, n, horizon, seed=seed, runs=runs)
+        return {"batch_size": torch.tensor(list(td.batch_size)), **dict(td.flatten_keys(".").items())}
+
+    d = dict(cached("demos", key, compute))
+    batch = [int(x) for x in d.pop("batch_size").tolist()]
+    return TensorDict(d, batch_size=batch).unflatten_keys(".")
 
 
 def prepare(cfg: Config) -> tuple[TabularCMDP, ExpertInfo, TensorDict, dict[str, Any]]:
-    """World -> CMDP -> LP sanity check (§3.4.1) -> expert -> demonstrations, as the config says."""
-    world = load_world(cfg.world)
+    """World -> CMDP -> LP sanity check (§3.4.1) -> expert -> demonstrations, as the config says.
+
+    The LP value, the expert and the sampled demonstrations come from the on-disk cache
+    (:mod:`cirl_rl.cache`) when a run with the same world, config values and code made them before.
+    """
+    from .cmdp import TabularCMDP
+    from .demos import load_demonstrations
+
+    world = world_of(cfg)
+    demos_path = input_file(cfg, "expert.demos", "demonstrations file")  # before any work
+    torch.set_num_threads(int(cfg.get("threads", 1) or 1))
     cmdp = TabularCMDP.from_world(world)
-    lp = constrained.solve_lp(cmdp)  # raises ConstraintInfeasibleError naming the constraints
-    expert = make_expert(cmdp, float(cfg.expert.beta), cfg.expert.method)
-    info: dict[str, Any] = {"lp_value": float(lp.value)}
+    lp_value, expert = _cached_expert(cfg, cmdp, world)  # the LP raises ConstraintInfeasibleError naming b_values
+    info: dict[str, Any] = {"lp_value": lp_value}
     costs = exact.expected_costs(expert.mu, cmdp.Psi, cmdp.gamma)
     print(f"{world.source}: {world.shape[0]}x{world.shape[1]} cells, {cmdp.n_actions} actions, "
           f"constraints {list(cmdp.constraint_ids)} with b={[round(x, 5) for x in cmdp.b.tolist()]}; "
-          f"LP sanity check feasible (value {lp.value:.4f}); expert beta={cfg.expert.beta}: "
+          f"LP sanity check feasible (value {lp_value:.4f}); expert beta={cfg.expert.beta}: "
           f"xi={[round(x, 4) for x in (expert.xi.tolist() if expert.xi is not None else [])]}, "
           f"expected costs {[round(x, 5) for x in costs.tolist()]}", flush=True)
-    if cfg.expert.get("demos"):
-        d = load_demonstrations(cfg.expert.demos, world)
+    if demos_path is not None:
+        try:
+            d = load_demonstrations(demos_path, world)
+        except InputError as e:
+            raise type(e)(f"config key 'expert.demos': {e}") from None
         demos = d.td
         info["demos"] = str(cfg.expert.demos)
     else:
-        demos = sample_demonstrations(cmdp, expert.pi, int(cfg.expert.n_trajectories), int(cfg.expert.horizon),
-                                      seed=int(cfg.expert.seed), runs=int(cfg.runs))
+        demos = _cached_demos(cfg, cmdp, world, expert)
         info["demos"] = f"sampled: {int(cfg.runs)} x {int(cfg.expert.n_trajectories)} x {int(cfg.expert.horizon)}"
     return cmdp, expert, demos, info
 
@@ -147,30 +343,52 @@ def resume_from(trainer: CIRLTrainer, path: str | Path) -> CIRLTrainer:
 
     The checkpoint must come from the same world and the same config, apart from ``max_iter``, the
     hooks, the output and ``threads``; the run then continues bit-identically to one that was never
-    interrupted (tests/test_trainer.py). A mismatch is a :class:`ConfigError` naming the keys.
+    interrupted (tests/test_trainer.py). A mismatch is a :class:`ConfigError` naming the keys (and, for
+    another world, both worlds and the fields that differ).
     """
     try:
         ck = torch_load(path, "checkpoint")
     except ValueError as e:
         raise ConfigError(f"config key 'resume': {e}") from None
-    if not isinstance(ck, dict) or "state" not in ck or "config" not in ck:
+    if not isinstance(ck, dict) or not isinstance(ck.get("state"), dict) or not isinstance(ck.get("config"), dict):
         raise ConfigError(f"config key 'resume': {path} is not a cirl-rl training checkpoint (no state/config); "
                           f"pass the checkpoint.pt a recipe wrote")
     if ck.get("fingerprint") != trainer.cmdp.fingerprint():
-        raise ConfigError(f"config key 'resume': {path} was trained on another world "
-                          f"({(ck.get('world') or {}).get('name', 'unknown')}); resume with its world= setting")
+        raise ConfigError(f"config key 'resume': {path} was trained on another world: "
+                          f"{_world_difference(ck, trainer)}; resume with its world= setting")
     old, new = _flat(ck["config"]), _flat(trainer.cfg.to_dict())
     diff = sorted(k for k in set(old) | set(new) if not k.startswith(_RESUME_FREE) and old.get(k) != new.get(k))
     if diff:
         shown = ", ".join(f"{k}: {old.get(k)!r} -> {new.get(k)!r}" for k in diff[:6])
         raise ConfigError(f"config key 'resume': {path} was trained with another config ({shown}); "
                           f"resume with the same settings (only max_iter, hooks.*, output.* and threads may change)")
-    done = int(ck["state"]["iteration"])
+    try:
+        done = int(ck["state"]["iteration"])
+    except (KeyError, TypeError, ValueError):
+        raise ConfigError(f"config key 'resume': {path} holds no iteration count (field 'state.iteration'); "
+                          f"pass the checkpoint.pt a recipe wrote") from None
     if done > trainer.max_iter:
         raise ConfigError(f"config key 'resume': {path} is at iteration {done}, past max_iter={trainer.max_iter}; "
                           f"raise max_iter to continue")
-    trainer.load_state_dict(ck["state"])
+    try:
+        trainer.load_state_dict(ck["state"])
+    except (KeyError, TypeError, RuntimeError) as e:
+        raise ConfigError(f"config key 'resume': {path} does not hold a complete training state "
+                          f"({type(e).__name__}: {str(e)[:100]}); pass the checkpoint.pt a recipe wrote") from None
     return trainer
+
+
+def _world_difference(ck: dict, trainer: CIRLTrainer) -> str:
+    """``checkpoint world <fp> (<source>) vs this run's <fp> (<source>); fields that differ: ...``."""
+    from .demos import world_diff
+
+    here = trainer.cmdp.world
+    cw = ck.get("world") if isinstance(ck.get("world"), dict) else None
+    theirs = f"{ck.get('fingerprint', 'unknown')} ({(cw or {}).get('name') or (cw or {}).get('source') or 'its world file'})"
+    ours = f"{trainer.cmdp.fingerprint()} ({here.source if here is not None else 'a CMDP built from arrays'})"
+    fields = world_diff(cw, here.to_dict()) if cw is not None and here is not None else []
+    return (f"the checkpoint's world {theirs} is not this run's world {ours}; fields that differ: "
+            f"{', '.join(fields) if fields else 'none listed'}")
 
 
 def _stats(x: np.ndarray) -> dict[str, Any]:

@@ -13,7 +13,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from sgda_cirl import main
 
-from cirl_rl.experiment import run_cli
+from cirl_rl.experiment import check_training_inputs, run_cli
 
 if __name__ == "__main__":
-    run_cli(lambda argv: main(argv, default_config="gda_cirl"), sys.argv[1:])
+    run_cli(lambda argv: main(argv, default_config="gda_cirl"), sys.argv[1:],
+            check=lambda argv: check_training_inputs(argv, "gda_cirl"))

@@ -12,11 +12,20 @@ Writes into the output folder: TensorBoard events, config.yaml, checkpoint.pt, s
 import sys
 
 from cirl_rl.config import load_config
-from cirl_rl.experiment import output_dir_for, prepare, print_summary, resume_from, run_cli, write_outputs
-from cirl_rl.trainer import CIRLTrainer
+from cirl_rl.experiment import (
+    check_training_inputs,
+    output_dir_for,
+    prepare,
+    print_summary,
+    resume_from,
+    run_cli,
+    write_outputs,
+)
 
 
 def main(argv: list[str], default_config: str = "sgda_cirl") -> dict:
+    from cirl_rl.trainer import CIRLTrainer  # torch and TorchRL: after run_cli checked the inputs
+
     cfg = load_config(default_config, argv)                  # YAML + key=value overrides
     out = output_dir_for(cfg)
     cmdp, expert, demos, info = prepare(cfg)                 # world, LP sanity check, expert, demonstrations
@@ -30,4 +39,4 @@ def main(argv: list[str], default_config: str = "sgda_cirl") -> dict:
 
 
 if __name__ == "__main__":
-    run_cli(main, sys.argv[1:])
+    run_cli(main, sys.argv[1:], check=check_training_inputs)  # config, world and files first: exit 2, one line
