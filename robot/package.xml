@@ -19,6 +19,8 @@
   <exec_depend>sycabot_interfaces</exec_depend>
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
+  <exec_depend>visualization_msgs</exec_depend>
+  <exec_depend>rmw_fastrtps_cpp</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <!-- torch, tensordict and cirl-rl itself come from pip (see docs/robot.md): no rosdep keys -->

@@ -15,6 +15,15 @@ Robot ``W{id}`` (parameter ``robot_id``):
   (``geometry_msgs/Pose2D``);
 * stops on the service ``/SycaBot_W{id}/cirl_stop`` (``std_srvs/Trigger``) and on the topics
   ``/SycaBot_W{id}/cirl_stop_request`` and ``/cirl_stop_all`` (``std_msgs/String``, the reason);
+* after a stop in mode ``mpc``, holds the wheels: ``Motor(0, 0)`` at ``stop_guard_hz`` and in
+  answer to every non-zero ``Motor`` it sees on ``cmd_vel`` (it subscribes to it), until the
+  goal's last timestamp plus ``stop_guard_margin`` -- the lab's MPC server rejects cancels;
+* Ctrl-C: rclpy's own signal handler is switched off, so the halt goes out before the context
+  shuts down (``shutdown.py``); the recording is finished and marked ``interrupted``;
+* the start-up timeout counts once the MPC action server is found (``server_timeout`` for that);
+* records every rollout as a ROS 2 bag ``<out_dir>/W{id}_<time>/bag`` (``bag.py``);
+* publishes the policy, constraints and exits as ``visualization_msgs/MarkerArray`` on
+  ``/SycaBot_W{id}/cirl_markers`` (transient local, ``markers.py``);
 * publishes the projector image on ``/SycaBot_W{id}/cirl_display`` (``sensor_msgs/Image``,
   transient local) and/or shows it full-screen, and redraws it when the checkpoint changes;
 * writes ``<out_dir>/W{id}_<time>/trajectory.pt`` after every step and ``summary.json`` at the end.
@@ -34,7 +43,7 @@ from .controller import RobotParams
 from .geometry import MoveTiming
 from .messages import ControlGoal, Header, Motor, Point, Pose, Pose2D, PoseStamped, Quaternion, Time
 from .rollout import RolloutAgent, RolloutConfig
-from .safety import SafetyConfig
+from .safety import SafetyConfig, StopReason
 
 __all__ = ["PARAMETERS", "main"]
 
@@ -55,12 +64,19 @@ PARAMETERS = {
     "t_arrive": 2.0,
     "move_timeout": 3.0,
     "rate_hz": 10.0,
+    "stop_guard_hz": 100.0,
+    "stop_guard_margin": 0.5,
+    "settle_timeout": 1.5,
+    "server_timeout": 10.0,
+    "max_clock_offset": 0.25,
     "seed": 0,
     "out_dir": "robot_runs",
     "display": "topic",  # topic | fullscreen | both | off
     "display_height": 720,
     "watch_policy": True,
     "watch_period": 2.0,
+    "record_bag": True,
+    "markers": True,
 }
 
 
@@ -84,10 +100,13 @@ def _build_node_class():
     from sycabot_interfaces.action import Control
     from sycabot_interfaces.msg import Motor as RosMotor
     from sycabot_interfaces.msg import Pose2D as SycaPose2D
+    from visualization_msgs.msg import Marker, MarkerArray
 
     from cirl_rl.world import load_world
 
+    from .bag import RolloutBag
     from .display import ProjectorDisplay, image_message_fields, show_fullscreen
+    from .markers import fill_marker, world_markers
     from .policy import PolicyWatcher, load_robot_policy
 
     class RolloutNode(Node):
@@ -109,14 +128,21 @@ def _build_node_class():
                 safety=SafetyConfig(max_pose_age=float(P["max_pose_age"]),
                                     use_header_stamp=bool(P["use_header_stamp"]),
                                     startup_timeout=float(P["startup_timeout"]),
-                                    stop_before_constrained=bool(P["stop_before_constrained"])),
-                params=RobotParams(rate_hz=float(P["rate_hz"])))
+                                    stop_before_constrained=bool(P["stop_before_constrained"]),
+                                    max_clock_offset=float(P["max_clock_offset"])),
+                params=RobotParams(rate_hz=float(P["rate_hz"])), stop_guard_hz=float(P["stop_guard_hz"]),
+                stop_guard_margin=float(P["stop_guard_margin"]), settle_timeout=float(P["settle_timeout"]))
             stamp = time.strftime("%Y%m%d-%H%M%S")
             self.out_dir = Path(P["out_dir"]) / f"W{rid}_{stamp}"
             self.out_dir.mkdir(parents=True, exist_ok=True)
-            self.agent = RolloutAgent(
-                self.world, lp.probs, self, cfg, t_start=self._now(), rng=np.random.default_rng(int(P["seed"])),
-                out_path=self.out_dir / "trajectory.pt",
+            self.bag = (RolloutBag(self.out_dir / "bag", rid, {"fingerprint": self.world.fingerprint(),
+                                                               "world": self.world.source, "policy": lp.source,
+                                                               "robot_id": rid, "mode": cfg.mode})
+                        if P["record_bag"] else None)
+            self._created = self._now()
+            self.agent = RolloutAgent(  # t_start None: the start-up timeout counts once the server is found
+                self.world, lp.probs, self, cfg, t_start=None, rng=np.random.default_rng(int(P["seed"])),
+                out_path=self.out_dir / "trajectory.pt", bag=self.bag,
                 meta={"robot_id": rid, "transport": "ros2", "policy_source": lp.source,
                       "world_source": self.world.source, "parameters": {k: P[k] for k in PARAMETERS}})
             self._goal_seq = 0
@@ -131,8 +157,17 @@ def _build_node_class():
             self.create_service(Trigger, f"{ns}/cirl_stop", self._on_stop_service)
             self.create_subscription(String, f"{ns}/cirl_stop_request", self._on_stop_topic, 10)
             self.create_subscription(String, "/cirl_stop_all", self._on_stop_topic, 10)
+            self.create_subscription(RosMotor, f"{ns}/cmd_vel", self._on_motor, 50)  # the MPC's and ours
             self.SycaPose2D, self.Control, self.RosMotor, self.GeoPose2D = SycaPose2D, Control, RosMotor, GeoPose2D
             self.timer = self.create_timer(1.0 / float(P["rate_hz"]), self._on_tick)
+            self.guard_timer = self.create_timer(1.0 / float(P["stop_guard_hz"]), self._on_guard)
+            self.rid, self.server_timeout = rid, float(P["server_timeout"])
+            self.marker_pub = None
+            if P["markers"]:
+                latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+                self.marker_pub = self.create_publisher(MarkerArray, f"{ns}/cirl_markers", latched)
+                self.Marker, self.MarkerArray = Marker, MarkerArray
+                self._publish_markers(lp.probs)
 
             self.display_mode = str(P["display"])
             self.display = None
@@ -148,8 +183,6 @@ def _build_node_class():
             if self.watcher is not None:
                 self.watcher.poll()  # the policy loaded above
                 self.create_timer(float(P["watch_period"]), self._on_watch)
-            if cfg.mode == "mpc" and not self.action.wait_for_server(timeout_sec=5.0):
-                self.get_logger().warn(f"MPC action server {ns}/MPC_start_control not available yet")
             self.get_logger().info(f"rollout of {lp.source} on SycaBot_W{rid} ({cfg.mode}, "
                                    f"{'greedy' if cfg.greedy else 'sampled'}), recording to {self.out_dir}")
 
@@ -171,10 +204,44 @@ def _build_node_class():
         def _on_stop_topic(self, msg) -> None:
             self.agent.request_stop(f"stop request: {msg.data}", self._now())
 
+        def _on_motor(self, msg) -> None:
+            self.agent.on_motor_observed(Motor(float(msg.right), float(msg.left)), self._now())
+
+        def _on_guard(self) -> None:
+            self.agent.guard(self._now())
+
         def _on_tick(self) -> None:
-            self.agent.tick(self._now())
+            now = self._now()
+            if self.agent.safety.t_start is None and not self.agent.done:
+                if self.agent.config.mode != "mpc" or self.action.server_is_ready():
+                    self.agent.start(now)  # the start-up timeout for the first pose counts from here
+                elif now - self._created > self.server_timeout:
+                    self.agent.trip(StopReason.NO_SERVER, f"MPC action server /SycaBot_W{self.rid}/MPC_start_control "
+                                    f"not found within server_timeout {self.server_timeout:g} s; start the lab's "
+                                    f"MPC (and check ROS_DISCOVERY_SERVER / RMW_IMPLEMENTATION)", now)
+                else:
+                    return
+            self.agent.tick(now)
             if self.agent.done:
                 self._finish()
+
+        def halt_now(self, why: str) -> None:
+            """Ctrl-C / SIGTERM (``shutdown.py``): stop and finish the recording while the context lives."""
+            now = self._now()
+            if not self.agent.done:
+                self.agent.interrupt(why, now)
+            else:
+                self.send_wheels(Motor())
+            self._finish()
+
+        def _publish_markers(self, probs) -> None:
+            if self.marker_pub is None:
+                return
+            t = self.get_clock().now().to_msg()
+            arr = self.MarkerArray()
+            arr.markers = [fill_marker(self.Marker(), d) for d in
+                           world_markers(self.world, probs, frame_id="world", stamp=(t.sec, t.nanosec))]
+            self.marker_pub.publish(arr)
 
         def _on_watch(self) -> None:
             lp = self.watcher.poll()
@@ -182,7 +249,9 @@ def _build_node_class():
                 return
             self.agent.set_policy(lp.probs)
             self.get_logger().info(f"policy reloaded from {lp.source}")
-            self._show(lp.probs)
+            self._publish_markers(lp.probs)
+            if self.display is not None:
+                self._show(lp.probs)
 
         def _show(self, probs) -> None:
             img = self.display.update(policy=probs)
@@ -232,11 +301,22 @@ def _build_node_class():
             ok = bool(res is not None and res.result.success)
             self.agent.on_move_result(ok, self._now())
 
-        def cancel_goal(self) -> None:
+        def cancel_goal(self) -> bool | None:
+            """Ask for the cancel; the answer comes later (the lab's server rejects it, the guard holds)."""
             self._goal_seq += 1  # results of the cancelled goal are ignored
             if self._goal_handle is not None:
-                self._goal_handle.cancel_goal_async()
+                fut = self._goal_handle.cancel_goal_async()
+                fut.add_done_callback(self._on_cancel_response)
                 self._goal_handle = None
+            return None
+
+        def _on_cancel_response(self, fut) -> None:
+            res = fut.result()
+            ok = bool(res is not None and len(res.goals_canceling) > 0)
+            self.agent.cancel_accepted = ok
+            if not ok:
+                self.get_logger().warn("the MPC server rejected the cancel; the wheels are held at zero until "
+                                       "the goal's last timestamp")
 
         def send_wheels(self, motor: Motor) -> None:
             self.motor_pub.publish(self.RosMotor(right=float(motor.right), left=float(motor.left)))
@@ -256,6 +336,7 @@ def _build_node_class():
             s = self.agent.summary()
             from cirl_rl.io import atomic_write_json
 
+            s["bag"] = None if self.bag is None else str(self.bag.path)
             atomic_write_json(self.out_dir / "summary.json", s)
             self.get_logger().info(f"rollout finished: {s['outcome']} after {s['steps']} steps"
                                    f"{'; stop: ' + s['stop']['reason'] + ' (' + s['stop']['detail'] + ')' if s['stop'] else ''}"
@@ -265,28 +346,44 @@ def _build_node_class():
             if not self.agent.done:
                 self.agent.interrupt(why, self._now())
             self._finish()
+            if self.bag is not None:
+                self.bag.close()
 
     return rclpy, RolloutNode
 
 
 def main(args=None) -> int:
     """Entry point of ``ros2 run cirl_rl_robot rollout`` (and of the launch file)."""
+    from .shutdown import ShutdownHalt
+
     rclpy, RolloutNode = _build_node_class()
-    rclpy.init(args=args)
+    try:  # Humble and later: keep rclpy's SIGINT handler from shutting the context down first
+        from rclpy.signals import SignalHandlerOptions
+
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except ImportError:  # pragma: no cover - Foxy / Galactic
+        rclpy.init(args=args)
     node = None
     code = 0
+    halt = None
     try:
         node = RolloutNode()
-        while rclpy.ok() and not node.agent.done:
-            rclpy.spin_once(node, timeout_sec=0.1)
+        halt = ShutdownHalt(node.halt_now, log=node.get_logger().warn)
+        halt.install()
+        rclpy.get_default_context().on_shutdown(halt.on_context_shutdown)
+        # spin until the episode is over *and* the stop guard has let go (the MPC may still publish)
+        while rclpy.ok() and not node.agent.finished(node._now()):
+            rclpy.spin_once(node, timeout_sec=0.01)
         for _ in range(5):  # let the last zero-wheel command and cancel go out
             rclpy.spin_once(node, timeout_sec=0.02)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:  # a second Ctrl-C: the halt went out with the first one and again now
         pass
     except Exception as e:  # bad parameters, unreadable checkpoint: one sentence, not a traceback
         print(f"cirl_rollout: {type(e).__name__}: {e}")
         code = 1
     finally:
+        if halt is not None:
+            halt.uninstall()
         if node is not None:
             node.shutdown("node shut down (Ctrl-C or rclpy shutdown)")
             node.destroy_node()

@@ -276,6 +276,14 @@ class RolloutAgent:
         if ev is not None:
             self._stopped(ev, now)
 
+    def trip(self, reason: StopReason, detail: str, now: float) -> None:
+        """Stop for ``reason`` (a driver's own rule, e.g. ``no_server``)."""
+        if self.done:
+            return
+        ev = self.safety.trip(reason, detail, now)
+        if ev is not None:
+            self._stopped(ev, now)
+
     def interrupt(self, detail: str, now: float) -> None:
         """Shutdown (Ctrl-C, node destroyed, simulation limit): stop, keep the record, flag it truncated."""
         if self.done:

@@ -17,9 +17,16 @@
     t_arrive: 2.0
     move_timeout: 3.0         # s after t_arrive without a result -> stop
     rate_hz: 10.0
+    stop_guard_hz: 100.0      # zero Motor after a stop, above the MPC's 10 Hz (the lab's server rejects cancels)
+    stop_guard_margin: 0.5    # s the guard goes on after the goal's last timestamp
+    settle_timeout: 1.5       # s to wait for a pose after a move
+    server_timeout: 10.0      # s to wait for the MPC action server; the start-up timeout counts after it
+    max_clock_offset: 0.25    # s; a larger mocap clock offset is refused when use_header_stamp is true
     seed: 0
     out_dir: robot_runs
     display: topic            # topic | fullscreen | both | off
     display_height: 720
     watch_policy: true        # reload the checkpoint when it changes, redraw the display
     watch_period: 2.0
+    record_bag: true          # the rollout as a ROS 2 bag beside trajectory.pt
+    markers: true             # policy, constraints and exits as RViz MarkerArray

@@ -10,7 +10,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 PKG = ROOT / "robot"
 CORE = ["messages", "geometry", "safety", "controller", "recorder", "rollout", "sim", "harvest", "display",
-        "policy", "dds"]
+        "policy", "dds", "bag", "markers", "shutdown"]
 
 
 def test_package_xml_is_an_ament_python_package_with_the_ros_dependencies():
@@ -19,7 +19,7 @@ def test_package_xml_is_an_ament_python_package_with_the_ros_dependencies():
     assert root.find("export/build_type").text == "ament_python"
     deps = {e.text for e in root.findall("exec_depend")}
     assert {"rclpy", "geometry_msgs", "sensor_msgs", "std_msgs", "std_srvs", "sycabot_interfaces",
-            "launch", "launch_ros"} <= deps
+            "launch", "launch_ros", "visualization_msgs"} <= deps
     assert (PKG / "resource" / "cirl_rl_robot").exists()  # the ament index marker
     assert (PKG / "setup.cfg").read_text().count("$base/lib/cirl_rl_robot") == 2
 
@@ -45,6 +45,14 @@ def test_launch_file_and_node_compile_and_agree_on_parameters(tmp_path):
         text = launch[name]
         got = (text == "true") if isinstance(default, bool) else type(default)(text)
         assert got == default, (name, text, default)
+    mw = next(ast.literal_eval(n.value) for n in launch_tree.body
+              if isinstance(n, ast.Assign) and n.targets[0].id == "MIDDLEWARE")
+    # the lab's middleware, selectable: Fast DDS (its default) with a discovery server, or Cyclone DDS
+    assert mw["rmw"][:2] == ("rmw_fastrtps_cpp", "RMW_IMPLEMENTATION")
+    assert mw["discovery_server"][:2] == ("", "ROS_DISCOVERY_SERVER") and mw["domain_id"][1] == "ROS_DOMAIN_ID"
+    src = (PKG / "launch" / "rollout.launch.py").read_text()
+    assert 'SetEnvironmentVariable("ROS_DISCOVERY_SERVER", LaunchConfiguration("discovery_server")' in src
+    assert 'SetEnvironmentVariable("RMW_IMPLEMENTATION", LaunchConfiguration("rmw"))' in src
     yaml_names = {line.split(":")[0].strip() for line in (PKG / "config" / "rollout.yaml").read_text().splitlines()
                   if line.startswith("    ") and ":" in line}
     assert yaml_names == set(params)
