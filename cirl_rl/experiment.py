@@ -167,6 +167,7 @@ def check_training_inputs(argv: list[str], default_config: str = "sgda_cirl") ->
 
 
 __all__ = [
+    "check_resume_file",
     "check_training_inputs",
     "first_episode_mask",
     "input_file",
@@ -302,7 +303,15 @@ def prepare(cfg: Config) -> tuple[TabularCMDP, ExpertInfo, TensorDict, dict[str,
     from .demos import load_demonstrations
 
     world = world_of(cfg)
-    demos_path = input_file(cfg, "expert.demos", "demonstrations file")  # before any work
+    demos_path = input_file(cfg, "expert.demos", "demonstrations file")
+    loaded = None
+    if demos_path is not None:  # read and checked before any work
+        try:
+            loaded = load_demonstrations(demos_path, world)
+        except InputError as e:
+            raise type(e)(f"config key 'expert.demos': {e}") from None
+    if cfg.get("resume"):
+        check_resume_file(cfg.resume, world)
     torch.set_num_threads(int(cfg.get("threads", 1) or 1))
     cmdp = TabularCMDP.from_world(world)
     lp_value, expert = _cached_expert(cfg, cmdp, world)  # the LP raises ConstraintInfeasibleError naming b_values
@@ -313,12 +322,8 @@ def prepare(cfg: Config) -> tuple[TabularCMDP, ExpertInfo, TensorDict, dict[str,
           f"LP sanity check feasible (value {lp_value:.4f}); expert beta={cfg.expert.beta}: "
           f"xi={[round(x, 4) for x in (expert.xi.tolist() if expert.xi is not None else [])]}, "
           f"expected costs {[round(x, 5) for x in costs.tolist()]}", flush=True)
-    if demos_path is not None:
-        try:
-            d = load_demonstrations(demos_path, world)
-        except InputError as e:
-            raise type(e)(f"config key 'expert.demos': {e}") from None
-        demos = d.td
+    if loaded is not None:
+        demos = loaded.td
         info["demos"] = str(cfg.expert.demos)
     else:
         demos = _cached_demos(cfg, cmdp, world, expert)
@@ -338,6 +343,23 @@ def _flat(d: dict, prefix: str = "") -> dict[str, Any]:
     return out
 
 
+def check_resume_file(path: str | Path, world: World) -> dict:
+    """The checkpoint named by ``resume``, read and checked against the run's world before any work:
+    a cirl-rl training checkpoint (state, config) of the same world. Returns its contents; else a
+    :class:`ConfigError` naming the key (for another world: both worlds and the fields that differ)."""
+    try:
+        ck = torch_load(path, "checkpoint")
+    except ValueError as e:
+        raise ConfigError(f"config key 'resume': {e}") from None
+    if not isinstance(ck, dict) or not isinstance(ck.get("state"), dict) or not isinstance(ck.get("config"), dict):
+        raise ConfigError(f"config key 'resume': {path} is not a cirl-rl training checkpoint (no state/config); "
+                          f"pass the checkpoint.pt a recipe wrote")
+    if ck.get("fingerprint") != world.fingerprint():
+        raise ConfigError(f"config key 'resume': {path} was trained on another world: "
+                          f"{_world_difference(ck, world, world.fingerprint())}; resume with its world= setting")
+    return ck
+
+
 def resume_from(trainer: CIRLTrainer, path: str | Path) -> CIRLTrainer:
     """Continue ``trainer`` from the checkpoint at ``path`` (the ``resume`` config key).
 
@@ -355,7 +377,8 @@ def resume_from(trainer: CIRLTrainer, path: str | Path) -> CIRLTrainer:
                           f"pass the checkpoint.pt a recipe wrote")
     if ck.get("fingerprint") != trainer.cmdp.fingerprint():
         raise ConfigError(f"config key 'resume': {path} was trained on another world: "
-                          f"{_world_difference(ck, trainer)}; resume with its world= setting")
+                          f"{_world_difference(ck, trainer.cmdp.world, trainer.cmdp.fingerprint())}; "
+                          f"resume with its world= setting")
     old, new = _flat(ck["config"]), _flat(trainer.cfg.to_dict())
     diff = sorted(k for k in set(old) | set(new) if not k.startswith(_RESUME_FREE) and old.get(k) != new.get(k))
     if diff:
@@ -378,14 +401,15 @@ def resume_from(trainer: CIRLTrainer, path: str | Path) -> CIRLTrainer:
     return trainer
 
 
-def _world_difference(ck: dict, trainer: CIRLTrainer) -> str:
-    """``checkpoint world <fp> (<source>) vs this run's <fp> (<source>); fields that differ: ...``."""
+def _world_difference(ck: dict, here: World | None, fingerprint: str) -> str:
+    """``the checkpoint's world <fp> (<file>) is not this run's world <fp> (<file>); fields that differ: ...``."""
     from .demos import world_diff
 
-    here = trainer.cmdp.world
     cw = ck.get("world") if isinstance(ck.get("world"), dict) else None
-    theirs = f"{ck.get('fingerprint', 'unknown')} ({(cw or {}).get('name') or (cw or {}).get('source') or 'its world file'})"
-    ours = f"{trainer.cmdp.fingerprint()} ({here.source if here is not None else 'a CMDP built from arrays'})"
+    ck_cfg = ck.get("config") if isinstance(ck.get("config"), dict) else {}
+    name = (cw or {}).get("name") or ck_cfg.get("world") or "its world file"
+    theirs = f"{ck.get('fingerprint', 'unknown')} ({name})"
+    ours = f"{fingerprint} ({here.source if here is not None else 'a CMDP built from arrays'})"
     fields = world_diff(cw, here.to_dict()) if cw is not None and here is not None else []
     return (f"the checkpoint's world {theirs} is not this run's world {ours}; fields that differ: "
             f"{', '.join(fields) if fields else 'none listed'}")
