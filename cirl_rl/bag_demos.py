@@ -136,7 +136,7 @@ def pose_trace(path: str | Path, topic: str | None = None) -> tuple[np.ndarray, 
             rows.append((m.header.stamp.sec + m.header.stamp.nanosec * 1e-9, m.pose.position.x, m.pose.position.y, yaw))
         meta = []
         metas = [c for c in reader.connections if c.topic.endswith("/meta") and c.msgtype == "std_msgs/msg/String"]
-        for conn, _, raw in reader.messages(connections=metas):
+        for conn, _, raw in (reader.messages(connections=metas) if metas else ()):  # [] would mean all
             try:
                 meta.append(json.loads(reader.deserialize(raw, conn.msgtype).data))
             except (ValueError, TypeError):

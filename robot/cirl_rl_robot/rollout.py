@@ -251,7 +251,7 @@ class RolloutAgent:
     def guard(self, now: float) -> None:
         """Call at ``stop_guard_hz``: while halting, publish ``Motor(0, 0)``."""
         if self.halting(now):
-            self.actuator.send_wheels(Motor())
+            self._port(now, "zero Motor", self.actuator.send_wheels, Motor())
             self.guard_zeros += 1
 
     def on_motor_observed(self, motor: Motor, now: float, source: str = "") -> None:
@@ -261,7 +261,7 @@ class RolloutAgent:
             self.bag.motor(motor, now)
         if not motor.is_zero and self.halting(now):
             self.overrides += 1
-            self.actuator.send_wheels(Motor())
+            self._port(now, "zero Motor", self.actuator.send_wheels, Motor())
 
     def on_move_result(self, success: bool, now: float) -> None:
         """The MPC action's result for the current goal."""
@@ -436,15 +436,24 @@ class RolloutAgent:
             self.phase = Phase.DECIDE
 
     # ------------------------------------------------------------------ endings
+    def _port(self, now: float, what: str, fn, *args):
+        """Call the actuator; a failure (e.g. the ROS context already gone) is logged, never raised, so that
+        the stop still finishes the recording."""
+        try:
+            return fn(*args)
+        except Exception as e:
+            self._event(now, f"{what} failed: {type(e).__name__}: {e}")
+            return None
+
     def _halt_robot(self, now: float) -> None:
         if self.config.mode == "mpc" and self.phase is Phase.MOVING:
-            ok = self.actuator.cancel_goal()
+            ok = self._port(now, "cancel", self.actuator.cancel_goal)
             self.cancel_accepted = ok
             if ok is False:
                 self._event(now, "the MPC server rejected the cancel; holding the wheels at zero until the goal's end")
         if self.controller is not None:
             self.controller.cancel()
-        self.actuator.send_wheels(Motor())
+        self._port(now, "zero Motor", self.actuator.send_wheels, Motor())
         # enforce the stop until the last goal's end (the server may keep publishing until then)
         self.halt_started = now
         self.halt_until = max(self.halt_until, self._goal_end, now) + self.config.stop_guard_margin
