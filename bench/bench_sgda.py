@@ -57,7 +57,7 @@ def make_baseline(tr, cmdp, cfg, gym_env=True):
         P=cmdp.P.numpy(), nu0=cmdp.nu0.numpy(), Phi=Phi, Psi=cmdp.Psi.numpy(), b=cmdp.b.numpy(),
         terminal=cmdp.terminal.numpy(), gamma=cmdp.gamma, beta=float(cfg.beta), eta_q=float(cfg.optim.eta_q),
         eta_pi=float(cfg.optim.eta_pi), eta_w=float(cfg.optim.eta_w), eta_xi=float(cfg.optim.eta_xi),
-        radius=float(cfg.projection.radius), sigma_E=tr.expert_features[0].double().numpy(),
+        radius=float(cfg.projection.radius), sigma_E=tr.parts.phi_E[0].double().numpy(),
         batch_size=int(cfg.collector.batch_size), max_steps=_frames(cfg),
         env=gym.make(GYM_IDS[Path(cmdp.world.source).name], world=cmdp) if gym_env else None)
 

@@ -53,13 +53,6 @@ def first_episode_mask(td):
     return f(td)
 
 
-def is_state_only(feature_class) -> bool:
-    """:func:`cirl_rl.features.is_state_only` (imported on first use)."""
-    from .features import is_state_only as f
-
-    return f(feature_class)
-
-
 def user_errors() -> tuple[type[BaseException], ...]:
     """Errors that bad input causes, which a recipe reports as one line with exit status 2, no traceback.
 
@@ -427,7 +420,7 @@ def summarise(trainer: CIRLTrainer) -> dict[str, Any]:
     final = {k: np.asarray(h[k][-1]) for k in h if k != "iteration"}
     l1 = np.stack(h["occupancy_l1"])
     conv = pm5_convergence(l1, steps) if len(steps) > 1 else np.zeros(trainer.R, dtype=np.int64)
-    st = is_state_only(trainer.feature_class)
+    st = trainer.reward_is_state_only
     tpi = trainer.time_per_iteration
     return {
         "algorithm": trainer.name,
@@ -460,8 +453,43 @@ def summarise(trainer: CIRLTrainer) -> dict[str, Any]:
                     "the metric of the thesis's §4.1.4"},
         "time_per_iteration_s": {"all_runs": tpi, "per_run": tpi / trainer.R},
         "expert_sample_error_l1": _stats(
-            (trainer.expert_mu_full - trainer.expert.mu).abs().sum((-1, -2)).numpy()),
+            (trainer.expert_mu_hat - trainer.expert.mu).abs().sum((-1, -2)).numpy()),
+        **_accuracy(trainer, steps),
     }
+
+
+def _accuracy(trainer: CIRLTrainer, steps: np.ndarray) -> dict[str, Any]:
+    """The zero-reward ceiling of the reward distance and the time-to-accuracy figures of ``summary.json``."""
+    from . import metrics
+    from .hooks import THESIS_FINAL, time_to_accuracy
+
+    r_E = trainer.expert.r.double()
+    zero = torch.zeros_like(r_E)
+    st = trainer.reward_is_state_only
+    ceiling = float(metrics.reward_distance(metrics.state_reward(zero), metrics.state_reward(r_E)) if st
+                    else metrics.reward_distance(zero, r_E))
+    thesis = THESIS_FINAL.get(trainer.cfg.algorithm, THESIS_FINAL["sgda"])
+    targets = {"occupancy_l1": trainer.cfg.summary.target_occupancy_l1 or thesis["occupancy_l1"],
+               "reward_distance": trainer.cfg.summary.target_reward_distance or thesis["reward_distance"]}
+    h = trainer.history
+    out: dict[str, Any] = {"reward_distance_zero_reward": {
+        "value": ceiling, "meaning": "the reward distance of the all-zero reward on the same definition: the ceiling "
+                                     "a reward that recovered nothing scores"}}
+    per = {}
+    for k, target in targets.items():
+        t = time_to_accuracy(np.stack(h[k]), steps, float(target))
+        per[k] = t
+        out[f"iterations_to_{k}"] = {"target": float(target), "per_run": [None if np.isnan(x) else int(x) for x in t],
+                                     "mean": float(np.nanmean(t)) if np.isfinite(t).any() else None,
+                                     "runs_reached": int(np.isfinite(t).sum()),
+                                     "rule": f"first evaluation after which the run stays at or below the target "
+                                             f"(default: the thesis's final value for {trainer.name})"}
+    both = np.fmax(per["occupancy_l1"], per["reward_distance"])
+    both = np.where(np.isnan(per["occupancy_l1"]) | np.isnan(per["reward_distance"]), np.nan, both)
+    out["iterations_to_accuracy"] = {"per_run": [None if np.isnan(x) else int(x) for x in both],
+                                     "max": None if np.isnan(both).any() else int(np.max(both)),
+                                     "rule": "both targets above reached and kept"}
+    return out
 
 
 def _best_response_l1(trainer: CIRLTrainer) -> np.ndarray:
@@ -469,9 +497,8 @@ def _best_response_l1(trainer: CIRLTrainer) -> np.ndarray:
     from .metrics import best_response_l1
 
     cm = trainer.cmdp
-    with torch.no_grad():
-        r = trainer.output_reward().double() - trainer.constraint().detach().double()
-    return best_response_l1(cm.P, cm.nu0, r, trainer.expert.mu, cm.gamma, trainer.beta).numpy()
+    return best_response_l1(cm.P, cm.nu0, trainer.lagrangian_reward(), trainer.expert.mu, cm.gamma,
+                            trainer.beta).numpy()
 
 
 def write_outputs(trainer: CIRLTrainer, out: Path, extra: dict[str, Any] | None = None) -> dict[str, Any]:

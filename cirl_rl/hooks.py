@@ -1,18 +1,13 @@
-"""Trainer hooks: the dual steps, projections, evaluation, logging, checkpoints and convergence.
+"""Trainer hooks: evaluation, logging, checkpoints, convergence and progress (``hooks.*`` in the config).
 
-Two kinds, both chosen by name in the config:
-
-* **dual steps** (``dual.reward``, ``dual.constraint``) are called every iteration with the
-  policy's occupancy estimate ``mu_pi[R, S, A]`` (sampled for SGDA-CIRL, exact for GDA-CIRL);
-* **hooks** (``hooks.*``) see the trainer after every iteration and may ask it to stop.
-
-Write a new one by subclassing :class:`Hook` (or giving a callable with the dual-step signature)
-and adding it to :data:`DUAL_REWARD_STEPS`, :data:`DUAL_CONSTRAINT_STEPS` or :data:`HOOKS`.
+A hook sees the trainer after every iteration, through its public interface only (the list is in
+:mod:`cirl_rl.trainer`'s docstring and ``docs/extending.md``), and may ask it to stop. Write one by
+subclassing :class:`Hook`; pass it to the trainer or add it to :data:`HOOKS`. The dual steps are
+not hooks: they live in :mod:`cirl_rl.objectives.dual`.
 """
 
 from __future__ import annotations
 
-import math
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -22,101 +17,24 @@ import torch
 
 from . import exact, metrics
 from .config import ConfigError
-from .features import is_state_only
 from .io import atomic_torch_save
-from .projections import project, project_numpy
 
 if TYPE_CHECKING:  # pragma: no cover
     from .trainer import CIRLTrainer
 
 __all__ = [
-    "DUAL_CONSTRAINT_STEPS",
-    "DUAL_REWARD_STEPS",
     "HOOKS",
     "METRICS",
     "CheckpointHook",
-    "ConstraintDualStep",
     "EarlyStopHook",
     "EvaluationHook",
     "Hook",
     "ProgressBarHook",
-    "RewardDualStep",
     "TensorBoardHook",
+    "evaluate",
     "pm5_convergence",
+    "time_to_accuracy",
 ]
-
-
-# ----------------------------------------------------------------------------- dual steps
-class RewardDualStep:
-    """Projected (sub)gradient descent on the reward weights, eq. (2.11) / (2.18) and (2.21):
-
-    ``w <- P_{B_c}(w - eta_w Phi^T (mu_pi - mu_E_hat))``
-
-    so ``w`` grows on the features the expert visits more often than the policy. The projection
-    (``l1_ball``, ``l2_ball``, ``linf_ball``, ``nonneg`` or ``none``) and radius ``c`` come from
-    the config (``projection.kind``, ``projection.radius``).
-    """
-
-    def __init__(self, eta: float, projection: str = "l2_ball", radius: float = math.sqrt(2)):
-        self.eta, self.projection, self.radius = float(eta), projection, float(radius)
-        project(torch.zeros(1, 1), projection, radius)  # validates the name early
-
-    def __call__(self, trainer: CIRLTrainer, mu_pi: torch.Tensor) -> dict[str, torch.Tensor]:
-        rw = trainer.reward
-        expectation = getattr(trainer, "_feature_expectation_np", None)  # Phi^T mu in numpy (trainer, CPU)
-        if expectation is not None and not torch.is_grad_enabled() and mu_pi.device.type == "cpu":
-            # hot path: the same step on numpy views (w is updated in place)
-            w = rw.w.detach().numpy()
-            grad = expectation(mu_pi.numpy().reshape(w.shape[0], -1))
-            grad -= trainer.expert_features.numpy()
-            w -= self.eta * grad
-            w[...] = project_numpy(w, self.projection, self.radius)
-            return {"grad_w": torch.from_numpy(grad)}
-        with torch.no_grad():
-            grad = rw.feature_expectation(mu_pi) - trainer.expert_features  # [R, D]
-            w = rw.w.sub_(self.eta * grad.to(rw.w.dtype))
-            rw.w.copy_(project(w, self.projection, self.radius))
-        return {"grad_w": grad}
-
-
-class ConstraintDualStep:
-    """Projected gradient descent on the multipliers, eq. (2.11) / (2.18), in the guide's units:
-
-    ``xi <- max(0, xi - eta_xi ((1 - gamma) b - Psi^T mu_pi))``
-
-    so ``xi`` grows while a constraint is violated (``Psi^T mu_pi > (1 - gamma) b``).
-    """
-
-    def __init__(self, eta: float):
-        self.eta = float(eta)
-
-    def __call__(self, trainer: CIRLTrainer, mu_pi: torch.Tensor) -> dict[str, torch.Tensor]:
-        ct = trainer.constraint
-        PsiT = getattr(trainer, "_PsiT", None)
-        if PsiT is not None and not torch.is_grad_enabled() and mu_pi.device.type == "cpu":
-            xi = ct.xi.detach().numpy()  # hot path: numpy views, xi updated in place
-            slack = trainer.budget.numpy() - mu_pi.numpy().reshape(xi.shape[0], -1) @ PsiT.T
-            xi -= self.eta * slack
-            np.maximum(xi, 0.0, out=xi)
-            return {"constraint_slack": torch.from_numpy(slack)}
-        with torch.no_grad():
-            slack = trainer.budget - ct.constraint_values(mu_pi)  # [R, K]
-            ct.xi.sub_(self.eta * slack.to(ct.xi.dtype)).clamp_(min=0.0)
-        return {"constraint_slack": slack}
-
-
-class NoDualStep:
-    """Keeps the variable fixed (e.g. ``dual.constraint: none`` for unconstrained IRL)."""
-
-    def __init__(self, eta: float = 0.0, **_: Any):
-        pass
-
-    def __call__(self, trainer, mu_pi):
-        return {}
-
-
-DUAL_REWARD_STEPS = {"projected_gradient": RewardDualStep, "none": NoDualStep}
-DUAL_CONSTRAINT_STEPS = {"projected_gradient": ConstraintDualStep, "none": NoDualStep}
 
 
 # ----------------------------------------------------------------------------- hooks
@@ -147,18 +65,20 @@ def evaluate(trainer: CIRLTrainer) -> dict[str, torch.Tensor]:
     cmdp, ex = trainer.cmdp, trainer.expert
     pi = trainer.output_policy().to(torch.float64)
     mu = exact.occupancy(cmdp.P, cmdp.nu0, pi, cmdp.gamma)
-    r = trainer.output_reward().to(torch.float64)  # learned reward r_w = Phi w, [R, S, A]
-    if is_state_only(trainer.feature_class):
+    r = trainer.output_reward().to(torch.float64)  # the learned reward, [R, S, A]
+    if trainer.reward_is_state_only:
         dist = metrics.reward_distance(metrics.state_reward(r), metrics.state_reward(ex.r))
     else:
         dist = metrics.reward_distance(r, ex.r)
+    w = trainer.output_w()
     return {
         "reward_gap": metrics.reward_gap(mu, ex.mu, ex.r),
         "occupancy_l1": metrics.occupancy_l1(mu, ex.mu),
-        "occupancy_l1_empirical": metrics.occupancy_l1(mu, trainer.expert_mu_full),
+        "occupancy_l1_empirical": metrics.occupancy_l1(mu, trainer.expert_mu_hat),
         "reward_distance": dist,
         "constraint_violation": metrics.constraint_violation(mu, cmdp.Psi, cmdp.b, cmdp.gamma),
-        "w_norm": (trainer.w_avg if trainer.average else trainer.reward.w.detach()).to(torch.float64).norm(dim=-1),
+        # ||w|| (||r|| over (s, a) for a learner without reward weights, Q-CIRL)
+        "w_norm": (w if w is not None else r.flatten(1)).to(torch.float64).norm(dim=-1),
         "xi": trainer.constraint.xi.detach().to(torch.float64).sum(-1),
     }
 
@@ -224,13 +144,9 @@ class TensorBoardHook(Hook):
                 w.add_scalar("train/grad_w_norm", float(v.norm(dim=-1).mean()), step)
             elif torch.is_tensor(v) or isinstance(v, (float, int)):
                 self._scalar(trainer, k, v, step)
-        loss = getattr(trainer, "q_step", None)
-        if trainer.last_batch is not None and hasattr(loss, "tensor_keys") and "loss_qvalue" not in info:
-            with torch.no_grad():  # the TD loss of the latest batch (after its update), eq. (2.14)
-                out = loss(trainer.last_batch)
-            for k in out.keys():  # loss_* and diagnostics such as td_error (scalars)
-                if out.get(k).numel() == 1:
-                    self._scalar(trainer, k, out.get(k), step)
+        if "loss_qvalue" not in info:  # the critic's losses on the latest batch (after its update)
+            for k, v in trainer.critic.diagnostics(trainer.last_batch, trainer.last_expert_batch).items():
+                self._scalar(trainer, k, v, step)
         if trainer.last_eval is not None and trainer.history["iteration"][-1] == step:
             for k, v in trainer.last_eval.items():
                 w.add_scalar(f"metrics/{k}", float(v.mean()), step)
@@ -339,3 +255,26 @@ HOOKS = {
     "early_stop": EarlyStopHook,
     "progress": ProgressBarHook,
 }
+
+
+#: the thesis's final values (Table 4.2) per algorithm: the default time-to-accuracy targets
+THESIS_FINAL = {"gda": {"occupancy_l1": 0.144, "reward_distance": 0.427},
+                "sgda": {"occupancy_l1": 0.112, "reward_distance": 0.4048},
+                "q": {"occupancy_l1": 0.058, "reward_distance": 2.687}}
+
+
+def time_to_accuracy(values: np.ndarray, steps: np.ndarray, target: float) -> np.ndarray:
+    """Per run, the first evaluated iteration from which the metric stays at or below ``target``
+    (``nan`` for a run whose last value is above it).
+
+    Args:
+        values: ``[E, R]`` metric at each evaluation. steps: ``[E]``. target: the accuracy.
+    Returns:
+        ``[R]`` float (iterations, or nan).
+    """
+    values = np.asarray(values, dtype=np.float64)
+    above = values > target                                             # [E, R]
+    E = values.shape[0]
+    last_above = np.where(above.any(0), E - 1 - above[::-1].argmax(0), -1)
+    out = np.asarray(steps, dtype=np.float64)[np.minimum(last_above + 1, E - 1)]
+    return np.where(last_above == E - 1, np.nan, out)

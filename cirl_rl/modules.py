@@ -147,3 +147,22 @@ class TabularCostQ(nn.Module):
     def combined(self, Q_r: torch.Tensor, xi: torch.Tensor) -> torch.Tensor:
         """The overall soft Q of eq. (2.24), ``Q_r - xi^T Q_Psi``, ``[R, S, A]`` for ``xi[R, K]``."""
         return Q_r - torch.einsum("rsak,rk->rsa", self.Q, xi.to(self.Q.dtype))
+
+
+class RewardRelabel:
+    """Writes the current learned Lagrangian reward ``r_w(s, a) - xi^T psi(s, a)`` (eq. (2.3)) into a
+    batch's ``("next", "reward")`` ``[..., 1]``, so that a stock TorchRL loss or value estimator can
+    consume it (``collector.write_reward``). ``table()`` returns ``r[R, S, A]``; the batch is ``[R, ...]``.
+    """
+
+    def __init__(self, table):
+        self.table = table
+
+    def __call__(self, td):
+        r = self.table().detach()
+        R, S, A = r.shape
+        s, a = td.get("observation").long(), td.get("action").long()
+        flat = (s * A + a).reshape(R, -1)
+        val = r.reshape(R, S * A).gather(1, flat).reshape(s.shape)
+        td.set(("next", "reward"), val.unsqueeze(-1))
+        return td

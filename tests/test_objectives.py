@@ -4,9 +4,9 @@ import torch
 from tensordict import TensorDict
 
 from cirl_rl import exact
-from cirl_rl.hooks import ConstraintDualStep, RewardDualStep
-from cirl_rl.modules import ConstraintTerm, LinearReward, TabularSoftQ
+from cirl_rl.modules import LinearReward, TabularSoftQ
 from cirl_rl.objectives import NPGStep, SoftQLoss
+from cirl_rl.objectives.dual import ConstraintDualStep, RewardDualStep
 from cirl_rl.projections import project
 
 
@@ -112,84 +112,89 @@ def test_softq_td_converges_to_exact_soft_evaluation(tiny_cmdp):
     assert err < 0.05, err
 
 
-class _Trainer:
-    """The attributes the dual steps read."""
-
-    def __init__(self, cmdp, runs=2):
-        from cirl_rl.features import make_features
-        self.reward = LinearReward(make_features("states", cmdp), runs)
-        self.constraint = ConstraintTerm(cmdp.Psi, runs)
-        self.budget = cmdp.budget.float()
-        self.expert_features = torch.zeros(runs, cmdp.n_states)
-
-
-class _FastTrainer(_Trainer):
-    """With the trainer's numpy tables: the dual steps take their numpy hot path under no_grad."""
-
-    def __init__(self, cmdp, runs=2):
-        super().__init__(cmdp, runs)
-        S, A = cmdp.n_states, cmdp.n_actions
-        self._feature_expectation_np = self.reward.numpy_ops()[1]
-        self._PsiT = self.constraint.Psi.reshape(S * A, -1).T.contiguous().numpy()
+def _phi_c(cmdp, mu):
+    """The tabular expectations the dual steps consume: ``Phi^T mu`` (one-hot states) and ``Psi^T mu``."""
+    S, A = cmdp.n_states, cmdp.n_actions
+    return mu.sum(-1), mu.reshape(mu.shape[0], S * A) @ cmdp.Psi.float().reshape(S * A, -1)
 
 
 @pytest.mark.parametrize("projection", ["l1_ball", "l2_ball", "none"])
 def test_dual_steps_numpy_hot_path_equals_torch(cmdp6, projection):
+    """The dual steps on expectations alone: the numpy path (no autograd) equals the torch one."""
     gen = torch.Generator().manual_seed(3)
-    slow, fast = _Trainer(cmdp6, runs=3), _FastTrainer(cmdp6, runs=3)
-    for tr in (slow, fast):
-        tr.expert_features = torch.rand(3, 36, generator=torch.Generator().manual_seed(0)) / 36
+    phi_E = torch.rand(3, 36, generator=torch.Generator().manual_seed(0)) / 36
+    budget = cmdp6.budget.float()
+    w_s, w_f, xi_s, xi_f = torch.zeros(3, 36), torch.zeros(3, 36), torch.zeros(3, 1), torch.zeros(3, 1)
     for _ in range(5):
         mu = torch.softmax(torch.randn(3, 36 * 4, generator=gen), -1).view(3, 36, 4)
-        out_s = RewardDualStep(0.5, projection=projection, radius=0.3)(slow, mu)
-        out_s.update(ConstraintDualStep(2.0)(slow, mu))
+        phi, c = _phi_c(cmdp6, mu)
+        with torch.enable_grad():  # the torch path
+            out_s = RewardDualStep(0.5, projection=projection, radius=0.3)(w_s, phi, phi_E)
+            out_s.update(ConstraintDualStep(2.0)(xi_s, c, budget))
         with torch.no_grad():
-            out_f = RewardDualStep(0.5, projection=projection, radius=0.3)(fast, mu)
-            out_f.update(ConstraintDualStep(2.0)(fast, mu))
-        torch.testing.assert_close(fast.reward.w.detach(), slow.reward.w.detach())
-        torch.testing.assert_close(fast.constraint.xi.detach(), slow.constraint.xi.detach())
+            out_f = RewardDualStep(0.5, projection=projection, radius=0.3)(w_f, phi, phi_E)
+            out_f.update(ConstraintDualStep(2.0)(xi_f, c, budget))
+        torch.testing.assert_close(w_f, w_s)
+        torch.testing.assert_close(xi_f, xi_s)
         for k in out_s:
             torch.testing.assert_close(out_f[k], out_s[k])
-    assert (fast.constraint.xi.detach() > 0).any() and fast.reward.w.detach().abs().sum() > 0
+    assert (xi_f > 0).any() and w_f.abs().sum() > 0
 
 
-def test_reward_step_moves_towards_expert_states(cmdp6):
-    tr = _Trainer(cmdp6)
-    mu_E = torch.zeros(2, 36, 4)
-    mu_E[:, 5] = 0.25          # the expert sits in state 5
-    mu_pi = torch.zeros(2, 36, 4)
-    mu_pi[:, 7] = 0.25         # the policy in state 7
-    tr.expert_features = tr.reward.feature_expectation(mu_E)
-    RewardDualStep(eta=0.1, projection="none")(tr, mu_pi)
-    w = tr.reward.w.detach()
-    assert (w[:, 5] > 0).all() and (w[:, 7] < 0).all()
-    assert (w[:, [s for s in range(36) if s not in (5, 7)]] == 0).all()
+@pytest.mark.parametrize("grad", [False, True])
+def test_reward_step_moves_towards_expert_features(grad):
+    """w <- w - eta (phi_pi - phi_E) (eq. (2.21)): up where the expert's expectation is larger."""
+    phi_E = torch.zeros(2, 10)
+    phi_E[:, 5] = 1.0          # the expert's features: all on 5
+    phi_pi = torch.zeros(2, 10)
+    phi_pi[:, 7] = 1.0         # the policy's on 7
+    w = torch.zeros(2, 10)
+    with torch.set_grad_enabled(grad):
+        out = RewardDualStep(eta=0.1, projection="none")(w, phi_pi, phi_E)
+    torch.testing.assert_close(out["grad_w"], phi_pi - phi_E)
+    assert torch.allclose(w[:, 5], torch.tensor(0.1)) and torch.allclose(w[:, 7], torch.tensor(-0.1))
+    assert (w[:, [s for s in range(10) if s not in (5, 7)]] == 0).all()
 
 
-def test_projection_is_applied(cmdp6):
-    tr = _Trainer(cmdp6)
-    tr.expert_features = torch.ones(2, 36) * 10
-    RewardDualStep(eta=1.0, projection="l2_ball", radius=1.5)(tr, torch.zeros(2, 36, 4))
-    assert torch.allclose(tr.reward.w.detach().norm(dim=-1), torch.tensor(1.5))
-    RewardDualStep(eta=1.0, projection="l1_ball", radius=2.0)(tr, torch.zeros(2, 36, 4))
-    assert torch.allclose(tr.reward.w.detach().abs().sum(-1), torch.tensor(2.0), atol=1e-5)
+def test_dual_steps_take_one_step_size_per_run():
+    """eta may be [R]: each run steps with its own (the sweep's per-run hyperparameters)."""
+    w, xi = torch.zeros(3, 2), torch.zeros(3, 1)
+    eta = torch.tensor([0.1, 1.0, 2.0])
+    RewardDualStep(eta, projection="none")(w, torch.tensor([[1.0, 0.0]] * 3), torch.zeros(3, 2))
+    torch.testing.assert_close(w[:, 0], -eta)
+    ConstraintDualStep(eta)(xi, c_pi=torch.full((3, 1), 0.5), budget=torch.tensor([0.0]))
+    torch.testing.assert_close(xi[:, 0], 0.5 * eta)
+
+
+def test_weight_decay_shrinks_w_before_the_step():
+    w = torch.ones(1, 2)
+    RewardDualStep(0.5, projection="none", weight_decay=0.2)(w, torch.zeros(1, 2), torch.zeros(1, 2))
+    torch.testing.assert_close(w, torch.full((1, 2), 0.9))
+
+
+def test_projection_is_applied():
+    w = torch.zeros(2, 36)
+    RewardDualStep(eta=1.0, projection="l2_ball", radius=1.5)(w, torch.zeros(2, 36), torch.ones(2, 36) * 10)
+    assert torch.allclose(w.norm(dim=-1), torch.tensor(1.5))
+    RewardDualStep(eta=1.0, projection="l1_ball", radius=2.0)(w, torch.zeros(2, 36), torch.ones(2, 36) * 10)
+    assert torch.allclose(w.abs().sum(-1), torch.tensor(2.0), atol=1e-5)
 
 
 def test_constraint_step_grows_xi_while_violated(cmdp6):
-    tr = _Trainer(cmdp6)
+    xi, budget = torch.zeros(2, 1), cmdp6.budget.float()
     step = ConstraintDualStep(eta=1.0)
     violating = torch.zeros(2, 36, 4)
     violating[:, cmdp6.world.state_index(2, 1)] = 0.25  # all mass in a constrained cell
     for k in range(3):
-        before = tr.constraint.xi.detach().clone()
-        step(tr, violating)
-        assert (tr.constraint.xi.detach() > before).all()
+        before = xi.clone()
+        step(xi, _phi_c(cmdp6, violating)[1], budget)
+        assert (xi > before).all()
     # a feasible occupancy lowers xi, and the projection keeps it >= 0
     safe = torch.zeros(2, 36, 4)
     safe[:, 0] = 0.25
     for _ in range(700):  # slack (1 - gamma) b = 5e-3 per step against xi ~ 3
-        step(tr, safe)
-    assert (tr.constraint.xi.detach() == 0).all()
+        step(xi, _phi_c(cmdp6, safe)[1], budget)
+    assert (xi == 0).all()
 
 
 def test_shaped_reward_and_projection_registry():

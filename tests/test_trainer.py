@@ -82,9 +82,10 @@ def test_checkpoint_round_trip_and_bit_identical_resume(tiny_setup, tmp_path, ki
     resumed = _trainer(tiny_setup, "sgda_cirl", ov, tmp_path / "c")
     resumed.load_state_dict(ck["state"])
     resumed.run()
-    for a, b in ((full.qvalue.Q, resumed.qvalue.Q), (full.policy.log_probs, resumed.policy.log_probs),
+    fa, ra = full.parts.averager.avg, resumed.parts.averager.avg
+    for a, b in ((full.critic.qvalue.Q, resumed.critic.qvalue.Q), (full.policy.log_probs, resumed.policy.log_probs),
                  (full.reward.w, resumed.reward.w), (full.constraint.xi, resumed.constraint.xi),
-                 (full.pi_avg, resumed.pi_avg), (full.w_avg, resumed.w_avg)):
+                 (fa["policy"], ra["policy"]), (fa["w"], ra["w"])):
         assert torch.equal(a.detach(), b.detach())
     assert full.history["iteration"] == resumed.history["iteration"]
     for k in ("occupancy_l1", "reward_distance"):
@@ -155,8 +156,8 @@ def test_load_checkpoint_gives_back_everything(tiny_setup, tmp_path):
     assert ck.world.fingerprint() == tr.cmdp.fingerprint()
     torch.testing.assert_close(ck.reward, tr.output_reward())
     torch.testing.assert_close(ck.policy, tr.output_policy())
-    torch.testing.assert_close(ck.w, tr.w_avg)  # the reported (averaged) w
-    for a, b in ((ck.Q, tr.qvalue.Q), (ck.xi, tr.constraint.xi)):
+    torch.testing.assert_close(ck.w, tr.output_w())  # the reported (averaged) w
+    for a, b in ((ck.Q, tr.critic.qvalue.Q), (ck.xi, tr.constraint.xi)):
         assert torch.equal(a, b.detach())
     assert ck.history["iteration"].tolist() == tr.history["iteration"]
     torch.testing.assert_close(ck.policy_of(1).probs, tr.output_policy()[1].double())
@@ -171,9 +172,9 @@ def test_load_checkpoint_gives_back_everything(tiny_setup, tmp_path):
 def test_swaps_from_config(tiny_setup, tmp_path):
     from cirl_rl.objectives import ExactSoftQEvaluation, SoftQLoss
     tr = _trainer(tiny_setup, "sgda_cirl", ["max_iter=50", "loss.q=exact"], tmp_path)
-    assert isinstance(tr.q_step, ExactSoftQEvaluation)
+    assert isinstance(tr.critic.evaluation, ExactSoftQEvaluation)
     tr = _trainer(tiny_setup, "gda_cirl", ["max_iter=50", "loss.q=soft_td"], tmp_path)
-    assert isinstance(tr.q_step, SoftQLoss)
+    assert isinstance(tr.critic.loss, SoftQLoss)
     tr = _trainer(tiny_setup, "gda_cirl", ["max_iter=200", "projection.kind=l1_ball", "projection.radius=0.5",
                                            "optim.eta_w=1.0"], tmp_path).run()
     assert (tr.reward.w.detach().abs().sum(-1) <= 0.5 + 1e-9).all()
@@ -217,11 +218,11 @@ def test_a_registered_q_loss_runs_from_the_config(tiny_setup, tmp_path, monkeypa
     monkeypatch.setitem(objectives.Q_STEPS, "plain_td", _PlainTDLoss)
     tr = _trainer(tiny_setup, "sgda_cirl", ["max_iter=30", "loss.q=plain_td", "hooks.eval_every=10", "hooks.log_every=10",
                                             "hooks.tensorboard=true"], tmp_path)
-    assert isinstance(tr.q_step, _PlainTDLoss) and tr.explore_batch > 0  # a TD critic: it gets exploring envs
-    q0 = tr.qvalue.Q.detach().clone()
+    assert isinstance(tr.critic.loss, _PlainTDLoss) and tr.policy.explore_envs > 0  # a TD critic: exploring envs
+    q0 = tr.critic.qvalue.Q.detach().clone()
     tr.run()
-    assert tr.q_step.calls >= 30  # the trainer stepped it (forward + backward + SGD), and TensorBoard logged it
-    assert not torch.equal(tr.qvalue.Q.detach(), q0)
+    assert tr.critic.loss.calls >= 30  # the trainer stepped it (forward + backward + SGD), and TensorBoard logged it
+    assert not torch.equal(tr.critic.qvalue.Q.detach(), q0)
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     ev = EventAccumulator(str(next((tmp_path / "tensorboard").glob("events.*")))).Reload()
@@ -235,7 +236,7 @@ def test_policy_step_swaps_from_the_config(tiny_setup, tmp_path):
                                                "optim.eta_w=1"], tmp_path)
         for _ in range(3):  # after the first dual step the reward, and so Q, is no longer flat
             tr.step()
-        Q = tr.qvalue.Q.detach()  # the exact Q^pi the last policy step read (the duals do not touch Q)
+        Q = tr.critic.qvalue.Q.detach()  # the exact Q^pi the last policy step read (the duals do not touch Q)
         assert (Q.max(-1).values - Q.min(-1).values).max() > 0.1
         spi = torch.log_softmax(Q / beta, -1)
         same = torch.allclose(tr.policy.log_probs.detach(), spi, atol=1e-6)
@@ -340,7 +341,7 @@ def test_torchrl_collector_swaps_in_from_the_config(tiny_setup, tmp_path):
     assert not isinstance(tr.collector, TabularCollector)
     tr.run()
     assert tr.iteration == 60 and np.isfinite(tr.history["occupancy_l1"][-1]).all()
-    assert not torch.allclose(tr.qvalue.Q.detach(), torch.zeros_like(tr.qvalue.Q))
+    assert not torch.allclose(tr.critic.qvalue.Q.detach(), torch.zeros_like(tr.critic.qvalue.Q))
 
 
 def test_expert_demonstrations_sit_in_a_replay_buffer(tiny_setup, tmp_path):
@@ -350,9 +351,17 @@ def test_expert_demonstrations_sit_in_a_replay_buffer(tiny_setup, tmp_path):
 
     tr = _trainer(tiny_setup, "sgda_cirl", ["max_iter=1"], tmp_path)
     demos = tiny_setup[2]
-    assert isinstance(tr.expert_buffer, TensorDictReplayBuffer) and len(tr.expert_buffer) == 2 * 3000
-    assert tr.expert_buffer.sample().batch_size == torch.Size([20, 60])
-    torch.testing.assert_close(tr.expert_mu_full, empirical_occupancy(demos, 12, 4, tiny_setup[0].gamma))
+    buf = tr.expert_data.buffer
+    assert isinstance(buf, TensorDictReplayBuffer) and len(buf) == 2 * 3000
+    torch.testing.assert_close(tr.expert_mu_hat, empirical_occupancy(demos, 12, 4, tiny_setup[0].gamma))
+    # per-run batches [R, batch, T]: each run draws from its own demonstrations
+    per_run = _trainer(tiny_setup, "sgda_cirl", ["max_iter=1", "expert.batch=7"], tmp_path).expert_data
+    b = per_run.sample()
+    assert b.batch_size == torch.Size([2, 7, 60])
+    for r in range(2):
+        rows = per_run.demos[r]["observation"]
+        for i in range(7):
+            assert (rows == b[r, i]["observation"]).all(-1).any()
 
 
 def test_expert_target_from_the_config(tiny_setup, tmp_path):
@@ -362,13 +371,13 @@ def test_expert_target_from_the_config(tiny_setup, tmp_path):
     S, A = cmdp.n_states, cmdp.n_actions
     gda = _trainer(tiny_setup, "gda_cirl", ["expert.target=cloned"], tmp_path)
     want = exact.occupancy(cmdp.P, cmdp.nu0, cloned_policy(demos, S, A), cmdp.gamma)
-    torch.testing.assert_close(gda.expert_mu_matched, want)
+    torch.testing.assert_close(gda.parts.expert_target_mu, want)
     emp = _trainer(tiny_setup, "gda_cirl", ["expert.target=empirical"], tmp_path)
-    torch.testing.assert_close(emp.expert_mu_matched, empirical_occupancy(demos, S, A, cmdp.gamma))
+    torch.testing.assert_close(emp.parts.expert_target_mu, empirical_occupancy(demos, S, A, cmdp.gamma))
     # SGDA: simulated with the collector's truncation; near the exact cloned occupancy for long episodes
     sg = _trainer(tiny_setup, "sgda_cirl", ["expert.target=cloned", "expert.cloned_transitions=100000",
                                             "collector.max_steps=60"], tmp_path)
-    assert ((sg.expert_mu_matched - want).abs().sum((-1, -2)) < 0.06).all()
+    assert ((sg.parts.expert_target_mu - want).abs().sum((-1, -2)) < 0.06).all()
     with pytest.raises(ConfigError, match="expert.target"):
         _trainer(tiny_setup, "gda_cirl", ["expert.target=cloned_policy"], tmp_path)
 
@@ -387,7 +396,8 @@ def test_streams_whose_batches_hold_no_episode_start_do_not_break_the_estimate(t
     tr = _trainer(tiny_setup, "sgda_cirl", ["collector.batch_size=1", "collector.frames_per_batch=2",
                                             "collector.max_steps=60", "max_iter=300", "hooks.eval_every=100"],
                   tmp_path).run()
-    assert tr.iteration == 300 and tr._starts is not None and (tr._starts < 1).all()
+    starts = tr.parts.estimator.starts
+    assert tr.iteration == 300 and starts is not None and (starts < 1).all()
     assert np.isfinite(np.asarray(tr.history["occupancy_l1"][-1])).all()
 
 
@@ -400,24 +410,25 @@ def test_exploring_trajectories_feed_the_q_step_only(tiny_setup, tmp_path):
                                             "collector.explore_eps=0.5", "max_iter=1"], tmp_path)
     assert tr.policy.explore_eps == 0.5 and tr.policy.explore_envs == 3
     seen = {}
-    q_grad, dual = tr.q_step.grad_, tr.reward_step.__call__
+    q_grad, estimate = tr.critic.loss.grad_, tr.parts.estimator
 
     def spy_q(batch):
         seen["q"] = batch.batch_size
         return q_grad(batch)
 
-    def spy_dual(trainer, mu):
-        seen["mu"] = mu.clone()
-        return dual(trainer, mu)
+    def spy_estimate(policy, batch):
+        out = estimate(policy, batch)
+        seen["mu"] = out.mu.clone()
+        return out
 
-    tr.q_step.grad_, tr.reward_step = spy_q, spy_dual
+    tr.critic.loss.grad_, tr.parts.estimator = spy_q, spy_estimate
     tr.step()
     T = tr.collector.frames_per_batch
     assert tuple(seen["q"]) == (2, 9, T) and tuple(tr.last_batch.batch_size) == (2, 9, T)
     on = tr.last_batch[:, :6]
-    mu_sum, n0 = empirical_occupancy(on, 12, 4, tr.cmdp.gamma, normalise=False, step_bound=tr.max_steps + 1)
+    mu_sum, n0 = empirical_occupancy(on, 12, 4, tr.cmdp.gamma, normalise=False, step_bound=tr.cfg.collector.max_steps + 1)
     torch.testing.assert_close(seen["mu"].double(), (mu_sum / n0[:, None, None]).double(), rtol=1e-5, atol=1e-7)
     with pytest.raises(ConfigError, match="explore_eps"):
         _trainer(tiny_setup, "sgda_cirl", ["collector.explore_batch=2", "collector.explore_eps=0.0"], tmp_path)
     # GDA-CIRL (exact Q) has no critic to feed: no exploring envs
-    assert _trainer(tiny_setup, "gda_cirl", ["max_iter=1"], tmp_path).explore_batch == 0
+    assert _trainer(tiny_setup, "gda_cirl", ["max_iter=1"], tmp_path).policy.explore_envs == 0

@@ -281,7 +281,9 @@ class IQLearnLoss(LossModule):
         Q = self.qvalue.Q
         R, S, A = Q.shape
         k_expert, k_policy = self._keys()[6:]
-        E = self._sample_weights(td.get(k_expert), R, S, A, expert=True)
+        fixed = self.__dict__.get("_fixed_expert")
+        E = fixed if fixed is not None and fixed[0] == (R, S, A) and k_expert not in td.keys() else None
+        E = E[1] if E is not None else self._sample_weights(td.get(k_expert), R, S, A, expert=True)
         P = self._sample_weights(td.get(k_policy), R, S, A, expert=False) if self.needs_policy_batch else None
         chi2 = self.divergence == "chi2"
         c4 = 1.0 / (4 * self.alpha) if chi2 else 0.0
@@ -316,6 +318,35 @@ class IQLearnLoss(LossModule):
         if self.second_term == "v0":
             out["D0"] = (1 - self.gamma) * np.broadcast_to(self._nu0, (R, S)) if self._nu0 is not None else E["D0"]
         return out
+
+    def fix_expert(self, expert: TensorDictBase | None) -> IQLearnLoss:
+        """Hold the expert expectations of ``expert`` ``[R, N, T]`` (e.g. all the demonstrations): later
+        inputs without an ``"expert"`` entry use them. Identical transitions are merged, their weights
+        summed (the loss is linear in the weights), so a large fixed set costs what its distinct
+        ``(s, a, s')`` cost; ``None`` releases it."""
+        if expert is None:
+            self.__dict__.pop("_fixed_expert", None)
+            return self
+        R, S, A = self.qvalue.Q.shape
+        E = self._sample_weights(expert, R, S, A, expert=True)
+        c = np.ones_like(E["w"]) if E["c"] is None else E["c"]
+        key = (E["sa"].astype(np.int64) * (R * S) + E["s2"]) * 2 + (c > 0)
+        rows = []
+        for r in range(R):  # once per run, at set-up
+            keep = E["w"][r] > 0
+            u, inv = np.unique(key[r][keep], return_inverse=True)
+            rows.append((u, np.bincount(inv, E["w"][r][keep], minlength=len(u))))
+        n = max(max(len(u) for u, _ in rows), 1)
+        sa, s2 = np.empty((R, n), dtype=np.int64), np.empty((R, n), dtype=np.int64)
+        w, cc = np.zeros((R, n)), np.zeros((R, n))
+        off_sa, off_s = self._offsets(R, S, A)
+        for r, (u, ww) in enumerate(rows):
+            m = len(u)
+            sa[r, :m], s2[r, :m], cc[r, :m], w[r, :m] = (u // 2) // (R * S), (u // 2) % (R * S), u % 2, ww
+            sa[r, m:], s2[r, m:] = off_sa[r, 0], off_s[r, 0]   # padding: weight 0
+        out = dict(E, sa=sa, s2=s2, w=w, c=None if E["c"] is None else cc)
+        self.__dict__["_fixed_expert"] = ((R, S, A), out)
+        return self
 
     # ------------------------------------------------------------------ loss
     def forward(self, td: TensorDictBase) -> TensorDict:

@@ -27,6 +27,8 @@ expert:
   seed: 1000                 # all runs' demonstrations are drawn in one [runs, N] batch from this seed
   target: cloned             # the dual target: cloned (occupancy of pi_hat(a|s) = n(s,a)/n(s), simulated) | empirical (eq. 2.9)
   cloned_transitions: 2000000  # simulated transitions per run that estimate the cloned target (sampled occupancy only)
+  batch: 0                   # losses that read expert transitions (Q-CIRL): trajectories per run and iteration,
+                             # drawn per run from the demonstrations; 0: all of them every iteration, each weighted
 
 collector:
   kind: tabular              # tabular: fused TabularCollector | torchrl: Collector over TabularEnv
@@ -36,6 +38,8 @@ collector:
   minimal: true              # tabular only: yield just the keys the losses read (same values, faster)
   explore_batch: 4           # extra trajectories per run for the Q step only, acting (1 - eps) pi + eps / A
   explore_eps: 0.3           # their exploration; 0 trajectories: the critic sees the on-policy batch alone
+  write_reward: false        # write the learned Lagrangian reward r_w - xi^T psi into ("next", "reward") of each
+                             # batch, for a stock TorchRL loss (the tabular losses read the reward table instead)
 
 reward:
   features: states_unconstrained  # states ("everywhere", Table B.1) | states_unconstrained (§4.1.5) | state_actions
@@ -46,12 +50,16 @@ loss:
   autograd: false            # false: closed-form gradient (same values, faster)
   q_normalise: visits        # batch: 1/|B| as eq. (2.17) | visits: 1/n(s,a), sample-average TD
   q_init: 0.0                # initial Q (Algorithm 2: 0); > 0 is optimistic and explores unvisited actions
+  q_kwargs: {}               # more options of the loss.q loss, by name (e.g. loss.q_kwargs.alpha=0.5 for iq_learn)
+  constraint_q: none         # the constraint critic Q_Psi (Q-CIRL, eq. 2.29-2.31): none | td
+  constraint_q_kwargs: {}    # its options by name (e.g. normalise)
 
 optim:
   eta_q: 0.6                 # Q step (eq. 2.19); with q_normalise=visits, the fraction of the way to the target
   eta_pi: 0.5                # NPG step (eq. 2.10); (1-gamma)/beta = soft policy iteration
   eta_w: 0.3                 # reward dual step (eq. 2.21)
   eta_xi: 1.0                # constraint dual step
+  eta_qc: 0.6                # constraint critic step (Q-CIRL, eq. 2.31)
   schedule: inverse          # constant | inverse_sqrt | inverse: decay of the steps in 'decay'
   schedule_t0: 1000          # iterations before the decay halves (inverse) the steps
   decay: [eta_w, eta_xi]     # which steps the schedule scales: the dual steps average their noise out,
@@ -76,6 +84,10 @@ hooks:
   early_stop_metric: occupancy_l1
   early_stop_patience: 20
   early_stop_tol: 0.0
+
+summary:                     # time-to-accuracy in summary.json: the first evaluation after which a run stays at
+  target_occupancy_l1: null  # or below this occupancy L1 (null: the thesis's final value for the algorithm)
+  target_reward_distance: null  # and this reward distance (null: the thesis's final value)
 
 output:
   dir: null                  # null: outputs/<config_name>/<timestamp>

@@ -1,0 +1,150 @@
+"""The dual steps of every CIRL learner, on expectations (not on occupancy tables).
+
+Both steps consume **normalised discounted expectations**, ``(1 - gamma) E[sum_t gamma^t f(s_t, a_t)]``
+(the occupancy convention of eq. (2.2)):
+
+* :class:`RewardDualStep` takes the policy's feature expectation ``phi_pi[R, D]`` and the expert's
+  ``phi_E[R, D]``;
+* :class:`ConstraintDualStep` takes the policy's cost expectation ``c_pi[R, K]`` and the budget in
+  the same units, ``(1 - gamma) b[K]``.
+
+A tabular learner computes them from occupancy tables (``Phi^T mu``, ``Psi^T mu``); a continuous one
+from discounted sample averages of its features and costs. The steps do not know which: they update
+``w[R, D]`` and ``xi[R, K]`` in place. Step sizes may be scalars or one value per run, ``[R]``.
+
+Register a new step in :data:`DUAL_REWARD_STEPS` / :data:`DUAL_CONSTRAINT_STEPS` (``dual.reward``,
+``dual.constraint`` in the config).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import torch
+
+from ..projections import project, project_numpy
+
+__all__ = ["DUAL_CONSTRAINT_STEPS", "DUAL_REWARD_STEPS", "ConstraintDualStep", "NoDualStep", "RewardDualStep"]
+
+
+def _eta(eta, like: np.ndarray):
+    """A scalar step, or ``[R]`` steps broadcast over the trailing dim of ``like[R, D]``."""
+    if np.ndim(eta) == 0:
+        return float(eta)
+    return np.asarray(eta, dtype=like.dtype).reshape(-1, *([1] * (like.ndim - 1)))
+
+
+def _fast(*tensors: torch.Tensor) -> bool:
+    """The numpy path: CPU tensors, no autograd recording."""
+    return not torch.is_grad_enabled() and all(t.device.type == "cpu" for t in tensors)
+
+
+class RewardDualStep:
+    """Projected (sub)gradient descent on the reward weights, eq. (2.11) / (2.18) and (2.21):
+
+    ``w <- P_{B_c}((1 - eta_w lambda) w - eta_w (phi_pi - phi_E))``
+
+    with ``phi_pi = Phi^T mu_pi`` and ``phi_E = Phi^T mu_E`` in the tabular case, so ``w`` grows on the
+    features the expert visits more often than the policy. The projection (``l1_ball``, ``l2_ball``,
+    ``linf_ball``, ``nonneg``, ``l1_ball_nonneg`` or ``none``) and its radius ``c`` come from the config
+    (``projection.kind``, ``projection.radius``); ``lambda`` is ``optim.weight_decay_w`` (ridge, 0: off).
+
+    Args:
+        eta: ``eta_w``, a float or ``[R]``.
+        projection: the set ``B_c``. radius: its radius. weight_decay: ``lambda``.
+
+    Examples:
+        >>> import torch
+        >>> w = torch.zeros(1, 2)
+        >>> step = RewardDualStep(0.5, projection="none")
+        >>> _ = step(w, phi_pi=torch.tensor([[0.2, 0.8]]), phi_E=torch.tensor([[0.6, 0.4]]))
+        >>> w
+        tensor([[ 0.2000, -0.2000]])
+    """
+
+    def __init__(self, eta, projection: str = "l2_ball", radius: float = math.sqrt(2), weight_decay: float = 0.0):
+        self.eta, self.projection, self.radius = eta, projection, float(radius)
+        self.weight_decay = float(weight_decay)
+        project(torch.zeros(1, 1), projection, self.radius)  # validates the name early
+
+    def set_eta(self, eta) -> None:
+        self.eta = eta
+
+    def __call__(self, w: torch.Tensor, phi_pi: torch.Tensor, phi_E: torch.Tensor) -> dict[str, Any]:
+        """Update ``w[R, D]`` in place; returns ``{"grad_w": phi_pi - phi_E}``."""
+        if _fast(w, phi_pi, phi_E):
+            wn = w.detach().numpy()
+            grad = phi_pi.numpy().astype(wn.dtype, copy=True)
+            grad -= phi_E.numpy()
+            eta = _eta(self.eta, wn)
+            if self.weight_decay:
+                wn *= 1.0 - self.weight_decay * eta
+            wn -= eta * grad
+            wn[...] = project_numpy(wn, self.projection, self.radius)
+            return {"grad_w": torch.from_numpy(grad)}
+        with torch.no_grad():
+            grad = (phi_pi - phi_E).to(w.dtype)
+            eta = torch.as_tensor(self.eta, dtype=w.dtype, device=w.device)
+            eta = eta.reshape(-1, *([1] * (w.ndim - 1))) if eta.ndim else eta
+            if self.weight_decay:
+                w.mul_(1.0 - self.weight_decay * eta)
+            w.sub_(eta * grad)
+            w.copy_(project(w, self.projection, self.radius))
+        return {"grad_w": grad}
+
+
+class ConstraintDualStep:
+    """Projected gradient descent on the multipliers, eq. (2.11) / (2.18) / (2.32):
+
+    ``xi <- max(0, xi - eta_xi (budget - c_pi))``, ``budget = (1 - gamma) b``,
+
+    so ``xi`` grows while a constraint is violated (``c_pi > budget``), with ``c_pi = Psi^T mu_pi``
+    in the tabular case (the guide's units: ``Psi^T mu <= (1 - gamma) b``).
+
+    Examples:
+        >>> import torch
+        >>> xi = torch.zeros(1, 1)
+        >>> _ = ConstraintDualStep(2.0)(xi, c_pi=torch.tensor([[0.3]]), budget=torch.tensor([0.1]))
+        >>> xi
+        tensor([[0.4000]])
+    """
+
+    def __init__(self, eta):
+        self.eta = eta
+
+    def set_eta(self, eta) -> None:
+        self.eta = eta
+
+    def __call__(self, xi: torch.Tensor, c_pi: torch.Tensor, budget: torch.Tensor) -> dict[str, Any]:
+        """Update ``xi[R, K]`` in place; returns ``{"constraint_slack": budget - c_pi}``."""
+        if _fast(xi, c_pi, budget):
+            x = xi.detach().numpy()
+            slack = budget.numpy() - c_pi.numpy()
+            x -= _eta(self.eta, x) * slack
+            np.maximum(x, 0.0, out=x)
+            return {"constraint_slack": torch.from_numpy(slack)}
+        with torch.no_grad():
+            slack = budget - c_pi
+            eta = torch.as_tensor(self.eta, dtype=xi.dtype, device=xi.device)
+            eta = eta.reshape(-1, *([1] * (xi.ndim - 1))) if eta.ndim else eta
+            xi.sub_(eta * slack.to(xi.dtype)).clamp_(min=0.0)
+        return {"constraint_slack": slack}
+
+
+class NoDualStep:
+    """Keeps the variable fixed (``dual.constraint: none`` for unconstrained IRL; Q-CIRL's reward)."""
+
+    def __init__(self, eta=0.0, **_: Any):
+        self.eta = eta
+
+    def set_eta(self, eta) -> None:
+        self.eta = eta
+
+    def __call__(self, *args, **kwargs) -> dict[str, Any]:
+        return {}
+
+
+DUAL_REWARD_STEPS = {"projected_gradient": RewardDualStep, "none": NoDualStep}
+DUAL_CONSTRAINT_STEPS = {"projected_gradient": ConstraintDualStep, "none": NoDualStep}
