@@ -139,7 +139,7 @@ def load_demonstrations(path: str | Path, world: World | None = None) -> Demonst
         fields = _diff(data["world"], world.to_dict())
         raise DemoWorldMismatchError(
             f"{path}: demonstrations were recorded in world {data['fingerprint']} but are loaded against "
-            f"world {world.fingerprint()} ({world.source}); fields that differ: {fields or 'none listed'}. "
+            f"world {world.fingerprint()} ({world.source}); fields that differ: {', '.join(fields) or 'none listed'}. "
             f"Regenerate them with `python recipes/make_expert.py world={world.source}` or load the world they came from.")
     try:
         td = TensorDict(data["demos"], batch_size=data["batch_size"]).unflatten_keys(".")

@@ -12,6 +12,7 @@ import json
 import math
 import os
 import tempfile
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -207,11 +208,13 @@ def torch_load(path: str | Path, what: str = "file") -> Any:
     if not data:
         raise InputError(f"{path}: is empty (0 bytes), not a {what}; it was not written completely, regenerate it")
     try:
-        return torch.load(_io.BytesIO(data), map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():  # torch's warnings about a foreign file's pickle protocol: the error says it
+            warnings.simplefilter("ignore")
+            return torch.load(_io.BytesIO(data), map_location="cpu", weights_only=True)
     except MemoryError:
         raise InputError(f"{path}: too large to load as a {what}; pass the right file") from None
     except Exception as e:  # truncated, foreign, corrupted, or pickles something other than tensors
-        kind = "holds objects other than tensors and plain values" if "weights_only" in str(e) \
+        kind = "holds objects other than tensors and plain values" if "Unsupported global" in str(e) \
             else "is truncated, corrupt or not written by torch.save"
         raise InputError(f"{path}: cannot be read as a cirl-rl {what}: it {kind} ({type(e).__name__}); "
                          f"pass a {what} that cirl-rl wrote, or regenerate it") from None
