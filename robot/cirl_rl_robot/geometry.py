@@ -2,7 +2,7 @@
 
 The world frame is the motion-capture frame (metres, x and y on the floor, yaw about z). A
 :class:`~cirl_rl.world.World` maps it to cells; this module adds headings and the move pattern
-of ``shared/data/sycamore_lab_maze.json``::
+of ``robot/config/lab_interface.json``::
 
     path = [current pose at t=0,
             same position facing the next cell at t=0.5,

@@ -1,6 +1,6 @@
 """Plain dataclasses with the shapes of the ROS 2 messages the robot layer exchanges.
 
-They mirror, field for field, the interfaces of ``shared/data/sycamore_lab_maze.json``:
+They mirror, field for field, the interfaces of ``robot/config/lab_interface.json`` (the project's copy of the lab's facts):
 
 * ``geometry_msgs/msg/PoseStamped`` (the motion-capture pose): ``header`` (``stamp``
   ``{sec, nanosec}``, ``frame_id``) and ``pose`` (``position {x, y, z}``,
