@@ -20,7 +20,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-__all__ = ["cache_dir", "cache_path", "cached", "code_version"]
+__all__ = ["cache_dir", "cache_path", "cached", "code_version", "digest"]
 
 _OFF = ("off", "0", "false", "no", "none")
 _FORMAT = "cirl_rl.cache/1"
@@ -54,6 +54,16 @@ def code_version() -> str:
             h.update(p.read_bytes() if p.is_file() else b"")
         _VERSION.append(h.hexdigest()[:16])
     return _VERSION[0]
+
+
+def digest(*tensors) -> str:
+    """A short hash of tensors' shapes, dtypes and bytes, for a cache key (e.g. of a cloned policy)."""
+    h = hashlib.sha256()
+    for t in tensors:
+        t = t.detach().cpu().contiguous()
+        h.update(f"{tuple(t.shape)}{t.dtype}".encode())
+        h.update(t.numpy().tobytes())
+    return h.hexdigest()[:24]
 
 
 def _key_text(kind: str, key: dict[str, Any]) -> str:

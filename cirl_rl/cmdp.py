@@ -31,6 +31,11 @@ class CMDPError(ValueError):
     """Inconsistent CMDP tensors. The message names the field and the fix."""
 
 
+#: the world file's field behind each tensor of a CMDP built from a world
+_WORLD_FIELDS = {"P": "noise' / 'actions", "nu0": "nu0", "r": "exit_reward", "Psi": "obstacles", "b": "b_values",
+                 "terminal": "exits"}
+
+
 def _t(x, dtype=_DT) -> torch.Tensor:
     if isinstance(x, torch.Tensor):
         return x.detach().to(dtype=dtype).clone()
@@ -105,9 +110,15 @@ class TabularCMDP:
         masks = world.constraint_masks().astype(np.float64)  # [S, K]
         Psi = np.repeat(masks[:, None, :], A, axis=1)
         b = np.array([world.b[c] for c in world.constraint_ids], dtype=np.float64)
-        return cls.from_arrays(P=world.transition_matrix(), nu0=world.nu0(), r=world.reward(), Psi=Psi, b=b,
-                               gamma=world.gamma if gamma is None else gamma, terminal=world.exit_mask(),
-                               constraint_ids=world.constraint_ids, world=world)
+        try:
+            return cls.from_arrays(P=world.transition_matrix(), nu0=world.nu0(), r=world.reward(), Psi=Psi, b=b,
+                                   gamma=world.gamma if gamma is None else gamma, terminal=world.exit_mask(),
+                                   constraint_ids=world.constraint_ids, world=world)
+        except CMDPError as e:  # name the world's field, not the tensor built from it
+            msg = str(e)
+            for tensor, fld in _WORLD_FIELDS.items():
+                msg = msg.replace(f"field '{tensor}'", f"field '{fld}'")
+            raise CMDPError(f"{world.source}: {msg}") from None
 
     def with_reward(self, r) -> TabularCMDP:
         """The same CMDP with another reward ``[S, A]``."""

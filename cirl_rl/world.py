@@ -531,13 +531,15 @@ def world_from_dict(data: dict[str, Any], source: str = "<dict>", **overrides: A
                                what=f"a number or a list of {len(exits)} numbers (one per exit)")] * len(exits)
     exit_cells: list[tuple[int, int]] = []
     exit_src: list[int] = []
+    first: dict[tuple[int, int], int] = {}  # cell -> the exit segment that claimed it first
     for k, seg in enumerate(exits):
         for c in sorted(raster(f"exits[{k}]", [seg])):
-            if c not in exit_cells:
+            if c not in first:
+                first[c] = k
                 exit_cells.append(c)
                 exit_src.append(k)
             else:
-                k0 = exit_src[exit_cells.index(c)]
+                k0 = first[c]
                 if seg_rewards[k0] != seg_rewards[k]:
                     raise _err(where, f"exits[{k}]", f"cell {c} is also in exits[{k0}], with another reward "
                                f"(exit_reward[{k0}] = {fmt_num(seg_rewards[k0])}, exit_reward[{k}] = "
@@ -545,9 +547,9 @@ def world_from_dict(data: dict[str, Any], source: str = "<dict>", **overrides: A
                                f"or give them the same reward")
     exit_rewards = tuple(seg_rewards[k] for k in exit_src)
     for cid, cells in constraints.items():
-        bad = sorted(set(cells) & set(exit_cells))
+        bad = sorted(set(cells) & first.keys())
         if bad:
-            k = exit_src[exit_cells.index(bad[0])]
+            k = first[bad[0]]
             raise _err(where, f"exits[{k}]", f"cell {bad[0]} lies inside obstacle '{cid}'; an exit cannot be "
                        f"constrained: move the exit or the obstacle segment")
 
@@ -591,18 +593,19 @@ def world_from_dict(data: dict[str, Any], source: str = "<dict>", **overrides: A
         if not isinstance(raw, list) or not raw:
             raise _err(where, "nu0", f"expected a non-empty list of start cells [i, j], got {fmt_value(raw)}")
         nu0_cells = []
-        exit_set = set(exit_cells)
+        seen: set[tuple[int, int]] = set()
         for k, c in enumerate(raw):
             if not (isinstance(c, list) and len(c) == 2 and all(isinstance(x, int) and not isinstance(x, bool)
                                                                 for x in c)
                     and 0 <= c[0] < shape[0] and 0 <= c[1] < shape[1]):
                 raise _err(where, f"nu0[{k}]", f"expected a cell [i, j] of integers inside the {shape[0]}x{shape[1]} "
                            f"grid (0 <= i < {shape[0]}, 0 <= j < {shape[1]}), got {fmt_value(c)}")
-            if tuple(c) in exit_set:
+            if tuple(c) in first:
                 raise _err(where, f"nu0[{k}]", f"cell {tuple(c)} is an exit (absorbing: an episode starting there "
                            f"ends at once); start from a cell that is not an exit")
-            if tuple(c) in nu0_cells:
+            if tuple(c) in seen:
                 raise _err(where, f"nu0[{k}]", f"cell {tuple(c)} is listed twice; list each start cell once")
+            seen.add(tuple(c))
             nu0_cells.append(tuple(c))
         nu0_cells = tuple(nu0_cells)
 

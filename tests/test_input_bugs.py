@@ -213,3 +213,17 @@ def test_prepare_reuses_the_lp_the_expert_and_the_demonstrations(cache_dir, monk
                                      "expert.seed=5"])
     with pytest.raises(AssertionError, match="recomputed"):
         experiment.prepare(cfg3)
+
+
+def test_long_cell_lists_load_in_linear_time(monkeypatch):
+    # 10 000 start cells and 100 exit segments on a 100 x 100 grid: membership tests were lists (quadratic)
+    monkeypatch.setenv("CIRL_RL_MAX_MEMORY", "1e13")
+    n = 100
+    exits = [[[float(i), float(n - 1)], [float(i), float(n - 1)]] for i in range(n)]
+    nu0 = [[i, j] for i in range(n) for j in range(n - 1)]
+    spec = {"gridsize": 1, "dimensions": [n - 1, n - 1], "offset": [(n - 1) / 2, (n - 1) / 2], "noise": 0.05,
+            "actions": [[0, -1], [1, 0], [0, 1], [-1, 0]], "exits": exits, "obstacles": {}, "nu0": nu0}
+    t0 = time.perf_counter()
+    w = world_from_dict(spec, source="big")
+    assert time.perf_counter() - t0 < 2.0
+    assert len(w.exits) == n and len(w.nu0_cells) == n * (n - 1)
