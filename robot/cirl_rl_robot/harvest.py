@@ -23,6 +23,7 @@ import torch
 from tensordict import TensorDict
 
 from cirl_rl.demos import load_demonstrations, save_demonstrations
+from cirl_rl.io import torch_load
 from cirl_rl.world import World, load_world
 
 __all__ = ["load_rollouts", "main", "merge_rollouts", "merge_tensordicts", "pad_time", "rollouts_to_buffer"]
@@ -69,6 +70,13 @@ def load_rollouts(paths: Sequence[str | Path], world: World, min_steps: int = 1,
     """
     tds, metas = [], []
     for p in paths:
+        data = torch_load(p, "rollout file")
+        if isinstance(data, dict) and list(data.get("batch_size", [])[1:2]) == [0]:  # stopped before a step
+            robot = (data.get("config") or {}).get("robot", {})
+            if min_steps > 0:
+                warnings.warn(f"{p}: 0 recorded transitions (< {min_steps}); skipped "
+                              f"(outcome {robot.get('outcome')!r}, stop {robot.get('stop')})", stacklevel=2)
+                continue
         d = load_demonstrations(p, world)
         n = int(d.td.get("mask").sum()) if "mask" in d.td.keys() else d.td.numel()
         robot = d.config.get("robot", {})

@@ -15,6 +15,7 @@ from cirl_rl_robot.safety import SafetyConfig, SafetyMonitor, SafetyState, StopR
 from cirl_rl_robot.sim import run_sim_rollout
 
 from cirl_rl.demos import load_demonstrations
+from cirl_rl.io import torch_load
 
 FREE = (7, 8)     # a free cell of the lab maze
 WALL = (3, 3)     # a wall (constrained) cell
@@ -148,10 +149,12 @@ def test_stop_mid_move_cancels_the_goal_zeroes_the_wheels_and_records_why(world,
         assert kinds[-2:] == ["cancel", "wheels"]
     assert act.calls[-1] == ("wheels", Motor(0.0, 0.0))
     assert agent.done and agent.outcome == "stopped"
-    d = load_demonstrations(tmp_path / "t.pt", world)
-    assert d.config["robot"]["stop"]["reason"] == "stop_request"
-    assert d.config["robot"]["truncated"] is True and d.config["robot"]["status"] == "finished"
-    assert d.td.batch_size[1] == 0  # the cut-short move is not a transition
+    # no transition yet: a zero-step file, which load_demonstrations refuses (nothing to train from);
+    # its payload holds the record
+    data = torch_load(tmp_path / "t.pt")
+    assert data["config"]["robot"]["stop"]["reason"] == "stop_request"
+    assert data["config"]["robot"]["truncated"] is True and data["config"]["robot"]["status"] == "finished"
+    assert data["batch_size"] == [1, 0]  # the cut-short move is not a transition
 
 
 # ============================================================================ the agent on the simulated robot
