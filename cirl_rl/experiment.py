@@ -118,6 +118,8 @@ def input_file(cfg: dict, key: str, what: str) -> Path | None:
         raise InputError(f"config key '{key}': expected a path to a {what}, got {value!r}")
     path = Path(value)
     try:
+        if key == "expert.demos" and (path / "metadata.yaml").is_file():  # a ROS 2 bag is a folder (bag_demos)
+            return path
         if not path.is_file():
             read_bytes(path, what)  # raises the reason: missing, a directory, not a regular file, unreadable
         if path.stat().st_size == 0:
@@ -455,7 +457,20 @@ def summarise(trainer: CIRLTrainer) -> dict[str, Any]:
         "expert_sample_error_l1": _stats(
             (trainer.expert_mu_hat - trainer.expert.mu).abs().sum((-1, -2)).numpy()),
         **_accuracy(trainer, steps),
+        **_per_run_settings(trainer.cfg),
     }
+
+
+def _per_run_settings(cfg) -> dict[str, Any]:
+    """``settings_per_run``: the value each run had of every per-run key the config gives as a list (none: no entry,
+    so a config of scalars writes the same summary as before per-run keys existed)."""
+    from .schema import get_dotted, list_valued, per_run_values
+
+    keys = list_valued(cfg)
+    if not keys:
+        return {}
+    R = int(cfg.runs)
+    return {"settings_per_run": {k: per_run_values(get_dotted(cfg, k), R).tolist() for k in keys}}
 
 
 def _accuracy(trainer: CIRLTrainer, steps: np.ndarray) -> dict[str, Any]:
@@ -497,6 +512,12 @@ def _best_response_l1(trainer: CIRLTrainer) -> np.ndarray:
     from .metrics import best_response_l1
 
     cm = trainer.cmdp
+    if np.ndim(trainer.beta):  # one beta per run: each group of equal values in one call
+        r, out = trainer.lagrangian_reward(), np.empty(trainer.R)
+        for b in np.unique(trainer.beta):
+            idx = np.flatnonzero(trainer.beta == b)
+            out[idx] = best_response_l1(cm.P, cm.nu0, r[idx], trainer.expert.mu, cm.gamma, float(b)).numpy()
+        return out
     return best_response_l1(cm.P, cm.nu0, trainer.lagrangian_reward(), trainer.expert.mu, cm.gamma,
                             trainer.beta).numpy()
 
