@@ -139,3 +139,13 @@ def test_a_bag_with_two_robots_is_refused_with_the_topics(tmp_path, world):
             w.add_connection(f"/mocap_node/SycaBot_W{k}/pose", "geometry_msgs/msg/PoseStamped", typestore=ts)
     with pytest.raises(ValueError, match="SycaBot_W1/pose.*SycaBot_W2/pose"):
         load_demonstrations(tmp_path / "two", world)
+
+
+def test_the_recipes_expert_demos_key_takes_a_bag_folder(bagged):
+    from cirl_rl.experiment import input_file
+    from cirl_rl.io import InputError
+
+    path, _, _ = bagged
+    assert input_file({"expert": {"demos": str(path)}}, "expert.demos", "demonstrations file") == path
+    with pytest.raises(InputError, match="is a directory"):  # any other folder is still refused
+        input_file({"expert": {"demos": str(path.parent)}}, "expert.demos", "demonstrations file")

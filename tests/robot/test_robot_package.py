@@ -72,3 +72,13 @@ def test_the_core_never_imports_rclpy():
             + "; assert not bad, bad; print('ok')")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
+
+
+def test_the_node_wires_the_halt_the_guard_the_bag_and_the_markers():
+    """The rclpy node cannot run here; check that it connects the tested core pieces (static)."""
+    src = (PKG / "cirl_rl_robot" / "node.py").read_text()
+    for needle in ("signal_handler_options=SignalHandlerOptions.NO", "on_shutdown(halt.on_context_shutdown)",
+                   "ShutdownHalt(node.halt_now", 'f"{ns}/cmd_vel", self._on_motor', "self.agent.guard(",
+                   "not node.agent.finished(", "RolloutBag(", "MarkerArray", "world_markers(", "t_start=None",
+                   "self.agent.start(now)", "StopReason.NO_SERVER"):
+        assert needle in src, needle
