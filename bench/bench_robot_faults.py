@@ -2,7 +2,8 @@
 
 Runs :func:`cirl_rl_robot.faults.run_fault_suite`: 12 start cells x modes mpc and wheels x a greedy
 wall-avoiding expert and a sampled uniform policy x ``--seeds``, with 20 % of the poses dropped and
-up to 100 ms of jitter, on the lab model (an MPC server that rejects cancels and runs goals to their
+up to 100 ms of jitter (and an operator stop in the middle of a move for every other start, unless
+``--no-operator-stops``), on the lab model (an MPC server that rejects cancels and runs goals to their
 last timestamp, no motor watchdog, the identified wheel gains and dead zones). Prints the episodes,
 their outcomes and stops, the largest travel after a stop, the constrained cells entered, the lost
 steps and the mid-episode ("kill -9") copies checked; ``--json`` writes every episode.
@@ -38,6 +39,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=2)
     ap.add_argument("--drop", type=float, default=0.2)
     ap.add_argument("--jitter", type=float, default=0.1)
+    ap.add_argument("--no-operator-stops", action="store_true", help="only the pose faults, no operator stops")
     ap.add_argument("--json", type=Path, default=None)
     a = ap.parse_args(argv)
     world = load_world(a.world)
@@ -47,7 +49,8 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as d:
         rows = run_fault_suite(world, {"expert": (expert, True), "uniform": (uniform, False)}, Path(d),
-                               n_starts=a.starts, seeds=tuple(range(a.seeds)), drop=a.drop, jitter=a.jitter)
+                               n_starts=a.starts, seeds=tuple(range(a.seeds)), drop=a.drop, jitter=a.jitter,
+                               operator_stops=not a.no_operator_stops)
     wall = time.perf_counter() - t0
     travel = [r["travel_after_stop_m"] for r in rows if r["travel_after_stop_m"] is not None]
     killed = [r["killed_ok"] for r in rows if r["killed_ok"] is not None]
