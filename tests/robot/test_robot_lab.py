@@ -15,8 +15,6 @@ from cirl_rl_robot.rollout import RolloutConfig
 from cirl_rl_robot.safety import SafetyConfig, SafetyMonitor, StopReason, TimedPose
 from cirl_rl_robot.sim import SimJetbot, SimModel, WheelNoise, run_sim_rollout
 
-from cirl_rl.demos import load_demonstrations
-
 LAB_FILE = Path(__file__).resolve().parents[2] / "robot" / "config" / "lab_interface.json"
 
 
@@ -155,4 +153,3 @@ def test_entered_constrained_cells_are_reported(world, expert_pi):
 
     res = run_sim_rollout(world, expert_pi, (7, 8), RolloutConfig(mode="wheels"), hook=push)
     assert list(wall) in res.extras["entered_constrained_cells"]
-    assert load_demonstrations  # the import is used by the other robot tests too
