@@ -306,7 +306,7 @@ def prepare(cfg: Config) -> tuple[TabularCMDP, ExpertInfo, TensorDict, dict[str,
         except InputError as e:
             raise type(e)(f"config key 'expert.demos': {e}") from None
     if cfg.get("resume"):
-        check_resume_file(cfg.resume, world)
+        check_resume_file(cfg.resume, world, cfg)
     torch.set_num_threads(int(cfg.get("threads", 1) or 1))
     cmdp = TabularCMDP.from_world(world)
     lp_value, expert = _cached_expert(cfg, cmdp, world)  # the LP raises ConstraintInfeasibleError naming b_values
@@ -338,10 +338,13 @@ def _flat(d: dict, prefix: str = "") -> dict[str, Any]:
     return out
 
 
-def check_resume_file(path: str | Path, world: World) -> dict:
-    """The checkpoint named by ``resume``, read and checked against the run's world before any work:
-    a cirl-rl training checkpoint (state, config) of the same world. Returns its contents; else a
+def check_resume_file(path: str | Path, world: World | None, cfg: dict | None = None,
+                      fingerprint: str | None = None) -> dict:
+    """The checkpoint named by ``resume``, read and checked before any work: a cirl-rl training checkpoint
+    (state, config) of the same world and, with ``cfg``, of the same config (apart from ``max_iter``, the
+    hooks, the output and ``threads``) and not past ``max_iter``. Returns its contents; else a
     :class:`ConfigError` naming the key (for another world: both worlds and the fields that differ)."""
+    fingerprint = fingerprint or world.fingerprint()
     try:
         ck = torch_load(path, "checkpoint")
     except ValueError as e:
@@ -349,9 +352,27 @@ def check_resume_file(path: str | Path, world: World) -> dict:
     if not isinstance(ck, dict) or not isinstance(ck.get("state"), dict) or not isinstance(ck.get("config"), dict):
         raise ConfigError(f"config key 'resume': {path} is not a cirl-rl training checkpoint (no state/config); "
                           f"pass the checkpoint.pt a recipe wrote")
-    if ck.get("fingerprint") != world.fingerprint():
+    if ck.get("fingerprint") != fingerprint:
         raise ConfigError(f"config key 'resume': {path} was trained on another world: "
-                          f"{_world_difference(ck, world, world.fingerprint())}; resume with its world= setting")
+                          f"{_world_difference(ck, world, fingerprint)}; resume with its world= setting")
+    try:
+        done = int(ck["state"]["iteration"])
+    except (KeyError, TypeError, ValueError):
+        raise ConfigError(f"config key 'resume': {path} holds no iteration count (field 'state.iteration'); "
+                          f"pass the checkpoint.pt a recipe wrote") from None
+    if cfg is None:
+        return ck
+    plain = cfg.to_dict() if isinstance(cfg, Config) else dict(cfg)
+    old, new = _flat(ck["config"]), _flat(plain)
+    diff = sorted(k for k in set(old) | set(new) if not k.startswith(_RESUME_FREE) and old.get(k) != new.get(k))
+    if diff:
+        shown = ", ".join(f"{k}: {old.get(k)!r} -> {new.get(k)!r}" for k in diff[:6])
+        raise ConfigError(f"config key 'resume': {path} was trained with another config ({shown}); "
+                          f"resume with the same settings (only max_iter, hooks.*, output.* and threads may change)")
+    max_iter = int(plain.get("max_iter", done))
+    if done > max_iter:
+        raise ConfigError(f"config key 'resume': {path} is at iteration {done}, past max_iter={max_iter}; "
+                          f"raise max_iter to continue")
     return ck
 
 
@@ -361,33 +382,10 @@ def resume_from(trainer: CIRLTrainer, path: str | Path) -> CIRLTrainer:
     The checkpoint must come from the same world and the same config, apart from ``max_iter``, the
     hooks, the output and ``threads``; the run then continues bit-identically to one that was never
     interrupted (tests/test_trainer.py). A mismatch is a :class:`ConfigError` naming the keys (and, for
-    another world, both worlds and the fields that differ).
+    another world, both worlds and the fields that differ): :func:`check_resume_file`, which
+    :func:`prepare` already ran before any work.
     """
-    try:
-        ck = torch_load(path, "checkpoint")
-    except ValueError as e:
-        raise ConfigError(f"config key 'resume': {e}") from None
-    if not isinstance(ck, dict) or not isinstance(ck.get("state"), dict) or not isinstance(ck.get("config"), dict):
-        raise ConfigError(f"config key 'resume': {path} is not a cirl-rl training checkpoint (no state/config); "
-                          f"pass the checkpoint.pt a recipe wrote")
-    if ck.get("fingerprint") != trainer.cmdp.fingerprint():
-        raise ConfigError(f"config key 'resume': {path} was trained on another world: "
-                          f"{_world_difference(ck, trainer.cmdp.world, trainer.cmdp.fingerprint())}; "
-                          f"resume with its world= setting")
-    old, new = _flat(ck["config"]), _flat(trainer.cfg.to_dict())
-    diff = sorted(k for k in set(old) | set(new) if not k.startswith(_RESUME_FREE) and old.get(k) != new.get(k))
-    if diff:
-        shown = ", ".join(f"{k}: {old.get(k)!r} -> {new.get(k)!r}" for k in diff[:6])
-        raise ConfigError(f"config key 'resume': {path} was trained with another config ({shown}); "
-                          f"resume with the same settings (only max_iter, hooks.*, output.* and threads may change)")
-    try:
-        done = int(ck["state"]["iteration"])
-    except (KeyError, TypeError, ValueError):
-        raise ConfigError(f"config key 'resume': {path} holds no iteration count (field 'state.iteration'); "
-                          f"pass the checkpoint.pt a recipe wrote") from None
-    if done > trainer.max_iter:
-        raise ConfigError(f"config key 'resume': {path} is at iteration {done}, past max_iter={trainer.max_iter}; "
-                          f"raise max_iter to continue")
+    ck = check_resume_file(path, trainer.cmdp.world, trainer.cfg, trainer.cmdp.fingerprint())
     try:
         trainer.load_state_dict(ck["state"])
     except (KeyError, TypeError, RuntimeError) as e:

@@ -262,6 +262,10 @@ CASES = [
                                                       f"resume={m['checkpoint']}"],
      r"config key 'resume': .*the checkpoint's world \w+ \(.*w\.json\) is not this run's world \w+ \(.*other\.json\); "
      r"fields that differ: noise"),
+    ("resume-other-config", "sgda_cirl", lambda t, m: [f"resume={m['checkpoint']}", "optim.eta_w=0.1"],
+     r"config key 'resume': .*trained with another config \(optim.eta_w: 0.3 -> 0.1\)"),
+    ("resume-past-max-iter", "sgda_cirl", lambda t, m: [f"resume={m['checkpoint']}", "max_iter=1"],
+     r"config key 'resume': .*at iteration 2, past max_iter=1"),
     # --- output folders
     ("output-dir-is-file", "sgda_cirl", lambda t, m: [f"output.dir={_bytes(t, b'x', 'file')}"],
      r"config key 'output.dir': .* is a file"),
