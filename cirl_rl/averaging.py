@@ -52,9 +52,19 @@ class IterateAverager:
             return
         rate = self.average * (self.schedule(iteration) if self.follows else 1.0)
         k = self.power
-        a = max(rate, (k + 1.0) / (iteration + k + 1.0))
+        a = max(rate, (k + 1.0) / (iteration + k + 1.0)) if np.ndim(rate) == 0 else \
+            np.maximum(rate, (k + 1.0) / (iteration + k + 1.0))      # one schedule_t0 per run: rates [R]
         for name, (g, e) in self.sources.items():
             x, avg = g().detach(), self.avg[name]
+            if np.ndim(a):
+                a_r = a.astype(avg.numpy().dtype if avg.device.type == "cpu" else np.float64)
+                a_r = a_r.reshape(-1, *([1] * (avg.ndim - 1)))
+                if avg.device.type == "cpu":
+                    p = avg.numpy()
+                    p += a_r * ((np.exp(x.numpy()) if e else x.numpy()) - p)
+                else:
+                    avg.lerp_(x.exp() if e else x, torch.from_numpy(a_r).to(avg))
+                continue
             if avg.device.type == "cpu":  # x_avg += a (x - x_avg) on numpy views
                 p = avg.numpy()
                 p += a * ((np.exp(x.numpy()) if e else x.numpy()) - p)
@@ -70,11 +80,14 @@ class IterateAverager:
         t = np.arange(max(max_iter, 1), dtype=np.float64)
         ema = self.average * (self.schedule(t) if self.follows else np.ones_like(t))
         poly = (k + 1.0) / (t + k + 1.0)
+        if ema.ndim > 1:  # one schedule_t0 per run: the earliest switch over the runs
+            poly = poly[:, None]
         weights = "uniform" if k == 0 else f"~ t^{k:g}"
         if (ema <= poly).all():
             return (f"averaged {names}: the running mean of all iterates, weights {weights} "
                     f"(average_power {k:g}; the EMA rate {self.average:g} x schedule stays below it)")
-        t_switch = int(t[np.argmax(ema > poly)])
+        above = ema > poly
+        t_switch = int(t[np.argmax(above.any(-1) if above.ndim > 1 else above)])
         sched = " x the step schedule" if self.follows and self.schedule.kind != "constant" else ""
         return (f"averaged {names}: the running mean (weights {weights}) until iteration {t_switch}, then an EMA "
                 f"of rate {self.average:g}{sched}")

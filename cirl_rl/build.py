@@ -25,6 +25,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
 import torch
 
 from . import qcirl as _qcirl  # noqa: F401  (registers loss.q=iq_learn in CRITICS)
@@ -40,6 +41,7 @@ from .objectives import POLICY_STEPS, Q_STEPS, make_policy_step
 from .objectives.dual import DUAL_CONSTRAINT_STEPS, DUAL_REWARD_STEPS, NoDualStep
 from .policy import TabularPolicy
 from .schedule import StepSchedule
+from .schema import list_valued, per_run_values
 
 __all__ = ["Parts", "build", "check_config", "config_errors"]
 
@@ -61,20 +63,46 @@ def check_config(cfg: Config, gamma: float | None = None) -> None:
     if cfg.loss.policy == "soft_policy_iteration" and cfg.optim.schedule != "constant" and "eta_pi" in cfg.optim.decay:
         raise ConfigError("config key 'optim.decay' names eta_pi, but loss.policy=soft_policy_iteration has "
                           "no step size (eta = (1-gamma)/beta); drop eta_pi from optim.decay or use loss.policy=npg")
+    _check_per_run(cfg)
+    R = int(cfg.runs)
     c = cfg.collector
-    if c.explore_batch and c.explore_eps == 0.0 and cfg.loss.q != "exact":
+    if c.explore_batch and not np.any(np.asarray(c.explore_eps) > 0) and cfg.loss.q != "exact":
         raise ConfigError("config key 'collector.explore_eps' is 0 but 'collector.explore_batch' is "
                           f"{c.explore_batch}: set explore_eps in (0, 1] or explore_batch=0")
     with config_errors("projection.kind", {"radius": "projection.radius"}):
-        DUAL_REWARD_STEPS[cfg.dual.reward](1.0, projection=cfg.projection.kind, radius=cfg.projection.radius) \
+        DUAL_REWARD_STEPS[cfg.dual.reward](1.0, projection=cfg.projection.kind,
+                                           radius=per_run_values(cfg.projection.radius, R)) \
             if cfg.dual.reward != "none" else None
     if gamma is not None:
         with config_errors("loss.policy", {"eta_pi": "optim.eta_pi"}):
-            make_policy_step(cfg.loss.policy, float(cfg.optim.eta_pi), float(cfg.beta), float(gamma))
+            make_policy_step(cfg.loss.policy, per_run_values(cfg.optim.eta_pi, R), per_run_values(cfg.beta, R),
+                             float(gamma))
     if cfg.loss.q in CRITICS:
         CRITICS[cfg.loss.q].check(cfg)
     elif cfg.loss.q_kwargs:
         check_options("loss.q_kwargs", Q_STEPS[cfg.loss.q], cfg.loss.q_kwargs, skip=5)
+
+
+#: per-run keys each critic can take as lists (the others answer a ConfigError naming the key)
+_PER_RUN_UNSUPPORTED = {
+    "iq_learn": ("optim.eta_q", "beta", "optim.schedule_t0"),
+    "exact": ("beta",),
+}
+
+
+def _check_per_run(cfg: Config) -> None:
+    """Lists for the per-run keys (``schema.PER_RUN_KEYS``) where the learner holds them as ``[R]`` arrays."""
+    lists = list_valued(cfg)
+    if not lists:
+        return
+    q = cfg.loss.q
+    for key in _PER_RUN_UNSUPPORTED.get(q, ()):
+        if key in lists and not (key == "optim.schedule_t0" and not {"eta_q", "eta_qc"} & set(cfg.optim.decay)):
+            raise ConfigError(f"config key '{key}': one value per run is not supported with loss.q={q}; give one "
+                              f"number (a sweep runs the values as separate trials: recipes/sweep.py)")
+    if "optim.eta_pi" in lists and cfg.loss.policy == "soft_policy_iteration":
+        raise ConfigError("config key 'optim.eta_pi': loss.policy=soft_policy_iteration has no step size "
+                          "(eta = (1-gamma)/beta); give one number or use loss.policy=npg")
 
 
 @dataclass
@@ -112,7 +140,7 @@ def build(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
     check_config(cfg, cmdp.gamma)
     R, S, A = int(cfg.runs), cmdp.n_states, cmdp.n_actions
     dt = _dtype(cfg.dtype)
-    beta, gamma = float(cfg.beta), cmdp.gamma
+    beta, gamma = per_run_values(cfg.beta, R), cmdp.gamma
     spec = CRITICS.get(cfg.loss.q, CRITICS["soft_td"])
 
     # modules -----------------------------------------------------------------------------------------
@@ -126,7 +154,8 @@ def build(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
     # the policy's own generator for its action draws (TorchRL's Collector samples through it), seeded
     # from the config: a run does not depend on torch's global RNG, and a checkpoint resumes it
     action_rng = torch.Generator().manual_seed(int(cfg.seed) + 7727)
-    policy = TabularPolicy.uniform(R, S, A, dtype=dt, explore_eps=cfg.collector.explore_eps if explore else 0.0,
+    policy = TabularPolicy.uniform(R, S, A, dtype=dt,
+                                   explore_eps=per_run_values(cfg.collector.explore_eps, R) if explore else 0.0,
                                    explore_envs=explore, generator=action_rng)
 
     # the expert side -------------------------------------------------------------------------------
@@ -162,7 +191,7 @@ def build(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
 
     # policy update, estimator, dual steps, schedule, averaging ----------------------------------------
     with config_errors("loss.policy", {"eta_pi": "optim.eta_pi"}):
-        policy_step = make_policy_step(cfg.loss.policy, float(cfg.optim.eta_pi), beta, gamma)
+        policy_step = make_policy_step(cfg.loss.policy, per_run_values(cfg.optim.eta_pi, R), beta, gamma)
     proj = _Projections(reward.feature_expectation if reward is not None else None, expectation_np, constraint.Psi)
     if sampled:
         estimator = SampledOccupancy(proj, S, A, gamma, int(cfg.collector.max_steps), explore_batch=explore, dtype=dt)
@@ -170,12 +199,14 @@ def build(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
         estimator = ExactOccupancy(proj, systems, cmdp.nu0.to(dt))
     assert set(ESTIMATORS) == {"sampled", "exact"}
     reward_step = NoDualStep() if reward is None or cfg.dual.reward == "none" else DUAL_REWARD_STEPS[cfg.dual.reward](
-        float(cfg.optim.eta_w), projection=cfg.projection.kind, radius=float(cfg.projection.radius),
+        per_run_values(cfg.optim.eta_w, R), projection=cfg.projection.kind,
+        radius=per_run_values(cfg.projection.radius, R),
         weight_decay=float(cfg.optim.weight_decay_w))
     with config_errors("dual.constraint"):
-        constraint_step = DUAL_CONSTRAINT_STEPS[cfg.dual.constraint](float(cfg.optim.eta_xi))
-    schedule = StepSchedule.from_config(cfg.optim)
-    base_eta = {k: float(cfg.optim[k]) for k in ("eta_w", "eta_xi", "eta_pi", "eta_q", "eta_qc")}
+        constraint_step = DUAL_CONSTRAINT_STEPS[cfg.dual.constraint](per_run_values(cfg.optim.eta_xi, R))
+    schedule = StepSchedule.from_config(cfg.optim, R)
+    # floats, or [R] float64 arrays for the keys given one value per run (the schedule scales either)
+    base_eta = {k: per_run_values(cfg.optim[k], R) for k in ("eta_w", "eta_xi", "eta_pi", "eta_q", "eta_qc")}
     owners: dict[str, Callable[[float], None]] = {"eta_w": reward_step.set_eta, "eta_xi": constraint_step.set_eta}
     if hasattr(policy_step, "set_eta"):
         owners["eta_pi"] = policy_step.set_eta
@@ -210,3 +241,4 @@ def _collector(cfg: Config, cmdp: TabularCMDP, policy: TabularPolicy, R: int, ex
 
     return make_torchrl_collector(cmdp, policy, batch_size=batch, frames_per_batch=frames,
                                   max_steps=int(c.max_steps), seed=int(cfg.seed))
+

@@ -170,7 +170,7 @@ class TabularCollector:
         # dim act with (1 - eps) pi + eps / A. They get their own block of rows in the tables
         # (block nR + r for run r), so the step loop is the same for every env.
         p = policy
-        self._explore = isinstance(p, TabularPolicy) and p.explore_eps > 0 and p.explore_envs != 0
+        self._explore = isinstance(p, TabularPolicy) and bool(np.any(p.explore_eps > 0)) and p.explore_envs != 0
         n_last = self.batch_size[-1] if len(self.batch_size) else 1
         if self._explore:
             n_exp = n_last if p.explore_envs is None else min(int(p.explore_envs), n_last)

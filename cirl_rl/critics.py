@@ -21,6 +21,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 import torch
 
 from .cmdp import TabularCMDP
@@ -29,6 +30,7 @@ from .estimators import PolicySystemCache
 from .modules import ConstraintTerm, LinearReward, TabularSoftQ
 from .objectives import Q_STEPS
 from .policy import TabularPolicy
+from .schema import per_run_values
 
 __all__ = ["CRITICS", "BuildContext", "Critic", "CriticSpec", "ExactCritic", "TDCritic", "check_options",
            "config_errors", "make_qvalue"]
@@ -67,23 +69,33 @@ class TDCritic(Critic):
 
     With a closed-form gradient (the loss's ``grad_``, e.g. :class:`~cirl_rl.objectives.SoftQLoss`) and
     ``autograd=False`` the step runs on numpy views in place (the SGDA-CIRL hot path); otherwise
-    ``forward`` + ``backward`` + ``torch.optim.SGD``. The loss reads the shaped reward and the policy
+    ``forward`` + ``backward`` + ``torch.optim.SGD``. ``eta_q`` is a float or one step per run ``[R]``
+    (``Q[r] <- Q[r] - eta_q[r] grad[r]``, the same arithmetic per run). The loss reads the shaped reward and the policy
     through the callables it was built with.
     """
 
     etas = ("eta_q",)
 
-    def __init__(self, qvalue: TabularSoftQ, loss, eta_q: float, autograd: bool = False):
+    def __init__(self, qvalue: TabularSoftQ, loss, eta_q, autograd: bool = False):
         self.qvalue, self.loss = qvalue, loss
-        self.optim = torch.optim.SGD(qvalue.parameters(), lr=float(eta_q))
+        self.optim = torch.optim.SGD(qvalue.parameters(), lr=float(eta_q) if np.ndim(eta_q) == 0 else 1.0)
         self.closed_form = hasattr(loss, "grad_") and not autograd
         self.needs_autograd = not self.closed_form
         self._numpy = qvalue.Q.device.type == "cpu"
+        self.set_eta("eta_q", eta_q)
 
-    def set_eta(self, name: str, value: float) -> None:
+    def set_eta(self, name: str, value) -> None:
+        """``eta_q``: a float, or one step per run ``[R]`` (held as ``[R, 1, 1]`` in the table's dtype)."""
         if name != "eta_q":
             raise KeyError(name)
-        self.optim.param_groups[0]["lr"] = value
+        if np.ndim(value) == 0:
+            self._lr = None
+            self.optim.param_groups[0]["lr"] = float(value)
+            return
+        Q = self.qvalue.Q
+        lr = np.asarray(value, dtype=np.float64).astype(Q.detach().numpy().dtype if self._numpy else np.float64)
+        self._lr = lr.reshape(-1, 1, 1)
+        self._lr_t = torch.from_numpy(self._lr).to(Q.dtype).to(Q.device)
 
     def update(self, batch, expert=None) -> dict[str, Any]:
         if not self.closed_form:
@@ -91,17 +103,23 @@ class TDCritic(Critic):
                 self.optim.zero_grad(set_to_none=True)
                 out = self.loss(batch)
                 out["loss_qvalue"].backward()
-                self.optim.step()
+                if self._lr is None:
+                    self.optim.step()
+                else:  # per-run steps: Q <- Q - eta_q[r] grad
+                    with torch.no_grad():
+                        self.qvalue.Q.addcmul_(self.qvalue.Q.grad, self._lr_t, value=-1.0)
             # every scalar the loss returns (loss_qvalue, td_error, ...) is logged
             return {k: v.detach() for k, v in out.items() if torch.is_tensor(v) and v.numel() == 1}
         self.loss.grad_(batch)  # closed-form gradient into Q.grad (eq. (2.17)), plain SGD step in place
         Q = self.qvalue.Q
-        lr = self.optim.param_groups[0]["lr"]
+        lr = self.optim.param_groups[0]["lr"] if self._lr is None else None
         if self._numpy:
             q = Q.detach().numpy()
-            q -= lr * Q.grad.numpy()
-        else:
+            q -= (lr if lr is not None else self._lr) * Q.grad.numpy()
+        elif lr is not None:
             Q.data.add_(Q.grad, alpha=-lr)
+        else:
+            Q.data.addcmul_(Q.grad, self._lr_t, value=-1.0)
         return {}
 
     def policy_q(self) -> torch.Tensor:
@@ -202,11 +220,12 @@ def _td_critic(ctx: BuildContext, loss_cls=None) -> Critic:
     if not any(p.kind is p.VAR_KEYWORD for p in params.values()):
         options = {k: v for k, v in options.items() if k in params or k in cfg.loss.q_kwargs}
     with config_errors("loss.q_normalise" if not cfg.loss.q_kwargs else "loss.q_kwargs"):
-        loss = loss_cls(qvalue, lambda: ctx.policy.log_probs, ctx.shaped_reward, float(cfg.beta), **options)
+        loss = loss_cls(qvalue, lambda: ctx.policy.log_probs, ctx.shaped_reward, per_run_values(cfg.beta, ctx.R),
+                        **options)
     loss.make_value_estimator(gamma=cmdp.gamma)
     if hasattr(loss, "set_terminal"):
         loss.set_terminal(cmdp.terminal)
-    return TDCritic(qvalue, loss, float(cfg.optim.eta_q), autograd=bool(cfg.loss.autograd))
+    return TDCritic(qvalue, loss, per_run_values(cfg.optim.eta_q, ctx.R), autograd=bool(cfg.loss.autograd))
 
 
 def make_qvalue(ctx: BuildContext) -> TabularSoftQ:

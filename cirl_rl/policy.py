@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import InteractionType, TensorDictModuleBase
@@ -72,7 +73,8 @@ class TabularPolicy(TensorDictModuleBase):
         generator: optional ``torch.Generator`` for the action draws (default: torch's global RNG).
         explore_eps: exploration of the *behaviour*: exploring envs act with
             ``(1 - eps) pi + eps / A`` (the distribution of TorchRL's ``EGreedyModule`` at that
-            ``eps``), while ``log_probs`` stays the target policy ``pi``. 0: off.
+            ``eps``), while ``log_probs`` stays the target policy ``pi``. 0: off. A float, or one
+            value per run ``[R]`` (a list, array or tensor; held as a float64 array).
         explore_envs: which envs explore: the last ``explore_envs`` along the tensordict's last
             batch dim (``None``: all). SGDA-CIRL feeds them to the Q step only, so the critic
             sees every action while the occupancy estimates stay on-policy.
@@ -91,11 +93,13 @@ class TabularPolicy(TensorDictModuleBase):
                  action_key: str = "action", generator: torch.Generator | None = None,
                  explore_eps: float = 0.0, explore_envs: int | None = None):
         super().__init__()
-        if not 0.0 <= float(explore_eps) <= 1.0:
-            raise ValueError(f"TabularPolicy: explore_eps must be in [0, 1], got {explore_eps}")
+        eps = np.asarray(explore_eps.detach().cpu() if torch.is_tensor(explore_eps) else explore_eps, dtype=np.float64)
+        if eps.ndim > 1 or not ((eps >= 0.0) & (eps <= 1.0)).all():
+            raise ValueError(f"TabularPolicy: explore_eps must be in [0, 1] (a float or one value per run), "
+                             f"got {explore_eps}")
         if explore_envs is not None and int(explore_envs) < 0:
             raise ValueError(f"TabularPolicy: explore_envs must be >= 0 or None (all envs), got {explore_envs}")
-        self.explore_eps = float(explore_eps)
+        self.explore_eps = float(eps) if eps.ndim == 0 else eps
         self.explore_envs = None if explore_envs is None else int(explore_envs)
         self.register_buffer("log_probs", _normalise(log_probs))
         self.deterministic = bool(deterministic)
@@ -165,13 +169,23 @@ class TabularPolicy(TensorDictModuleBase):
         run = torch.arange(lp.shape[0], device=o.device).unsqueeze(-1)
         return lp[run, o].reshape(*obs.shape, A)
 
-    def behaviour_probs(self, probs: torch.Tensor) -> torch.Tensor:
-        """The exploring behaviour ``(1 - eps) pi + eps / A`` of target probabilities ``probs[..., A]``."""
-        return probs * (1.0 - self.explore_eps) + self.explore_eps / probs.shape[-1]
+    def behaviour_probs(self, probs):
+        """The exploring behaviour ``(1 - eps) pi + eps / A`` of target probabilities ``probs[..., A]`` (a tensor
+        or a numpy array). With one ``eps`` per run, ``probs`` has the run dim in front, ``[R, ..., A]``."""
+        eps = self.explore_eps
+        if isinstance(eps, float):
+            return probs * (1.0 - eps) + eps / probs.shape[-1]
+        shape = (-1,) + (1,) * (probs.ndim - 1)
+        keep, add = (1.0 - eps).reshape(shape), (eps / probs.shape[-1]).reshape(shape)  # float64, as the scalar's
+        if torch.is_tensor(probs):
+            keep, add = (torch.from_numpy(x).to(probs.dtype).to(probs.device) for x in (keep, add))
+        else:
+            keep, add = keep.astype(probs.dtype, copy=False), add.astype(probs.dtype, copy=False)
+        return probs * keep + add
 
     def explores(self) -> bool:
         """True if some envs act with the exploring behaviour (``explore_eps > 0``, not greedy)."""
-        return self.explore_eps > 0 and self.explore_envs != 0 and not self.is_greedy()
+        return bool(np.any(self.explore_eps > 0)) and self.explore_envs != 0 and not self.is_greedy()
 
     def _explore_rows(self, rows: torch.Tensor) -> torch.Tensor:
         """``log`` of the behaviour rows: the exploring envs (trailing ``explore_envs`` of the last
@@ -210,4 +224,5 @@ class TabularPolicy(TensorDictModuleBase):
     def extra_repr(self) -> str:
         return (f"R={list(self.run_shape)}, S={self.n_states}, A={self.n_actions}, dtype={self.log_probs.dtype}, "
                 f"deterministic={self.deterministic}"
-                + (f", explore_eps={self.explore_eps:g}, explore_envs={self.explore_envs}" if self.explore_eps else ""))
+                + (f", explore_eps={np.round(self.explore_eps, 6).tolist()}, explore_envs={self.explore_envs}"
+                   if np.any(self.explore_eps) else ""))

@@ -98,8 +98,8 @@ def project_l1_ball(x: torch.Tensor, radius: Radius) -> torch.Tensor:
     return torch.where(inside, x, y)
 
 
-def _l1_ball_numpy(x, r: float):
-    """:func:`project_l1_ball` on a numpy array with a float radius: the same steps, less than half
+def _l1_ball_numpy(x, r):
+    """:func:`project_l1_ball` on a numpy array with a float radius (or ``[*, 1]`` of ``x``'s dtype): the same steps, less than half
     the per-op overhead of torch for ``[R, D]`` of a few hundred entries (tested equal)."""
     import numpy as np
 
@@ -214,12 +214,19 @@ def project(x: torch.Tensor, kind: str, radius: Radius | None = None) -> torch.T
     return fn(x, radius)
 
 
-def project_numpy(x, kind: str, radius: float | None = None):
-    """:func:`project` on a numpy array ``x[*, D]`` with a float radius, for the CPU hot path of the
+def project_numpy(x, kind: str, radius=None):
+    """:func:`project` on a numpy array ``x[*, D]`` with a float radius (or one per run, ``[*]``), for the CPU hot path of the
     dual steps: the L1 balls go straight to their numpy projection (no tensor round trip, no radius
     broadcast checks); the other kinds, already a single torch op, run through :func:`project`."""
     import numpy as np
 
+    if radius is not None and np.ndim(radius) and kind in ("l1_ball", "l1_ball_nonneg"):
+        r = np.asarray(radius)
+        if r.shape != x.shape[:-1] or not (np.isfinite(r).all() and (r >= 0).all()):
+            raise ProjectionError(f"projection '{kind}': radius of shape {r.shape} must be finite, >= 0 and one per "
+                                  f"run, shape {x.shape[:-1]}")
+        r = r.astype(x.dtype, copy=False)[..., None]  # [*, 1]: the float's arithmetic, run by run
+        return _l1_ball_numpy(x if kind == "l1_ball" else np.maximum(x, 0), r)
     if kind == "l1_ball" and radius is not None:
         return _l1_ball_numpy(x, float(radius))
     if kind == "l1_ball_nonneg" and radius is not None:

@@ -15,25 +15,37 @@ class StepSchedule:
     * ``inverse``: ``f = 1 / (1 + t / t0)`` (Robbins-Monro: the noise of the stochastic dual steps
       averages out while the steps still sum to infinity).
 
-    ``t`` may be an int or a numpy array of iterations.
+    ``t`` may be an int or a numpy array of iterations; ``t0`` a float or one value per run ``[R]``.
     """
 
     KINDS = ("constant", "inverse_sqrt", "inverse")
 
-    def __init__(self, kind: str = "constant", t0: float = 10_000, keys=("eta_w", "eta_xi")):
+    def __init__(self, kind: str = "constant", t0=10_000, keys=("eta_w", "eta_xi")):
         if kind not in self.KINDS:
             raise ValueError(f"optim.schedule: unknown {kind!r}; choose one of {list(self.KINDS)}")
-        if t0 <= 0:
+        if np.any(np.asarray(t0) <= 0):
             raise ValueError(f"optim.schedule_t0 must be > 0, got {t0}")
-        self.kind, self.t0, self.keys = kind, float(t0), tuple(keys)
+        self.kind, self.keys = kind, tuple(keys)
+        self.t0 = float(t0) if np.ndim(t0) == 0 else np.asarray(t0, dtype=np.float64)
+
+    @property
+    def per_run(self) -> bool:
+        """True if ``t0`` holds one value per run (then ``f(t)`` is ``[R]``, or ``[len(t), R]`` for an array ``t``)."""
+        return np.ndim(self.t0) > 0 and self.kind != "constant"
 
     @classmethod
-    def from_config(cls, optim) -> StepSchedule:
-        return cls(optim.schedule, float(optim.schedule_t0), tuple(optim.decay))
+    def from_config(cls, optim, runs: int | None = None) -> StepSchedule:
+        from .schema import per_run_values
+
+        t0 = optim.schedule_t0 if runs is None else per_run_values(optim.schedule_t0, runs)
+        return cls(optim.schedule, t0, tuple(optim.decay))
 
     def __call__(self, t):
-        if self.kind == "inverse_sqrt":
-            return (1.0 + np.asarray(t) / self.t0) ** -0.5 if np.ndim(t) else (1.0 + t / self.t0) ** -0.5
-        if self.kind == "inverse":
-            return 1.0 / (1.0 + np.asarray(t) / self.t0) if np.ndim(t) else 1.0 / (1.0 + t / self.t0)
-        return np.ones_like(np.asarray(t, dtype=np.float64)) if np.ndim(t) else 1.0
+        if self.kind == "constant":
+            return np.ones_like(np.asarray(t, dtype=np.float64)) if np.ndim(t) else 1.0
+        if np.ndim(t) and np.ndim(self.t0):
+            t = np.asarray(t, dtype=np.float64)[..., None]            # [len(t), R]
+        elif np.ndim(t):
+            t = np.asarray(t)
+        x = 1.0 + t / self.t0                                          # float64 either way (the scalar's arithmetic)
+        return x ** -0.5 if self.kind == "inverse_sqrt" else 1.0 / x

@@ -5,6 +5,11 @@ equal); the other named configs change a few keys on top. :func:`validate` turns
 into a complete, checked one, or raises a :class:`ConfigError` that names the key, what it must be,
 and what was given. Nothing here imports torch: a bad config answers before any heavy work.
 
+Per-run keys (:data:`PER_RUN_KEYS`: the step sizes ``optim.eta_q/eta_pi/eta_w/eta_xi``, ``optim.schedule_t0``,
+``beta``, ``projection.radius``, ``collector.explore_eps``) take a number or a list: one value per run, or
+``G`` values with ``G`` dividing ``runs`` (each for ``runs / G`` consecutive runs), so a sweep over them
+rides along the run dimension ``R`` (``docs/sweeps.md``).
+
 Free mappings (``loss.q_kwargs``, ``loss.constraint_q_kwargs``) take any keys; the piece they
 configure checks them against its constructor when the trainer is built.
 """
@@ -17,16 +22,17 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-__all__ = ["FREE_MAPPINGS", "ConfigError", "TrainConfig", "defaults", "validate"]
+__all__ = ["FREE_MAPPINGS", "PER_RUN_KEYS", "ConfigError", "TrainConfig", "defaults", "list_valued", "per_run_values",
+           "validate"]
 
 
 class ConfigError(ValueError):
     """A bad config key or value; the message names it and the fix."""
 
 
-def _num(default, *, ge=None, gt=None, le=None, lt=None, integer=False, none=False, doc=""):
+def _num(default, *, ge=None, gt=None, le=None, lt=None, integer=False, none=False, per_run=False, doc=""):
     return field(default=default, metadata={"kind": "int" if integer else "float", "ge": ge, "gt": gt,
-                                            "le": le, "lt": lt, "none": none, "doc": doc})
+                                            "le": le, "lt": lt, "none": none, "per_run": per_run, "doc": doc})
 
 
 def _str(default, *, choices=None, none=False, doc=""):
@@ -71,7 +77,7 @@ class Collector:
     max_steps: int = _num(100, ge=1, integer=True)
     minimal: bool = _bool(True)
     explore_batch: int = _num(4, ge=0, integer=True)
-    explore_eps: float = _num(0.3, ge=0, le=1)
+    explore_eps: float = _num(0.3, ge=0, le=1, per_run=True)
     write_reward: bool = _bool(False, doc="write r_w - xi^T psi into ('next', 'reward') of every batch")
 
 
@@ -94,13 +100,13 @@ class Loss:
 
 @dataclass
 class Optim:
-    eta_q: float = _num(0.6, gt=0)
-    eta_pi: float = _num(0.5, gt=0)
-    eta_w: float = _num(0.3, ge=0)
-    eta_xi: float = _num(1.0, ge=0)
+    eta_q: float = _num(0.6, gt=0, per_run=True)
+    eta_pi: float = _num(0.5, gt=0, per_run=True)
+    eta_w: float = _num(0.3, ge=0, per_run=True)
+    eta_xi: float = _num(1.0, ge=0, per_run=True)
     eta_qc: float = _num(0.6, gt=0, doc="the constraint critic's step (Q-CIRL, eq. (2.31))")
     schedule: str = _str("inverse", choices=("constant", "inverse_sqrt", "inverse"))
-    schedule_t0: float = _num(1000.0, gt=0)
+    schedule_t0: float = _num(1000.0, gt=0, per_run=True)
     decay: list = _strlist(["eta_w", "eta_xi"], choices=("eta_w", "eta_xi", "eta_pi", "eta_q", "eta_qc"))
     weight_decay_w: float = _num(0.0, ge=0)
 
@@ -108,7 +114,7 @@ class Optim:
 @dataclass
 class Projection:
     kind: str = _str("l1_ball", choices=("l1_ball", "l2_ball", "linf_ball", "nonneg", "l1_ball_nonneg", "none"))
-    radius: float = _num(2.0, gt=0)
+    radius: float = _num(2.0, gt=0, per_run=True)
 
 
 @dataclass
@@ -153,7 +159,7 @@ class TrainConfig:
     runs: int = _num(10, ge=1, integer=True)
     seed: int = _num(0, integer=True)
     max_iter: int = _num(200_000, ge=0, integer=True)
-    beta: float = _num(0.1, gt=0)
+    beta: float = _num(0.1, gt=0, per_run=True)
     dtype: str = _str("float32", choices=("float32", "float64"))
     threads: int = _num(1, ge=1, integer=True)
     resume: str | None = _str(None, none=True)
@@ -232,6 +238,11 @@ def _check_value(key: str, v: Any, meta: dict) -> Any:
             return None
         raise ConfigError(f"config key '{key}' needs a value (null is not allowed here)")
     if kind in ("int", "float"):
+        if meta.get("per_run") and isinstance(v, (list, tuple)):
+            if not v:
+                raise ConfigError(f"config key '{key}' got an empty list; give a number, or one number per run "
+                                  f"(or per group of runs)")
+            return [_as_number(f"{key}[{i}]", x, meta) for i, x in enumerate(v)]
         return _as_number(key, v, meta)
     if kind == "bool":
         if not isinstance(v, bool):
@@ -302,7 +313,59 @@ def validate(data: dict, cls=TrainConfig, prefix: str = "") -> dict[str, Any]:
             continue
         default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
         out[name] = _check_value(key, data[name], meta) if name in data else default
+    if cls is TrainConfig:
+        check_per_run_lengths(out)
     return out
+
+
+def _per_run_fields(cls=TrainConfig, prefix: str = "") -> list[str]:
+    out = []
+    for f in dataclasses.fields(cls):
+        if f.metadata.get("kind") == "section":
+            out += _per_run_fields(f.default_factory, prefix + f.name + ".")
+        elif f.metadata.get("per_run"):
+            out.append(prefix + f.name)
+    return out
+
+
+#: dotted keys that accept one value per run (a list of length ``runs``, or of length ``G`` dividing ``runs``:
+#: each value then holds for ``runs / G`` consecutive runs); the trainer holds them as ``[R]`` arrays
+PER_RUN_KEYS = tuple(_per_run_fields())
+
+
+def get_dotted(cfg: dict, key: str) -> Any:
+    node = cfg
+    for p in key.split("."):
+        node = node[p]
+    return node
+
+
+def check_per_run_lengths(cfg: dict) -> None:
+    """Each list-valued per-run key has ``runs`` values or a number of values that divides ``runs``."""
+    R = int(cfg["runs"])
+    for key in PER_RUN_KEYS:
+        v = get_dotted(cfg, key)
+        if isinstance(v, list) and R % len(v):
+            raise ConfigError(f"config key '{key}' has {len(v)} values for runs={R}; give one number, {R} values "
+                              f"(one per run) or G values with G dividing runs (each for runs/G consecutive runs)")
+
+
+def per_run_values(value: Any, runs: int) -> Any:
+    """A per-run key's value as the trainer holds it: a float for a scalar, else a float64 array ``[runs]``
+    (a list of ``G`` values repeated ``runs / G`` times each, run ``r`` taking value ``r // (runs / G)``)."""
+    if not isinstance(value, (list, tuple)):
+        return float(value)
+    import numpy as np
+
+    v = np.asarray(value, dtype=np.float64)
+    if runs % len(v):
+        raise ConfigError(f"{len(v)} per-run values do not divide runs={runs}")
+    return np.repeat(v, runs // len(v))
+
+
+def list_valued(cfg: dict) -> list[str]:
+    """The per-run keys of ``cfg`` given as lists."""
+    return [k for k in PER_RUN_KEYS if isinstance(get_dotted(cfg, k), list)]
 
 
 def _field_names(cls) -> list[str]:

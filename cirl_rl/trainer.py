@@ -40,6 +40,7 @@ from .collectors import collector_state, load_collector_state
 from .config import Config
 from .features import is_state_only
 from .hooks import HOOKS, Hook
+from .schema import per_run_values
 
 __all__ = ["CHECKPOINT_FORMAT", "CIRLTrainer", "ExpertInfo"]
 
@@ -74,7 +75,8 @@ class CIRLTrainer:
         self.output_dir = Path(output_dir)
         self.name = {"q": "Q"}.get(cfg.algorithm, cfg.algorithm.upper()) + "-CIRL"
         self.parts = p = build(cfg, cmdp, demos)
-        self.R, self.max_iter, self.beta = int(cfg.runs), int(cfg.max_iter), float(cfg.beta)
+        self.R, self.max_iter = int(cfg.runs), int(cfg.max_iter)
+        self.beta = per_run_values(cfg.beta, self.R)  # a float, or [R] when the config gives one beta per run
         self.reward, self.constraint, self.policy, self.critic = p.reward, p.constraint, p.policy, p.critic
         self.collector, self.expert_data = p.collector, p.expert
         self.expert_mu_hat = p.expert_mu_hat            # [R, S, A], eq. (2.9) on all demonstrations

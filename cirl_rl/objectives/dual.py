@@ -65,9 +65,10 @@ class RewardDualStep:
     """
 
     def __init__(self, eta, projection: str = "l2_ball", radius: float = math.sqrt(2), weight_decay: float = 0.0):
-        self.eta, self.projection, self.radius = eta, projection, float(radius)
+        self.eta, self.projection = eta, projection
+        self.radius = float(radius) if np.ndim(radius) == 0 else np.asarray(radius, dtype=np.float64)  # or [R]
         self.weight_decay = float(weight_decay)
-        project(torch.zeros(1, 1), projection, self.radius)  # validates the name early
+        project(torch.zeros(max(np.size(self.radius), 1), 1), projection, self.radius)  # validates the name early
 
     def set_eta(self, eta) -> None:
         self.eta = eta

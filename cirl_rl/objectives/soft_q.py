@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.objectives import LossModule
@@ -40,7 +41,7 @@ class SoftQLoss(LossModule):
         qvalue: the :class:`~cirl_rl.modules.TabularSoftQ` ``Q[R, S, A]``.
         log_policy: callable returning the policy's log-probabilities ``[R, S, A]``.
         reward: callable returning the current reward table ``r[R, S, A]`` (``Phi w - Psi xi``).
-        beta: temperature.
+        beta: temperature, a float or one value per run ``[R]``.
 
     Examples:
         >>> import torch
@@ -80,7 +81,8 @@ class SoftQLoss(LossModule):
         self.qvalue = qvalue
         self._log_policy = log_policy
         self._reward = reward
-        self.beta = float(beta)
+        self.beta = float(beta) if np.ndim(beta) == 0 else np.asarray(beta, dtype=np.float64)
+        self._beta_cache: dict = {}
         self.gamma = 0.9
 
     def set_terminal(self, terminal: torch.Tensor | None) -> SoftQLoss:
@@ -111,7 +113,7 @@ class SoftQLoss(LossModule):
         log_pi = self._log_policy().detach()
         r = self._reward().detach().to(Q.dtype)
         pi = log_pi.exp()
-        H = (pi * log_pi).sum(-1).mul_(self.beta)                             # beta * sum pi log pi, [R, S]
+        H = (pi * log_pi).sum(-1).mul_(self._beta_as(pi))                     # beta * sum pi log pi, [R, S]
         V = (pi * Q.detach()).sum(-1).sub_(H)                                 # eq. (2.16), [R, S]
         if self._terminal is not None and self._terminal.shape[0] == S:
             # exits: V_exit = V_r^pi / (1 - gamma), looked up in the same table
@@ -119,7 +121,8 @@ class SoftQLoss(LossModule):
             V_next = torch.where(self._terminal, V_exit, V).gather(1, s2)
         else:
             d = td.get(keys.terminated).reshape(R, -1)
-            V_exit = soft_state_value(r, log_pi, self.beta) / (1 - self.gamma)
+            beta = self._beta_as(pi)
+            V_exit = soft_state_value(r, log_pi, beta if isinstance(beta, float) else beta[..., None]) / (1 - self.gamma)
             V_next = torch.where(d, V_exit.gather(1, s2), V.gather(1, s2))
         sa = s * A + a
         y = r.flatten(1).gather(1, sa).add_(V_next, alpha=self.gamma)
@@ -178,7 +181,7 @@ class SoftQLoss(LossModule):
         log_pi = self._log_policy().detach().numpy()
         r = self._reward().detach().numpy().astype(q.dtype, copy=False)
         pi = np.exp(log_pi)
-        H = self.beta * np.einsum("rsa,rsa->rs", pi, log_pi)                        # beta sum pi log pi
+        H = self._beta_as(pi) * np.einsum("rsa,rsa->rs", pi, log_pi)               # beta sum pi log pi
         V = np.einsum("rsa,rsa->rs", pi, q) - H                                      # eq. (2.16)
         V_exit = (np.einsum("rsa,rsa->rs", pi, r) - H) / (1 - self.gamma)           # exits: V_r^pi / (1 - gamma)
         V_next = np.where(term, V_exit, V)
@@ -200,6 +203,18 @@ class SoftQLoss(LossModule):
         g = np.bincount(idx.ravel(), werr.ravel(), minlength=n_bins).astype(q.dtype, copy=False)
         Qp.grad = torch.from_numpy(g).view(R, S, A)
         return torch.from_numpy(err)
+
+    def _beta_as(self, like):
+        """``beta``: the float, or the per-run ``[R, 1]`` in ``like``'s dtype (numpy array or tensor), cached."""
+        if isinstance(self.beta, float):
+            return self.beta
+        key = (type(like), str(like.dtype))
+        b = self._beta_cache.get(key)
+        if b is None:
+            b = self.beta.astype(like.dtype).reshape(-1, 1) if isinstance(like, np.ndarray) else \
+                torch.from_numpy(self.beta).to(like.dtype).reshape(-1, 1)
+            self._beta_cache[key] = b
+        return b
 
     def _row_offsets(self, R: int, S: int):
         """``[R, 1]`` offsets ``r * S`` of each run's rows in the flattened tables (cached per shape)."""
