@@ -288,8 +288,8 @@ def markdown_table(results: Mapping[str, Mapping[str, Mapping[str, Any]]], world
 
 def plot_regret_bars(results: Mapping[str, Mapping[str, Mapping[str, Any]]], worlds: Sequence[str],
                      algorithms: Sequence[str], path: str | Path, title: str = "") -> None:
-    """Regret bar chart: one group per target world, one bar per algorithm (mean ± std over runs), and
-    the zero-reward ceiling as a marked line above each group."""
+    """Regret bar chart: one group per target world, one bar per algorithm (mean ± std over runs), the
+    zero-reward ceiling written under each group's name."""
     import matplotlib
 
     matplotlib.use("Agg", force=False)
@@ -306,14 +306,12 @@ def plot_regret_bars(results: Mapping[str, Mapping[str, Mapping[str, Any]]], wor
         m = [results[w][alg]["regret"]["mean"] if alg in results[w] else np.nan for w in worlds]
         s = [results[w][alg]["regret"]["std"] if alg in results[w] else np.nan for w in worlds]
         ax.bar(x - 0.4 + (k + 0.5) * width, m, width, yerr=s, capsize=2, label=alg)
-    ceil = [results[w]["zero_reward"]["regret"]["mean"] for w in worlds if "zero_reward" in results[w]]
-    if len(ceil) == len(worlds):
-        for xi, c in zip(x, ceil):
-            ax.annotate(f"zero reward: {c:.2f}", (xi, 0), xytext=(0, -28), textcoords="offset points",
-                        ha="center", fontsize=7, color="dimgray")
+    labels = [w.replace("gridworld_6x6_", "").replace("lab_maze_", "lab ") for w in worlds]
+    if all("zero_reward" in results[w] for w in worlds):  # the ceiling under each group's name
+        labels = [f"{n}\n(zero reward: {results[w]['zero_reward']['regret']['mean']:.2f})"
+                  for n, w in zip(labels, worlds)]
     ax.axhline(0, color="black", lw=0.6)
-    ax.set_xticks(x, [w.replace("gridworld_6x6_", "") for w in worlds], fontsize=8)
-    ax.tick_params(axis="x", pad=14)
+    ax.set_xticks(x, labels, fontsize=8)
     ax.set_ylabel("regret  J_true(pi_E') - J_true(pi')")
     ax.set_title(title, fontsize=10)
     ax.legend(fontsize=8)

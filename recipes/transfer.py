@@ -50,8 +50,16 @@ def resolve_checkpoints(cfg, grid, source_world: str, out: Path) -> dict[str, tu
     given = cfg.checkpoints
     if isinstance(given, str):
         given = [given]
-    if isinstance(given, list):
-        return {Path(p).parent.name or f"ckpt{k}": (Path(p), "given") for k, p in enumerate(given)}
+    if isinstance(given, list):  # named by the algorithm whose config trained them, else by that config
+        by_config = {spec["config"]: name for name, spec in cfg.algorithms.items()}
+        named = {}
+        for p in given:
+            ck = load_checkpoint(p)
+            name = by_config.get(ck.config.get("config_name"), str(ck.config.get("config_name") or Path(p).parent.name))
+            while name in named:
+                name += "'"
+            named[name] = (Path(p), "given")
+        return named
     if isinstance(given, dict):
         return {str(k): (Path(p), "given") for k, p in given.items()}
     if given is not None:
