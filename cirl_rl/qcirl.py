@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import torch
 from tensordict import TensorDict
 
@@ -83,19 +84,48 @@ class QCIRLCritic(Critic):
         return td
 
     def update(self, batch, expert=None) -> dict[str, Any]:
+        if self.qvalue.Q.device.type != "cpu":
+            return self._update_torch(batch, expert)
+        # both losses read the same pi (the policy step comes after): exp(log pi) once, on a numpy view
+        pi = None
+        if self._log_probs is not None and self.iq._log_policy is self._log_probs and (
+                self.constraint_q is None or self.constraint_q._log_policy is self._log_probs):
+            pi = np.exp(self._view("log_pi", self._log_probs()))
         if self.constraint_q is not None:           # eq. (2.31): TD on the constraint cost, all envs
+            self.constraint_q.step_(batch, self.eta["eta_qc"], pi)
+        # eq. (2.33): one IQ-Learn step on Q_r; all demonstrations fixed in the loss: nothing to assemble
+        td = None if self.full_expert and not self.iq.needs_policy_batch else self._iq_input(batch, expert)
+        self.iq.step_(td, self.eta["eta_q"], pi)
+        return {}
+
+    def _update_torch(self, batch, expert=None) -> dict[str, Any]:
+        if self.constraint_q is not None:
             self.constraint_q.grad_(batch)
             _sgd_(self.cost_q.Q, self.eta["eta_qc"])
-        self.iq.grad_(self._iq_input(batch, expert))  # eq. (2.33): one IQ-Learn step on Q_r
+        self.iq.grad_(self._iq_input(batch, expert))
         _sgd_(self.qvalue.Q, self.eta["eta_q"])
         return {}
 
+    def _view(self, name: str, t: torch.Tensor) -> np.ndarray:
+        """A numpy view of ``t``, cached while ``t`` is the same tensor on the same storage."""
+        c = self.__dict__.setdefault("_views", {})
+        v = c.get(name)
+        if v is None or v[0] is not t or v[1] != t.data_ptr():
+            v = c[name] = (t, t.data_ptr(), t.detach().numpy())
+        return v[2]
+
     def policy_q(self) -> torch.Tensor:
-        """``Q = Q_r - xi^T Q_Psi`` ``[R, S, A]`` (eq. (2.24))."""
+        """``Q = Q_r - xi^T Q_Psi`` ``[R, S, A]`` (eq. (2.24)), a new tensor."""
         Q = self.qvalue.Q.detach()
         if self.cost_q is None:
             return Q
-        return self.cost_q.combined(Q, self.constraint.xi.detach())
+        Qp, xi = self.cost_q.Q, self.constraint.xi
+        if Qp.shape[-1] != 1 or Q.device.type != "cpu" or xi.dtype != Q.dtype:
+            return self.cost_q.combined(Q, xi.detach())
+        # K = 1 on CPU: Q_r - xi Q_Psi on numpy views (the einsum's one product, the same values)
+        out = self._view("q_psi", Qp)[..., 0] * self._view("xi", xi)[:, :, None]
+        np.subtract(self._view("q_r", self.qvalue.Q), out, out=out)
+        return torch.from_numpy(out)
 
     def recovered_reward(self, cmdp, averager) -> torch.Tensor:
         """``r = Q_r - gamma P V_r^pi`` ``[R, S, A]`` (eq. (2.23)) of the reported ``Q_r`` and policy, through

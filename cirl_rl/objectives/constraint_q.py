@@ -144,38 +144,105 @@ class ConstraintQLoss(LossModule):
         returns the TD errors ``[R, n, K]``. Equals autograd through :meth:`forward` (tested)."""
         Qp = self.cost_q.Q
         R, S, A, K = Qp.shape
-        keys = self.tensor_keys
-        s = td.get(keys.observation).numpy().reshape(R, -1)
-        a = td.get(keys.action).numpy().reshape(R, -1)
-        s2 = td.get(keys.next_observation).numpy().reshape(R, -1)
-        q = Qp.detach().numpy()
-        pi = np.exp(self._log_policy().detach().numpy())
-        Psi = self.Psi.numpy()
-        V = np.einsum("rsa,rsak->rsk", pi, q)
-        V_exit = np.einsum("rsa,sak->rsk", pi, Psi) / (1 - self.gamma)
-        term = self._terminal.numpy() if self._terminal is not None else None
-        row = np.arange(R).reshape(R, 1) * S
-        if term is not None:
-            V_next = np.where(term[None, :, None], V_exit, V).reshape(R * S, K)[row + s2]
-        else:
-            d = td.get(keys.terminated).numpy().reshape(R, -1)
-            g2 = row + s2
-            V_next = np.where(d[..., None], V_exit.reshape(R * S, K)[g2], V.reshape(R * S, K)[g2])
-        sa = s * A + a
-        idx = row * A + sa                                                     # r * S * A + s * A + a
-        err = q.reshape(R * S * A, K)[idx] - Psi.reshape(S * A, K)[sa] - self.gamma * V_next
-        mask = td.get(keys.mask, None)
-        m = None if mask is None else mask.numpy().reshape(R, -1).astype(err.dtype)
-        if self.normalise == "visits":
-            n = np.bincount(idx.ravel(), None if m is None else m.ravel(), minlength=R * S * A)
-            w = 1.0 / np.maximum(n[idx], 1)
-        else:
-            w = np.full(idx.shape, 1.0 / idx.shape[1]) if m is None else \
-                np.broadcast_to(1.0 / np.maximum(m.sum(1, keepdims=True), 1), idx.shape)
-        if m is not None:
-            w = w * m
-        werr = err * w[..., None]
-        flat = (idx[..., None] * K + np.arange(K)).ravel()
-        g = np.bincount(flat, werr.ravel(), minlength=R * S * A * K).astype(q.dtype, copy=False)
-        Qp.grad = torch.from_numpy(g).view(R, S, A, K)
+        G, err = self._grad_numpy(td, None, errors=True)
+        Qp.grad = torch.from_numpy(G.astype(self._view("q", Qp).dtype, copy=False)).view(R, S, A, K)
         return torch.from_numpy(err)
+
+    def step_(self, td: TensorDictBase, lr: float, pi: np.ndarray | None = None) -> None:
+        """One SGD step ``Q_Psi <- Q_Psi - lr grad`` (eq. (2.31)) in place, the gradient of :meth:`grad_`
+        without going through ``Q_Psi.grad`` (the training hot path). ``pi``: ``exp(log_policy())`` as a
+        numpy ``[R, S, A]`` array, if the caller has it."""
+        q = self._view("q", self.cost_q.Q)
+        G, _ = self._grad_numpy(td, pi, errors=False)
+        G *= lr
+        q -= G.reshape(q.shape)
+
+    def _view(self, name: str, t: torch.Tensor) -> np.ndarray:
+        """A numpy view of ``t``, cached while ``t`` is the same tensor on the same storage."""
+        c = self.__dict__.setdefault("_views", {})
+        v = c.get(name)
+        if v is None or v[0] is not t or v[1] != t.data_ptr():
+            v = c[name] = (t, t.data_ptr(), t.detach().numpy())
+        return v[2]
+
+    def _plan(self, R: int, S: int, A: int, K: int):
+        """What does not change between iterations (cached): keys, offsets, ``Psi`` rows, the exits."""
+        key = (R, S, A, K, self.gamma, self.normalise, self.Psi.data_ptr(), self._terminal is None, self.Psi.dtype)
+        c = self.__dict__.get("_plan_cache")
+        if c is not None and c[0] == key:
+            return c[1]
+        k = self.tensor_keys
+        Psi = self.Psi.detach().numpy()
+        term = None if self._terminal is None else self._terminal.numpy()
+        row = np.arange(R).reshape(R, 1)
+        plan = {
+            "keys": (k.observation, k.action, k.next_observation, k.terminated, k.mask),
+            "rowSA": row * (S * A), "rowS": row * S, "Psi": Psi.reshape(S * A, K),
+            "Psi_exit": Psi / (1 - self.gamma),                                  # V at an exit, per action
+            "Z_exit": (Psi / (1 - self.gamma))[..., 0] if K == 1 else Psi / (1 - self.gamma),
+            "term": None if term is None else (term.reshape(S, 1) if K == 1 else term.reshape(S, 1, 1)),
+            "kk": np.arange(K),
+        }
+        self.__dict__["_plan_cache"] = (key, plan)
+        return plan
+
+    def _grad_numpy(self, td: TensorDictBase, pi: np.ndarray | None, errors: bool):
+        """``(d loss_qvalue / d Q_Psi [R*S*A, K] float64, TD errors [R, n, K] or None)``.
+
+        Per pair, with ``n(s, a)`` the (masked) visits, ``B(s, a)`` the sum of their ``V_next(s')`` and
+        ``N`` the per-run divisor (``n(s, a)`` for ``"visits"``, the batch size for ``"batch"``), the sum
+        of the items' ``w (Q_Psi(s, a) - Psi(s, a) - gamma V_next(s'))`` is
+        ``(n (Q_Psi - Psi) - gamma B) / N``: two bincounts over the batch, the rest on the table."""
+        Qp = self.cost_q.Q
+        R, S, A, K = Qp.shape
+        P = self._plan(R, S, A, K)
+        k_obs, k_act, k_next, k_term, k_mask = P["keys"]
+        s = td.get(k_obs).numpy().reshape(R, -1)
+        a = td.get(k_act).numpy().reshape(R, -1)
+        s2 = td.get(k_next).numpy().reshape(R, -1)
+        q = self._view("q", Qp)
+        if pi is None:
+            pi = np.exp(self._view("log_pi", self._log_policy()))
+        g = self.gamma
+        q3 = q[..., 0] if K == 1 else q
+        sa = s * A
+        sa += a
+        idx = sa + P["rowSA"]                                                  # r * S * A + s * A + a
+        g2 = s2 + P["rowS"]
+        if P["term"] is not None:   # exits take their exact value: V_next = sum_a pi Z, Z = Psi / (1 - gamma) there
+            Z = np.where(P["term"], P["Z_exit"], q3)
+            if K == 1:
+                V_next = np.take(np.einsum("rsa,rsa->rs", pi, Z), g2)         # [R, n]
+            else:
+                V_next = np.einsum("rsa,rsak->rsk", pi, Z).reshape(R * S, K)[g2]
+        else:
+            d = td.get(k_term).numpy().reshape(R, -1)
+            V = np.einsum("rsa,rsak->rsk", pi, q).reshape(R * S, K)
+            V_exit = np.einsum("rsa,sak->rsk", pi, P["Psi_exit"]).reshape(R * S, K)
+            V_next = np.where(d[..., None], V_exit[g2], V[g2])
+            if K == 1:
+                V_next = V_next[..., 0]
+        mask = td.get(k_mask, None)
+        m = None if mask is None else mask.numpy().reshape(R, -1).astype(np.float64)
+        n_bins = R * S * A
+        flat = idx.ravel()
+        n = np.bincount(flat, None if m is None else m.ravel(), minlength=n_bins)
+        vm = V_next if m is None else V_next * (m if K == 1 else m[..., None])
+        if K == 1:
+            B = np.bincount(flat, vm.ravel(), minlength=n_bins).reshape(n_bins, 1)
+        else:
+            B = np.bincount((idx[..., None] * K + P["kk"]).ravel(), vm.ravel(), minlength=n_bins * K).reshape(n_bins, K)
+        G = q.reshape(R, S * A, K) - P["Psi"]
+        G = G.reshape(n_bins, K)
+        G *= n[:, None]
+        B *= g
+        G -= B
+        if self.normalise == "visits":
+            G /= np.maximum(n, 1)[:, None]
+        else:
+            N = idx.shape[1] if m is None else np.maximum(m.sum(1), 1).repeat(S * A)[:, None]
+            G /= N
+        err = None
+        if errors:
+            err = q.reshape(n_bins, K)[idx] - P["Psi"][sa] - g * (V_next[..., None] if K == 1 else V_next)
+        return G, err

@@ -324,6 +324,7 @@ class IQLearnLoss(LossModule):
         inputs without an ``"expert"`` entry use them. Identical transitions are merged, their weights
         summed (the loss is linear in the weights), so a large fixed set costs what its distinct
         ``(s, a, s')`` cost; ``None`` releases it."""
+        self.__dict__.pop("_plan_cache", None)
         if expert is None:
             self.__dict__.pop("_fixed_expert", None)
             return self
@@ -347,6 +348,118 @@ class IQLearnLoss(LossModule):
         out = dict(E, sa=sa, s2=s2, w=w, c=None if E["c"] is None else cc)
         self.__dict__["_fixed_expert"] = ((R, S, A), out)
         return self
+
+    # ------------------------------------------------------------------ fixed expert: the fused step
+    def step_(self, td: TensorDictBase | None, lr: float, pi: np.ndarray | None = None) -> None:
+        """One SGD step ``Q_r <- Q_r - lr grad`` (eq. (2.33)) in place, with the gradient of :meth:`grad_`,
+        without going through ``Q_r.grad`` (the training hot path).
+
+        With the expert fixed (:meth:`fix_expert`) and no policy batch needed (``second_term`` is
+        ``"value_expert"`` or ``"v0"``, no chi2 mixture), ``td`` may be ``None``: everything but ``Q_r``
+        and ``pi`` is constant, precomputed once (see :meth:`_fixed_plan`). Otherwise this is
+        :meth:`grad_` then the step. ``pi``: ``exp(log_policy())`` as a numpy ``[R, S, A]`` array, if the
+        caller has it."""
+        q = self._view("q", self.qvalue.Q)
+        G = self._fixed_grad(td, pi)
+        if G is None:
+            self.grad_(td)
+            G = self.qvalue.Q.grad.numpy()
+        q -= lr * G.reshape(q.shape)
+
+    def _view(self, name: str, t: torch.Tensor) -> np.ndarray:
+        """A numpy view of ``t``, cached while ``t`` is the same tensor on the same storage."""
+        c = self.__dict__.setdefault("_views", {})
+        v = c.get(name)
+        if v is None or v[0] is not t or v[1] != t.data_ptr():
+            v = c[name] = (t, t.data_ptr(), t.detach().numpy())
+        return v[2]
+
+    def _fixed_plan(self, R: int, S: int, A: int):
+        """The constant part of the gradient for the fixed expert (``None`` where it does not apply).
+
+        The exit self-transitions become items ``(exit, a, exit)`` like any other (weights ``D / A``,
+        ``c = 1``), so that every term is a sum over items ``i`` with ``x_i = Q(sa_i) - gamma c_i V(s2_i)``,
+        ``g_i = 2 w_p x_i - w_l``: ``GQ = bincount(sa, g)``, ``GV = bincount(s(sa), w_v) + D0`` and, without
+        targets, ``GV -= gamma bincount(s2, c (g + w_v))``. With targets ``V(s')`` is constant and
+        ``GQ = 2 W_p(s, a) Q(s, a) - bincount(sa, 2 gamma w_p c V(s2)) - W_l(s, a)``: one bincount over
+        the items whose ``w_p c`` is not zero, the rest on the tables."""
+        fixed = self.__dict__.get("_fixed_expert")
+        if fixed is None or fixed[0] != (R, S, A) or self.needs_policy_batch:
+            return None
+        key = (id(fixed[1]), self.gamma, self.alpha, self.divergence, self.second_term, self.use_targets,
+               self.absorbing, self.beta)
+        c = self.__dict__.get("_plan_cache")
+        if c is not None and c[0] == key:
+            return c[1]
+        W = self.weights(TensorDict({}, batch_size=[R]))
+        n = W["sa"].size
+        sa, s2 = W["sa"].ravel(), W["s2"].ravel()
+        cc = np.ones(n) if W["c"] is None else W["c"].ravel()
+        zero = np.zeros(n)
+        wl = W["wl"].ravel()
+        wp = zero if W["wp"] is None else W["wp"].ravel()
+        wv = zero if W["wv"] is None else W["wv"].ravel()
+        if W["Dl"] is not None:                                                  # exits as self-transition items
+            rs = np.flatnonzero(W["Dl"].ravel())                                 # run-stacked exit states r * S + s
+            xs = (rs[:, None] * A + np.arange(A)).ravel()
+            x2 = rs.repeat(A)
+            per = lambda D: np.zeros(xs.size) if D is None else D.ravel()[rs].repeat(A) / A  # noqa: E731
+            sa, s2 = np.concatenate([sa, xs]), np.concatenate([s2, x2])
+            cc = np.concatenate([cc, np.ones(xs.size)])
+            wl, wp, wv = (np.concatenate([u, per(D)]) for u, D in ((wl, W["Dl"]), (wp, W["Dp"]), (wv, W["Dv"])))
+        keep = (wl != 0) | (wp != 0) | (wv != 0)                                 # drop the padding
+        sa, s2, cc, wl, wp, wv = (u[keep] for u in (sa, s2, cc, wl, wp, wv))
+        RS, RSA, g = R * S, R * S * A, self.gamma
+        GV = np.bincount(sa // A, wv, minlength=RS)
+        if W["D0"] is not None:
+            GV = GV + W["D0"].ravel()
+        plan = {"GV": GV.reshape(RS, 1), "targets": self.use_targets}
+        if self.use_targets:
+            coef = 2 * g * wp * cc
+            on = coef != 0
+            plan.update(Wp2=np.bincount(sa, 2 * wp, minlength=RSA), Wl=np.bincount(sa, wl, minlength=RSA),
+                        sa=sa[on], s2=s2[on], coef=coef[on], chi2=bool(on.any() or wp.any()))
+        else:
+            plan.update(sa=sa, s2=s2, gc=g * cc, wp2=2 * wp, wl=wl, wv=wv)
+        self.__dict__["_plan_cache"] = (key, plan)
+        return plan
+
+    def _fixed_grad(self, td: TensorDictBase | None, pi: np.ndarray | None) -> np.ndarray | None:
+        """``d loss_qvalue / d Q_r`` ``[R * S, A]`` (float64) on the fixed expert's plan; ``None`` where the
+        plan does not apply (an ``"expert"`` entry in ``td``, a policy batch needed, no fixed expert)."""
+        Qp = self.qvalue.Q
+        R, S, A = Qp.shape
+        if td is not None and self._keys()[6] in td.keys():
+            return None
+        plan = self._fixed_plan(R, S, A)
+        if plan is None:
+            return None
+        q = self._view("q", Qp)
+        log_pi = self._view("log_pi", self._log_policy())
+        if pi is None:
+            pi = np.exp(log_pi)
+        V = np.einsum("rsa,rsa->rs", pi, q - self.beta * log_pi).reshape(-1)     # eq. (2.26)
+        qf = q.reshape(-1)
+        RSA = R * S * A
+        if plan["targets"]:
+            G = -plan["Wl"]
+            if plan["chi2"]:
+                G = G + plan["Wp2"] * qf
+                if plan["sa"].size:
+                    G -= np.bincount(plan["sa"], plan["coef"] * np.take(V, plan["s2"]), minlength=RSA)
+            GV = plan["GV"]
+        else:
+            x = np.take(qf, plan["sa"])
+            x -= plan["gc"] * np.take(V, plan["s2"])
+            gi = plan["wp2"] * x
+            gi -= plan["wl"]
+            G = np.bincount(plan["sa"], gi, minlength=RSA)
+            gi += plan["wv"]
+            gi *= plan["gc"]
+            GV = plan["GV"] - np.bincount(plan["s2"], gi, minlength=R * S).reshape(-1, 1)
+        G = G.reshape(R * S, A)
+        G += GV * pi.reshape(R * S, A)
+        return G
 
     # ------------------------------------------------------------------ loss
     def forward(self, td: TensorDictBase) -> TensorDict:
