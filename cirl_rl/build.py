@@ -201,7 +201,7 @@ def build(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
     reward_step = NoDualStep() if reward is None or cfg.dual.reward == "none" else DUAL_REWARD_STEPS[cfg.dual.reward](
         per_run_values(cfg.optim.eta_w, R), projection=cfg.projection.kind,
         radius=per_run_values(cfg.projection.radius, R),
-        weight_decay=float(cfg.optim.weight_decay_w))
+        weight_decay=float(cfg.optim.weight_decay_w), **_reward_step_options(cfg, reward, target_mu, dt))
     with config_errors("dual.constraint"):
         constraint_step = DUAL_CONSTRAINT_STEPS[cfg.dual.constraint](per_run_values(cfg.optim.eta_xi, R))
     schedule = StepSchedule.from_config(cfg.optim, R)
@@ -242,3 +242,20 @@ def _collector(cfg: Config, cmdp: TabularCMDP, policy: TabularPolicy, R: int, ex
     return make_torchrl_collector(cmdp, policy, batch_size=batch, frames_per_batch=frames,
                                   max_steps=int(c.max_steps), seed=int(cfg.seed))
 
+
+def _reward_step_options(cfg: Config, reward: LinearReward, target_mu: torch.Tensor, dt) -> dict[str, Any]:
+    """``dual.reward_kwargs``, plus what a step asks for by name: ``second_moment`` (``M = Phi^T diag(mu_E) Phi``,
+    ``[R, D]`` for one-hot features, else ``[R, D, D]``; the chi2 reward step of :class:`~cirl_rl.objectives.dual.
+    IQRewardStep`)."""
+    import inspect
+
+    cls = DUAL_REWARD_STEPS[cfg.dual.reward]
+    opts = dict(cfg.dual.reward_kwargs)
+    if "second_moment" in inspect.signature(cls).parameters:
+        Phi, mu = reward.Phi.to(torch.float64), target_mu.to(torch.float64)
+        if reward._state_onehot:
+            M = reward.feature_expectation(mu)                         # diag: sum_a mu(s, a) Phi(s, a, s)^2
+        else:
+            M = torch.einsum("sad,sae,rsa->rde", Phi, Phi, mu)
+        opts["second_moment"] = M.to(dt)
+    return opts

@@ -134,10 +134,9 @@ def _set(cfg: dict, dotted: str, value: Any, where: str, schema: bool = True) ->
                     _set(cfg, f"{prefix}.{k}", v, where, schema)
             else:
                 try:
-                    value = value if meta["kind"] == "any" else _check_value(prefix, value, meta)
-                    if meta["kind"] == "mapping" and isinstance(node[p], dict):
-                        value = {**node[p], **value}  # a variant adds options to its base's
-                    node[p] = value
+                    # a mapping given whole (loss.q_kwargs: {...}) replaces its base's; one option at a time
+                    # (loss.q_kwargs.alpha=0.5) adds to it
+                    node[p] = value if meta["kind"] == "any" else _check_value(prefix, value, meta)
                 except ConfigError as e:
                     raise ConfigError(f"{where}: {e}") from None
         else:

@@ -30,7 +30,7 @@ from .modules import ConstraintTerm, TabularCostQ
 from .objectives.constraint_q import ConstraintQLoss
 from .objectives.iq_learn import IQLearnLoss, recovered_reward
 
-__all__ = ["QCIRLCritic"]
+__all__ = ["QCIRLCritic", "RewardHeadCritic"]
 
 
 def _sgd_(param: torch.nn.Parameter, lr: float) -> None:
@@ -194,13 +194,7 @@ def _build(ctx: BuildContext) -> QCIRLCritic:
     qvalue = make_qvalue(ctx)
     iq = IQLearnLoss(qvalue, log_pi, float(cfg.beta), **cfg.loss.q_kwargs, nu0=cmdp.nu0.to(ctx.dtype),
                      terminal=cmdp.terminal).make_value_estimator(gamma=cmdp.gamma)
-    K = cmdp.Psi.shape[-1]
-    cost_q = constraint_q = None
-    if K and cfg.loss.constraint_q == "td":
-        cost_q = TabularCostQ(ctx.R, cmdp.n_states, cmdp.n_actions, K, dtype=ctx.dtype)
-        opts = {"normalise": cfg.loss.q_normalise, **cfg.loss.constraint_q_kwargs}
-        constraint_q = ConstraintQLoss(cost_q, log_pi, cmdp.Psi.to(ctx.dtype), terminal=cmdp.terminal, **opts)
-        constraint_q.make_value_estimator(gamma=cmdp.gamma)
+    cost_q, constraint_q = _cost_critic(ctx, log_pi)
     full = int(cfg.expert.batch) == 0
     if full:  # all demonstrations every iteration: their expectations are fixed, merged once
         iq.fix_expert(ctx.expert.demos)
@@ -210,3 +204,93 @@ def _build(ctx: BuildContext) -> QCIRLCritic:
 
 
 CRITICS["iq_learn"] = CriticSpec(_build, check=_check, learns_w=False)
+
+
+class RewardHeadCritic(Critic):
+    """Q-CIRL's critics for a learned reward head ``r_w = Phi w`` (``loss.q=iq_reward_head``, the state-only
+    Q-CIRL): ``Q_r`` by soft TD on ``r_w`` alone (eq. (2.14)-(2.17) with ``r = r_w``, so ``Q_r`` is the soft Q
+    of eq. (2.23)), ``Q_Psi`` by TD on the cost (eq. (2.29)-(2.31)), and the policy step reads
+    ``Q_r - xi^T Q_Psi`` (eq. (2.24)). ``w`` itself moves by the IQ-Learn objective's gradient
+    (``dual.reward=iq_chi2``, :class:`~cirl_rl.objectives.dual.IQRewardStep`), so the recovered reward is
+    ``r_w``: a function of the state alone for state features.
+    """
+
+    etas = ("eta_q", "eta_qc")
+
+    def __init__(self, qvalue, q_loss, cost_q: TabularCostQ | None, constraint_q: ConstraintQLoss | None,
+                 constraint: ConstraintTerm, eta_q: float, eta_qc: float, state_only: bool):
+        self.qvalue, self.q_loss, self.cost_q, self.constraint_q, self.constraint = qvalue, q_loss, cost_q, \
+            constraint_q, constraint
+        self.eta = {"eta_q": float(eta_q), "eta_qc": float(eta_qc)}
+        self.state_only = bool(state_only)
+
+    def set_eta(self, name: str, value: float) -> None:
+        if name not in self.eta:
+            raise KeyError(name)
+        self.eta[name] = float(value)
+
+    def update(self, batch, expert=None) -> dict[str, Any]:
+        if self.constraint_q is not None:
+            self.constraint_q.grad_(batch)
+            _sgd_(self.cost_q.Q, self.eta["eta_qc"])
+        self.q_loss.grad_(batch)
+        _sgd_(self.qvalue.Q, self.eta["eta_q"])
+        return {}
+
+    def policy_q(self) -> torch.Tensor:
+        """``Q = Q_r - xi^T Q_Psi`` ``[R, S, A]`` (eq. (2.24))."""
+        Q = self.qvalue.Q.detach()
+        return Q if self.cost_q is None else self.cost_q.combined(Q, self.constraint.xi.detach())
+
+    def diagnostics(self, batch, expert=None) -> dict[str, torch.Tensor]:
+        if batch is None:
+            return {}
+        with torch.no_grad():
+            out = {"loss_qvalue": self.q_loss(batch).get("loss_qvalue")}
+            if self.constraint_q is not None:
+                out["loss_constraint_q"] = self.constraint_q(batch).get("loss_qvalue")
+        return out
+
+    state_dict = QCIRLCritic.state_dict
+    load_state_dict = QCIRLCritic.load_state_dict
+
+
+def _build_head(ctx: BuildContext) -> RewardHeadCritic:
+    from .features import is_state_only
+    from .objectives import SoftQLoss
+
+    cfg, cmdp = ctx.cfg, ctx.cmdp
+    log_pi = lambda: ctx.policy.log_probs  # noqa: E731
+    qvalue = make_qvalue(ctx)
+    reward = ctx.reward
+    q_loss = SoftQLoss(qvalue, log_pi, lambda: reward(), float(cfg.beta), normalise=cfg.loss.q_normalise,
+                       **cfg.loss.q_kwargs)
+    q_loss.make_value_estimator(gamma=cmdp.gamma)
+    q_loss.set_terminal(cmdp.terminal)
+    cost_q, constraint_q = _cost_critic(ctx, log_pi)
+    return RewardHeadCritic(qvalue, q_loss, cost_q, constraint_q, ctx.constraint, cfg.optim.eta_q, cfg.optim.eta_qc,
+                            state_only=is_state_only(cfg.reward.features))
+
+
+def _cost_critic(ctx: BuildContext, log_pi):
+    cfg, cmdp = ctx.cfg, ctx.cmdp
+    K = cmdp.Psi.shape[-1]
+    if not K or cfg.loss.constraint_q != "td":
+        return None, None
+    cost_q = TabularCostQ(ctx.R, cmdp.n_states, cmdp.n_actions, K, dtype=ctx.dtype)
+    opts = {"normalise": cfg.loss.q_normalise, **cfg.loss.constraint_q_kwargs}
+    constraint_q = ConstraintQLoss(cost_q, log_pi, cmdp.Psi.to(ctx.dtype), terminal=cmdp.terminal, **opts)
+    constraint_q.make_value_estimator(gamma=cmdp.gamma)
+    return cost_q, constraint_q
+
+
+def _check_head(cfg: Config) -> None:
+    check_options("loss.q_kwargs", __import__("cirl_rl.objectives", fromlist=["SoftQLoss"]).SoftQLoss,
+                  cfg.loss.q_kwargs, skip=4)
+    check_options("loss.constraint_q_kwargs", ConstraintQLoss, cfg.loss.constraint_q_kwargs, skip=3)
+    if cfg.loss.constraint_q != "td":
+        raise ConfigError("config key 'loss.constraint_q' must be td for loss.q=iq_reward_head (Q_Psi makes the "
+                          "policy's constraint term, eq. (2.24))")
+
+
+CRITICS["iq_reward_head"] = CriticSpec(_build_head, check=_check_head, learns_w=True)

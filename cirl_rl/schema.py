@@ -121,6 +121,7 @@ class Projection:
 class Dual:
     reward: str = _str("projected_gradient")
     constraint: str = _str("projected_gradient")
+    reward_kwargs: dict = _mapping("options of the dual.reward step by name (e.g. alpha for iq_chi2)")
 
 
 @dataclass

@@ -26,7 +26,8 @@ import torch
 
 from ..projections import project, project_numpy
 
-__all__ = ["DUAL_CONSTRAINT_STEPS", "DUAL_REWARD_STEPS", "ConstraintDualStep", "NoDualStep", "RewardDualStep"]
+__all__ = ["DUAL_CONSTRAINT_STEPS", "DUAL_REWARD_STEPS", "ConstraintDualStep", "IQRewardStep", "NoDualStep",
+           "RewardDualStep"]
 
 
 def _eta(eta, like: np.ndarray):
@@ -96,6 +97,39 @@ class RewardDualStep:
         return {"grad_w": grad}
 
 
+class IQRewardStep(RewardDualStep):
+    """The reward step of IQ-Learn's objective for a linear reward head ``r_w = Phi w`` (the state-only Q-CIRL).
+
+    With ``Q_r`` the soft Q of ``r_w`` under ``pi`` (eq. (2.23)), the inverse objective of eq. (2.25) reads
+    ``J(w) = E_{mu_E}[phi(r_w)] - (1 - gamma) E_{nu0}[V_{r_w}^pi]``, and for the chi2 divergence
+    ``phi(x) = x - x^2 / (4 alpha)`` its gradient at fixed ``pi`` is
+    ``phi_E - phi_pi - M w / (2 alpha)``, ``M = Phi^T diag(mu_E) Phi`` (the expert's second moment of the
+    features). One step of gradient ascent on ``J``, then the projection:
+
+    ``w <- P_{B_c}(w - eta_w (phi_pi - phi_E + M w / (2 alpha)))``.
+
+    It is :class:`RewardDualStep` plus the chi2 term, an expert-weighted ridge that vanishes as
+    ``alpha -> inf``.
+
+    Args:
+        eta, projection, radius, weight_decay: as :class:`RewardDualStep`. alpha: the chi2 coefficient.
+        second_moment: ``M`` as ``[R, D, D]``, or its diagonal ``[R, D]`` (one-hot features).
+    """
+
+    def __init__(self, eta, projection: str = "none", radius: float = math.sqrt(2), weight_decay: float = 0.0,
+                 alpha: float = 0.5, second_moment: torch.Tensor | None = None):
+        super().__init__(eta, projection, radius, weight_decay)
+        if not alpha > 0:
+            raise ValueError(f"dual.reward_kwargs.alpha (the chi2 coefficient) must be > 0, got {alpha}")
+        self.alpha = float(alpha)
+        self.M = second_moment
+
+    def __call__(self, w: torch.Tensor, phi_pi: torch.Tensor, phi_E: torch.Tensor) -> dict[str, Any]:
+        M = self.M.to(w.dtype)
+        reg = M * w if M.ndim == w.ndim else (M @ w.unsqueeze(-1)).squeeze(-1)
+        return super().__call__(w, phi_pi + reg.detach() / (2 * self.alpha), phi_E)
+
+
 class ConstraintDualStep:
     """Projected gradient descent on the multipliers, eq. (2.11) / (2.18) / (2.32):
 
@@ -147,5 +181,5 @@ class NoDualStep:
         return {}
 
 
-DUAL_REWARD_STEPS = {"projected_gradient": RewardDualStep, "none": NoDualStep}
+DUAL_REWARD_STEPS = {"projected_gradient": RewardDualStep, "iq_chi2": IQRewardStep, "none": NoDualStep}
 DUAL_CONSTRAINT_STEPS = {"projected_gradient": ConstraintDualStep, "none": NoDualStep}

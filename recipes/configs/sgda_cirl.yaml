@@ -71,8 +71,9 @@ projection:
   radius: 2.0                # ||r_E||_1 of the 6x6 world (two exits of reward 1)
 
 dual:
-  reward: projected_gradient
+  reward: projected_gradient # projected_gradient (eq. 2.21) | iq_chi2 (IQ-Learn's objective for a reward head) | none
   constraint: projected_gradient
+  reward_kwargs: {}          # options of the reward step by name (iq_chi2: alpha)
 
 hooks:
   eval_every: 500            # exact metrics every K iterations (§4.1.4)

@@ -1,0 +1,143 @@
+"""Q-CIRL (Algorithm 3) in the one loop: it learns a tiny world with a known answer, swaps in from the config,
+its state-only variant's reward ignores the action, and its pieces are the loop's shared ones."""
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+from cirl_rl.config import ConfigError, load_config
+from cirl_rl.experiment import make_expert, sample_demonstrations
+from cirl_rl.trainer import CIRLTrainer
+
+QUIET = ["hooks.tensorboard=false", "hooks.progress=false", "hooks.checkpoint_every=0"]
+
+
+@pytest.fixture(scope="module")
+def tiny_setup(tiny_cmdp):
+    expert = make_expert(tiny_cmdp, beta=0.1)
+    demos = sample_demonstrations(tiny_cmdp, expert.pi, 3000, horizon=60, seed=0, runs=2)
+    return tiny_cmdp, expert, demos
+
+
+def _trainer(setup, name, overrides, tmp_path):
+    cmdp, expert, demos = setup
+    cfg = load_config(name, ["runs=2", "world=tiny"] + QUIET + overrides)
+    return CIRLTrainer(cfg, cmdp, expert, demos, tmp_path)
+
+
+def test_q_cirl_learns_tiny_world(tiny_setup, tmp_path):
+    """The known answer: the expert's occupancy (a uniform policy is at L1 ~1 here), its constraint kept,
+    xi learned (the expert's multiplier is 0.246: the constraint binds), and the recovered reward makes the
+    expert optimal (best response close to the expert)."""
+    from cirl_rl import exact, metrics
+
+    tr = _trainer(tiny_setup, "q_cirl", ["max_iter=1500", "hooks.eval_every=500"], tmp_path).run()
+    cmdp, expert, _ = tiny_setup
+    l1 = tr.history["occupancy_l1"][-1]
+    assert (l1 < 0.06).all(), l1
+    uniform = exact.occupancy(cmdp.P, cmdp.nu0, torch.full((cmdp.n_states, cmdp.n_actions), 0.25,
+                                                          dtype=torch.float64), cmdp.gamma)
+    assert float(metrics.occupancy_l1(uniform, expert.mu)) > 0.5
+    assert (tr.history["constraint_violation"][-1] < 2e-3).all()
+    xi = tr.constraint.xi.detach().flatten()
+    assert ((xi > 0.05) & (xi < 1.0)).all(), xi
+    br = metrics.best_response_l1(cmdp.P, cmdp.nu0, tr.lagrangian_reward(), expert.mu, cmdp.gamma, tr.beta)
+    assert (br < 0.08).all(), br
+
+
+def test_loss_q_swaps_between_soft_td_and_iq_learn(tiny_setup, tmp_path):
+    from cirl_rl.critics import TDCritic
+    from cirl_rl.objectives import IQLearnLoss, SoftQLoss
+    from cirl_rl.qcirl import QCIRLCritic
+
+    sg = _trainer(tiny_setup, "sgda_cirl", ["max_iter=1"], tmp_path)
+    assert isinstance(sg.critic, TDCritic) and isinstance(sg.critic.loss, SoftQLoss) and sg.reward is not None
+    q = _trainer(tiny_setup, "sgda_cirl", ["max_iter=1", "algorithm=q", "loss.q=iq_learn", "dual.reward=none",
+                                          "loss.constraint_q=td", "loss.q_kwargs.alpha=0.5"], tmp_path)
+    assert isinstance(q.critic, QCIRLCritic) and isinstance(q.critic.iq, IQLearnLoss) and q.reward is None
+    assert q.critic.iq.alpha == 0.5
+    q.step()  # one Algorithm 3 iteration through the same loop
+    assert q.critic.qvalue.Q.detach().abs().sum() > 0
+    with pytest.raises(ConfigError, match="dual.reward"):
+        _trainer(tiny_setup, "q_cirl", ["dual.reward=projected_gradient"], tmp_path)
+    with pytest.raises(ConfigError, match=r"loss.q_kwargs.alpah.*did you mean 'loss.q_kwargs.alpha'"):
+        _trainer(tiny_setup, "q_cirl", ["loss.q_kwargs.alpah=1"], tmp_path)
+    with pytest.raises(ConfigError, match="loss.q_kwargs"):
+        _trainer(tiny_setup, "q_cirl", ["loss.q_kwargs.second_term=v1"], tmp_path)
+
+
+def test_state_only_variant_reward_ignores_the_action(tiny_setup, tmp_path):
+    tr = _trainer(tiny_setup, "q_cirl_state_only", ["max_iter=300", "hooks.eval_every=100"], tmp_path).run()
+    r = tr.output_reward()
+    assert r.abs().sum() > 0  # it learned something
+    torch.testing.assert_close(r, r[..., :1].expand_as(r), rtol=0, atol=0)
+    assert tr.reward_is_state_only
+
+
+def test_fixed_expert_expectations_equal_the_full_batch(tiny_setup):
+    """IQLearnLoss.fix_expert merges identical transitions once: the same loss and gradient as feeding
+    every demonstration each iteration."""
+    from cirl_rl.modules import TabularSoftQ
+    from cirl_rl.objectives import IQLearnLoss
+
+    cmdp, expert, demos = tiny_setup
+    R, S, A = 2, cmdp.n_states, cmdp.n_actions
+    q = TabularSoftQ(R, S, A, dtype=torch.float64)
+    q.Q.data.normal_(generator=torch.Generator().manual_seed(0))
+    lp = torch.log_softmax(torch.randn(R, S, A, generator=torch.Generator().manual_seed(1), dtype=torch.float64), -1)
+    for opts in ({}, {"second_term": "v0"}, {"absorbing": "zero"}, {"use_targets": False}):
+        loss = IQLearnLoss(q, lambda: lp, 0.1, terminal=cmdp.terminal, **opts).make_value_estimator(gamma=cmdp.gamma)
+        full = TensorDict({"expert": demos}, batch_size=[R])
+        out_full = loss(full)["loss_qvalue"]
+        loss.grad_(full)
+        g_full = q.Q.grad.clone()
+        loss.fix_expert(demos)
+        empty = TensorDict({}, batch_size=[R])
+        torch.testing.assert_close(loss(empty)["loss_qvalue"], out_full)
+        loss.grad_(empty)
+        torch.testing.assert_close(q.Q.grad, g_full)
+        n_fixed = loss._fixed_expert[1]["sa"].shape[1]
+        assert n_fixed < demos["mask"].sum() / R / 10  # merged: far fewer items than transitions
+        loss.fix_expert(None)
+
+
+def test_the_learned_reward_can_be_written_into_the_batch_for_a_stock_torchrl_loss(tiny_setup, tmp_path):
+    """collector.write_reward puts r_w - xi^T psi into ("next", "reward"); TorchRL's TD(0) estimator reads it."""
+    from torchrl.objectives.value import TD0Estimator
+
+    tr = _trainer(tiny_setup, "sgda_cirl", ["max_iter=5", "collector.write_reward=true"], tmp_path)
+    for _ in range(4):
+        tr.step()
+    table = tr.parts.extras["shaped_reward"]().detach().clone()  # the reward the next step relabels with
+    tr.step()
+    batch = tr.last_batch
+    s, a = batch["observation"], batch["action"]
+    R = table.shape[0]
+    want = torch.stack([table[r][s[r], a[r]] for r in range(R)])
+    assert batch["next", "reward"].shape == (*s.shape, 1)
+    assert not torch.allclose(want, torch.zeros_like(want))
+    torch.testing.assert_close(batch["next", "reward"], want.unsqueeze(-1).to(batch["next", "reward"].dtype))
+    # a stock TorchRL value estimator consumes the relabelled batch: TD(0) advantages r + gamma V(s') - V(s)
+    Q = tr.critic.qvalue.Q.detach()
+    td = batch.clone()
+    for sub in (td, td.get("next")):
+        obs = sub["observation"]
+        sub.set("state_value", torch.stack([Q[r].max(-1).values[obs[r]] for r in range(R)]).unsqueeze(-1))
+    adv = TD0Estimator(gamma=tr.cmdp.gamma, value_network=None)(td)["advantage"]
+    done = td["next", "done"].to(adv.dtype)
+    want_adv = td["next", "reward"] + tr.cmdp.gamma * (1 - done) * td["next", "state_value"] - td["state_value"]
+    torch.testing.assert_close(adv, want_adv)
+
+
+def test_q_cirl_checkpoint_resumes_bit_identically(tiny_setup, tmp_path):
+    ov = ["max_iter=60", "hooks.eval_every=30"]
+    full = _trainer(tiny_setup, "q_cirl", ov, tmp_path / "a").run()
+    half = _trainer(tiny_setup, "q_cirl", ["max_iter=30", "hooks.eval_every=30"], tmp_path / "b").run()
+    resumed = _trainer(tiny_setup, "q_cirl", ov, tmp_path / "c")
+    resumed.load_state_dict(half.state_dict())
+    resumed.run()
+    for a, b in ((full.critic.qvalue.Q, resumed.critic.qvalue.Q), (full.critic.cost_q.Q, resumed.critic.cost_q.Q),
+                 (full.policy.log_probs, resumed.policy.log_probs), (full.constraint.xi, resumed.constraint.xi)):
+        assert torch.equal(a.detach(), b.detach())
+    np.testing.assert_array_equal(np.stack(full.history["occupancy_l1"]), np.stack(resumed.history["occupancy_l1"]))
