@@ -348,13 +348,18 @@ def solve_lp(cmdp: TabularCMDP, reward=None, vertex: bool = True) -> LPSolution:
     cons = [M @ x == rhs]
     if K:
         cons.append(_psi(cmdp).T @ x <= cmdp.budget.numpy())
-    prob = cp.Problem(cp.Maximize(r.numpy().reshape(-1) @ x), cons)
+    # the optimum does not change when the objective is scaled: solve with |r| <= 1, so the interior-point
+    # tolerances mean the same for an exit reward of 1 or of 1e6; the duals scale back
+    scale = max(1.0, float(r.abs().max()))
+    rs = r / scale
+    prob = cp.Problem(cp.Maximize(rs.numpy().reshape(-1) @ x), cons)
     status = _solve(prob)
     xv = _check_solution(cmdp, status, x.value, "solve_lp")
     if vertex:
-        xv = _vertex(cmdp, r, float(prob.value), M, rhs)
+        xv = _vertex(cmdp, rs, float(prob.value), M, rhs)
     mu = torch.as_tensor(xv, dtype=_DT).reshape(S, A).clamp_min(0)
-    xi = torch.as_tensor(np.atleast_1d(cons[1].dual_value), dtype=_DT).clamp_min(0) if K else torch.zeros(0, dtype=_DT)
+    xi = (scale * torch.as_tensor(np.atleast_1d(cons[1].dual_value), dtype=_DT).clamp_min(0) if K
+          else torch.zeros(0, dtype=_DT))
 
     def greedy():  # unreached states: greedy on the hard-optimal Q of the Lagrangian reward
         r_xi = r - torch.einsum("sak,k->sa", cmdp.Psi, xi)
@@ -516,7 +521,8 @@ def dual_ascent_expert(cmdp: TabularCMDP, beta: float, reward=None, method: str 
       quadratically: 7 iterations, 8 soft solves, on the 6x6 world and on the lab maze (more
       line-search solves when the dual is nearly flat at ``xi = 0``, i.e. a saturated policy).
 
-    Stopping: the KKT residual ``||xi - max(0, xi - grad g)||_inf <= tol`` (occupancy units: constraint
+    Stopping: the KKT residual ``||xi - max(0, xi - grad g)||_inf <= max(tol, 4 eps |Q| / beta)`` (the
+    floor is the rounding of the soft-optimal occupancy; occupancy units: constraint
     violation, and slack of the constraints with ``xi_k > 0``). The thesis stopped when the change of
     the unregularised objective ``r^T mu`` fell below 1e-5; that criterion is recorded in
     ``history`` (``objective_change``) but is too loose for occupancies accurate to 1e-5.
@@ -555,12 +561,14 @@ def dual_ascent_expert(cmdp: TabularCMDP, beta: float, reward=None, method: str 
     prev_obj, step, converged, it = math.nan, 0.0, False, 0
     for it in range(max_iter + 1):
         res = _kkt_residual(lag.xi, lag.grad)
+        # the occupancy is only known to the rounding of softmax(Q / beta): eps |Q| / beta
+        floor = 4 * torch.finfo(_DT).eps * max(1.0, float(lag.sol.Q.abs().max()) / beta)
         obj = float((r * lag.mu).sum())
         history.append({"iteration": it, "xi": lag.xi.tolist(), "dual": lag.g, "kkt_residual": res,
                         "objective": obj, "objective_change": abs(obj - prev_obj),
                         "expected_costs": (lag.costs / (1 - cmdp.gamma)).tolist(), "step": step})
         prev_obj = obj
-        if res <= tol:
+        if res <= max(tol, floor):
             converged = True
             break
         if it == max_iter:

@@ -3,7 +3,7 @@
 A world file is the thesis's ``gridworld`` settings object (appendix A.4), as JSON::
 
     {
-      "gamma": 0.9,                       # optional, discount of the CMDP built from the world
+      "gamma": 0.9,                       # optional, discount of the CMDP built from the world (0 < gamma <= 0.995)
       "gridsize": 1.0,                    # side of one square cell, metres
       "dimensions": [5, 5],               # span between the centres of the outermost cells, metres
       "infer_dimensions": false,          # true: dimensions/offset from the segments' bounding box
@@ -239,7 +239,7 @@ class World:
         other = self.noise / (A - 1) if A > 1 else 0.0
         for a in range(A):
             for a2 in range(A):
-                p = (1.0 - self.noise) if a2 == a else other
+                p = (1.0 - self.noise if A > 1 else 1.0) if a2 == a else other  # one action: nothing to slip into
                 if p:
                     np.add.at(P, (np.arange(S), a, succ[:, a2]), p)
         if self.drift is not None:
@@ -289,6 +289,13 @@ class World:
 #: bound on the magnitude of every number in a world file (coordinates, rewards, thresholds): larger ones
 #: overflow the discounted sums (r / (1 - gamma)) or are typos
 _BIG = 1e9
+#: largest exit reward magnitude. Rewards only matter relative to the temperature beta: a larger one gives
+#: values |Q| ~ |r| / (1 - gamma) that float32 training cannot resolve; divide the rewards (and beta) instead
+_REWARD_MAX = 1e3
+#: largest discount: an effective horizon 1 / (1 - gamma) of 200 steps. Beyond it the exact solvers (the
+#: interior-point LP, value iteration) lose the accuracy the library checks, and 100-step episodes miss most
+#: of the discounted mass
+_GAMMA_MAX = 0.995
 #: working copies of P[S, A, S] that building and solving a world's CMDP holds at once (numpy, torch, checks)
 _P_COPIES = 3
 
@@ -440,7 +447,7 @@ def world_from_dict(data: dict[str, Any], source: str = "<dict>", **overrides: A
 
     gridsize = num("gridsize", lo=0, hi=_BIG, lo_open=True)
     noise = num("noise", lo=0, hi=1, hi_open=True)
-    gamma = num("gamma", lo=0, hi=1, lo_open=True, hi_open=True, default=0.9)
+    gamma = num("gamma", lo=0, hi=_GAMMA_MAX, lo_open=True, default=0.9)
     reward_class = data.get("reward_class", 0)
     if isinstance(reward_class, bool) or reward_class != 0:
         raise _err(where, "reward_class",
@@ -525,9 +532,10 @@ def world_from_dict(data: dict[str, Any], source: str = "<dict>", **overrides: A
         if len(er) != len(exits):
             raise _err(where, "exit_reward", f"expected a number or a list of {len(exits)} numbers (one per exit "
                        f"segment), got a list of {len(er)}")
-        seg_rewards = [_number(where, f"exit_reward[{k}]", x, lo=-1e6, hi=1e6) for k, x in enumerate(er)]
+        seg_rewards = [_number(where, f"exit_reward[{k}]", x, lo=-_REWARD_MAX, hi=_REWARD_MAX)
+                       for k, x in enumerate(er)]
     else:
-        seg_rewards = [_number(where, "exit_reward", er, lo=-1e6, hi=1e6,
+        seg_rewards = [_number(where, "exit_reward", er, lo=-_REWARD_MAX, hi=_REWARD_MAX,
                                what=f"a number or a list of {len(exits)} numbers (one per exit)")] * len(exits)
     exit_cells: list[tuple[int, int]] = []
     exit_src: list[int] = []

@@ -52,7 +52,7 @@ def check(argv: list[str]):
     cfg = apply_overrides(DEFAULTS, argv)
     _number(cfg, "beta", 0, 1e6, lo_open=True)
     if cfg["gamma"] is not None:
-        _number(cfg, "gamma", 0, 1, lo_open=True, hi_open=True)
+        _number(cfg, "gamma", 0, 0.995, lo_open=True)  # as a world file's gamma (cirl_rl.world._GAMMA_MAX)
     n = _number(cfg, "n", 1, 1e9, integer=True)
     horizon = _number(cfg, "horizon", 1, 1e9, integer=True)
     _number(cfg, "seed", 0, 2 ** 62, integer=True)

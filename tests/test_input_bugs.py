@@ -227,3 +227,27 @@ def test_long_cell_lists_load_in_linear_time(monkeypatch):
     w = world_from_dict(spec, source="big")
     assert time.perf_counter() - t0 < 2.0
     assert len(w.exits) == n and len(w.nu0_cells) == n * (n - 1)
+
+
+@pytest.mark.parametrize("change", [{"exit_reward": 1000.0}, {"exit_reward": -1000.0},
+                                    {"exit_reward": [1000.0, -1000.0]}, {"gamma": 0.995}, {"noise": 0.0}],
+                         ids=["reward-1e3", "reward-minus-1e3", "rewards-mixed", "gamma-0.995", "noise-0"])
+def test_valid_extremes_solve(change):
+    # the edges of every world field's range: the LP (objective scaled to |r| <= 1) and the expert
+    # (KKT tolerance floored at the rounding of softmax(Q / beta)) converge, feasible
+    torch.set_num_threads(1)
+    spec = json.loads((ROOT / "envs" / "gridworld_6x6.json").read_text())
+    cmdp = TabularCMDP.from_world(world_from_dict({**spec, **change}, source="edge"))
+    lp = constrained.solve_lp(cmdp)
+    assert (lp.expected_costs <= cmdp.b + 1e-7).all()
+    for beta in (1e-3, 100.0):
+        sol = constrained.dual_ascent_expert(cmdp, beta, check=False)
+        costs = exact.expected_costs(sol.mu, cmdp.Psi, cmdp.gamma)
+        assert sol.converged and (costs <= cmdp.b * (1 + 1e-6) + 1e-9).all()
+
+
+def test_a_world_with_one_action_has_a_stochastic_law():
+    spec = json.loads((ROOT / "envs" / "gridworld_6x6.json").read_text())
+    w = world_from_dict({**spec, "actions": [[0, 1]]}, source="one")
+    P = w.transition_matrix()
+    assert np.allclose(P.sum(-1), 1) and TabularCMDP.from_world(w).n_actions == 1
