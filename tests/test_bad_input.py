@@ -32,6 +32,12 @@ FAST = ["runs=1", "max_iter=2", "expert.n_trajectories=20", "expert.horizon=20",
         "hooks.progress=false", "hooks.tensorboard=false", "output.figures=false", "hooks.eval_every=1",
         "hooks.log_every=1"]
 LEAD = pytest.mark.xfail(reason="config schema (lead)", strict=False)
+
+
+def _has_schema() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("cirl_rl.schema") is not None
 BINARY = b"PK\x03\x04\x00\x00binary"
 LATIN1 = json.dumps(WORLD).encode() + b" \xe9\xff"
 BLANK = b"  \n "
@@ -316,8 +322,8 @@ CASES = [
     ("gda-world-nan", "gda_cirl", lambda t, m: [f"world={_world(t, noise=float('nan'))}"], r"field 'noise'"),
 ]
 
-#: config-key cases the schema (the lead's part of the issue) has to make pass; they may pass already
-LEAD_CASES = {"config-runs-zero", "config-runs-negative", "config-eta-q-inf", "config-eta-q-nan",
+#: config-key cases that the typed schema (cirl_rl.schema) answers; xfail while it is absent
+LEAD_CASES: set[str] = set() if _has_schema() else {"config-runs-zero", "config-runs-negative", "config-eta-q-inf", "config-eta-q-nan",
               "config-max-iter-fraction", "config-max-iter-negative", "config-beta-zero", "config-empty-variant",
               "config-wrong-type", "config-batch-size-zero", "config-expert-beta-nan", "config-n-trajectories-zero",
               "config-eval-every-zero", "config-threads-zero", "config-radius-negative", "config-section-as-value",
@@ -382,10 +388,9 @@ def _subprocess(*argv: str, cwd=ROOT) -> tuple[int, str, float]:
     ("recipes/make_expert.py", ["world=README.md"], r"README.md: not valid JSON"),
 ], ids=["sgda-world-directory", "gda-config-key", "make-expert-world-not-json"])
 def test_config_and_world_errors_answer_before_torch_is_imported(recipe, args, pattern):
-    code, err, seconds = _subprocess(recipe, *args)
-    if "max_iter" in pattern and code != 2:
-        pytest.xfail("config schema (lead): max_iter=1.5")
     import re
+
+    code, err, seconds = _subprocess(recipe, *args)
 
     lines = [x for x in err.splitlines() if x.strip() and not x.startswith("HEAVY")]
     assert code == 2 and "Traceback" not in err, err
