@@ -130,7 +130,7 @@ def load_demonstrations(path: str | Path, world: World | None = None) -> Demonst
         return load_bag_demonstrations(path, world)
     data = torch_load(path, "demonstrations file")
     if not isinstance(data, dict) or data.get("format") != FORMAT:
-        raise ValueError(f"{path}: not a cirl-rl demonstrations file (field 'format' should be {FORMAT!r}); "
+        raise InputError(f"{path}: not a cirl-rl demonstrations file (field 'format' should be {FORMAT!r}); "
                          f"make one with `python recipes/make_expert.py`")
     _check_payload(path, data)
     file_world = world_from_dict(data["world"], source=f"{path}[world]")

@@ -237,7 +237,7 @@ CASES = [
      r"config key 'expert.demos': .*cannot be read"),
     ("demos-json-text", "sgda_cirl", lambda t, m: [f"expert.demos={_world(t)}"], r"cannot be read as a cirl-rl"),
     ("demos-a-tensor", "sgda_cirl", lambda t, m: [f"expert.demos={_pt(t, torch.zeros(3))}"],
-     r"not a cirl-rl demonstrations file \(field 'format'"),
+     r"config key 'expert.demos': .*not a cirl-rl demonstrations file \(field 'format'"),
     ("demos-pickled-object", "sgda_cirl", lambda t, m: [f"expert.demos={_pt(t, NotTensors())}"],
      r"holds objects other than tensors"),
     ("demos-no-keys", "sgda_cirl", lambda t, m: [f"expert.demos={_pt(t, _demos_payload(m, demos={}))}"],
