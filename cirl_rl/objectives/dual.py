@@ -109,22 +109,28 @@ class IQRewardStep(RewardDualStep):
     ``w <- P_{B_c}(w - eta_w (phi_pi - phi_E + M w / (2 alpha)))``.
 
     It is :class:`RewardDualStep` plus the chi2 term, an expert-weighted ridge that vanishes as
-    ``alpha -> inf``.
+    ``alpha -> inf``; ``divergence="plain"`` (``phi(x) = x``) drops it, and the step is then the maximum-
+    entropy IRL Lagrangian's, eq. (2.21) (``docs/results.md``: the ridge biases the recovered reward).
 
     Args:
         eta, projection, radius, weight_decay: as :class:`RewardDualStep`. alpha: the chi2 coefficient.
+        divergence: ``"chi2"`` or ``"plain"``.
         second_moment: ``M`` as ``[R, D, D]``, or its diagonal ``[R, D]`` (one-hot features).
     """
 
     def __init__(self, eta, projection: str = "none", radius: float = math.sqrt(2), weight_decay: float = 0.0,
-                 alpha: float = 0.5, second_moment: torch.Tensor | None = None):
+                 alpha: float = 0.5, divergence: str = "chi2", second_moment: torch.Tensor | None = None):
         super().__init__(eta, projection, radius, weight_decay)
+        if divergence not in ("chi2", "plain"):
+            raise ValueError(f"dual.reward_kwargs.divergence: {divergence!r}; choose 'chi2' or 'plain'")
         if not alpha > 0:
             raise ValueError(f"dual.reward_kwargs.alpha (the chi2 coefficient) must be > 0, got {alpha}")
-        self.alpha = float(alpha)
+        self.alpha, self.divergence = float(alpha), divergence
         self.M = second_moment
 
     def __call__(self, w: torch.Tensor, phi_pi: torch.Tensor, phi_E: torch.Tensor) -> dict[str, Any]:
+        if self.divergence == "plain" or self.M is None:
+            return super().__call__(w, phi_pi, phi_E)
         M = self.M.to(w.dtype)
         reg = M * w if M.ndim == w.ndim else (M @ w.unsqueeze(-1)).squeeze(-1)
         return super().__call__(w, phi_pi + reg.detach() / (2 * self.alpha), phi_E)

@@ -4,6 +4,7 @@
 # records what was tried.
 base: q_cirl
 config_name: q_cirl_state_only
+average: 0.0005             # the running mean of the iterates, as SGDA-CIRL's default
 reward:
   features: states_unconstrained   # the SGDA-CIRL default's state features, so the two compare
 loss:
@@ -12,7 +13,8 @@ loss:
 dual:
   reward: iq_chi2
   reward_kwargs:
-    alpha: 50.0              # the chi2 coefficient of IQ-Learn's objective on the reward head
+    divergence: plain        # phi(x) = x: chi2's expert-weighted ridge biases the reward (alpha 50: reward
+    alpha: 50.0              # distance 0.72 at 20k, plain 0.10; docs/results.md), alpha is used with chi2
 optim:
   eta_q: 0.6                 # soft TD on Q_r (visit-normalised)
   eta_w: 0.3
