@@ -518,7 +518,7 @@ def _action_generator(collector) -> torch.Generator:
 
 
 def simulated_occupancy(cmdp: TabularCMDP, pi: torch.Tensor, n_transitions: int, max_steps: int | None, *,
-                        seed: int = 0, n_envs: int = 10000, frames: int = 10) -> torch.Tensor:
+                        seed: int = 0, n_envs: int = 10000, frames: int = 10, cache: bool = True) -> torch.Tensor:
     """Occupancy ``mu[*R, S, A]`` (float64) of the policy ``pi[*R, S, A]``, estimated from about
     ``n_transitions`` simulated transitions per run (eq. (2.9)); episodes start at ``s_0 ~ nu0`` and
     are truncated at ``max_steps``.
@@ -530,13 +530,30 @@ def simulated_occupancy(cmdp: TabularCMDP, pi: torch.Tensor, n_transitions: int,
     episode starts, over all later batches -- is consistent for the per-episode occupancy, with no
     bias from episodes cut at either end of the window. Used for the ``cloned`` dual target of
     SGDA-CIRL, which must be estimated like the learner's occupancy: same ``nu0``, same truncation.
-    """
-    from .estimation import empirical_occupancy
 
+    The result is a deterministic function of its arguments (the seed included), so it goes through the
+    on-disk cache (:mod:`cirl_rl.cache`, keyed by the CMDP's fingerprint, ``gamma``, a digest of ``pi`` and
+    the sampling settings): the second run of a world skips the simulation. ``cache=False`` always simulates.
+    """
     pi = torch.as_tensor(pi, dtype=torch.float64)
-    R = list(pi.shape[:-2])
     if n_transitions < 1:
         raise ValueError(f"simulated_occupancy: n_transitions must be >= 1, got {n_transitions}")
+    args = (cmdp, pi, int(n_transitions), max_steps, int(seed), int(n_envs), int(frames))
+    if not cache:
+        return _simulated_occupancy(*args)
+    from .cache import cached, digest
+
+    key = {"fingerprint": cmdp.fingerprint(), "gamma": float(cmdp.gamma), "pi": digest(pi),
+           "n_transitions": int(n_transitions), "max_steps": None if max_steps is None else int(max_steps),
+           "seed": int(seed), "n_envs": int(n_envs), "frames": int(frames)}
+    return cached("simulated_occupancy", key, lambda: {"mu": _simulated_occupancy(*args)})["mu"]
+
+
+def _simulated_occupancy(cmdp: TabularCMDP, pi: torch.Tensor, n_transitions: int, max_steps: int | None,
+                         seed: int, n_envs: int, frames: int) -> torch.Tensor:
+    from .estimation import empirical_occupancy
+
+    R = list(pi.shape[:-2])
     n_envs, frames = max(1, min(int(n_envs), int(n_transitions))), int(frames)
     col = TabularCollector(cmdp, pi, batch_size=[*R, n_envs], frames_per_batch=frames, max_steps=max_steps,
                            seed=seed, minimal=True, track_traj_ids=False)

@@ -48,7 +48,8 @@ def test_simulated_occupancy_when_batches_hold_no_episode_start():
     pi = torch.full((2, cmdp.n_states, cmdp.n_actions), 0.25, dtype=torch.float64)
     pi[1, :, 2] = 0.7                                  # run 1 walks towards the exit (still > 100 steps)
     pi[1, :, [0, 1, 3]] = 0.1
-    mu = simulated_occupancy(cmdp, pi, n_transitions=1000 * 10 * 20, max_steps=100, n_envs=1000, frames=10)
+    mu = simulated_occupancy(cmdp, pi, n_transitions=1000 * 10 * 20, max_steps=100, n_envs=1000, frames=10,
+                             cache=False)
     exact_mu = _truncated_occupancy(cmdp, pi, 100)
     assert mu.shape == (2, cmdp.n_states, cmdp.n_actions)
     assert torch.allclose(mu.sum((-1, -2)), exact_mu.sum((-1, -2)), atol=1e-9)  # 1 - gamma^100 in every run
@@ -251,3 +252,23 @@ def test_a_world_with_one_action_has_a_stochastic_law():
     w = world_from_dict({**spec, "actions": [[0, 1]]}, source="one")
     P = w.transition_matrix()
     assert np.allclose(P.sum(-1), 1) and TabularCMDP.from_world(w).n_actions == 1
+
+
+def test_simulated_occupancy_is_cached_per_policy_and_seed(cache_dir, monkeypatch, tiny_cmdp):
+    import cirl_rl.collectors as collectors
+
+    pi = torch.full((2, tiny_cmdp.n_states, tiny_cmdp.n_actions), 0.25, dtype=torch.float64)
+    a = simulated_occupancy(tiny_cmdp, pi, 20000, 40, seed=3, n_envs=200)
+
+    def boom(*args, **kwargs):
+        raise AssertionError("simulated although cached")
+
+    monkeypatch.setattr(collectors, "TabularCollector", boom)
+    assert torch.equal(simulated_occupancy(tiny_cmdp, pi, 20000, 40, seed=3, n_envs=200), a)
+    for other in ({"seed": 4}, {"cache": False}):
+        with pytest.raises(AssertionError, match="simulated"):
+            simulated_occupancy(tiny_cmdp, pi, 20000, 40, **{"seed": 3, "n_envs": 200, **other})
+    pi2 = pi.clone()
+    pi2[0, 0] = torch.tensor([0.7, 0.1, 0.1, 0.1], dtype=torch.float64)
+    with pytest.raises(AssertionError, match="simulated"):
+        simulated_occupancy(tiny_cmdp, pi2, 20000, 40, seed=3, n_envs=200)
