@@ -28,7 +28,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from . import qcirl as _qcirl  # noqa: F401  (registers loss.q=iq_learn in CRITICS)
+from . import qcirl as _qcirl  # noqa: F401  (registers loss.q=iq_learn, iq_reward_head in CRITICS)
+from . import stock_critic as _stock_critic  # noqa: F401  (registers loss.q=dqn)
 from .averaging import IterateAverager
 from .cmdp import TabularCMDP
 from .config import Config, ConfigError
@@ -220,7 +221,7 @@ def build(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
 
     needs_samples = sampled or critic.needs_samples
     collector = _collector(cfg, cmdp, policy, R, explore) if needs_samples else None
-    relabel = RewardRelabel(shaped_reward) if cfg.collector.write_reward else None
+    relabel = RewardRelabel(shaped_reward, gamma) if cfg.collector.write_reward else None
     return Parts(reward=reward, constraint=constraint, policy=policy, critic=critic, policy_step=policy_step,
                  estimator=estimator, reward_step=reward_step, constraint_step=constraint_step, averager=averager,
                  schedule=schedule, base_eta=base_eta, eta_owners=owners, collector=collector, expert=expert,

@@ -153,10 +153,14 @@ class RewardRelabel:
     """Writes the current learned Lagrangian reward ``r_w(s, a) - xi^T psi(s, a)`` (eq. (2.3)) into a
     batch's ``("next", "reward")`` ``[..., 1]``, so that a stock TorchRL loss or value estimator can
     consume it (``collector.write_reward``). ``table()`` returns ``r[R, S, A]``; the batch is ``[R, ...]``.
+
+    Exits are absorbing (the Gamma vector of eq. (3.1)): a transition into an exit also carries the
+    exit's discounted tail ``gamma max_a r(s', a) / (1 - gamma)``, so a loss that stops bootstrapping at
+    ``("next", "terminated")`` sees the same return as one that keeps the exit.
     """
 
-    def __init__(self, table):
-        self.table = table
+    def __init__(self, table, gamma: float | None = None):
+        self.table, self.gamma = table, gamma
 
     def __call__(self, td):
         r = self.table().detach()
@@ -164,5 +168,10 @@ class RewardRelabel:
         s, a = td.get("observation").long(), td.get("action").long()
         flat = (s * A + a).reshape(R, -1)
         val = r.reshape(R, S * A).gather(1, flat).reshape(s.shape)
+        if self.gamma is not None:
+            term = td.get(("next", "terminated")).reshape(s.shape)
+            s2 = td.get(("next", "observation")).long().reshape(R, -1)
+            tail = r.max(-1).values.gather(1, s2).reshape(s.shape) * (self.gamma / (1 - self.gamma))
+            val = torch.where(term, val + tail, val)
         td.set(("next", "reward"), val.unsqueeze(-1))
         return td

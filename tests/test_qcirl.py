@@ -115,6 +115,12 @@ def test_the_learned_reward_can_be_written_into_the_batch_for_a_stock_torchrl_lo
     s, a = batch["observation"], batch["action"]
     R = table.shape[0]
     want = torch.stack([table[r][s[r], a[r]] for r in range(R)])
+    # a step into an exit also carries the exit's discounted tail (absorbing exits, eq. (3.1))
+    g = tr.cmdp.gamma
+    s2, term = batch["next", "observation"], batch["next", "terminated"].squeeze(-1)
+    tail = torch.stack([table[r].max(-1).values[s2[r]] for r in range(R)]) * g / (1 - g)
+    assert term.any()
+    want = torch.where(term, want + tail, want)
     assert batch["next", "reward"].shape == (*s.shape, 1)
     assert not torch.allclose(want, torch.zeros_like(want))
     torch.testing.assert_close(batch["next", "reward"], want.unsqueeze(-1).to(batch["next", "reward"].dtype))
@@ -128,6 +134,23 @@ def test_the_learned_reward_can_be_written_into_the_batch_for_a_stock_torchrl_lo
     done = td["next", "done"].to(adv.dtype)
     want_adv = td["next", "reward"] + tr.cmdp.gamma * (1 - done) * td["next", "state_value"] - td["state_value"]
     torch.testing.assert_close(adv, want_adv)
+
+
+def test_a_third_learner_from_stock_torchrl_parts(tiny_setup, tmp_path):
+    """docs/extending.md's worked example: loss.q=dqn is TorchRL's DQNLoss over the tabular Q, on the reward the
+    loop writes into the batch; the same trainer, dual steps and estimator learn the tiny world."""
+    from torchrl.objectives import DQNLoss
+
+    from cirl_rl.stock_critic import StockLossCritic
+
+    with pytest.raises(ConfigError, match="collector.write_reward"):
+        _trainer(tiny_setup, "sgda_cirl", ["loss.q=dqn"], tmp_path)
+    tr = _trainer(tiny_setup, "sgda_cirl", ["max_iter=3000", "hooks.eval_every=1000", "loss.q=dqn",
+                                            "collector.write_reward=true", "optim.eta_q=5"], tmp_path).run()
+    assert isinstance(tr.critic, StockLossCritic) and isinstance(tr.critic.loss, DQNLoss)
+    l1 = tr.history["occupancy_l1"][-1]
+    assert (l1 < 0.15).all(), l1  # uniform: > 0.5
+    assert (tr.history["constraint_violation"][-1] < 5e-3).all()
 
 
 def test_q_cirl_checkpoint_resumes_bit_identically(tiny_setup, tmp_path):
