@@ -116,7 +116,7 @@ def input_file(cfg: dict, key: str, what: str) -> Path | None:
         return None
     if not isinstance(value, (str, Path)):
         raise InputError(f"config key '{key}': expected a path to a {what}, got {value!r}")
-    path = Path(value)
+    path = Path(value).expanduser()
     try:
         if key == "expert.demos" and (path / "metadata.yaml").is_file():  # a ROS 2 bag is a folder (bag_demos)
             return path

@@ -132,7 +132,7 @@ def load_json_text(text: str, where: str, what: str = "JSON file") -> Any:
 def check_output_dir(path: str | Path, key: str) -> Path:
     """``path`` can be an output folder: it does not exist yet, or it is a writable folder. Else an
     :class:`InputError` naming the config ``key``. Nothing is created here."""
-    path = Path(path)
+    path = Path(path).expanduser()
     p = path
     while not p.exists() and p != p.parent:
         p = p.parent

@@ -335,7 +335,7 @@ def load_world(path: str | Path, **overrides: Any) -> World:
     The file goes through the one safe reader (:func:`cirl_rl.io.read_text`): a directory, a binary or
     non-UTF-8 file, invalid JSON or a key given twice is a :class:`WorldError` naming the file.
     """
-    path = Path(path)
+    path = Path(path).expanduser()
     if not path.exists() and not path.is_absolute():
         # a relative path such as "envs/lab_maze.json" also resolves against the repository root,
         # so the recipes run from any working directory
