@@ -165,9 +165,9 @@ class ConstraintQLoss(LossModule):
             v = c[name] = (t, t.data_ptr(), t.detach().numpy())
         return v[2]
 
-    def _plan(self, R: int, S: int, A: int, K: int):
+    def _plan(self, R: int, S: int, A: int, K: int, dtype):
         """What does not change between iterations (cached): keys, offsets, ``Psi`` rows, the exits."""
-        key = (R, S, A, K, self.gamma, self.normalise, self.Psi.data_ptr(), self._terminal is None, self.Psi.dtype)
+        key = (R, S, A, K, dtype, self.gamma, self.normalise, self.Psi.data_ptr(), self._terminal is None)
         c = self.__dict__.get("_plan_cache")
         if c is not None and c[0] == key:
             return c[1]
@@ -175,44 +175,67 @@ class ConstraintQLoss(LossModule):
         Psi = self.Psi.detach().numpy()
         term = None if self._terminal is None else self._terminal.numpy()
         row = np.arange(R).reshape(R, 1)
+        Psi_exit = Psi / (1 - self.gamma)                                       # V at an exit, per action
         plan = {
             "keys": (k.observation, k.action, k.next_observation, k.terminated, k.mask),
-            "rowSA": row * (S * A), "rowS": row * S, "Psi": Psi.reshape(S * A, K),
-            "Psi_exit": Psi / (1 - self.gamma),                                  # V at an exit, per action
-            "Z_exit": (Psi / (1 - self.gamma))[..., 0] if K == 1 else Psi / (1 - self.gamma),
-            "term": None if term is None else (term.reshape(S, 1) if K == 1 else term.reshape(S, 1, 1)),
-            "kk": np.arange(K),
+            "rowSA": row * (S * A), "rowS": row * S, "Psi": Psi.reshape(S * A, K), "Psi_exit": Psi_exit,
+            "kk": np.arange(K), "ones": np.ones(A, dtype=dtype),
+            "term": term,
         }
+        if term is not None and K == 1:   # Z = Q_Psi with the exits' rows replaced by Psi / (1 - gamma)
+            plan["term_full"] = np.ascontiguousarray(np.broadcast_to(term.reshape(S, 1), (R, S, A)))
+            plan["Z_exit"] = np.ascontiguousarray(np.broadcast_to(Psi_exit[..., 0], (R, S, A))).astype(dtype)
+            plan["Z"] = np.empty((R, S, A), dtype=dtype)
+            plan["Psi_flat"] = np.tile(Psi[..., 0].reshape(-1), R).astype(np.float64)  # [R * S * A]
         self.__dict__["_plan_cache"] = (key, plan)
         return plan
 
     def _grad_numpy(self, td: TensorDictBase, pi: np.ndarray | None, errors: bool):
         """``(d loss_qvalue / d Q_Psi [R*S*A, K] float64, TD errors [R, n, K] or None)``.
 
-        Per pair, with ``n(s, a)`` the (masked) visits, ``B(s, a)`` the sum of their ``V_next(s')`` and
-        ``N`` the per-run divisor (``n(s, a)`` for ``"visits"``, the batch size for ``"batch"``), the sum
-        of the items' ``w (Q_Psi(s, a) - Psi(s, a) - gamma V_next(s'))`` is
-        ``(n (Q_Psi - Psi) - gamma B) / N``: two bincounts over the batch, the rest on the table."""
+        Per pair, with ``n(s, a)`` the (masked) visits, ``B(s, a)`` the sum of their ``gamma V_next(s')``
+        and ``N`` the per-run divisor (``n(s, a)`` for ``"visits"``, the batch size for ``"batch"``), the
+        sum of the items' ``w (Q_Psi(s, a) - Psi(s, a) - gamma V_next(s'))`` is
+        ``(n (Q_Psi - Psi) - B) / N``: two bincounts over the batch, the rest on the table."""
         Qp = self.cost_q.Q
         R, S, A, K = Qp.shape
-        P = self._plan(R, S, A, K)
+        q = self._view("q", Qp)
+        P = self._plan(R, S, A, K, q.dtype)
         k_obs, k_act, k_next, k_term, k_mask = P["keys"]
         s = td.get(k_obs).numpy().reshape(R, -1)
         a = td.get(k_act).numpy().reshape(R, -1)
         s2 = td.get(k_next).numpy().reshape(R, -1)
-        q = self._view("q", Qp)
+        mask = td.get(k_mask, None)
         if pi is None:
             pi = np.exp(self._view("log_pi", self._log_policy()))
         g = self.gamma
-        q3 = q[..., 0] if K == 1 else q
-        sa = s * A
-        sa += a
-        idx = sa + P["rowSA"]                                                  # r * S * A + s * A + a
+        n_bins = R * S * A
+        idx = s * A
+        idx += a
+        idx += P["rowSA"]                                                      # r * S * A + s * A + a
         g2 = s2 + P["rowS"]
+        flat = idx.ravel()
+        if K == 1 and P["term"] is not None and mask is None and self.normalise == "visits" and not errors:
+            # the default: V_next = sum_a pi Z, Z = Q_Psi with the exits' exact values; all in [R * S * A]
+            Z = P["Z"]
+            np.copyto(Z, q[..., 0])
+            np.copyto(Z, P["Z_exit"], where=P["term_full"])
+            Z *= pi
+            V = Z.reshape(R * S, A) @ P["ones"]
+            V *= g
+            n = np.bincount(flat, minlength=n_bins).astype(np.float64)
+            B = np.bincount(flat, V[g2].ravel(), minlength=n_bins)
+            G = q.reshape(n_bins) - P["Psi_flat"]
+            G *= n
+            G -= B
+            np.maximum(n, 1.0, out=n)
+            G /= n
+            return G.reshape(n_bins, 1), None
         if P["term"] is not None:   # exits take their exact value: V_next = sum_a pi Z, Z = Psi / (1 - gamma) there
-            Z = np.where(P["term"], P["Z_exit"], q3)
+            Z = np.where(P["term"].reshape((S, 1) if K == 1 else (S, 1, 1)),
+                         P["Psi_exit"][..., 0] if K == 1 else P["Psi_exit"], q[..., 0] if K == 1 else q)
             if K == 1:
-                V_next = np.take(np.einsum("rsa,rsa->rs", pi, Z), g2)         # [R, n]
+                V_next = np.einsum("rsa,rsa->rs", pi, Z).reshape(-1)[g2]       # [R, n]
             else:
                 V_next = np.einsum("rsa,rsak->rsk", pi, Z).reshape(R * S, K)[g2]
         else:
@@ -222,12 +245,9 @@ class ConstraintQLoss(LossModule):
             V_next = np.where(d[..., None], V_exit[g2], V[g2])
             if K == 1:
                 V_next = V_next[..., 0]
-        mask = td.get(k_mask, None)
         m = None if mask is None else mask.numpy().reshape(R, -1).astype(np.float64)
-        n_bins = R * S * A
-        flat = idx.ravel()
         n = np.bincount(flat, None if m is None else m.ravel(), minlength=n_bins)
-        vm = V_next if m is None else V_next * (m if K == 1 else m[..., None])
+        vm = g * V_next if m is None else g * V_next * (m if K == 1 else m[..., None])
         if K == 1:
             B = np.bincount(flat, vm.ravel(), minlength=n_bins).reshape(n_bins, 1)
         else:
@@ -235,7 +255,6 @@ class ConstraintQLoss(LossModule):
         G = q.reshape(R, S * A, K) - P["Psi"]
         G = G.reshape(n_bins, K)
         G *= n[:, None]
-        B *= g
         G -= B
         if self.normalise == "visits":
             G /= np.maximum(n, 1)[:, None]
@@ -244,5 +263,6 @@ class ConstraintQLoss(LossModule):
             G /= N
         err = None
         if errors:
+            sa = idx - P["rowSA"]
             err = q.reshape(n_bins, K)[idx] - P["Psi"][sa] - g * (V_next[..., None] if K == 1 else V_next)
         return G, err

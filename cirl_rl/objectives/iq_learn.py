@@ -387,7 +387,7 @@ class IQLearnLoss(LossModule):
         if fixed is None or fixed[0] != (R, S, A) or self.needs_policy_batch:
             return None
         key = (id(fixed[1]), self.gamma, self.alpha, self.divergence, self.second_term, self.use_targets,
-               self.absorbing, self.beta)
+               self.absorbing, self.qvalue.Q.dtype)
         c = self.__dict__.get("_plan_cache")
         if c is not None and c[0] == key:
             return c[1]
@@ -413,7 +413,8 @@ class IQLearnLoss(LossModule):
         GV = np.bincount(sa // A, wv, minlength=RS)
         if W["D0"] is not None:
             GV = GV + W["D0"].ravel()
-        plan = {"GV": GV.reshape(RS, 1), "targets": self.use_targets}
+        plan = {"GV": GV.reshape(RS, 1), "targets": self.use_targets,
+                "ones": np.ones(A, dtype=self.qvalue.Q.detach().numpy().dtype)}
         if self.use_targets:
             coef = 2 * g * wp * cc
             on = coef != 0
@@ -438,27 +439,32 @@ class IQLearnLoss(LossModule):
         log_pi = self._view("log_pi", self._log_policy())
         if pi is None:
             pi = np.exp(log_pi)
-        V = np.einsum("rsa,rsa->rs", pi, q - self.beta * log_pi).reshape(-1)     # eq. (2.26)
+        RS, RSA = R * S, R * S * A
+        # V = sum_a pi (Q - beta log pi), eq. (2.26): a product and a matrix-vector sum over the actions
+        buf = log_pi * -self.beta
+        buf += q
+        buf *= pi
+        V = buf.reshape(RS, A) @ plan["ones"]
         qf = q.reshape(-1)
-        RSA = R * S * A
         if plan["targets"]:
-            G = -plan["Wl"]
             if plan["chi2"]:
-                G = G + plan["Wp2"] * qf
+                G = plan["Wp2"] * qf
+                G -= plan["Wl"]
                 if plan["sa"].size:
-                    G -= np.bincount(plan["sa"], plan["coef"] * np.take(V, plan["s2"]), minlength=RSA)
+                    G -= np.bincount(plan["sa"], plan["coef"] * V[plan["s2"]], minlength=RSA)
+            else:
+                G = -plan["Wl"]
             GV = plan["GV"]
         else:
-            x = np.take(qf, plan["sa"])
-            x -= plan["gc"] * np.take(V, plan["s2"])
+            x = qf[plan["sa"]] - plan["gc"] * V[plan["s2"]]
             gi = plan["wp2"] * x
             gi -= plan["wl"]
             G = np.bincount(plan["sa"], gi, minlength=RSA)
             gi += plan["wv"]
             gi *= plan["gc"]
-            GV = plan["GV"] - np.bincount(plan["s2"], gi, minlength=R * S).reshape(-1, 1)
-        G = G.reshape(R * S, A)
-        G += GV * pi.reshape(R * S, A)
+            GV = plan["GV"] - np.bincount(plan["s2"], gi, minlength=RS).reshape(-1, 1)
+        G = G.reshape(RS, A)
+        G += GV * pi.reshape(RS, A)
         return G
 
     # ------------------------------------------------------------------ loss
