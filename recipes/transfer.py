@@ -138,18 +138,21 @@ def main(argv: list[str]) -> dict:
             points[n] = (dist[n].numpy(), np.asarray(agg["entropy" if "entropy" in cfg.solvers else cfg.solvers[0]][n]
                                                       ["mean_regret_new_constraints"]["per_run"]))
     checks = {}
-    s0 = "entropy" if "entropy" in cfg.solvers else cfg.solvers[0]
-    mr = {n: agg[s0][n].get("mean_regret_new_constraints", {}).get("mean") for n in agg[s0]}
-    if "sgda_cirl" in mr and new_c:
+    for solver in cfg.solvers:  # the targets, per solver (Fig. 4.5 used the LP)
+        mr = {n: agg[solver][n].get("mean_regret_new_constraints", {}).get("mean") for n in agg[solver]}
+        if "sgda_cirl" not in mr or not new_c:
+            continue
+        c = checks[solver] = {}
         if "gda_cirl" in mr:
-            checks["sgda_le_2x_gda"] = bool(mr["sgda_cirl"] <= 2 * mr["gda_cirl"])
-        checks["sgda_le_0.05x_zero_ceiling"] = bool(mr["sgda_cirl"] <= 0.05 * mr["zero_reward"])
+            c["sgda_le_2x_gda"] = bool(mr["sgda_cirl"] <= 2 * mr["gda_cirl"])
+        c["sgda_le_0.05x_zero_ceiling"] = bool(mr["sgda_cirl"] <= 0.05 * mr["zero_reward"])
         if "q_cirl" in mr:
-            checks["sgda_below_q_cirl_every_new_constraint_world"] = all(
-                results[s0][w]["sgda_cirl"]["regret"]["mean"] < results[s0][w]["q_cirl"]["regret"]["mean"]
-                for w in new_c)
+            below = {w: bool(results[solver][w]["sgda_cirl"]["regret"]["mean"]
+                             < results[solver][w]["q_cirl"]["regret"]["mean"]) for w in new_c}
+            c["sgda_below_q_cirl_every_new_constraint_world"] = all(below.values())
+            c["sgda_below_q_cirl_per_world"] = below
         else:
-            checks["sgda_below_q_cirl_every_new_constraint_world"] = "not measured: no Q-CIRL checkpoint"
+            c["sgda_below_q_cirl_every_new_constraint_world"] = "not measured: no Q-CIRL checkpoint"
     checks["max_violation_exact_solves"] = max(results[s][w][r]["violation"]["per_run"][k]
                                                for s in cfg.solvers for w in wnames for r in results[s][w]
                                                for k in range(len(results[s][w][r]["violation"]["per_run"])))
