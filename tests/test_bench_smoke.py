@@ -1,5 +1,5 @@
-"""The benchmarks run: a tiny setting of bench_gda_demos and bench_sgda (the others are timed loops of
-the same code paths the unit tests cover)."""
+"""The benchmarks run: a tiny setting of bench_gda_demos, bench_sgda and bench_qcirl (the others are timed
+loops of the same code paths the unit tests cover)."""
 
 import importlib.util
 import sys
@@ -36,3 +36,17 @@ def test_bench_sgda_prints_every_row(capsys):
     for line in rows:
         ms = float(line.split("ours")[1].split()[0])
         assert 0 < ms < 50, line
+
+
+def test_bench_qcirl_prints_every_row(capsys):
+    _load("bench_qcirl").main(["--iters", "10", "--repeats", "1", "--project-iters", "5", "--no-figures"])
+    out = capsys.readouterr().out
+    rows = [line for line in out.splitlines() if line.startswith("Q-CIRL")]
+    assert len(rows) == 2, out  # R = 10 and R = 1
+    for line in rows:
+        ms = float(line.split("ours")[1].split()[0])
+        ratio = float(line.split("ms/iter x")[1].split()[0])
+        assert 0 < ms < 50 and ratio > 0, line
+    assert "SGDA-CIRL default config R=10" in out, out
+    proj = [line for line in out.splitlines() if line.startswith("recipe")]
+    assert len(proj) == 1 and float(proj[0].split("projected")[1].split()[0]) > 0, out
