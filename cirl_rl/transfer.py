@@ -28,7 +28,11 @@ shift of the whole table (exits included) changes neither the solved policy nor 
 of the non-exit states alone is not a constant in this sense: it is what an episodic reading
 (exits end the episode with value 0) would do, and it changes which exit is worth reaching and when.
 Rewards identified up to a constant (Schlaginhaufen & Kamgarpour, ICML 2023) therefore transfer
-here; rewards identified only up to potential shaping need not.
+here. Potential shaping ``r + gamma P Phi - Phi`` (``Phi[S]``, with the source's ``P``) changes the
+return of *every* occupancy that satisfies the flow constraints of that ``P`` by the same
+``-(1 - gamma) nu0^T Phi``, so it too leaves the solution unchanged in a target with the same
+dynamics, whatever its obstacles or thresholds; with other dynamics (noise, wind) it does not,
+and a reward known only up to shaping need not transfer there.
 
 A learned reward on a cell that was constrained in the source may be 0 by design (the
 ``states_unconstrained`` features of §4.1.5); where the target frees that cell, the reward there is

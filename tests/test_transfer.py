@@ -102,6 +102,24 @@ def test_constant_shift_keeps_the_regret(source, moved):
     assert float(reg.min()) > float(base.max()) + 0.5
 
 
+def test_potential_shaping_transfers_to_new_constraints_but_not_to_new_dynamics(source, moved):
+    """r + gamma P Phi - Phi (the source's P) shifts every occupancy of that P by -(1 - gamma) nu0^T Phi: the
+    moved-obstacles target (same P) sees no change, the windy target (other P) does."""
+    P = torch.as_tensor(source.transition_matrix())
+    phi = 3.0 * torch.as_tensor(np.random.default_rng(3).standard_normal(source.n_states))
+    phi[torch.as_tensor(source.exit_mask())] = 0.0
+    r = _learned_like(moved.cmdp.r, runs=2, seed=2)
+    shaped = r + 0.9 * torch.einsum("sat,t->sa", P, phi) - phi[:, None]
+    windy = transfer.load_target(ROOT / "envs" / "transfer" / "gridworld_6x6_windy.json", BETA, ("entropy",))
+    for target, same in ((moved, True), (windy, False)):
+        base = transfer.score(target, transfer.solve_policies(target.cmdp, r, BETA), "entropy")["regret"]
+        new = transfer.score(target, transfer.solve_policies(target.cmdp, shaped, BETA), "entropy")["regret"]
+        if same:
+            torch.testing.assert_close(new, base, atol=1e-6, rtol=0)
+        else:
+            assert float((new - base).abs().max()) > 1e-3
+
+
 def test_learned_rewards_map_by_cell_and_other_grids_are_refused(source):
     lab = load_world(ROOT / "envs" / "lab_maze.json")
     r = torch.arange(source.n_states, dtype=torch.float64)                     # state-only [S]
