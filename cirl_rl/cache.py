@@ -42,12 +42,16 @@ _SOURCES = ("__init__.py", "world.py", "cmdp.py", "exact.py", "constrained.py", 
 
 
 def code_version() -> str:
-    """Hash of the package version and of the sources in ``_SOURCES`` (computed once per process)."""
+    """Hash of the package version, the torch and numpy versions (their random streams) and the sources in
+    ``_SOURCES`` (computed once per process)."""
     if not _VERSION:
+        import numpy
+        import torch
+
         from . import __version__
 
         root = Path(__file__).resolve().parent
-        h = hashlib.sha256(__version__.encode())
+        h = hashlib.sha256(f"{__version__} torch {torch.__version__} numpy {numpy.__version__}".encode())
         for name in _SOURCES:
             p = root / name
             h.update(name.encode())
