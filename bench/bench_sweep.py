@@ -10,7 +10,8 @@ SGDA-CIRL on the 6x6 world with the default config (20 + 4 exploring trajectorie
 iteration). The timed parts build every trainer first, then time them interleaved (repeat k of each config
 back to back) and print medians, so that a change of load on this shared machine hits all alike. Evaluation,
 logging and checkpoint hooks are off: the iteration itself. The expert data are reduced (100 demonstrations
-per run, 20 000 cloned transitions) so that R = 1000 builds in seconds; the iteration does not depend on them.
+per run, the empirical dual target instead of the simulated cloned one) so that R = 1000 builds in seconds
+and a few GB; the iteration does not depend on them.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ from cirl_rl.experiment import prepare
 from cirl_rl.trainer import CIRLTrainer
 
 QUIET = ["hooks.tensorboard=false", "hooks.progress=false", "hooks.checkpoint_every=0", "hooks.eval_every=10000000",
-         "expert.n_trajectories=100", "expert.cloned_transitions=20000"]
+         "expert.n_trajectories=100", "expert.target=empirical"]
 
 
 def make_trainer(runs: int, extra=()):
@@ -116,8 +117,8 @@ def part_ray(seeds: int, max_iter: int, keep: bool) -> None:
     Tune (num_cpus = this machine's CPUs) against the same trials one after the other in one process; then each
     Ray trial's summary.json against its serial twin (the same config run alone)."""
     out = Path(tempfile.mkdtemp(prefix="cirl_sweep_bench_"))
-    common = ["grid.collector.explore_batch=[0,2,4,8]", f"seeds={seeds}", f"max_iter={max_iter}", "hooks.eval_every=500",
-              "hooks.tensorboard=false", "output.figures=false", "confirm=false", "expert.n_trajectories=1000"]
+    common = ["grid.collector.explore_batch=[0,2,4,8]", f"seeds={seeds}", f"max_iter={max_iter}",
+              "hooks.eval_every=500", "hooks.tensorboard=false", "output.figures=false", "confirm=false", "expert.n_trajectories=1000"]
     walls = {}
     for engine in ("serial", "ray"):
         t = time.perf_counter()
@@ -133,7 +134,8 @@ def part_ray(seeds: int, max_iter: int, keep: bool) -> None:
         same.append(all(a[k]["per_run"] == b[k]["per_run"] for k in keys))
     print(f"\nRay Tune vs one process: 4 trials x {seeds} seeds x {max_iter} iterations, {os.cpu_count()} CPUs")
     print(f"  one after the other (engine=serial): {walls['serial']:7.1f} s wall (the sweep command, start to end)")
-    print(f"  Ray Tune, local (engine=ray):        {walls['ray']:7.1f} s wall  ratio {walls['ray'] / walls['serial']:.2f}")
+    ratio = walls["ray"] / walls["serial"]
+    print(f"  Ray Tune, local (engine=ray):        {walls['ray']:7.1f} s wall  ratio {ratio:.2f}")
     print(f"  each Ray trial's summary.json == the same config run alone: {same}")
     if not keep:
         shutil.rmtree(out, ignore_errors=True)

@@ -11,11 +11,11 @@ How (per batch of ``T`` steps, ``B = R * N`` envs, ``S`` states, ``A`` actions, 
 successors per row of ``P``; ``g = r * S + s`` is env ``b``'s row in the run-stacked tables):
 
 1. the joint law of ``(a_t, s_{t+1})`` given ``(r, s_t)``, ``pi_r(a | s) P(s' | s, a)``, is laid out
-   as a cumulative table ``cdf[A * M, R * S]`` (float64) from the live policy, once per batch;
+   as a cumulative table ``cdf[R * S, A * M]`` (float64) from the live policy, once per batch;
 2. all ``2 * T * B`` uniforms of the batch come from one call to the collector's numpy
    generator (PCG64), and all candidate reset states ``s_0 ~ nu0`` from them by the alias method;
 3. each step is then ~10 vectorised ops on ``[B]`` arrays: the outcome is ``c = #(cdf[:, g] <= u)``
-   (compare-and-count over the row, ``c = a * M + k``), one lookup gives the next row (-1 on
+   (gather each env's row, compare-and-count over it, ``c = a * M + k``), one lookup gives the next row (-1 on
    entering an exit), ``done = next < 0 or step_count + 1 >= max_steps``, and done envs jump to
    their pre-drawn reset row;
 4. everything else -- action, next observation, reward with the exit tail, constraint cost,
@@ -189,10 +189,10 @@ class TabularCollector:
         self._last_k = (prob > 0).sum(-1) - 1                                       # [S, A]
         # within-(s, a) cdf of the successors, exactly 1 from the last successor on (padding included)
         cdfP = np.where(np.arange(M) >= self._last_k[..., None], 1.0, prob.cumsum(-1))
-        self._cdfP_T = np.ascontiguousarray(cdfP.transpose(1, 2, 0))                # [A, M, S]
+        self._cdfP = np.ascontiguousarray(cdfP)                                      # [S, A, M]
         last_full = np.tile((A - 1) * M + self._last_k[:, -1], nb)                   # last outcome, pi > 0
-        self._tail_full = np.arange(A * M)[:, None] >= last_full[None, :]            # [A*M, nb*S]
-        self._cdf_buf = np.empty((A, M, nb, S))
+        self._tail_full = np.arange(A * M)[None, :] >= last_full[:, None]            # [nb*S, A*M]
+        self._cdf_buf = np.empty((nb, S, A, M))
         self._succ = tab.succ.numpy()
         self._term = tab.terminated.numpy()
         self._reward = tab.reward.numpy()
@@ -298,21 +298,24 @@ class TabularCollector:
         return np.concatenate([pi, pi if p.is_greedy() else p.behaviour_probs(pi)])  # greedy: no exploration
 
     def _joint_cdf(self) -> np.ndarray:
-        """``cdf[A * M, nb * S]``: per global row ``g``, the cdf of ``pi(a|s) P(s'|s,a)`` over outcomes ``(a, k)``.
+        """``cdf[nb * S, A * M]``: per global row ``g``, the cdf of ``pi(a|s) P(s'|s,a)`` over outcomes ``(a, k)``.
+
+        One contiguous row per ``g``, so that the step loop gathers each env's row in one or two cache lines
+        (the transposed layout gathered ``A * M`` scattered entries per env: at ``R = 1000`` the table is
+        ~11 MB and that gather made the per-run time grow with ``R``).
 
         From the row's last positive outcome on the entries are 2, so ``#(cdf <= u)`` for ``u < 1``
         is always an outcome of positive probability (never padding, never a zero-probability action).
         """
         pi = self._behaviour_probs()                                                 # [nb, S, A]
         positive = pi > 0
-        piT = np.ascontiguousarray(pi.transpose(2, 0, 1))                            # [A, nR, S]
-        before = np.zeros_like(piT)                                                  # mass of the earlier actions
-        for a in range(1, self._A):                                                  # (np.cumsum on axis 0 is slow)
-            np.add(before[a - 1], piT[a - 1], out=before[a])
-        buf = self._cdf_buf                                                          # [A, M, nR, S], reused
-        np.multiply(piT[:, None], self._cdfP_T[:, :, None, :], out=buf)
-        np.add(buf, before[:, None], out=buf)
-        cdf = buf.reshape(self._AM, -1)
+        before = np.zeros_like(pi)                                                   # mass of the earlier actions
+        for a in range(1, self._A):                                                  # (np.cumsum is slower here)
+            np.add(before[..., a - 1], pi[..., a - 1], out=before[..., a])
+        buf = self._cdf_buf                                                          # [nb, S, A, M], reused
+        np.multiply(pi[..., None], self._cdfP[None], out=buf)
+        np.add(buf, before[..., None], out=buf)
+        cdf = buf.reshape(-1, self._AM)
         if positive.all():                                                           # softmax policies
             tail = self._tail_full
         else:
@@ -320,7 +323,7 @@ class TabularCollector:
                 raise ValueError("TabularCollector: the policy gives probability 0 to every action of some state")
             a_last = self._A - 1 - np.argmax(positive[..., ::-1], -1)                # [nb, S]
             last = a_last * self._M + self._last_k[np.arange(self._S), a_last]
-            tail = np.arange(self._AM)[:, None] >= last.reshape(1, -1)
+            tail = np.arange(self._AM)[None, :] >= last.reshape(-1, 1)
         np.copyto(cdf, 2.0, where=tail)
         return cdf
 
@@ -347,7 +350,8 @@ class TabularCollector:
         small = self._AM < 256
         C = np.empty((T, B), dtype=np.uint8 if small else np.int64)
         D = np.empty((T, B), dtype=bool)                                             # done
-        hit = np.empty((self._AM, B), dtype=bool)
+        rows = np.empty((B, self._AM))                                               # each env's cdf row
+        hit = np.empty((B, self._AM), dtype=bool)
         hits = hit.view(np.uint8) if small else hit
         code, AM = self._code_flat, self._AM
         last = None if self.max_steps is None else self.max_steps - 1               # truncate after it
@@ -355,8 +359,8 @@ class TabularCollector:
             # some episode can reach max_steps inside this batch: track step counts step by step
             for t in range(T):
                 g, d, x, n, nt = X[t], D[t], X[t + 1], N[t + 1], N[t]
-                np.less_equal(cdf[:, g], U[0, t], out=hit)
-                c = np.add.reduce(hits, axis=0, dtype=C.dtype, out=C[t])
+                np.less_equal(np.take(cdf, g, axis=0, out=rows), U[0, t][:, None], out=hit)
+                c = np.add.reduce(hits, axis=1, dtype=C.dtype, out=C[t])
                 x2 = code[g * AM + c]
                 np.less(x2, 0, out=d)                                                # entered an exit
                 d |= nt >= last                                                      # step_count + 1 >= max_steps
@@ -368,8 +372,8 @@ class TabularCollector:
             # no truncation possible in this batch: only exits end episodes, step counts follow in bulk
             for t in range(T):
                 g, d, x = X[t], D[t], X[t + 1]
-                np.less_equal(cdf[:, g], U[0, t], out=hit)
-                c = np.add.reduce(hits, axis=0, dtype=C.dtype, out=C[t])
+                np.less_equal(np.take(cdf, g, axis=0, out=rows), U[0, t][:, None], out=hit)
+                c = np.add.reduce(hits, axis=1, dtype=C.dtype, out=C[t])
                 x2 = code[g * AM + c]
                 np.less(x2, 0, out=d)
                 np.copyto(x, x2)

@@ -99,8 +99,8 @@ def project_l1_ball(x: torch.Tensor, radius: Radius) -> torch.Tensor:
 
 
 def _l1_ball_numpy(x, r):
-    """:func:`project_l1_ball` on a numpy array with a float radius (or ``[*, 1]`` of ``x``'s dtype): the same steps, less than half
-    the per-op overhead of torch for ``[R, D]`` of a few hundred entries (tested equal)."""
+    """:func:`project_l1_ball` on a numpy array with a float radius (or ``[*, 1]`` in ``x``'s dtype): the same
+    steps, less than half the per-op overhead of torch for ``[R, D]`` of a few hundred entries (tested equal)."""
     import numpy as np
 
     a = np.abs(x)
@@ -215,7 +215,8 @@ def project(x: torch.Tensor, kind: str, radius: Radius | None = None) -> torch.T
 
 
 def project_numpy(x, kind: str, radius=None):
-    """:func:`project` on a numpy array ``x[*, D]`` with a float radius (or one per run, ``[*]``), for the CPU hot path of the
+    """:func:`project` on a numpy array ``x[*, D]`` with a float radius (or one per run, ``[*]``), for the CPU
+    hot path of the
     dual steps: the L1 balls go straight to their numpy projection (no tensor round trip, no radius
     broadcast checks); the other kinds, already a single torch op, run through :func:`project`."""
     import numpy as np

@@ -423,8 +423,8 @@ def write_tables(rows: list[dict], keys: list[str], spec: SweepSpec, out: Path, 
              f"mean ± std over seeds, best {spec.metric} ({spec.mode}) first.", "",
              "| " + " | ".join(keys + shown + ["trial"]) + " |", "|" + "---|" * (len(keys) + len(shown) + 1)]
     for r in rows:
-        lines.append("| " + " | ".join([_fmt(r[k]) for k in keys] + [f"{r[m]:.4g} ± {r[m + '_std']:.2g}" for m in shown]
-                                       + [f"{r['trial']} (runs {r['runs']})"]) + " |")
+        cells = [_fmt(r[k]) for k in keys] + [f"{r[m]:.4g} ± {r[m + '_std']:.2g}" for m in shown]
+        lines.append("| " + " | ".join(cells + [f"{r['trial']} (runs {r['runs']})"]) + " |")
     if confirmed:
         lines += ["", f"best.yaml run on its own ({spec.seeds} runs, `best/summary.json`): " + ", ".join(
             f"{m} {confirmed[m]['mean']:.4g} ± {confirmed[m]['std']:.2g}" for m in shown)]
@@ -557,8 +557,9 @@ def run_sweep(spec: SweepSpec) -> dict:
     best = rows[0]
     cfg = best_config(spec, best, keys)
     with open(out / "best.yaml", "w") as f:
+        where = ", ".join(f"{k}={best[k]}" for k in keys)
         f.write(f"# the best setting of the sweep in {out} ({spec.metric} {best[spec.metric]:.4g} ± "
-                f"{best[spec.metric + '_std']:.2g} over {spec.seeds} seeds, {', '.join(f'{k}={best[k]}' for k in keys)})"
+                f"{best[spec.metric + '_std']:.2g} over {spec.seeds} seeds, {where})"
                 f"\n# python recipes/{_base_name(spec)}.py config={out / 'best.yaml'}\n")
         yaml.safe_dump(cfg, f, sort_keys=False)
     confirmed = None

@@ -37,7 +37,8 @@ class NPGStep:
         ratio = e * b / (1 - gamma)
         if (b > 0).all() and (ratio > 1 + 1e-12).any():
             raise ValueError(f"optim.eta_pi: eta*beta/(1-gamma) = {float(ratio.max()):.3g} > 1 overshoots "
-                             f"soft policy iteration; use eta_pi <= (1-gamma)/beta = {float((1 - gamma) / b.max()):.4g}")
+                             f"soft policy iteration; use eta_pi <= (1-gamma)/beta = "
+                             f"{float((1 - gamma) / b.max()):.4g}")
         self.beta = float(beta) if np.ndim(beta) == 0 else b
         self.gamma = float(gamma)
         self.set_eta(eta)

@@ -122,7 +122,8 @@ class SoftQLoss(LossModule):
         else:
             d = td.get(keys.terminated).reshape(R, -1)
             beta = self._beta_as(pi)
-            V_exit = soft_state_value(r, log_pi, beta if isinstance(beta, float) else beta[..., None]) / (1 - self.gamma)
+            beta = beta if isinstance(beta, float) else beta[..., None]                # [R, 1, 1]
+            V_exit = soft_state_value(r, log_pi, beta) / (1 - self.gamma)
             V_next = torch.where(d, V_exit.gather(1, s2), V.gather(1, s2))
         sa = s * A + a
         y = r.flatten(1).gather(1, sa).add_(V_next, alpha=self.gamma)
