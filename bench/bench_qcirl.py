@@ -3,14 +3,16 @@
     python bench/bench_qcirl.py                    # 6x6 world, R = 10 and R = 1, then the projection
     python bench/bench_qcirl.py --repeats 9 --iters 2000 --project-iters 4000
 
-Prints the median (over interleaved repeats) time per run-iteration of ``CIRLTrainer.step`` on the
+Prints the median (over interleaved repeats) wall time per run-iteration of ``CIRLTrainer.step`` on the
 default ``q_cirl`` config (the wall time of one iteration of all R runs divided by R: 20 + 4 exploring
 trajectories x 10 steps per run, IQ-Learn on all 1000 demonstrations, TD on Q_Psi, soft policy
 iteration, sampled occupancy, xi step) and the ratio against the thesis-style loop
 (``bench/thesis_baseline.py::ThesisStyleQCIRL``: per-step rollouts through the registered Gymnasium
 env, a batch of 20 expert trajectories, ``np.add.at`` for Q_Psi, the IQ-Learn step by torch autograd as
 appendix A.3), timed in the same command, interleaved with ours so that load changes hit both; the
-ratio is the median of the per-repeat ratios. The lean row swaps the env for an inline numpy sampler;
+ratio is the median of the per-repeat ratios. Each row also gives the process's CPU time per
+run-iteration (what a quiet machine's wall time would be, near enough, on a CPU shared with other jobs)
+and its ratio. The lean row swaps the env for an inline numpy sampler;
 SGDA-CIRL's default config, in the same interleaving, is the load reference. Evaluation, logging and
 checkpoint hooks are off for these rows: this is the iteration itself.
 
@@ -45,10 +47,14 @@ GYM_IDS = {"gridworld_6x6.json": "cirl_rl/Gridworld-v0", "lab_maze.json": "cirl_
 THESIS_MS = 2.04  # Table 4.1: Q-CIRL, seconds per iteration 0.00204
 
 
-def time_loop(step, iters: int) -> float:
-    t = time.perf_counter()
+def time_loop(step, iters: int, cpu: list | None = None) -> float:
+    """Wall seconds per call; appends the process's CPU seconds per call to ``cpu`` (load-robust: on a shared
+    CPU the wall time also counts the waits for a core)."""
+    t, c = time.perf_counter(), time.process_time()
     for _ in range(iters):
         step()
+    if cpu is not None:
+        cpu.append((time.process_time() - c) / iters)
     return (time.perf_counter() - t) / iters
 
 
@@ -125,9 +131,11 @@ def main(argv=None):
     for k, f in loops.items():
         time_loop(f, 20)
     times = {k: [] for k in loops}
+    cpu = {k: [] for k in loops}
     for _ in range(args.repeats):  # interleaved, so load changes hit all of them
         for k, f in loops.items():
-            times[k].append(time_loop(f, n_iter[k]) / per[k])
+            times[k].append(time_loop(f, n_iter[k], cpu[k]) / per[k])
+            cpu[k][-1] /= per[k]
     med = {k: statistics.median(v) for k, v in times.items()}
 
     def ratio(k, ref):
@@ -137,7 +145,9 @@ def main(argv=None):
         print(f"Q-CIRL {Path(world).stem:14s} R={R:<3d} ours {med[R] * 1e3:7.4f} ms/run-iter | thesis-style (gym env, "
               f"autograd IQ-Learn) {med['thesis'] * 1e3:6.3f} ms/iter x{ratio(R, 'thesis'):5.1f} | lean numpy loop "
               f"{med['lean'] * 1e3:6.3f} ms/iter x{ratio(R, 'lean'):5.1f}  (medians of {args.repeats}; "
-              f"min {min(times[R]) * 1e3:.4f}, max {max(times[R]) * 1e3:.4f})", flush=True)
+              f"min {min(times[R]) * 1e3:.4f}, max {max(times[R]) * 1e3:.4f}; CPU time {statistics.median(cpu[R]) * 1e3:.4f} "
+              f"vs {statistics.median(cpu['thesis']) * 1e3:.3f}, x{statistics.median(cpu['thesis']) / statistics.median(cpu[R]):.1f})",
+              flush=True)
     print(f"reference: SGDA-CIRL default config R=10 in the same loop {med['sgda'] * 1e3:7.4f} ms/run-iter "
           f"(Q-CIRL / SGDA-CIRL = {statistics.median([o / s for o, s in zip(times[10], times['sgda'], strict=True)]):.2f}); "
           f"thesis Table 4.1: Q-CIRL {THESIS_MS} ms/iter (x{THESIS_MS / 1e3 / med[10]:.1f} at R=10)", flush=True)
