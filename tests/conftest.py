@@ -1,6 +1,11 @@
 """Shared fixtures: the shipped worlds and tiny worlds with known answers."""
 
+import os
+import tempfile
 from pathlib import Path
+
+# the tests keep their on-disk cache (cirl_rl/cache.py) to themselves, not in the user's ~/.cache
+os.environ.setdefault("CIRL_RL_CACHE", tempfile.mkdtemp(prefix="cirl_rl_test_cache_"))
 
 import pytest
 import torch
