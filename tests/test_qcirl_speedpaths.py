@@ -124,6 +124,8 @@ def test_iq_fix_expert_release_and_refix(tiny_cmdp):
     assert loss._fixed_grad(None, None) is not None
     loss.fix_expert(None)
     assert loss._fixed_grad(None, None) is None
+    with pytest.raises(ValueError, match="fix_expert"):
+        loss.step_(None, LR)
     second = _demos(tiny_cmdp, R, 2)
     expected = _autograd_step(q, loss, TensorDict({"expert": second}, batch_size=[R]))
     loss.fix_expert(second).step_(None, LR)

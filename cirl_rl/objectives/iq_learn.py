@@ -362,6 +362,9 @@ class IQLearnLoss(LossModule):
         q = self._view("q", self.qvalue.Q)
         G = self._fixed_grad(td, pi)
         if G is None:
+            if td is None:
+                raise ValueError("IQLearnLoss.step_: no input batches and no fixed expert for this loss's options; "
+                                 "call fix_expert(demos) or pass the 'expert' (and 'policy') batches")
             self.grad_(td)
             G = self.qvalue.Q.grad.numpy()
         q -= lr * G.reshape(q.shape)
