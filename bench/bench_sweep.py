@@ -77,7 +77,7 @@ def part_along(repeats: int, iters: int) -> None:
                   f"optim.eta_q={json.dumps([0.6 - 0.001 * i for i in range(100)])}",
                   f"optim.eta_xi={json.dumps([1.0 - 0.001 * i for i in range(100)])}",
                   f"optim.schedule_t0={json.dumps([1000 + i for i in range(100)])}",
-                  f"beta={json.dumps([0.1 + 0.0001 * i for i in range(100)])}",
+                  f"beta={json.dumps([0.1 - 0.0001 * i for i in range(100)])}",
                   f"projection.radius={json.dumps([2.0 - 0.001 * i for i in range(100)])}",
                   f"collector.explore_eps={json.dumps([0.3 + 0.001 * i for i in range(100)])}"]),
     }

@@ -439,21 +439,23 @@ def write_figures(rows: list[dict], keys: list[str], spec: SweepSpec, out: Path)
 
     m = spec.metric
     num = [k for k in keys if all(isinstance(r[k], (int, float)) and not isinstance(r[k], bool) for r in rows)]
+    num = [k for k in num if k in spec.grid] + [k for k in num if k not in spec.grid]  # heat map: grid keys first
     fig, axes = plt.subplots(1, max(len(keys), 1), figsize=(4.2 * max(len(keys), 1), 3.4), squeeze=False)
     for ax, k in zip(axes[0], keys):
         vals = sorted({r[k] for r in rows}, key=lambda v: (isinstance(v, str), v))
-        ys = [[r[m] for r in rows if r[k] == v] for v in vals]
-        xs = vals if k in num else list(range(len(vals)))
-        ax.scatter([x for x, y in zip(xs, ys) for _ in y], [v for y in ys for v in y], s=12, alpha=0.5,
-                   label="settings")
-        ax.errorbar(xs, [np.mean(y) for y in ys], yerr=[np.std(y) for y in ys] if len(rows) > len(vals) else None,
-                    color="k", marker="o", capsize=3, label="mean over the other keys")
+        pos = {v: (v if k in num else i) for i, v in enumerate(vals)}
+        xs = [pos[v] for v in vals]
+        ax.errorbar([pos[r[k]] for r in rows], [r[m] for r in rows], yerr=[r[m + "_std"] for r in rows], fmt="o",
+                    ms=3, alpha=0.45, capsize=2, label=f"settings (± std over {spec.seeds} seeds)")
+        if len(rows) > len(vals):  # a grid: each value has several settings; their mean over the other keys
+            ax.plot(xs, [np.mean([r[m] for r in rows if r[k] == v]) for v in vals], "k-o", ms=4,
+                    label="mean over the other keys")
         if k in num and min(xs) > 0 and max(xs) / min(xs) >= 10:
             ax.set_xscale("log")
         if k not in num:
             ax.set_xticks(xs, [str(v) for v in vals], rotation=20)
         ax.set_xlabel(k)
-        ax.set_ylabel(f"{m} (mean over {spec.seeds} seeds)")
+        ax.set_ylabel(m)
         ax.grid(alpha=0.3)
     axes[0][0].legend(fontsize=7)
     fig.tight_layout()
@@ -462,7 +464,7 @@ def write_figures(rows: list[dict], keys: list[str], spec: SweepSpec, out: Path)
     if len(num) >= 2:
         a, b = num[:2]
         va, vb = sorted({r[a] for r in rows}), sorted({r[b] for r in rows})
-        if len(va) * len(vb) > 1:
+        if 1 < len(va) * len(vb) <= len(rows):  # a grid over them (random samples rarely share a value)
             H = np.full((len(vb), len(va)), np.nan)
             for i, y in enumerate(vb):
                 for j, x in enumerate(va):
