@@ -213,3 +213,22 @@ def test_recipe_writes_summary_table_and_figures(tmp_path, source):
     assert "| sgda_cirl |" in (out / "transfer_table.md").read_text()
     with pytest.raises(Exception, match="no key 'worldz'"):
         recipe.main(["worldz=[]"])
+
+
+def test_recipe_trains_briefly_when_no_checkpoint_is_found(tmp_path):
+    """A fresh checkout: no checkpoint under `search`, so each algorithm whose recipe exists is trained
+    for train.max_iter iterations first, and the summary says so; a missing recipe is skipped."""
+    sys.path.insert(0, str(ROOT / "recipes"))
+    import transfer as recipe  # recipes/transfer.py
+
+    (tmp_path / "empty").mkdir()
+    s = recipe.main([f"search={tmp_path / 'empty'}", "train.max_iter=50", "train.runs=2",
+                     "algorithms={gda_cirl: {recipe: recipes/gda_cirl.py, config: gda_cirl_l1}, "
+                     "later: {recipe: recipes/not_there_yet.py, config: x}}",
+                     "worlds=[envs/transfer/gridworld_6x6_tight.json]", "solvers=[entropy]", "output.figures=false",
+                     f"output.dir={tmp_path / 'out'}"])
+    ck = s["checkpoints"]
+    assert list(ck) == ["gda_cirl"] and ck["gda_cirl"]["found"].startswith("trained now")
+    assert ck["gda_cirl"]["iterations"] == 50 and ck["gda_cirl"]["runs"] == 2
+    assert (tmp_path / "out" / "train" / "gda_cirl" / "checkpoint.pt").is_file()
+    assert len(s["results"]["entropy"]["gridworld_6x6_tight"]["gda_cirl"]["regret"]["per_run"]) == 2
