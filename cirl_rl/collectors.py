@@ -527,17 +527,32 @@ def simulated_occupancy(cmdp: TabularCMDP, pi: torch.Tensor, n_transitions: int,
     ``n_transitions`` simulated transitions per run (eq. (2.9)); episodes start at ``s_0 ~ nu0`` and
     are truncated at ``max_steps``.
 
-    The model-free way to score a policy known as a table: only the simulator (this collector)
-    touches ``P``. ``n_envs`` auto-resetting envs per run stream ``frames`` steps per batch, the way
-    the learner's own collector does. After a warm-up of ``2 * max_steps`` steps (at least 200) the
-    streams are stationary, and the renewal ratio -- summed discounted visits over the number of
-    episode starts, over all later batches -- is consistent for the per-episode occupancy, with no
-    bias from episodes cut at either end of the window. Used for the ``cloned`` dual target of
-    SGDA-CIRL, which must be estimated like the learner's occupancy: same ``nu0``, same truncation.
+    The model-free way to score a policy known as a table: only the simulator touches ``P``. The
+    estimator is the one the learner's own occupancy uses (:func:`~cirl_rl.estimation.empirical_occupancy`):
+    the renewal ratio -- summed discounted visits ``(1 - gamma) gamma^t`` of the steps with
+    ``step_count = t < max_steps``, plus the tail ``gamma^(t+1)`` of each exit entered (spread uniformly
+    over its actions), over the number of episode starts. It is computed on whole episodes, so no
+    episode is cut at either end of the sample and no warm-up is needed: ``n_envs`` episodes per run
+    are simulated side by side from ``s_0 ~ nu0`` until each enters an exit or reaches ``max_steps``
+    (``None``: until ``gamma^t < 1e-17``, below the resolution of the float64 sums), in rounds, until
+    each run has used ``n_transitions`` transitions (give or take the last round's few episodes; each
+    round launches as many episodes as the run's remaining budget over its mean episode length so far).
+    Used for the ``cloned`` dual target of SGDA-CIRL, which must be estimated like the learner's
+    occupancy: same ``nu0``, same truncation, same exit tails.
+
+    How: the joint law of ``(a_t, s_{t+1})`` given ``(r, s_t)`` is one alias table per (run, state) over
+    its ``A * M`` outcomes (padded to a power of two), so that a step of all live episodes is ~10 numpy
+    ops on flat arrays -- one raw 64-bit draw per step from the function's own generator (PCG64 seeded
+    with ``seed``; its top bits pick the alias cell, the rest decide cell or alias), two gathers (threshold,
+    next row), a ``bincount`` of the outcome cells weighted by ``gamma^t`` at the end of the round, and the
+    dropping of the episodes that ended. About 25 ns per transition (``bench/bench_start.py``: 10 runs x
+    2M transitions of the default job in ~0.5-1 s, against ~11-20 s for the former stream of
+    ``TabularCollector`` batches with a warm-up, which sampled twice the transitions).
 
     The result is a deterministic function of its arguments (the seed included), so it goes through the
     on-disk cache (:mod:`cirl_rl.cache`, keyed by the CMDP's fingerprint, ``gamma``, a digest of ``pi`` and
     the sampling settings): the second run of a world skips the simulation. ``cache=False`` always simulates.
+    ``frames`` is no longer used by the simulation (it stays in the signature and the cache key).
     """
     pi = torch.as_tensor(pi, dtype=torch.float64)
     if n_transitions < 1:
@@ -553,28 +568,126 @@ def simulated_occupancy(cmdp: TabularCMDP, pi: torch.Tensor, n_transitions: int,
     return cached("simulated_occupancy", key, lambda: {"mu": _simulated_occupancy(*args)})["mu"]
 
 
+def _alias_rows(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Alias tables of every row of ``p[n, K]`` (entries >= 0, each row's sum > 0), vectorised over rows.
+
+    Returns ``(prob[n, K], alias[n, K])``: cell ``i`` of row ``r`` is drawn with probability ``1 / K``,
+    then gives ``i`` with probability ``prob[r, i]`` and ``alias[r, i]`` otherwise. Each of the ``K - 1``
+    rounds pairs, in every row, the smallest free cell with the largest (Vose's pairing); zero-probability
+    cells get ``prob = 0``, so they are never drawn.
+    """
+    n, K = p.shape
+    q = p * (K / p.sum(-1, keepdims=True))
+    prob, alias = np.ones((n, K)), np.tile(np.arange(K), (n, 1))
+    free = np.ones((n, K), dtype=bool)
+    rows = np.arange(n)
+    for _ in range(K - 1):
+        s = np.argmin(np.where(free, q, np.inf), -1)
+        qs = q[rows, s]
+        free[rows, s] = False
+        big = np.argmax(np.where(free, q, -np.inf), -1)        # the free cells' mean is 1: q[big] >= 1
+        small = qs < 1.0
+        prob[rows, s] = np.where(small, qs, 1.0)
+        alias[rows, s] = np.where(small, big, s)
+        q[rows, big] -= np.where(small, 1.0 - qs, 0.0)         # stays >= qs >= 0
+    return prob, alias
+
+
+#: the discounted mass below which an episode without truncation (max_steps=None) is stopped
+_NO_TRUNCATION_TAIL = 1e-17
+
+
 def _simulated_occupancy(cmdp: TabularCMDP, pi: torch.Tensor, n_transitions: int, max_steps: int | None,
                          seed: int, n_envs: int, frames: int) -> torch.Tensor:
-    from .estimation import empirical_occupancy
+    """Whole episodes of all runs side by side (see :func:`simulated_occupancy`); ``frames`` is unused."""
+    lead = pi.shape[:-2]
+    S, A, gamma = cmdp.n_states, cmdp.n_actions, float(cmdp.gamma)
+    if tuple(pi.shape[-2:]) != (S, A):
+        raise ValueError(f"simulated_occupancy: the policy table is {list(pi.shape)}, expected [*R, {S}, {A}]")
+    nR = math.prod(lead)
+    p = pi.detach().cpu().reshape(nR, S, A).numpy()
+    if not (p >= 0).all() or not (p.sum(-1) > 0).all():
+        raise ValueError("simulated_occupancy: the policy has a negative or NaN entry, or gives probability 0 "
+                         "to every action of some state")
+    tab = TransitionTables(cmdp)
+    M = tab.M
+    K = A * M                                               # outcomes (a, k) of a row (r, s)
+    bits = max(1, (K - 1).bit_length())
+    Kp = 1 << bits                                          # padded to a power of two: cell = top bits
+    joint = np.zeros((nR * S, Kp))
+    joint[:, :K] = (p[..., None] * tab.prob.numpy().reshape(1, S, A, M)).reshape(nR * S, K)
+    prob, alias = _alias_rows(joint)
+    # index of a draw: h = 2 * (row * Kp + cell) + take, take = 1 keeps the cell's own outcome, 0 its alias
+    low_bits = 63 - bits                                    # raw >> low_bits = 2 * cell + one spare bit
+    thr = np.zeros((nR * S, Kp, 2), dtype=np.int64)
+    thr[..., 0] = np.clip(np.rint(prob * float(1 << low_bits)), 0, float(1 << low_bits)).astype(np.int64)
+    thr = thr.reshape(-1)
+    cell = np.arange(nR * S * Kp).reshape(nR * S, Kp)
+    outcome = np.stack([alias + (cell - cell % Kp), cell], -1).reshape(-1)     # h -> global outcome cell
+    a_of = (outcome % Kp) // M                                                  # padding cells: never drawn
+    k_of = np.minimum(outcome % Kp, K - 1) % M
+    row_of = outcome // Kp                                                      # r * S + s
+    s_of, r_of = row_of % S, row_of // S
+    sa = np.minimum(s_of * A + a_of, S * A - 1)
+    jl = sa * M + k_of                                                          # TransitionTables outcome
+    succ, term = tab.succ.numpy()[jl], tab.terminated.numpy()[jl]
+    nxt_of = np.where(term, -1, (r_of * S + succ) * (2 * Kp))                  # next row's h base, -1: exit
+    H = 2 * nR * S * Kp
+    if max_steps is not None:
+        T = int(max_steps)
+    else:
+        T = max(1, math.ceil(math.log(_NO_TRUNCATION_TAIL) / math.log(gamma))) if gamma > 0 else 1
+    g_pow = gamma ** np.arange(T, dtype=np.float64)
 
-    R = list(pi.shape[:-2])
-    n_envs, frames = max(1, min(int(n_envs), int(n_transitions))), int(frames)
-    col = TabularCollector(cmdp, pi, batch_size=[*R, n_envs], frames_per_batch=frames, max_steps=max_steps,
-                           seed=seed, minimal=True, track_traj_ids=False)
-    warm = -(-max(200, 2 * (int(max_steps) if max_steps is not None else 100)) // frames)
-    for _ in range(warm):
-        col.rollout()
-    bound = (int(max_steps) if max_steps is not None else 10 ** 9) + 1
-    total, starts = 0.0, 0
-    for _ in range(max(1, -(-int(n_transitions) // (n_envs * frames)))):
-        td = col.rollout()
-        # the renewal ratio needs the starts summed over batches only: a batch may hold none (an expert
-        # that rarely reaches an exit runs episodes longer than a batch), so take the unnormalised sums
-        mu, n0 = empirical_occupancy(td, cmdp.n_states, cmdp.n_actions, cmdp.gamma, step_bound=bound,
-                                     normalise=False)
-        total = total + mu
-        starts = starts + n0.to(torch.float64)
-    if not bool((torch.as_tensor(starts) > 0).all()):
-        raise ValueError(f"simulated_occupancy: a run saw no episode start in {n_transitions} transitions "
-                         f"(episodes never end within max_steps={max_steps}); raise n_transitions or lower max_steps")
-    return total / torch.as_tensor(starts)[..., None, None]
+    nu_states = tab.nu_states.numpy()
+    nu_prob, nu_alias = alias_table(cmdp.nu0.numpy()[nu_states])
+    nu_alias = nu_states[nu_alias]
+    rng = np.random.Generator(np.random.PCG64(int(seed)))
+    bitgen = rng.bit_generator
+    shift, low_mask = np.uint64(low_bits), np.uint64((1 << low_bits) - 1)
+    width = max(1, int(n_envs))
+
+    acc = np.zeros(H)                                       # sum_t gamma^t #(draws h at step t)
+    used = np.zeros(nR, dtype=np.int64)                     # transitions per run
+    episodes = np.zeros(nR, dtype=np.int64)
+    mean_len = np.full(nR, float(T))                        # before any episode: the longest possible
+    tmp = np.empty(H)
+    first = True
+    while True:
+        E = np.clip(np.floor((n_transitions - used) / mean_len), 0, width).astype(np.int64)
+        if first:
+            E = np.maximum(E, 1)                            # at least one episode per run
+            first = False
+        if not E.any():
+            break
+        v = rng.random(int(E.sum())) * len(nu_prob)
+        i = np.minimum(v.astype(np.int64), len(nu_prob) - 1)
+        s0 = np.where(v - i < nu_prob[i], nu_states[i], nu_alias[i])
+        base = (np.repeat(np.arange(nR) * S, E) + s0) * (2 * Kp)              # live episodes' h base
+        counts = np.zeros(H, dtype=np.int64)
+        for t in range(T):
+            if base.size == 0:
+                break
+            raw = bitgen.random_raw(base.size)
+            h = (raw >> shift).view(np.int64)
+            h &= -2
+            h += base
+            h += (raw & low_mask).view(np.int64) < np.take(thr, h)
+            c = np.bincount(h, minlength=H)
+            counts += c
+            np.multiply(c, g_pow[t], out=tmp)
+            acc += tmp
+            nxt = np.take(nxt_of, h)
+            base = np.compress(nxt >= 0, nxt)
+        used += counts.reshape(nR, -1).sum(-1)
+        episodes += E
+        mean_len = used / np.maximum(episodes, 1)
+
+    # h -> (r, s, a) visits and exit tails (the estimator of estimation.empirical_occupancy)
+    ok = acc > 0
+    mu = np.bincount((r_of * S + s_of)[ok] * A + a_of[ok], (1 - gamma) * acc[ok], minlength=nR * S * A)
+    ex = ok & term
+    tail = np.bincount(r_of[ex] * S + succ[ex], gamma * acc[ex], minlength=nR * S)
+    mu = mu.reshape(nR, S, A) + tail.reshape(nR, S, 1) / A
+    mu /= episodes.reshape(nR, 1, 1)
+    return torch.from_numpy(mu).view(*lead, S, A)

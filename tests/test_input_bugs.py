@@ -263,7 +263,7 @@ def test_simulated_occupancy_is_cached_per_policy_and_seed(cache_dir, monkeypatc
     def boom(*args, **kwargs):
         raise AssertionError("simulated although cached")
 
-    monkeypatch.setattr(collectors, "TabularCollector", boom)
+    monkeypatch.setattr(collectors, "_simulated_occupancy", boom)
     assert torch.equal(simulated_occupancy(tiny_cmdp, pi, 20000, 40, seed=3, n_envs=200), a)
     for other in ({"seed": 4}, {"cache": False}):
         with pytest.raises(AssertionError, match="simulated"):
