@@ -106,7 +106,7 @@ def empirical_state_occupancy(td: TensorDictBase, n_states: int, gamma: float,
 def empirical_occupancy(td: TensorDictBase, n_states: int, n_actions: int, gamma: float,
                         exit_action_probs: torch.Tensor | None = None,
                         max_steps: int | None = None, dtype: torch.dtype = torch.float64,
-                        step_bound: int | None = None, normalise: bool = True):
+                        step_bound: int | None = None, normalise: bool = True, envs: int | None = None):
     """Normalised state-action occupancy ``mu_hat[*R, S, A]`` from trajectories: eq. (2.9) on the
     demonstrations, eq. (2.18) on the policy's batch (the Monte Carlo dual gradient).
 
@@ -125,12 +125,16 @@ def empirical_occupancy(td: TensorDictBase, n_states: int, n_actions: int, gamma
         normalise: False returns ``(sum, n_episodes[*R])``, the discounted visits before the division
             by the episode starts (for streams, whose batches may hold no start: the trainer divides
             by a running mean of the starts instead).
+        envs: count only the first ``envs`` trajectories of each run (``td[..., :envs, :]``, e.g. the
+            on-policy envs of a batch whose last ones explore), without slicing the TensorDict.
 
     Returns:
         ``mu_hat[*R, S, A]``. Sums to 1 when every episode ends in an exit.
     """
     if step_bound is not None and max_steps is None and exit_action_probs is None:
-        return _occupancy_numpy(td, n_states, n_actions, gamma, int(step_bound), dtype, normalise)
+        return _occupancy_numpy(td, n_states, n_actions, gamma, int(step_bound), dtype, normalise, envs)
+    if envs is not None:
+        td = td[..., :envs, :]
     w_step, w_exit, _, n_ep = discount_weights(td, gamma, max_steps, dtype, step_bound, check=normalise)
     s = td.get("observation").reshape(w_step.shape).long()
     a = td.get("action").reshape(w_step.shape).long()
@@ -150,7 +154,7 @@ _NP_POW: dict = {}
 
 
 def _occupancy_numpy(td: TensorDictBase, S: int, A: int, gamma: float, step_bound: int,
-                     dtype: torch.dtype, normalise: bool = True):
+                     dtype: torch.dtype, normalise: bool = True, envs: int | None = None):
     """:func:`empirical_occupancy` on numpy views (the training hot path: a collector batch whose
     ``step_count`` is below ``step_bound``). Same estimator, a third of the per-op overhead of
     torch on arrays of a few thousand entries (``bench/bench_sgda.py``); tested equal to the torch path."""
@@ -161,22 +165,26 @@ def _occupancy_numpy(td: TensorDictBase, S: int, A: int, gamma: float, step_boun
     if tab is None:
         g = gamma ** np.arange(step_bound + 1, dtype=np.float64)
         tab = _NP_POW[key] = ((1 - gamma) * g, gamma * g)
-    t = td.get("step_count").numpy()
-    s = td.get("observation").numpy()
-    shape = s.shape
-    lead = shape[:-2]
+    bs = tuple(td.batch_size)
+    lead = bs[:-2]
     nR = int(np.prod(lead)) if lead else 1
-    t = t.reshape(nR, -1)
-    s = s.reshape(nR, -1)
-    a = td.get("action").numpy().reshape(nR, -1)
-    s2 = td.get(("next", "observation")).numpy().reshape(nR, -1)
-    term = td.get(("next", "terminated")).numpy().reshape(nR, -1)
+    n = bs[-2] if envs is None else min(int(envs), bs[-2])
+
+    def rows(x):  # [*R, N, T(, 1)] -> [nR, n * T]: the first n trajectories of each run
+        x = x.numpy().reshape(nR, bs[-2], -1)
+        return (x if n == bs[-2] else x[:, :n]).reshape(nR, -1)
+
+    t = rows(td.get("step_count"))
+    s = rows(td.get("observation"))
+    a = rows(td.get("action"))
+    s2 = rows(td.get(("next", "observation")))
+    term = rows(td.get(("next", "terminated")))
     w_step, w_exit = tab[0][t], tab[1][t]
     w_exit *= term
     start = t == 0
     m = td.get("mask", None)
     if m is not None:
-        m = m.numpy().reshape(nR, -1)
+        m = rows(m)
         w_step *= m
         w_exit *= m
         start &= m

@@ -73,10 +73,9 @@ class SampledOccupancy:
     needs_samples = True
 
     def __call__(self, policy, batch) -> Expectations:
-        if self.explore_batch:
-            batch = batch[:, : batch.batch_size[1] - self.explore_batch]
+        on_policy = batch.batch_size[1] - self.explore_batch  # the exploring envs come last
         mu_sum, n0 = empirical_occupancy(batch, self.S, self.A, self.gamma, step_bound=self.step_bound,
-                                         dtype=self.dtype, normalise=False)
+                                         dtype=self.dtype, normalise=False, envs=on_policy)
         n0 = n0.numpy()
         if self.starts is None:
             self.starts = np.maximum(n0, 1).astype(np.float64)

@@ -5,7 +5,7 @@
 base: sgda_cirl
 config_name: q_cirl
 algorithm: q
-average: 0.0                 # the last iterate
+average: 0.0005              # the running mean of the policy and Q_r iterates (L1 at 20k: 0.010 vs 0.018 last iterate)
 loss:
   q: iq_learn
   policy: soft_policy_iteration   # pi = softmax(Q / beta) of Q = Q_r - xi^T Q_Psi (eq. 2.5, 2.24)
