@@ -326,3 +326,128 @@ def test_exploration_off_when_greedy_or_zero(cmdp6):
     torch.testing.assert_close(td["action_log_prob"], greedy.log_probs[run, td["observation"], td["action"]])
     with pytest.raises(ValueError, match="explore_eps"):
         random_policy([2], m.n_states, m.n_actions, explore_eps=1.5)
+
+
+# ----------------------------------------------------------------------------- simulated_occupancy
+def truncated_occupancy(cmdp, pi, T):
+    """The exact expectation of simulated_occupancy's estimator: ``(1 - gamma) gamma^t Pr(s_t, a_t)`` over the
+    steps ``t < T`` of the episodes not yet in an exit, plus ``gamma^(t+1) / A`` per action on entering an exit."""
+    P, g, term = cmdp.P.double(), cmdp.gamma, cmdp.terminal
+    d = cmdp.nu0.double().expand(pi.shape[:-1]).clone()
+    mu = torch.zeros_like(pi, dtype=torch.float64)
+    for t in range(T):
+        joint = d.unsqueeze(-1) * pi
+        mu += (1 - g) * g ** t * joint
+        nxt = torch.einsum("...sa,sap->...p", joint, P)
+        mu += (g ** (t + 1) * nxt * term).unsqueeze(-1) / cmdp.n_actions
+        d = nxt * ~term
+    return mu
+
+
+def random_cmdp(S=7, A=3, seed=0):
+    """A random sparse CMDP: 1-3 successors per row (A * M = 9 outcomes, not a power of two), state 0 an exit."""
+    from cirl_rl.cmdp import TabularCMDP
+
+    rng = np.random.default_rng(seed)
+    P = np.zeros((S, A, S))
+    for s in range(1, S):
+        for a in range(A):
+            succ = rng.choice(S, size=rng.integers(1, 4), replace=False)
+            P[s, a, succ] = rng.dirichlet(np.ones(len(succ)))
+    P[0, :, 0] = 1.0
+    nu0 = np.zeros(S)
+    nu0[[2, 5]] = [0.3, 0.7]
+    return TabularCMDP.from_arrays(P, nu0, np.zeros((S, A)), gamma=0.85, terminal=np.arange(S) == 0)
+
+
+def test_simulated_alias_rows_are_exact():
+    from cirl_rl.collectors import _alias_rows
+
+    rng = np.random.default_rng(0)
+    p = rng.random((50, 16)) * (rng.random((50, 16)) < 0.6)
+    p[:, 3] += 0.01                                            # every row has mass
+    p[:, 9:] = 0.0                                             # padding cells
+    prob, alias = _alias_rows(p.copy())
+    law = prob / 16
+    for r in range(50):
+        np.add.at(law[r], alias[r], (1 - prob[r]) / 16)
+    np.testing.assert_allclose(law, p / p.sum(-1, keepdims=True), atol=1e-14)
+    assert (prob[p == 0] == 0).all()                           # zero-probability cells are never kept
+
+
+@pytest.mark.parametrize("case", ["6x6", "random", "zeros"])
+def test_simulated_occupancy_converges_to_the_exact_truncated_occupancy(case, cmdp6):
+    from cirl_rl.collectors import simulated_occupancy
+
+    m, T = (cmdp6, 12) if case == "6x6" else (random_cmdp(), 6)    # T short: truncation matters
+    pi = torch.softmax(torch.randn(2, m.n_states, m.n_actions, generator=torch.Generator().manual_seed(1)), -1)
+    pi = pi.double()
+    if case == "zeros":                                        # actions of probability 0 are never taken
+        pi[:, :, 1] = 0.0
+        pi /= pi.sum(-1, keepdim=True)
+    exact = truncated_occupancy(m, pi, T)
+    est = simulated_occupancy(m, pi, 400_000, T, seed=0, n_envs=5000, cache=False)
+    assert est.shape == exact.shape and est.dtype == torch.float64
+    l1 = (est - exact).abs().sum((-1, -2))
+    assert (l1 < 0.02).all(), l1                               # ~0.003-0.006 at 400k transitions
+    # the mass is exact up to the truncation: 1 - gamma^T on the episodes cut at T, 1 on those that exit
+    assert ((est.sum((-1, -2)) - exact.sum((-1, -2))).abs() < 0.01).all()
+    if case == "zeros":
+        assert (est[:, :, 1][:, ~m.terminal] == 0).all()
+    # more transitions, closer (the estimator is consistent)
+    est4 = simulated_occupancy(m, pi, 1_600_000, T, seed=1, n_envs=20000, cache=False)
+    assert (est4 - exact).abs().sum((-1, -2)).mean() < 0.75 * l1.mean() + 1e-3
+
+
+def test_simulated_occupancy_seeded_and_runs_independent(tiny_cmdp):
+    from cirl_rl.collectors import simulated_occupancy
+
+    pi = torch.full((3, tiny_cmdp.n_states, tiny_cmdp.n_actions), 0.25, dtype=torch.float64)
+    a = simulated_occupancy(tiny_cmdp, pi, 20000, 30, seed=5, n_envs=500, cache=False)
+    b = simulated_occupancy(tiny_cmdp, pi, 20000, 30, seed=5, n_envs=500, cache=False)
+    c = simulated_occupancy(tiny_cmdp, pi, 20000, 30, seed=6, n_envs=500, cache=False)
+    assert torch.equal(a, b) and not torch.equal(a, c)
+    assert not torch.equal(a[0], a[1]) and not torch.equal(a[1], a[2])   # same policy, own samples per run
+    # the runs' errors are independent: their mean is closer to the truth than a single run (over many seeds)
+    exact = truncated_occupancy(tiny_cmdp, pi, 30)
+    errs = torch.stack([simulated_occupancy(tiny_cmdp, pi, 5000, 30, seed=s, n_envs=200, cache=False) - exact
+                        for s in range(40)])                   # [seeds, R, S, A]
+    corr = torch.corrcoef(errs[..., 0, 0].T)                   # between runs, one entry
+    assert corr[~torch.eye(3, dtype=torch.bool)].abs().max() < 0.5
+    # an unbatched policy [S, A] gives an unbatched estimate
+    assert simulated_occupancy(tiny_cmdp, pi[0], 2000, 30, seed=0, cache=False).shape == pi.shape[1:]
+
+
+def test_simulated_occupancy_on_a_hard_to_reach_exit():
+    """The corridor of tests/test_input_bugs.py, short enough that some episodes reach the exit within
+    max_steps and most do not: both the truncated mass and the exit tails are right."""
+    from cirl_rl.cmdp import TabularCMDP
+    from cirl_rl.collectors import simulated_occupancy
+    from cirl_rl.world import world_from_dict
+
+    n = 12
+    w = world_from_dict({"gridsize": 1, "dimensions": [0, n - 1], "offset": [0, (n - 1) / 2], "noise": 0.05,
+                         "actions": [[0, -1], [1, 0], [0, 1], [-1, 0]], "exits": [[[0, n - 1], [0, n - 1]]],
+                         "obstacles": {}, "nu0": [[0, 0]], "gamma": 0.9}, source="corridor")
+    cmdp = TabularCMDP.from_world(w)
+    pi = torch.full((2, cmdp.n_states, cmdp.n_actions), 0.25, dtype=torch.float64)
+    pi[1, :, 2], pi[1, :, [0, 1, 3]] = 0.7, 0.1                # run 1 walks towards the exit
+    exact = truncated_occupancy(cmdp, pi, 20)
+    est = simulated_occupancy(cmdp, pi, 400_000, 20, seed=0, n_envs=2000, cache=False)
+    exit_state = int(cmdp.terminal.nonzero()[0])
+    assert 1e-4 < exact[1, exit_state].sum() < 0.5             # the exit is reached, rarely
+    assert (est - exact).abs().sum((-1, -2)).max() < 0.02
+    torch.testing.assert_close(est[:, exit_state].sum(), exact[:, exit_state].sum(), atol=5e-3, rtol=0)
+
+
+def test_simulated_occupancy_without_truncation(tiny_cmdp):
+    from cirl_rl import exact
+    from cirl_rl.collectors import simulated_occupancy
+
+    pi = torch.full((1, tiny_cmdp.n_states, tiny_cmdp.n_actions), 0.25, dtype=torch.float64)
+    est = simulated_occupancy(tiny_cmdp, pi, 400_000, None, seed=0, cache=False)
+    mu = exact.occupancy(tiny_cmdp.P, tiny_cmdp.nu0, pi, tiny_cmdp.gamma)
+    assert (est - mu).abs().sum() < 0.06                       # ~0.02: long random-walk episodes
+    assert abs(float(est.sum()) - 1.0) < 1e-9                  # every episode ends in the exit or at gamma^t < 1e-17
+    with pytest.raises(ValueError, match="probability 0"):
+        simulated_occupancy(tiny_cmdp, pi * 0, 1000, 10, cache=False)
