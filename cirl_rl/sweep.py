@@ -473,10 +473,14 @@ def write_figures(rows: list[dict], keys: list[str], spec: SweepSpec, out: Path)
                         H[i, j] = np.mean(sel)
             fig, ax = plt.subplots(figsize=(1.0 + 0.9 * len(va), 0.8 + 0.7 * len(vb)))
             im = ax.imshow(H, origin="lower", cmap="viridis_r" if spec.mode == "min" else "viridis", aspect="auto")
+            lo, hi = np.nanmin(H), np.nanmax(H)
             for i in range(len(vb)):
                 for j in range(len(va)):
                     if np.isfinite(H[i, j]):
-                        ax.text(j, i, f"{H[i, j]:.3g}", ha="center", va="center", fontsize=7, color="w")
+                        v = (H[i, j] - lo) / (hi - lo) if hi > lo else 0.5
+                        light = v < 0.5 if spec.mode == "min" else v > 0.5      # yellow end of the colour map
+                        ax.text(j, i, f"{H[i, j]:.3g}", ha="center", va="center", fontsize=7,
+                                color="k" if light else "w")
             ax.set_xticks(range(len(va)), [_fmt(v) for v in va])
             ax.set_yticks(range(len(vb)), [_fmt(v) for v in vb])
             ax.set_xlabel(a)
