@@ -542,12 +542,13 @@ def simulated_occupancy(cmdp: TabularCMDP, pi: torch.Tensor, n_transitions: int,
 
     How: the joint law of ``(a_t, s_{t+1})`` given ``(r, s_t)`` is one alias table per (run, state) over
     its ``A * M`` outcomes (padded to a power of two), so that a step of all live episodes is ~10 numpy
-    ops on flat arrays -- one raw 64-bit draw per step from the function's own generator (PCG64 seeded
-    with ``seed``; its top bits pick the alias cell, the rest decide cell or alias), two gathers (threshold,
-    next row), a ``bincount`` of the outcome cells weighted by ``gamma^t`` at the end of the round, and the
-    dropping of the episodes that ended. About 25 ns per transition (``bench/bench_start.py``: 10 runs x
-    2M transitions of the default job in ~0.5-1 s, against ~11-20 s for the former stream of
-    ``TabularCollector`` batches with a warm-up, which sampled twice the transitions).
+    ops on flat arrays: one raw 64-bit draw per episode from the function's own generator (PCG64 seeded
+    with ``seed``; the top bits of one half pick the alias cell, the other half decides cell or alias),
+    two gathers (threshold, next row), a ``bincount`` of the drawn cells weighted by ``gamma^t``, and the
+    dropping of the episodes that ended. The runs share the generator's stream but not its draws, so they
+    are independent. About 30 ns per transition on the 6x6 world (``bench/bench_start.py``: 10 runs x 2M
+    transitions of the default job in ~0.6-1.2 s on a busy 2-core machine, against ~11-25 s for the former
+    stream of ``TabularCollector`` batches after a warm-up, which simulated twice the transitions).
 
     The result is a deterministic function of its arguments (the seed included), so it goes through the
     on-disk cache (:mod:`cirl_rl.cache`, keyed by the CMDP's fingerprint, ``gamma``, a digest of ``pi`` and
@@ -617,11 +618,12 @@ def _simulated_occupancy(cmdp: TabularCMDP, pi: torch.Tensor, n_transitions: int
     joint = np.zeros((nR * S, Kp))
     joint[:, :K] = (p[..., None] * tab.prob.numpy().reshape(1, S, A, M)).reshape(nR * S, K)
     prob, alias = _alias_rows(joint)
-    # index of a draw: h = 2 * (row * Kp + cell) + take, take = 1 keeps the cell's own outcome, 0 its alias
-    low_bits = 63 - bits                                    # raw >> low_bits = 2 * cell + one spare bit
-    thr = np.zeros((nR * S, Kp, 2), dtype=np.int64)
-    thr[..., 0] = np.clip(np.rint(prob * float(1 << low_bits)), 0, float(1 << low_bits)).astype(np.int64)
-    thr = thr.reshape(-1)
+    # a draw: one raw 64-bit word, seen as two 32-bit halves; the high half's top bits pick the cell
+    # c = row * Kp + i, the low half keeps it (take = 1: the cell's own outcome) if below the cell's threshold
+    # prob * 2^32, else gives its alias (take = 0); h = 2 * c + take indexes everything after that. A full
+    # cell is its own alias, so its threshold 2^32 - 1 changes nothing; others are exact to 2^-32.
+    hi_shift = np.uint32(32 - bits)
+    thr = np.minimum(np.rint(prob.reshape(-1) * 2.0 ** 32), 2.0 ** 32 - 1).astype(np.uint32)
     cell = np.arange(nR * S * Kp).reshape(nR * S, Kp)
     outcome = np.stack([alias + (cell - cell % Kp), cell], -1).reshape(-1)     # h -> global outcome cell
     a_of = (outcome % Kp) // M                                                  # padding cells: never drawn
@@ -631,8 +633,11 @@ def _simulated_occupancy(cmdp: TabularCMDP, pi: torch.Tensor, n_transitions: int
     sa = np.minimum(s_of * A + a_of, S * A - 1)
     jl = sa * M + k_of                                                          # TransitionTables outcome
     succ, term = tab.succ.numpy()[jl], tab.terminated.numpy()[jl]
-    nxt_of = np.where(term, -1, (r_of * S + succ) * (2 * Kp))                  # next row's h base, -1: exit
     H = 2 * nR * S * Kp
+    if H >= 2 ** 31:
+        raise ValueError(f"simulated_occupancy: {nR} runs x {S} states x {Kp} outcomes is too large a table")
+    nxt_of = np.where(term, -1, (r_of * S + succ) * Kp).astype(np.int32)       # next row's first cell, -1: exit
+    run_first = np.arange(nR + 1) * (S * Kp)                                     # each run's first cell
     if max_steps is not None:
         T = int(max_steps)
     else:
@@ -644,7 +649,6 @@ def _simulated_occupancy(cmdp: TabularCMDP, pi: torch.Tensor, n_transitions: int
     nu_alias = nu_states[nu_alias]
     rng = np.random.Generator(np.random.PCG64(int(seed)))
     bitgen = rng.bit_generator
-    shift, low_mask = np.uint64(low_bits), np.uint64((1 << low_bits) - 1)
     width = max(1, int(n_envs))
 
     acc = np.zeros(H)                                       # sum_t gamma^t #(draws h at step t)
@@ -663,23 +667,24 @@ def _simulated_occupancy(cmdp: TabularCMDP, pi: torch.Tensor, n_transitions: int
         v = rng.random(int(E.sum())) * len(nu_prob)
         i = np.minimum(v.astype(np.int64), len(nu_prob) - 1)
         s0 = np.where(v - i < nu_prob[i], nu_states[i], nu_alias[i])
-        base = (np.repeat(np.arange(nR) * S, E) + s0) * (2 * Kp)              # live episodes' h base
-        counts = np.zeros(H, dtype=np.int64)
+        # live episodes' first cell of their row, in run order (dropping the ended ones keeps the order)
+        base = ((np.repeat(np.arange(nR) * S, E) + s0) * Kp).astype(np.int32)
+        live = np.zeros(nR + 1, dtype=np.int64)
         for t in range(T):
             if base.size == 0:
                 break
-            raw = bitgen.random_raw(base.size)
-            h = (raw >> shift).view(np.int64)
-            h &= -2
-            h += base
-            h += (raw & low_mask).view(np.int64) < np.take(thr, h)
+            live += np.searchsorted(base, run_first)        # the runs' boundaries (base is partitioned by run)
+            raw = bitgen.random_raw(base.size).view(np.uint32)
+            h = base + (raw[1::2] >> hi_shift)              # the cell (int64)
+            take = raw[0::2] < np.take(thr, h)
+            h += h
+            h += take
             c = np.bincount(h, minlength=H)
-            counts += c
             np.multiply(c, g_pow[t], out=tmp)
             acc += tmp
             nxt = np.take(nxt_of, h)
             base = np.compress(nxt >= 0, nxt)
-        used += counts.reshape(nR, -1).sum(-1)
+        used += np.diff(live)                               # transitions of each run in this round
         episodes += E
         mean_len = used / np.maximum(episodes, 1)
 
