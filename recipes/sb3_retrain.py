@@ -75,6 +75,11 @@ def make_model(cfg, env, out: Path):
 def main(argv: list[str]) -> dict:
     t0 = time.perf_counter()
     cfg = transfer.load_recipe_config(ROOT / "recipes" / "configs" / "sb3_retrain.yaml", argv)
+    if cfg.algo not in ("ppo", "dqn"):
+        raise ConfigError(f"config key 'algo': unknown {cfg.algo!r}; choose ppo or dqn")
+    if int(cfg.total_timesteps) <= 0 or int(cfg.run) < 0:
+        raise ConfigError(f"config keys 'total_timesteps' / 'run': need total_timesteps > 0 and run >= 0, got "
+                          f"{cfg.total_timesteps} / {cfg.run}")
     torch.set_num_threads(int(cfg.threads))
     out = Path(cfg.output.dir) if cfg.output.dir else \
         Path("outputs") / "sb3_retrain" / _dt.datetime.now().strftime("%Y%m%d-%H%M%S")

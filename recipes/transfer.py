@@ -82,9 +82,28 @@ def resolve_checkpoints(cfg, grid, source_world: str, out: Path) -> dict[str, tu
     return found
 
 
+def check_config(cfg) -> None:
+    """Reject bad values before anything is loaded, naming the key."""
+    where = "recipes/configs/transfer.yaml (or its override)"
+    if not isinstance(cfg.worlds, list) or not cfg.worlds or not all(isinstance(w, str) for w in cfg.worlds):
+        raise ConfigError(f"{where}: config key 'worlds': expected a non-empty list of world files, e.g. "
+                          f"worlds=[envs/transfer/gridworld_6x6_moved.json], got {cfg.worlds!r}")
+    if not isinstance(cfg.solvers, list) or not cfg.solvers or any(s not in transfer.SOLVERS for s in cfg.solvers):
+        raise ConfigError(f"{where}: config key 'solvers': expected a non-empty list from {list(transfer.SOLVERS)}, "
+                          f"got {cfg.solvers!r}")
+    if cfg.beta is not None and not (isinstance(cfg.beta, (int, float)) and cfg.beta > 0):
+        raise ConfigError(f"{where}: config key 'beta': expected null (the checkpoints' expert beta) or a number "
+                          f"> 0, got {cfg.beta!r}")
+    if not isinstance(cfg.algorithms, dict) or not all(isinstance(v, dict) and {"recipe", "config"} <= set(v)
+                                                       for v in cfg.algorithms.values()):
+        raise ConfigError(f"{where}: config key 'algorithms': expected {{name: {{recipe: <path>, config: <name>}}}}, "
+                          f"got {cfg.algorithms!r}")
+
+
 def main(argv: list[str]) -> dict:
     t0 = time.perf_counter()
     cfg = transfer.load_recipe_config(ROOT / "recipes" / "configs" / "transfer.yaml", argv)
+    check_config(cfg)
     torch.set_num_threads(int(cfg.threads))
     out = output_dir_for(cfg)
     out.mkdir(parents=True, exist_ok=True)
