@@ -183,3 +183,15 @@ def test_ppo_learns_a_transferred_reward():
         ck = _fake_checkpoint(Path(d) / "checkpoint.pt", world, r)
         s = sb3_retrain.main([f"reward={ck}", "progress=false", f"output.dir={d}/out"])
     assert s["targets"]["return_ge_90pct_expert"] and s["targets"]["cost_le_b_plus_10pct"], s["agent"]
+
+
+def test_export_cli(tmp_path, capsys):
+    from cirl_rl.export import main
+
+    world = load_world(ROOT / "envs" / "gridworld_6x6.json")
+    ck = _fake_checkpoint(tmp_path / "ck" / "checkpoint.pt", world, torch.zeros(2, world.n_states, 4).double())
+    npz, js = main([str(ck)])
+    assert npz == ck.parent / "reward.npz" and js.is_file() and load_reward_table(npz)["reward"].shape == (2, 36, 4)
+    with pytest.raises(SystemExit) as e:
+        main([str(tmp_path / "missing.pt")])
+    assert e.value.code == 2 and "missing.pt" in capsys.readouterr().err
