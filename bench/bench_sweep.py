@@ -118,7 +118,8 @@ def part_ray(seeds: int, max_iter: int, keep: bool) -> None:
     Ray trial's summary.json against its serial twin (the same config run alone)."""
     out = Path(tempfile.mkdtemp(prefix="cirl_sweep_bench_"))
     common = ["grid.collector.explore_batch=[0,2,4,8]", f"seeds={seeds}", f"max_iter={max_iter}",
-              "hooks.eval_every=500", "hooks.tensorboard=false", "output.figures=false", "confirm=false", "expert.n_trajectories=1000"]
+              "hooks.eval_every=500", "hooks.tensorboard=false", "output.figures=false", "confirm=false",
+              "expert.cloned_transitions=200000"]
     walls = {}
     for engine in ("serial", "ray"):
         t = time.perf_counter()
