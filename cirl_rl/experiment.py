@@ -485,9 +485,16 @@ def _accuracy(trainer: CIRLTrainer, steps: np.ndarray) -> dict[str, Any]:
     targets = {"occupancy_l1": trainer.cfg.summary.target_occupancy_l1 or thesis["occupancy_l1"],
                "reward_distance": trainer.cfg.summary.target_reward_distance or thesis["reward_distance"]}
     h = trainer.history
+    r = trainer.output_reward().double()
     out: dict[str, Any] = {"reward_distance_zero_reward": {
         "value": ceiling, "meaning": "the reward distance of the all-zero reward on the same definition: the ceiling "
                                      "a reward that recovered nothing scores"}}
+    # both views for every algorithm, so that state-only and state-action learners compare on the same footing
+    for name, f in (("state_vector", metrics.state_reward), ("state_action", lambda x: x)):
+        out[f"reward_distance_{name}"] = {
+            **_stats(metrics.reward_distance(f(r), f(r_E)).numpy()),
+            "zero_reward": float(metrics.reward_distance(f(zero), f(r_E))),
+            "measured_over": "r[S] (the mean over actions)" if name == "state_vector" else "r[S*A]"}
     per = {}
     for k, target in targets.items():
         t = time_to_accuracy(np.stack(h[k]), steps, float(target))
@@ -568,7 +575,17 @@ def print_summary(summary: dict[str, Any], out: Path, file=sys.stdout) -> None:
     for k in ("occupancy_l1_exact_expert", "occupancy_l1_empirical_expert", "reward_distance", "reward_gap",
               "constraint_violation", "best_response_occupancy_l1", "iterations_to_convergence_pm5",
               "expert_sample_error_l1"):
-        print(f"  {k:32s} {f(k)}", file=file)
+        extra = ""
+        if k == "reward_distance" and "reward_distance_zero_reward" in summary:
+            extra = f"   (the all-zero reward: {summary['reward_distance_zero_reward']['value']:.4g}; " \
+                    f"{summary['reward_distance']['measured_over']})"
+        print(f"  {k:32s} {f(k)}{extra}", file=file)
+    for k in ("iterations_to_occupancy_l1", "iterations_to_reward_distance"):
+        if k in summary:
+            s = summary[k]
+            mean = "never" if s["mean"] is None else f"{s['mean']:.4g}"
+            print(f"  {k:32s} {mean} (target {s['target']:g}, {s['runs_reached']} of {summary['runs']} runs)",
+                  file=file)
     t = summary["time_per_iteration_s"]
     print(f"  {'time per run-iteration':32s} {t['per_run'] * 1e3:.4f} ms", file=file)
     print(f"outputs in {out}", file=file)

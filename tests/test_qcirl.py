@@ -164,3 +164,32 @@ def test_q_cirl_checkpoint_resumes_bit_identically(tiny_setup, tmp_path):
                  (full.policy.log_probs, resumed.policy.log_probs), (full.constraint.xi, resumed.constraint.xi)):
         assert torch.equal(a.detach(), b.detach())
     np.testing.assert_array_equal(np.stack(full.history["occupancy_l1"]), np.stack(resumed.history["occupancy_l1"]))
+
+
+def test_time_to_accuracy_is_the_first_evaluation_after_which_a_run_stays_below():
+    from cirl_rl.hooks import time_to_accuracy
+
+    steps = np.array([0, 10, 20, 30, 40])
+    values = np.array([[1.0, 1.0, 1.0], [0.1, 0.1, 1.0], [0.3, 0.1, 1.0], [0.1, 0.1, 0.1], [0.1, 0.05, 0.5]])
+    got = time_to_accuracy(values, steps, 0.2)
+    assert got[0] == 30 and got[1] == 10 and np.isnan(got[2])  # run 0 came back above; run 2 ends above
+
+
+def test_summary_reports_the_zero_reward_ceiling_and_time_to_accuracy(tmp_path):
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    out = tmp_path / "q"
+    subprocess.run([sys.executable, str(root / "recipes" / "q_cirl.py"), "runs=2", "max_iter=400", "hooks.eval_every=100",
+                    "hooks.progress=false", "hooks.tensorboard=false", "output.figures=false", f"output.dir={out}"],
+                   check=True, cwd=root, capture_output=True)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["algorithm"] == "Q-CIRL"
+    assert abs(s["reward_distance_zero_reward"]["value"] - 2.7487) < 1e-3  # the 6x6 world's all-zero reward
+    assert abs(s["reward_distance_state_vector"]["zero_reward"] - 1.3744) < 1e-3
+    assert s["reward_distance_state_action"]["mean"] == s["reward_distance"]["mean"]
+    t = s["iterations_to_occupancy_l1"]
+    assert t["target"] == 0.058 and t["runs_reached"] == 2 and all(x is not None and x <= 400 for x in t["per_run"])
