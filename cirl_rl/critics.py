@@ -32,7 +32,7 @@ from .objectives import Q_STEPS
 from .policy import TabularPolicy
 from .schema import per_run_values
 
-__all__ = ["CRITICS", "BuildContext", "Critic", "CriticSpec", "ExactCritic", "TDCritic", "check_options",
+__all__ = ["CRITICS", "BuildContext", "Critic", "CriticSpec", "ExactCritic", "TDCritic", "TableCritic", "check_options",
            "config_errors", "make_qvalue"]
 
 
@@ -64,7 +64,23 @@ class Critic:
     def load_state_dict(self, st: dict[str, torch.Tensor]) -> None: ...
 
 
-class TDCritic(Critic):
+class TableCritic(Critic):
+    """A critic whose state is one table ``qvalue.Q`` (checkpointed as ``Q``)."""
+
+    qvalue: TabularSoftQ
+
+    def policy_q(self) -> torch.Tensor:
+        return self.qvalue.Q.detach()
+
+    def state_dict(self):
+        return {"Q": self.qvalue.Q.detach().clone()}
+
+    def load_state_dict(self, st):
+        with torch.no_grad():
+            self.qvalue.Q.copy_(st["Q"])
+
+
+class TDCritic(TableCritic):
     """One SGD step of a TD loss on ``Q[R, S, A]`` per iteration, eq. (2.17)/(2.19): ``Q <- Q - eta_Q grad``.
 
     With a closed-form gradient (the loss's ``grad_``, e.g. :class:`~cirl_rl.objectives.SoftQLoss`) and
@@ -122,9 +138,6 @@ class TDCritic(Critic):
             Q.data.addcmul_(Q.grad, self._lr_t, value=-1.0)
         return {}
 
-    def policy_q(self) -> torch.Tensor:
-        return self.qvalue.Q.detach()
-
     def diagnostics(self, batch, expert=None) -> dict[str, torch.Tensor]:
         if batch is None:
             return {}
@@ -132,15 +145,8 @@ class TDCritic(Critic):
             out = self.loss(batch)
         return {k: out.get(k) for k in out.keys() if out.get(k).numel() == 1}
 
-    def state_dict(self):
-        return {"Q": self.qvalue.Q.detach().clone()}
 
-    def load_state_dict(self, st):
-        with torch.no_grad():
-            self.qvalue.Q.copy_(st["Q"])
-
-
-class ExactCritic(Critic):
+class ExactCritic(TableCritic):
     """Soft-Q evaluation of Algorithm 1 through the model, ``Q <- Q^pi`` of the current reward
     (:class:`~cirl_rl.objectives.ExactSoftQEvaluation`, eq. (2.12)-(2.13)), sharing the factored
     policy system with the exact occupancy estimator."""
@@ -153,16 +159,6 @@ class ExactCritic(Critic):
 
     def update(self, batch=None, expert=None) -> dict[str, Any]:
         return self.evaluation.step(self.systems.get(self._log_probs()))
-
-    def policy_q(self) -> torch.Tensor:
-        return self.qvalue.Q.detach()
-
-    def state_dict(self):
-        return {"Q": self.qvalue.Q.detach().clone()}
-
-    def load_state_dict(self, st):
-        with torch.no_grad():
-            self.qvalue.Q.copy_(st["Q"])
 
 
 # ----------------------------------------------------------------------------- the registry

@@ -16,7 +16,7 @@ import torch
 from tensordict.nn import TensorDictModule
 
 from .config import Config, ConfigError
-from .critics import CRITICS, BuildContext, Critic, CriticSpec, make_qvalue
+from .critics import CRITICS, BuildContext, CriticSpec, TableCritic, make_qvalue
 from .modules import TabularSoftQ
 
 __all__ = ["StockLossCritic", "TableActionValues"]
@@ -36,7 +36,7 @@ class TableActionValues(torch.nn.Module):
         return torch.gather(Q, 1, idx).reshape(*observation.shape, A)
 
 
-class StockLossCritic(Critic):
+class StockLossCritic(TableCritic):
     """One SGD step (``optim.eta_q``) of a stock TorchRL loss per iteration, on the batch with the learned
     reward in ``("next", "reward")``; every ``loss_*`` / ``loss`` entry it returns is summed and logged."""
 
@@ -61,15 +61,6 @@ class StockLossCritic(Critic):
             self.optim.step()
         return {k: v.detach() for k, v in out.items() if k.startswith("loss") and v.numel() == 1}
 
-    def policy_q(self) -> torch.Tensor:
-        return self.qvalue.Q.detach()
-
-    def state_dict(self):
-        return {"Q": self.qvalue.Q.detach().clone()}
-
-    def load_state_dict(self, st):
-        with torch.no_grad():
-            self.qvalue.Q.copy_(st["Q"])
 
 
 def _build(ctx: BuildContext) -> StockLossCritic:
