@@ -546,9 +546,10 @@ def simulated_occupancy(cmdp: TabularCMDP, pi: torch.Tensor, n_transitions: int,
     with ``seed``; the top bits of one half pick the alias cell, the other half decides cell or alias),
     two gathers (threshold, next row), a ``bincount`` of the drawn cells weighted by ``gamma^t``, and the
     dropping of the episodes that ended. The runs share the generator's stream but not its draws, so they
-    are independent. About 30 ns per transition on the 6x6 world (``bench/bench_start.py``: 10 runs x 2M
-    transitions of the default job in ~0.6-1.2 s on a busy 2-core machine, against ~11-25 s for the former
-    stream of ``TabularCollector`` batches after a warm-up, which simulated twice the transitions).
+    are independent. About 15-60 ns per transition on the 6x6 world (``bench/bench_start.py``: 10 runs x 2M
+    transitions of the default job in ~0.3-1.2 s on a busy 2-core machine, against ~5-25 s for the former
+    stream of ``TabularCollector`` batches after a warm-up, which simulated twice the transitions; the same
+    L1 error to the exact truncated occupancy, ~0.0017 per run at 2M transitions).
 
     The result is a deterministic function of its arguments (the seed included), so it goes through the
     on-disk cache (:mod:`cirl_rl.cache`, keyed by the CMDP's fingerprint, ``gamma``, a digest of ``pi`` and
