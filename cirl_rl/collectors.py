@@ -353,14 +353,19 @@ class TabularCollector:
         rows = np.empty((B, self._AM))                                               # each env's cdf row
         hit = np.empty((B, self._AM), dtype=bool)
         hits = hit.view(np.uint8) if small else hit
+        # many envs: the gather, compare and count in blocks of envs whose rows stay in cache (the same counts)
+        blocks = [slice(i, min(i + _ENV_BLOCK, B)) for i in range(0, B, _ENV_BLOCK)] if B > 2 * _ENV_BLOCK else None
         code, AM = self._code_flat, self._AM
         last = None if self.max_steps is None else self.max_steps - 1               # truncate after it
         if last is not None and int(self._n.max()) + T > last:
             # some episode can reach max_steps inside this batch: track step counts step by step
             for t in range(T):
                 g, d, x, n, nt = X[t], D[t], X[t + 1], N[t + 1], N[t]
-                np.less_equal(np.take(cdf, g, axis=0, out=rows), U[0, t][:, None], out=hit)
-                c = np.add.reduce(hits, axis=1, dtype=C.dtype, out=C[t])
+                if blocks is None:
+                    np.less_equal(np.take(cdf, g, axis=0, out=rows), U[0, t][:, None], out=hit)
+                    c = np.add.reduce(hits, axis=1, dtype=C.dtype, out=C[t])
+                else:
+                    c = _count_blocks(cdf, g, U[0, t], rows, hit, hits, C[t], blocks)
                 x2 = code[g * AM + c]
                 np.less(x2, 0, out=d)                                                # entered an exit
                 d |= nt >= last                                                      # step_count + 1 >= max_steps
@@ -372,8 +377,11 @@ class TabularCollector:
             # no truncation possible in this batch: only exits end episodes, step counts follow in bulk
             for t in range(T):
                 g, d, x = X[t], D[t], X[t + 1]
-                np.less_equal(np.take(cdf, g, axis=0, out=rows), U[0, t][:, None], out=hit)
-                c = np.add.reduce(hits, axis=1, dtype=C.dtype, out=C[t])
+                if blocks is None:
+                    np.less_equal(np.take(cdf, g, axis=0, out=rows), U[0, t][:, None], out=hit)
+                    c = np.add.reduce(hits, axis=1, dtype=C.dtype, out=C[t])
+                else:
+                    c = _count_blocks(cdf, g, U[0, t], rows, hit, hits, C[t], blocks)
                 x2 = code[g * AM + c]
                 np.less(x2, 0, out=d)
                 np.copyto(x, x2)
@@ -464,6 +472,19 @@ class TabularCollector:
     def __repr__(self) -> str:
         return (f"TabularCollector(S={self._S}, A={self._A}, batch_size={list(self.batch_size)}, T={self.T}, "
                 f"max_steps={self.max_steps}, minimal={self.minimal})")
+
+
+#: envs per block of the step loop's gather-compare-count when a batch has many envs (a block's rows, ~0.5 MB
+#: of float64, stay in L2; at R = 1000 this halves the per-run time of the loop, bench/bench_sweep.py)
+_ENV_BLOCK = 4096
+
+
+def _count_blocks(cdf, g, u, rows, hit, hits, out, blocks):
+    """``out[b] = #(cdf[g[b]] <= u[b])`` block by block of envs (the single-block lines of the step loop)."""
+    for sl in blocks:
+        np.less_equal(np.take(cdf, g[sl], axis=0, out=rows[sl]), u[sl, None], out=hit[sl])
+        np.add.reduce(hits[sl], axis=1, dtype=out.dtype, out=out[sl])
+    return out
 
 
 def make_torchrl_collector(cmdp: TabularCMDP, policy: TabularPolicy, batch_size: Sequence[int], *,
