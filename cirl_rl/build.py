@@ -178,8 +178,8 @@ def build(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
 
     def shaped_reward() -> torch.Tensor:
         """The Lagrangian reward of eq. (2.3), ``r = Phi w - Psi xi``, ``[R, S, A]``."""
-        base = reward() if reward is not None else torch.zeros(R, S, A, dtype=dt)
         if torch.is_grad_enabled() or not on_cpu or reward is None:
+            base = reward() if reward is not None else torch.zeros(R, S, A, dtype=dt)
             return base - constraint()
         r = table_np(reward.w.detach().numpy())
         r -= constraint.xi.detach().numpy() @ PsiT
