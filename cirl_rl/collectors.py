@@ -189,10 +189,19 @@ class TabularCollector:
         self._last_k = (prob > 0).sum(-1) - 1                                       # [S, A]
         # within-(s, a) cdf of the successors, exactly 1 from the last successor on (padding included)
         cdfP = np.where(np.arange(M) >= self._last_k[..., None], 1.0, prob.cumsum(-1))
-        self._cdfP = np.ascontiguousarray(cdfP)                                      # [S, A, M]
         last_full = np.tile((A - 1) * M + self._last_k[:, -1], nb)                   # last outcome, pi > 0
-        self._tail_full = np.arange(A * M)[None, :] >= last_full[:, None]            # [nb*S, A*M]
-        self._cdf_buf = np.empty((nb, S, A, M))
+        # the joint cdf's layout: one row per (run, state) for large tables (the gather of each env's row stays
+        # in cache), one column per (run, state) for small ones (a column gather over A * M rows costs fewer
+        # numpy ops per step there); the same comparisons, so the same draws either way (tested)
+        self._rows = nb * S * A * M * 8 > _ROW_LAYOUT_BYTES
+        if self._rows:
+            self._cdfP = np.ascontiguousarray(cdfP)                                  # [S, A, M]
+            self._tail_full = np.arange(A * M)[None, :] >= last_full[:, None]        # [nb*S, A*M]
+            self._cdf_buf = np.empty((nb, S, A, M))
+        else:
+            self._cdfP_T = np.ascontiguousarray(cdfP.transpose(1, 2, 0))            # [A, M, S]
+            self._tail_full = np.arange(A * M)[:, None] >= last_full[None, :]        # [A*M, nb*S]
+            self._cdf_buf = np.empty((A, M, nb, S))
         self._succ = tab.succ.numpy()
         self._term = tab.terminated.numpy()
         self._reward = tab.reward.numpy()
@@ -309,21 +318,32 @@ class TabularCollector:
         """
         pi = self._behaviour_probs()                                                 # [nb, S, A]
         positive = pi > 0
-        before = np.zeros_like(pi)                                                   # mass of the earlier actions
-        for a in range(1, self._A):                                                  # (np.cumsum is slower here)
-            np.add(before[..., a - 1], pi[..., a - 1], out=before[..., a])
-        buf = self._cdf_buf                                                          # [nb, S, A, M], reused
-        np.multiply(pi[..., None], self._cdfP[None], out=buf)
-        np.add(buf, before[..., None], out=buf)
-        cdf = buf.reshape(-1, self._AM)
+        if self._rows:
+            before = np.zeros_like(pi)                                               # mass of the earlier actions
+            for a in range(1, self._A):                                              # (np.cumsum is slower here)
+                np.add(before[..., a - 1], pi[..., a - 1], out=before[..., a])
+            buf = self._cdf_buf                                                      # [nb, S, A, M], reused
+            np.multiply(pi[..., None], self._cdfP[None], out=buf)
+            np.add(buf, before[..., None], out=buf)
+            cdf = buf.reshape(-1, self._AM)
+        else:
+            piT = np.ascontiguousarray(pi.transpose(2, 0, 1))                        # [A, nb, S]
+            before = np.zeros_like(piT)
+            for a in range(1, self._A):
+                np.add(before[a - 1], piT[a - 1], out=before[a])
+            buf = self._cdf_buf                                                      # [A, M, nb, S], reused
+            np.multiply(piT[:, None], self._cdfP_T[:, :, None, :], out=buf)
+            np.add(buf, before[:, None], out=buf)
+            cdf = buf.reshape(self._AM, -1)
         if positive.all():                                                           # softmax policies
             tail = self._tail_full
         else:
             if not positive.any(-1).all():
                 raise ValueError("TabularCollector: the policy gives probability 0 to every action of some state")
             a_last = self._A - 1 - np.argmax(positive[..., ::-1], -1)                # [nb, S]
-            last = a_last * self._M + self._last_k[np.arange(self._S), a_last]
-            tail = np.arange(self._AM)[None, :] >= last.reshape(-1, 1)
+            last = (a_last * self._M + self._last_k[np.arange(self._S), a_last]).reshape(-1)
+            tail = np.arange(self._AM)[None, :] >= last[:, None] if self._rows else \
+                np.arange(self._AM)[:, None] >= last[None, :]
         np.copyto(cdf, 2.0, where=tail)
         return cdf
 
@@ -350,11 +370,16 @@ class TabularCollector:
         small = self._AM < 256
         C = np.empty((T, B), dtype=np.uint8 if small else np.int64)
         D = np.empty((T, B), dtype=bool)                                             # done
-        rows = np.empty((B, self._AM))                                               # each env's cdf row
-        hit = np.empty((B, self._AM), dtype=bool)
+        if self._rows:
+            rows = np.empty((B, self._AM))                                           # each env's cdf row
+            hit = np.empty((B, self._AM), dtype=bool)
+        else:
+            rows, hit = None, np.empty((self._AM, B), dtype=bool)
         hits = hit.view(np.uint8) if small else hit
         # many envs: the gather, compare and count in blocks of envs whose rows stay in cache (the same counts)
         blocks = [slice(i, min(i + _ENV_BLOCK, B)) for i in range(0, B, _ENV_BLOCK)] if B > 2 * _ENV_BLOCK else None
+        if not self._rows:
+            blocks = "columns"
         code, AM = self._code_flat, self._AM
         last = None if self.max_steps is None else self.max_steps - 1               # truncate after it
         if last is not None and int(self._n.max()) + T > last:
@@ -364,6 +389,9 @@ class TabularCollector:
                 if blocks is None:
                     np.less_equal(np.take(cdf, g, axis=0, out=rows), U[0, t][:, None], out=hit)
                     c = np.add.reduce(hits, axis=1, dtype=C.dtype, out=C[t])
+                elif blocks == "columns":
+                    np.less_equal(cdf[:, g], U[0, t], out=hit)
+                    c = np.add.reduce(hits, axis=0, dtype=C.dtype, out=C[t])
                 else:
                     c = _count_blocks(cdf, g, U[0, t], rows, hit, hits, C[t], blocks)
                 x2 = code[g * AM + c]
@@ -380,6 +408,9 @@ class TabularCollector:
                 if blocks is None:
                     np.less_equal(np.take(cdf, g, axis=0, out=rows), U[0, t][:, None], out=hit)
                     c = np.add.reduce(hits, axis=1, dtype=C.dtype, out=C[t])
+                elif blocks == "columns":
+                    np.less_equal(cdf[:, g], U[0, t], out=hit)
+                    c = np.add.reduce(hits, axis=0, dtype=C.dtype, out=C[t])
                 else:
                     c = _count_blocks(cdf, g, U[0, t], rows, hit, hits, C[t], blocks)
                 x2 = code[g * AM + c]
@@ -477,6 +508,7 @@ class TabularCollector:
 #: envs per block of the step loop's gather-compare-count when a batch has many envs (a block's rows, ~0.5 MB
 #: of float64, stay in L2; at R = 1000 this halves the per-run time of the loop, bench/bench_sweep.py)
 _ENV_BLOCK = 4096
+_ROW_LAYOUT_BYTES = 1 << 20  # joint cdf tables above 1 MiB take the row layout (TabularCollector._joint_cdf)
 
 
 def _count_blocks(cdf, g, u, rows, hit, hits, out, blocks):

@@ -451,3 +451,24 @@ def test_simulated_occupancy_without_truncation(tiny_cmdp):
     assert abs(float(est.sum()) - 1.0) < 1e-9                  # every episode ends in the exit or at gamma^t < 1e-17
     with pytest.raises(ValueError, match="probability 0"):
         simulated_occupancy(tiny_cmdp, pi * 0, 1000, 10, cache=False)
+
+
+@pytest.mark.parametrize("explore", [0, 3])
+def test_both_cdf_layouts_draw_the_same_batches(cmdp6, monkeypatch, explore):
+    """Small tables gather columns, large ones rows (collectors._ROW_LAYOUT_BYTES): the same comparisons,
+    so the same draws, bit for bit, with and without exploring envs and with a policy that rules actions out."""
+    import cirl_rl.collectors as col
+    from cirl_rl.policy import TabularPolicy
+
+    lp = torch.log_softmax(torch.randn(2, 36, 4, generator=torch.Generator().manual_seed(0), dtype=torch.float64), -1)
+    lp[0, 3, 1] = -float("inf")  # an impossible action: the tail of the cdf moves
+    out = {}
+    for name, limit in (("columns", 1 << 40), ("rows", 0)):
+        monkeypatch.setattr(col, "_ROW_LAYOUT_BYTES", limit)
+        pol = TabularPolicy(lp.clone(), explore_eps=0.3 if explore else 0.0, explore_envs=explore)
+        c = col.TabularCollector(cmdp6, pol, batch_size=[2, 5 + explore], frames_per_batch=7, max_steps=12, seed=3)
+        assert c._rows == (name == "rows")
+        out[name] = [c.next() for _ in range(4)]
+    for a, b in zip(out["columns"], out["rows"]):
+        for k in ("observation", "action", ("next", "observation"), "step_count", ("next", "terminated")):
+            assert torch.equal(a[k], b[k]), k
