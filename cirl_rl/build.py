@@ -80,8 +80,8 @@ def check_config(cfg: Config, gamma: float | None = None) -> None:
                              float(gamma))
     if cfg.loss.q in CRITICS:
         CRITICS[cfg.loss.q].check(cfg)
-    elif cfg.loss.q_kwargs:
-        check_options("loss.q_kwargs", Q_STEPS[cfg.loss.q], cfg.loss.q_kwargs, skip=5)
+    if (cfg.loss.q == "soft_td" or cfg.loss.q not in CRITICS) and cfg.loss.q_kwargs:  # a TD loss's options
+        check_options("loss.q_kwargs", Q_STEPS[cfg.loss.q], cfg.loss.q_kwargs, skip=4)
 
 
 #: per-run keys each critic can take as lists (the others answer a ConfigError naming the key)

@@ -19,14 +19,17 @@ from cirl_rl.experiment import (
     print_summary,
     resume_from,
     run_cli,
+    world_of,
     write_outputs,
 )
 
 
 def main(argv: list[str], default_config: str = "sgda_cirl") -> dict:
+    from cirl_rl.build import check_config
     from cirl_rl.trainer import CIRLTrainer  # torch and TorchRL: after run_cli checked the inputs
 
     cfg = load_config(default_config, argv)                  # YAML + key=value overrides
+    check_config(cfg, world_of(cfg).gamma)                   # loss, step and option names: before any work
     out = output_dir_for(cfg)
     cmdp, expert, demos, info = prepare(cfg)                 # world, LP sanity check, expert, demonstrations
     trainer = CIRLTrainer(cfg, cmdp, expert, demos, out)     # modules, losses, dual steps, hooks

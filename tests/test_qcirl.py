@@ -193,3 +193,26 @@ def test_summary_reports_the_zero_reward_ceiling_and_time_to_accuracy(tmp_path):
     assert s["reward_distance_state_action"]["mean"] == s["reward_distance"]["mean"]
     t = s["iterations_to_occupancy_l1"]
     assert t["target"] == 0.058 and t["runs_reached"] == 2 and all(x is not None and x <= 400 for x in t["per_run"])
+
+
+@pytest.mark.parametrize("config, argv, key", [
+    ("q_cirl", ["loss.q_kwargs.alpah=1"], "loss.q_kwargs.alpha"),
+    ("sgda_cirl", ["loss.q=dqn"], "collector.write_reward"),
+    ("sgda_cirl", ["optim.eta_pi=50"], "optim.eta_pi"),
+    ("q_cirl", ["loss.q=soft_td", "dual.reward=projected_gradient"], "loss.q_kwargs.divergence"),
+])
+def test_piece_errors_answer_before_the_lp_and_the_expert(config, argv, key, capsys):
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "recipes"))
+    from sgda_cirl import main
+
+    from cirl_rl.experiment import run_cli
+
+    with pytest.raises(SystemExit) as e:
+        run_cli(lambda a: main(a, default_config=config), argv)
+    assert e.value.code == 2
+    out, err = capsys.readouterr()
+    assert key in err and "Traceback" not in err
+    assert "LP sanity check" not in out  # nothing was solved or sampled before the error
