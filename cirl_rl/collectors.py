@@ -386,14 +386,7 @@ class TabularCollector:
             # some episode can reach max_steps inside this batch: track step counts step by step
             for t in range(T):
                 g, d, x, n, nt = X[t], D[t], X[t + 1], N[t + 1], N[t]
-                if blocks is None:
-                    np.less_equal(np.take(cdf, g, axis=0, out=rows), U[0, t][:, None], out=hit)
-                    c = np.add.reduce(hits, axis=1, dtype=C.dtype, out=C[t])
-                elif blocks == "columns":
-                    np.less_equal(cdf[:, g], U[0, t], out=hit)
-                    c = np.add.reduce(hits, axis=0, dtype=C.dtype, out=C[t])
-                else:
-                    c = _count_blocks(cdf, g, U[0, t], rows, hit, hits, C[t], blocks)
+                c = _count_outcomes(cdf, g, U[0, t], rows, hit, hits, C[t], blocks)
                 x2 = code[g * AM + c]
                 np.less(x2, 0, out=d)                                                # entered an exit
                 d |= nt >= last                                                      # step_count + 1 >= max_steps
@@ -405,14 +398,7 @@ class TabularCollector:
             # no truncation possible in this batch: only exits end episodes, step counts follow in bulk
             for t in range(T):
                 g, d, x = X[t], D[t], X[t + 1]
-                if blocks is None:
-                    np.less_equal(np.take(cdf, g, axis=0, out=rows), U[0, t][:, None], out=hit)
-                    c = np.add.reduce(hits, axis=1, dtype=C.dtype, out=C[t])
-                elif blocks == "columns":
-                    np.less_equal(cdf[:, g], U[0, t], out=hit)
-                    c = np.add.reduce(hits, axis=0, dtype=C.dtype, out=C[t])
-                else:
-                    c = _count_blocks(cdf, g, U[0, t], rows, hit, hits, C[t], blocks)
+                c = _count_outcomes(cdf, g, U[0, t], rows, hit, hits, C[t], blocks)
                 x2 = code[g * AM + c]
                 np.less(x2, 0, out=d)
                 np.copyto(x, x2)
@@ -509,6 +495,18 @@ class TabularCollector:
 #: of float64, stay in L2; at R = 1000 this halves the per-run time of the loop, bench/bench_sweep.py)
 _ENV_BLOCK = 4096
 _ROW_LAYOUT_BYTES = 1 << 20  # joint cdf tables above 1 MiB take the row layout (TabularCollector._joint_cdf)
+
+
+def _count_outcomes(cdf, g, u, rows, hit, hits, out, blocks):
+    """``out[b] = #(cdf row g[b] <= u[b])``: each env's drawn outcome within its (run, state) row, for the
+    column layout (``blocks == "columns"``), the row layout (``None``) or the row layout in env blocks."""
+    if blocks is None:
+        np.less_equal(np.take(cdf, g, axis=0, out=rows), u[:, None], out=hit)
+        return np.add.reduce(hits, axis=1, dtype=out.dtype, out=out)
+    if blocks == "columns":
+        np.less_equal(cdf[:, g], u, out=hit)
+        return np.add.reduce(hits, axis=0, dtype=out.dtype, out=out)
+    return _count_blocks(cdf, g, u, rows, hit, hits, out, blocks)
 
 
 def _count_blocks(cdf, g, u, rows, hit, hits, out, blocks):

@@ -9,14 +9,14 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.objectives import LossModule
 
 from ..modules import TabularCostQ
+from ._discount import DiscountedLoss
 
 __all__ = ["ConstraintQLoss"]
 
 
-class ConstraintQLoss(LossModule):
+class ConstraintQLoss(DiscountedLoss):
     """TD loss of the constraint Q-function, eq. (2.29)-(2.31).
 
     ``J = sum_{(s, a, s') in B} w 1/2 ||Q_Psi(s, a) - y(s, a, s')||^2`` (summed over the ``K`` costs and
@@ -88,16 +88,6 @@ class ConstraintQLoss(LossModule):
         self.normalise = normalise
         self._terminal = None if terminal is None else terminal.detach().bool().clone()
         self.gamma = 0.9
-
-    def _forward_value_estimator_keys(self, **kwargs) -> None:
-        pass
-
-    def make_value_estimator(self, value_type=None, gamma: float = 0.9, **hyperparams) -> ConstraintQLoss:
-        """Set the discount of the TD target (eq. (2.29))."""
-        if not 0 < gamma < 1:
-            raise ValueError(f"gamma must satisfy 0 < gamma < 1, got {gamma}")
-        self.gamma = float(gamma)
-        return self
 
     @torch.no_grad()
     def targets(self, td: TensorDictBase):

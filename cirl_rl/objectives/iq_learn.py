@@ -12,9 +12,9 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.objectives import LossModule
 
 from ..modules import TabularSoftQ, soft_state_value
+from ._discount import DiscountedLoss
 
 __all__ = ["IQLearnLoss", "recovered_reward"]
 
@@ -36,7 +36,7 @@ def _flat(x: torch.Tensor, R: int) -> np.ndarray:
     return x.detach().numpy().reshape(R, -1)
 
 
-class IQLearnLoss(LossModule):
+class IQLearnLoss(DiscountedLoss):
     """Inverse soft-Q learning (IQ-Learn, Garg et al. 2021) on a tabular ``Q_r``, eq. (2.25)-(2.28).
 
     The objective to maximise (eq. (2.25)) is
@@ -181,16 +181,6 @@ class IQLearnLoss(LossModule):
     def needs_policy_batch(self) -> bool:
         """True when the input must hold a ``"policy"`` batch (``second_term="value"`` or the chi2 mixture)."""
         return self.second_term == "value" or (self.mixture and self.divergence == "chi2")
-
-    def _forward_value_estimator_keys(self, **kwargs) -> None:
-        pass
-
-    def make_value_estimator(self, value_type=None, gamma: float = 0.9, **hyperparams) -> IQLearnLoss:
-        """Set the discount of eq. (2.25)-(2.28)."""
-        if not 0 < gamma < 1:
-            raise ValueError(f"gamma must satisfy 0 < gamma < 1, got {gamma}")
-        self.gamma = float(gamma)
-        return self
 
     # ------------------------------------------------------------------ weights (no gradient)
     def _sample_weights(self, td: TensorDictBase, R: int, S: int, A: int, expert: bool) -> dict:

@@ -8,14 +8,14 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.objectives import LossModule
 
 from ..modules import TabularSoftQ, soft_state_value
+from ._discount import DiscountedLoss
 
 __all__ = ["SoftQLoss"]
 
 
-class SoftQLoss(LossModule):
+class SoftQLoss(DiscountedLoss):
     """Soft Q-learning loss for policy evaluation, eq. (2.14)-(2.17).
 
     ``J_Q = 1/|B| sum_{(s, a, s') in B} 1/2 (Q(s, a) - y(s, a, s'))^2`` with the target (eq. (2.15))
@@ -89,16 +89,6 @@ class SoftQLoss(LossModule):
         """Declare the absorbing exits ``[S]``: a transition into one bootstraps from ``V_exit`` (same
         targets as reading ``("next", "terminated")``, one lookup fewer on the hot path)."""
         self._terminal = None if terminal is None else terminal.bool()
-        return self
-
-    def _forward_value_estimator_keys(self, **kwargs) -> None:
-        pass
-
-    def make_value_estimator(self, value_type=None, gamma: float = 0.9, **hyperparams) -> SoftQLoss:
-        """Set the discount; the target is the one-step soft TD target of eq. (2.15)."""
-        if not 0 < gamma < 1:
-            raise ValueError(f"gamma must satisfy 0 < gamma < 1, got {gamma}")
-        self.gamma = float(gamma)
         return self
 
     @torch.no_grad()
