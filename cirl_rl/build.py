@@ -34,7 +34,8 @@ from .averaging import IterateAverager
 from .cmdp import TabularCMDP
 from .config import Config, ConfigError
 from .critics import CRITICS, BuildContext, Critic, check_options, config_errors
-from .estimators import ESTIMATORS, ExactOccupancy, PolicySystemCache, SampledOccupancy, _Projections
+from .estimation import empirical_occupancy
+from .estimators import ExactOccupancy, PolicySystemCache, SampledOccupancy, _Projections
 from .expert_data import ExpertBuffer, expert_target
 from .features import FEATURES, make_features
 from .modules import ConstraintTerm, LinearReward, RewardRelabel
@@ -163,8 +164,6 @@ def build(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
     with config_errors("runs"):
         expert = ExpertBuffer(demos, R, batch=int(cfg.expert.batch), seed=int(cfg.seed))
     sampled = cfg.occupancy == "sampled"
-    from .estimation import empirical_occupancy
-
     expert_mu_hat = empirical_occupancy(expert.demos, S, A, gamma)                                   # [R, S, A]
     target_mu = expert_target(cfg.expert.target, expert.demos, cmdp, sampled=sampled,
                               max_steps=int(cfg.collector.max_steps),
@@ -194,11 +193,10 @@ def build(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
     with config_errors("loss.policy", {"eta_pi": "optim.eta_pi"}):
         policy_step = make_policy_step(cfg.loss.policy, per_run_values(cfg.optim.eta_pi, R), beta, gamma)
     proj = _Projections(reward.feature_expectation if reward is not None else None, expectation_np, constraint.Psi)
-    if sampled:
+    if sampled:  # eq. (2.18) on the on-policy envs
         estimator = SampledOccupancy(proj, S, A, gamma, int(cfg.collector.max_steps), explore_batch=explore, dtype=dt)
-    else:
+    else:        # eq. (2.2) through the model
         estimator = ExactOccupancy(proj, systems, cmdp.nu0.to(dt))
-    assert set(ESTIMATORS) == {"sampled", "exact"}
     reward_step = NoDualStep() if reward is None or cfg.dual.reward == "none" else DUAL_REWARD_STEPS[cfg.dual.reward](
         per_run_values(cfg.optim.eta_w, R), projection=cfg.projection.kind,
         radius=per_run_values(cfg.projection.radius, R),
