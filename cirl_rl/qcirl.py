@@ -27,6 +27,7 @@ from tensordict import TensorDict
 from .config import Config, ConfigError
 from .critics import CRITICS, BuildContext, Critic, CriticSpec, check_options, make_qvalue
 from .modules import ConstraintTerm, TabularCostQ
+from .objectives._discount import numpy_view
 from .objectives.constraint_q import ConstraintQLoss
 from .objectives.iq_learn import IQLearnLoss, recovered_reward
 
@@ -106,13 +107,8 @@ class QCIRLCritic(Critic):
         _sgd_(self.qvalue.Q, self.eta["eta_q"])
         return {}
 
-    def _view(self, name: str, t: torch.Tensor) -> np.ndarray:
-        """A numpy view of ``t``, cached while ``t`` is the same tensor on the same storage."""
-        c = self.__dict__.setdefault("_views", {})
-        v = c.get(name)
-        if v is None or v[0] is not t or v[1] != t.data_ptr():
-            v = c[name] = (t, t.data_ptr(), t.detach().numpy())
-        return v[2]
+    def _view(self, name: str, t: torch.Tensor):
+        return numpy_view(self, name, t)
 
     def policy_q(self) -> torch.Tensor:
         """``Q = Q_r - xi^T Q_Psi`` ``[R, S, A]`` (eq. (2.24)), a new tensor."""

@@ -55,6 +55,16 @@ def tiny_cmdp(tiny_world):
     return TabularCMDP.from_world(tiny_world)
 
 
+@pytest.fixture(scope="session")
+def tiny_setup(tiny_cmdp):
+    """The tiny world's exact expert (beta 0.1) and 3000 demonstrations per run for 2 runs."""
+    from cirl_rl.experiment import make_expert, sample_demonstrations
+
+    expert = make_expert(tiny_cmdp, beta=0.1)
+    demos = sample_demonstrations(tiny_cmdp, expert.pi, 3000, horizon=60, seed=0, runs=2)
+    return tiny_cmdp, expert, demos
+
+
 def pytest_collection_modifyitems(config, items):
     """The slow tier (``@pytest.mark.slow``) runs only with CIRL_RUN_SLOW=1 (CI runs it if time allows)."""
     import os

@@ -5,25 +5,9 @@ import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict
+from test_trainer import _trainer
 
-from cirl_rl.config import ConfigError, load_config
-from cirl_rl.experiment import make_expert, sample_demonstrations
-from cirl_rl.trainer import CIRLTrainer
-
-QUIET = ["hooks.tensorboard=false", "hooks.progress=false", "hooks.checkpoint_every=0"]
-
-
-@pytest.fixture(scope="module")
-def tiny_setup(tiny_cmdp):
-    expert = make_expert(tiny_cmdp, beta=0.1)
-    demos = sample_demonstrations(tiny_cmdp, expert.pi, 3000, horizon=60, seed=0, runs=2)
-    return tiny_cmdp, expert, demos
-
-
-def _trainer(setup, name, overrides, tmp_path):
-    cmdp, expert, demos = setup
-    cfg = load_config(name, ["runs=2", "world=tiny"] + QUIET + overrides)
-    return CIRLTrainer(cfg, cmdp, expert, demos, tmp_path)
+from cirl_rl.config import ConfigError
 
 
 def test_q_cirl_learns_tiny_world(tiny_setup, tmp_path):

@@ -10,18 +10,11 @@ from torchrl.objectives import LossModule
 from cirl_rl import exact
 from cirl_rl.checkpoint import load_policy
 from cirl_rl.config import ConfigError, load_config
-from cirl_rl.experiment import make_expert, sample_demonstrations
+from cirl_rl.experiment import sample_demonstrations
 from cirl_rl.io import torch_load
 from cirl_rl.trainer import CIRLTrainer
 
 QUIET = ["hooks.tensorboard=false", "hooks.progress=false", "hooks.checkpoint_every=0"]
-
-
-@pytest.fixture(scope="module")
-def tiny_setup(tiny_cmdp):
-    expert = make_expert(tiny_cmdp, beta=0.1)
-    demos = sample_demonstrations(tiny_cmdp, expert.pi, 3000, horizon=60, seed=0, runs=2)
-    return tiny_cmdp, expert, demos
 
 
 def _trainer(setup, name, overrides, tmp_path):

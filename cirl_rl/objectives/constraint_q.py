@@ -147,14 +147,6 @@ class ConstraintQLoss(DiscountedLoss):
         G *= lr
         q -= G.reshape(q.shape)
 
-    def _view(self, name: str, t: torch.Tensor) -> np.ndarray:
-        """A numpy view of ``t``, cached while ``t`` is the same tensor on the same storage."""
-        c = self.__dict__.setdefault("_views", {})
-        v = c.get(name)
-        if v is None or v[0] is not t or v[1] != t.data_ptr():
-            v = c[name] = (t, t.data_ptr(), t.detach().numpy())
-        return v[2]
-
     def _plan(self, R: int, S: int, A: int, K: int, dtype):
         """What does not change between iterations (cached): keys, offsets, ``Psi`` rows, the exits."""
         key = (R, S, A, K, dtype, self.gamma, self.normalise, self.Psi.data_ptr(), self._terminal is None)

@@ -359,14 +359,6 @@ class IQLearnLoss(DiscountedLoss):
             G = self.qvalue.Q.grad.numpy()
         q -= lr * G.reshape(q.shape)
 
-    def _view(self, name: str, t: torch.Tensor) -> np.ndarray:
-        """A numpy view of ``t``, cached while ``t`` is the same tensor on the same storage."""
-        c = self.__dict__.setdefault("_views", {})
-        v = c.get(name)
-        if v is None or v[0] is not t or v[1] != t.data_ptr():
-            v = c[name] = (t, t.data_ptr(), t.detach().numpy())
-        return v[2]
-
     def _fixed_plan(self, R: int, S: int, A: int):
         """The constant part of the gradient for the fixed expert (``None`` where it does not apply).
 
