@@ -50,3 +50,10 @@ def test_bench_qcirl_prints_every_row(capsys):
     assert "SGDA-CIRL default config R=10" in out, out
     proj = [line for line in out.splitlines() if line.startswith("recipe")]
     assert len(proj) == 1 and float(proj[0].split("projected")[1].split()[0]) > 0, out
+
+
+def test_bench_unicycle_prints_rows(capsys):
+    _load("bench_unicycle").main(["--n", "1", "8", "--steps", "3", "--repeats", "2", "--device", "cpu"])
+    rows = [line.split() for line in capsys.readouterr().out.splitlines() if line.startswith(("6x6", "lab"))]
+    assert [(r[0], r[2]) for r in rows] == [("6x6", "1"), ("6x6", "8"), ("lab", "1"), ("lab", "8")], rows
+    assert all(float(r[3]) > 0 and float(r[5]) > 0 for r in rows), rows
