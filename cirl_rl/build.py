@@ -22,7 +22,6 @@ collector          ``collector.*``                         tabular or TorchRL ``
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -32,8 +31,9 @@ from . import qcirl as _qcirl  # noqa: F401  (registers loss.q=iq_learn, iq_rewa
 from . import stock_critic as _stock_critic  # noqa: F401  (registers loss.q=dqn)
 from .averaging import IterateAverager
 from .cmdp import TabularCMDP
+from .collectors import collector_state, load_collector_state
 from .config import Config, ConfigError
-from .critics import CRITICS, BuildContext, Critic, check_options, config_errors
+from .critics import CRITICS, BuildContext, check_options, config_errors
 from .estimation import empirical_occupancy
 from .estimators import ExactOccupancy, PolicySystemCache, SampledOccupancy, _Projections
 from .expert_data import ExpertBuffer, expert_target
@@ -41,11 +41,12 @@ from .features import FEATURES, make_features
 from .modules import ConstraintTerm, LinearReward, RewardRelabel
 from .objectives import POLICY_STEPS, Q_STEPS, make_policy_step
 from .objectives.dual import DUAL_CONSTRAINT_STEPS, DUAL_REWARD_STEPS, NoDualStep
+from .parts import Parts, TablePolicyUpdate
 from .policy import TabularPolicy
 from .schedule import StepSchedule
 from .schema import list_valued, per_run_values
 
-__all__ = ["Parts", "build", "check_config", "config_errors"]
+__all__ = ["Parts", "build", "check_config", "config_errors"]  # Parts: re-exported from cirl_rl.parts
 
 
 def _known(key: str, name: str, registry) -> None:
@@ -56,6 +57,10 @@ def _known(key: str, name: str, registry) -> None:
 def check_config(cfg: Config, gamma: float | None = None) -> None:
     """Every config error that does not need the data (the schema checked types and ranges); with the
     world's ``gamma``, also the steps whose valid range depends on it."""
+    if cfg.algorithm == "sac":
+        from .continuous.build import check_sac_config
+
+        return check_sac_config(cfg)
     _known("loss.q", cfg.loss.q, set(CRITICS) | set(Q_STEPS))
     _known("loss.policy", cfg.loss.policy, POLICY_STEPS)
     _known("reward.features", cfg.reward.features, FEATURES)
@@ -107,38 +112,17 @@ def _check_per_run(cfg: Config) -> None:
                           "(eta = (1-gamma)/beta); give one number or use loss.policy=npg")
 
 
-@dataclass
-class Parts:
-    """Everything the loop iterates over (see the module docstring)."""
-
-    reward: LinearReward | None
-    constraint: ConstraintTerm
-    policy: TabularPolicy
-    critic: Critic
-    policy_step: Any
-    estimator: Any
-    reward_step: Any
-    constraint_step: Any
-    averager: IterateAverager
-    schedule: StepSchedule
-    base_eta: dict[str, float]
-    eta_owners: dict[str, Callable[[float], None]]
-    collector: Any
-    expert: ExpertBuffer
-    expert_mu_hat: torch.Tensor
-    expert_target_mu: torch.Tensor
-    phi_E: torch.Tensor | None
-    budget: torch.Tensor
-    relabel: RewardRelabel | None = None
-    extras: dict[str, Any] = field(default_factory=dict)
-
-
 def _dtype(name: str) -> torch.dtype:
     return {"float32": torch.float32, "float64": torch.float64}[name]
 
 
 def build(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
-    """The pieces of one learner for ``cmdp`` and its demonstrations ``[R, N, T]`` or ``[N, T]``."""
+    """The pieces of one learner for ``cmdp`` and its demonstrations ``[R, N, T]`` or ``[N, T]`` (continuous
+    ones for ``algorithm: sac``, whose pieces :func:`cirl_rl.continuous.build.build_sac` makes)."""
+    if cfg.algorithm == "sac":
+        from .continuous.build import build_sac
+
+        return build_sac(cfg, cmdp, demos)
     check_config(cfg, cmdp.gamma)
     R, S, A = int(cfg.runs), cmdp.n_states, cmdp.n_actions
     dt = _dtype(cfg.dtype)
@@ -221,10 +205,11 @@ def build(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
     collector = _collector(cfg, cmdp, policy, R, explore) if needs_samples else None
     relabel = RewardRelabel(shaped_reward, gamma) if cfg.collector.write_reward else None
     return Parts(reward=reward, constraint=constraint, policy=policy, critic=critic, policy_step=policy_step,
+                 policy_update=TablePolicyUpdate(policy_step),
                  estimator=estimator, reward_step=reward_step, constraint_step=constraint_step, averager=averager,
                  schedule=schedule, base_eta=base_eta, eta_owners=owners, collector=collector, expert=expert,
                  expert_mu_hat=expert_mu_hat, expert_target_mu=target_mu, phi_E=phi_E, budget=cmdp.budget.to(dt),
-                 relabel=relabel, extras={"action_rng": action_rng, "shaped_reward": shaped_reward})
+                 relabel=relabel, save_collector=collector_state, load_collector=load_collector_state, extras={"action_rng": action_rng, "shaped_reward": shaped_reward})
 
 
 def _collector(cfg: Config, cmdp: TabularCMDP, policy: TabularPolicy, R: int, explore: int):

@@ -221,7 +221,12 @@ class EarlyStopHook(Hook):
 
 
 class ProgressBarHook(Hook):
-    """A tqdm progress bar with the latest mean metrics."""
+    """A tqdm progress bar with the latest mean metrics (those of :data:`SHOWN` the evaluation has)."""
+
+    #: (metric, label, mean or max over runs, format)
+    SHOWN = (("occupancy_l1", "occ_l1", "mean", "{:.4f}"), ("success_rate", "success", "mean", "{:.2f}"),
+             ("discounted_return", "return", "mean", "{:.3g}"), ("reward_distance", "r_dist", "mean", "{:.3f}"),
+             ("constraint_violation", "viol", "max", "{:.1e}"))
 
     def __init__(self, every: int = 500, disable: bool | None = None):
         self.every, self.disable = int(every), disable
@@ -238,9 +243,9 @@ class ProgressBarHook(Hook):
             self.bar.update(it + 1 - self.bar.n)
             if trainer.last_eval is not None:
                 ev = trainer.last_eval
-                self.bar.set_postfix(occ_l1=f"{float(ev['occupancy_l1'].mean()):.4f}",
-                                     r_dist=f"{float(ev['reward_distance'].mean()):.3f}",
-                                     viol=f"{float(ev['constraint_violation'].max()):.1e}", refresh=False)
+                shown = {name: fmt.format(float(getattr(ev[key], how)())) for key, name, how, fmt in self.SHOWN
+                         if key in ev}
+                self.bar.set_postfix(shown, refresh=False)
 
     def on_end(self, trainer):
         if self.bar is not None:

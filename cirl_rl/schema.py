@@ -133,9 +133,45 @@ class Hooks:
     progress: bool = _bool(True)
     early_stop: bool = _bool(False)
     early_stop_metric: str = _str("occupancy_l1", choices=("reward_gap", "occupancy_l1", "occupancy_l1_empirical",
-                                                           "reward_distance", "constraint_violation", "w_norm", "xi"))
+                                                           "reward_distance", "constraint_violation", "w_norm", "xi",
+                                                           "success_rate", "discounted_return", "discounted_cost"))
     early_stop_patience: int = _num(20, ge=2, integer=True)
     early_stop_tol: float = _num(0.0, ge=0)
+
+
+@dataclass
+class Env:
+    """The continuous env of ``algorithm: sac`` (:class:`cirl_rl.envs.unicycle.UnicycleParams`), and its envs per run."""
+
+    dt: float = _num(0.1, gt=0, doc="seconds per step")
+    v_max: float | None = _num(None, gt=0, none=True, doc="|v| bound, m/s; null: the Jetbot's wheel limit")
+    omega_max: float = _num(3.0, gt=0, doc="|omega| bound, rad/s")
+    noise_rel: float = _num(0.05, ge=0, doc="multiplicative actuation noise")
+    noise_abs: float = _num(0.005, ge=0, doc="additive actuation noise")
+    max_steps: int = _num(300, ge=1, integer=True, doc="episode truncation")
+    gamma: float | None = _num(None, gt=0, lt=1, none=True, doc="per-step discount; null: world gamma per cell")
+    solid: list = _strlist([], doc="constraint ids whose segments are walls too")
+    start_jitter: float = _num(0.0, ge=0, le=0.5, doc="start offset from the cell centre, fraction of a cell")
+    num_envs: int = _num(4, ge=1, integer=True, doc="training envs per run")
+    eval_episodes: int = _num(32, ge=1, integer=True, doc="episodes per run of each evaluation")
+
+
+@dataclass
+class SAC:
+    """SAC-CIRL's networks and losses (``algorithm: sac``)."""
+
+    reward: str = _str("cirl", choices=("cirl", "true"), doc="cirl: the learned Lagrangian reward; true: plain SAC")
+    hidden: int = _num(128, ge=1, integer=True)
+    depth: int = _num(2, ge=1, integer=True)
+    lr_actor: float = _num(3e-4, gt=0)
+    lr_q: float = _num(3e-4, gt=0)
+    batch_size: int = _num(256, ge=1, integer=True, doc="transitions per run per update")
+    buffer_size: int = _num(200_000, ge=1, integer=True, doc="replay capacity, transitions per run")
+    frames_per_batch: int = _num(1, ge=1, integer=True, doc="steps per env per iteration")
+    init_random_frames: int = _num(2000, ge=0, integer=True, doc="uniform random steps per run before learning")
+    tau: float = _num(0.005, gt=0, le=1, doc="SoftUpdate of the target critics")
+    alpha: float | None = _num(None, gt=0, none=True, doc="fixed entropy temperature; null: beta")
+    window: int = _num(20, ge=1, integer=True, doc="episodes the feature/cost estimate averages (EMA)")
 
 
 @dataclass
@@ -155,7 +191,7 @@ class TrainConfig:
     """The whole training config (``recipes/configs/sgda_cirl.yaml`` documents each key)."""
 
     config_name: str = _str("sgda_cirl")
-    algorithm: str = _str("sgda", choices=("sgda", "gda", "q"))
+    algorithm: str = _str("sgda", choices=("sgda", "gda", "q", "sac"))
     world: str = _str("envs/gridworld_6x6.json")
     runs: int = _num(10, ge=1, integer=True)
     seed: int = _num(0, integer=True)
@@ -176,6 +212,8 @@ class TrainConfig:
     projection: Projection = _section(Projection)
     dual: Dual = _section(Dual)
     hooks: Hooks = _section(Hooks)
+    env: Env = _section(Env)
+    sac: SAC = _section(SAC)
     summary: Summary = _section(Summary)
     output: Output = _section(Output)
 

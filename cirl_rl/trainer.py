@@ -1,5 +1,5 @@
-"""The CIRL training loop: one loop for GDA-CIRL (Algorithm 1), SGDA-CIRL (Algorithm 2) and Q-CIRL
-(Algorithm 3). The pieces are built from the config by :mod:`cirl_rl.build`; this module only iterates.
+"""The CIRL training loop: one loop for GDA-CIRL (Algorithm 1), SGDA-CIRL (Algorithm 2), Q-CIRL
+(Algorithm 3) and SAC-CIRL (continuous control, :mod:`cirl_rl.continuous`). The pieces are built from the config by :mod:`cirl_rl.build`; this module only iterates.
 
 One iteration (:meth:`CIRLTrainer.step`):
 
@@ -36,10 +36,10 @@ import torch
 
 from .build import build
 from .cmdp import TabularCMDP
-from .collectors import collector_state, load_collector_state
 from .config import Config
 from .features import is_state_only
 from .hooks import HOOKS, Hook
+from .policy import TabularPolicy
 from .schema import per_run_values
 
 __all__ = ["CHECKPOINT_FORMAT", "CIRLTrainer", "ExpertInfo"]
@@ -80,7 +80,8 @@ class CIRLTrainer:
         self.reward, self.constraint, self.policy, self.critic = p.reward, p.constraint, p.policy, p.critic
         self.collector, self.expert_data = p.collector, p.expert
         self.expert_mu_hat = p.expert_mu_hat            # [R, S, A], eq. (2.9) on all demonstrations
-        self.reward_is_state_only = (is_state_only(cfg.reward.features) if p.reward is not None
+        self.reward_is_state_only = (p.state_only if p.state_only is not None else
+                                     is_state_only(cfg.reward.features) if p.reward is not None
                                      else bool(getattr(p.critic, "state_only", False)))
         self.iteration = 0
         self.history: dict[str, list] = {}
@@ -91,7 +92,7 @@ class CIRLTrainer:
 
     def _make_hooks(self) -> list[Hook]:
         h = self.cfg.hooks
-        hooks: list[Hook] = [HOOKS["evaluation"](every=h.eval_every)]
+        hooks: list[Hook] = [HOOKS[self.parts.evaluation](every=h.eval_every)]
         if h.early_stop:
             hooks.append(HOOKS["early_stop"](metric=h.early_stop_metric, patience=h.early_stop_patience,
                                              tol=h.early_stop_tol))
@@ -124,8 +125,7 @@ class CIRLTrainer:
             p.relabel(batch)                                            # ("next", "reward") = r_w - xi^T psi
         self.last_batch, self.last_expert_batch = batch, expert
         info = self.critic.update(batch, expert)                        # Q step(s)
-        log_pi = self.policy.log_probs
-        log_pi.copy_(p.policy_step(log_pi, self.critic.policy_q()))     # policy step, eq. (2.10) / (2.5)
+        info.update(p.policy_update(self.policy, self.critic))          # policy step, eq. (2.10) / (2.5) / SAC actor
         est = p.estimator(self.policy, batch)                           # phi_pi[R, D], c_pi[R, K]
         info.update(p.reward_step(self.reward.w if self.reward is not None else None, est.phi, p.phi_E))
         info.update(p.constraint_step(self.constraint.xi, est.c, p.budget))
@@ -165,8 +165,11 @@ class CIRLTrainer:
         """What the reported iterate is, in words (``summary.json``'s ``reported_iterate``)."""
         return self.parts.averager.rule(self.max_iter)
 
-    def output_policy(self) -> torch.Tensor:
-        """The policy reported and saved as the result, ``[R, S, A]`` (averaged when ``average > 0``)."""
+    def output_policy(self):
+        """The policy reported and saved as the result, ``[R, S, A]`` (averaged when ``average > 0``); a
+        continuous learner's actor module itself."""
+        if "policy" not in self.parts.averager.sources:
+            return self.policy
         return self.parts.averager.get("policy")
 
     def output_w(self) -> torch.Tensor | None:
@@ -192,14 +195,11 @@ class CIRLTrainer:
         R = self.R
         st = {
             "iteration": self.iteration,
-            "Q": self.critic.policy_q().clone(),
             "critic": self.critic.state_dict(),
-            "policy_log_probs": self.policy.log_probs.detach().clone(),
             "w": self.reward.w.detach().clone() if self.reward is not None else torch.zeros(R, 0),
             "xi": self.constraint.xi.detach().clone(),
             "reward": self.output_reward().clone(),
             "averages": p.averager.state_dict(),
-            "policy_avg_probs": p.averager.avg["policy"].clone(),
             "w_avg": p.averager.avg["w"].clone() if "w" in p.averager.avg else torch.zeros(R, 0),
             "history": {k: (torch.as_tensor(np.stack(v)) if k != "iteration" else torch.as_tensor(v))
                         for k, v in self.history.items()},
@@ -207,15 +207,23 @@ class CIRLTrainer:
             "estimator": p.estimator.state_dict(),
             "expert_buffer": self.expert_data.state_dict(),
         }
-        if self.collector is not None:
-            st["collector"] = collector_state(self.collector)
+        if isinstance(self.policy, TabularPolicy):  # the tabular result, as cirl_rl.checkpoint and the robot read it
+            st.update({"Q": self.critic.policy_q().clone(), "policy_log_probs": self.policy.log_probs.detach().clone(),
+                       "policy_avg_probs": p.averager.avg["policy"].clone()})
+        else:                                       # a neural policy: its module's state
+            st["policy"] = {k: v.detach().clone() for k, v in self.policy.state_dict().items()}
+        if self.collector is not None and p.save_collector is not None:
+            st["collector"] = p.save_collector(self.collector)
         return st
 
     def load_state_dict(self, st: dict[str, Any]) -> None:
         p = self.parts
         with torch.no_grad():
             self.critic.load_state_dict(st["critic"] if "critic" in st else {"Q": st["Q"]})
-            self.policy.log_probs.copy_(st["policy_log_probs"])
+            if "policy" in st:
+                self.policy.load_state_dict(st["policy"])
+            else:
+                self.policy.log_probs.copy_(st["policy_log_probs"])
             if self.reward is not None:
                 self.reward.w.copy_(st["w"])
             self.constraint.xi.copy_(st["xi"])
@@ -230,8 +238,8 @@ class CIRLTrainer:
             hs = hooks.get(type(h).__name__) if isinstance(hooks, dict) else (hooks[i] if i < len(hooks) else None)
             if hs is not None:
                 h.load_state_dict(hs)
-        if self.collector is not None and "collector" in st:
-            load_collector_state(self.collector, st["collector"])
+        if self.collector is not None and "collector" in st and p.load_collector is not None:
+            p.load_collector(self.collector, st["collector"])
         est = st.get("estimator")
         if est is None and "occupancy_starts" in st:  # checkpoints before the estimator object
             est = {"starts": st["occupancy_starts"]}

@@ -86,6 +86,31 @@ hooks:
   early_stop_patience: 20
   early_stop_tol: 0.0
 
+env:                         # the continuous env (algorithm: sac only; cirl_rl/envs/unicycle.py)
+  dt: 0.1                    # seconds per step (the lab controller's 10 Hz)
+  v_max: null                # |v| bound, m/s; null: the Jetbot's wheel limit (0.732 m/s)
+  omega_max: 3.0             # |omega| bound, rad/s
+  noise_rel: 0.05            # actuation noise: v (1 + noise_rel e1) + noise_abs e2, the same for omega
+  noise_abs: 0.005
+  max_steps: 300             # episode truncation
+  gamma: null                # per-step discount; null: world gamma ** (dt v_max / gridsize), one cell = one tabular step
+  solid: []                  # constraint ids whose segments are walls as well (the lab maze: [walls])
+  start_jitter: 0.0          # start offset from the start cell's centre, fraction of a cell
+  num_envs: 4                # training envs per run
+  eval_episodes: 32          # episodes per run of each evaluation
+sac:                         # SAC-CIRL (algorithm: sac only; cirl_rl/continuous/sac.py)
+  reward: cirl               # cirl: the learned Lagrangian reward r_w - xi^T psi | true: plain SAC on the env's reward
+  hidden: 128                # units per hidden layer (actor and critics; one network per run)
+  depth: 2                   # hidden layers
+  lr_actor: 0.0003
+  lr_q: 0.0003
+  batch_size: 256            # transitions per run per update
+  buffer_size: 200000        # replay capacity, transitions per run
+  frames_per_batch: 1        # steps per env per iteration (one SAC update per iteration)
+  init_random_frames: 2000   # uniform random steps per run before learning
+  tau: 0.005                 # SoftUpdate of the target critics
+  alpha: null                # fixed entropy temperature; null: beta
+  window: 20                 # completed episodes the policy's feature and cost estimate averages (EMA)
 summary:                     # time-to-accuracy in summary.json: the first evaluation after which a run stays at
   target_occupancy_l1: null  # or below this occupancy L1 (null: the thesis's final value for the algorithm)
   target_reward_distance: null  # and this reward distance (null: the thesis's final value)

@@ -1,0 +1,100 @@
+"""The actor and critic networks of SAC-CIRL, one independent network per run, ``R`` in front.
+
+The tabular learners hold ``R`` runs as one set of tensors (``Q[R, S, A]``); the neural ones do the same
+with :class:`EnsembleLinear`: a layer whose weight is ``[R, in, out]``, applied by one batched matrix
+product to inputs ``[R, *, in]``. Run ``r``'s output depends only on run ``r``'s weights and inputs, so
+``R`` seeds train in one process as ``R`` independent networks (their gradients do not mix; with Adam,
+which is invariant to the loss's ``1 / R`` scale, each run follows its own trajectory).
+
+:func:`make_actor` builds TorchRL's ``ProbabilisticActor`` with a ``TanhNormal`` over the env's action
+box, :func:`make_qvalue` a ``ValueOperator`` ``Q(s, a)``; both are what ``torchrl.objectives.SACLoss``
+takes (it stacks two Q networks and maps over them with ``vmap``, which batched products support).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from tensordict.nn import NormalParamExtractor, TensorDictModule
+from torch import nn
+
+__all__ = ["EnsembleLinear", "EnsembleMLP", "make_actor", "make_qvalue", "select_run"]
+
+
+class EnsembleLinear(nn.Module):
+    """``y[r] = x[r] @ W[r] + b[r]`` for ``R`` independent linear layers.
+
+    Args:
+        runs: ``R``. in_features, out_features: sizes.
+
+    Shapes: input ``[R, *, in]``, output ``[R, *, out]``. Initialised per run as ``nn.Linear``
+    (uniform in ``+-1/sqrt(in)``).
+    """
+
+    def __init__(self, runs: int, in_features: int, out_features: int, generator: torch.Generator | None = None):
+        super().__init__()
+        bound = 1.0 / math.sqrt(in_features)
+        self.weight = nn.Parameter(torch.empty(runs, in_features, out_features).uniform_(-bound, bound,
+                                                                                        generator=generator))
+        self.bias = nn.Parameter(torch.empty(runs, 1, out_features).uniform_(-bound, bound, generator=generator))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        R = self.weight.shape[0]
+        lead = x.shape[1:-1]
+        y = torch.baddbmm(self.bias, x.reshape(R, -1, x.shape[-1]), self.weight)
+        return y.reshape(R, *lead, y.shape[-1])
+
+
+class EnsembleMLP(nn.Module):
+    """``R`` independent MLPs (ReLU hidden layers, linear output) over inputs ``[R, *, in]``.
+
+    Several inputs are concatenated on the last dim (``Q(s, a)`` takes ``(observation, action)``).
+    """
+
+    def __init__(self, runs: int, in_features: int, out_features: int, hidden: int = 128, depth: int = 2,
+                 generator: torch.Generator | None = None):
+        super().__init__()
+        sizes = [in_features] + [hidden] * depth + [out_features]
+        self.layers = nn.ModuleList(EnsembleLinear(runs, a, b, generator) for a, b in zip(sizes[:-1], sizes[1:]))
+
+    def forward(self, *xs: torch.Tensor) -> torch.Tensor:
+        x = torch.cat(xs, -1) if len(xs) > 1 else xs[0]
+        for i, layer in enumerate(self.layers):
+            x = layer(x)
+            if i < len(self.layers) - 1:
+                x = torch.relu(x)
+        return x
+
+
+def make_actor(runs: int, obs_dim: int, action_low: torch.Tensor, action_high: torch.Tensor, hidden: int = 128,
+               depth: int = 2, generator: torch.Generator | None = None):
+    """SAC's squashed-Gaussian actor ``a = tanh(u)`` rescaled to ``[low, high]``, ``u ~ N(mu(s), sigma(s))``.
+
+    Returns a ``ProbabilisticActor`` reading ``"observation"`` ``[R, *, obs_dim]`` and writing ``"action"``
+    (and ``"action_log_prob"``); its mode (``ExplorationType.DETERMINISTIC``) is the deterministic policy.
+    """
+    from torchrl.modules import ProbabilisticActor, TanhNormal
+
+    act_dim = int(action_low.numel())
+    net = nn.Sequential(EnsembleMLP(runs, obs_dim, 2 * act_dim, hidden, depth, generator),
+                        NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=1e-3))
+    module = TensorDictModule(net, in_keys=["observation"], out_keys=["loc", "scale"])
+    return ProbabilisticActor(module, in_keys=["loc", "scale"], out_keys=["action"], distribution_class=TanhNormal,
+                              distribution_kwargs={"low": action_low.clone(), "high": action_high.clone()},
+                              return_log_prob=True)
+
+
+def make_qvalue(runs: int, obs_dim: int, act_dim: int, hidden: int = 128, depth: int = 2,
+                generator: torch.Generator | None = None):
+    """``Q(s, a)`` as a ``ValueOperator`` reading ``("observation", "action")``, writing ``"state_action_value"``."""
+    from torchrl.modules import ValueOperator
+
+    return ValueOperator(EnsembleMLP(runs, obs_dim + act_dim, 1, hidden, depth, generator),
+                         in_keys=["observation", "action"])
+
+
+def select_run(state_dict: dict[str, torch.Tensor], run: int) -> dict[str, torch.Tensor]:
+    """One run's weights of an ensemble ``state_dict`` (every ``EnsembleLinear`` tensor is ``[R, ...]``),
+    as the state of an ``R = 1`` network."""
+    return {k: v[run:run + 1].clone() for k, v in state_dict.items()}
