@@ -29,6 +29,8 @@ from .world import World, world_from_dict
 __all__ = ["DemoWorldMismatchError", "Demonstrations", "load_demonstrations", "save_demonstrations"]
 
 FORMAT = "cirl_rl.demonstrations/1"
+#: the continuous demonstrations of :mod:`cirl_rl.continuous.expert` (refused here with a pointer to their loader)
+CONTINUOUS_FORMAT = "cirl_rl.continuous_demos/1"
 
 
 class DemoWorldMismatchError(InputError):
@@ -129,6 +131,10 @@ def load_demonstrations(path: str | Path, world: World | None = None) -> Demonst
     if is_rosbag2(path):
         return load_bag_demonstrations(path, world)
     data = torch_load(path, "demonstrations file")
+    if isinstance(data, dict) and data.get("format") == CONTINUOUS_FORMAT:
+        raise InputError(f"{path}: is a continuous demonstrations file ({CONTINUOUS_FORMAT!r}, poses in metres), "
+                         f"not a tabular one; load it with "
+                         f"cirl_rl.continuous.expert.load_continuous_demonstrations(path, world, params)")
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise InputError(f"{path}: not a cirl-rl demonstrations file (field 'format' should be {FORMAT!r}); "
                          f"make one with `python recipes/make_expert.py`")

@@ -1,0 +1,205 @@
+"""The continuous expert (cirl_rl/continuous/expert.py): tracking law, demonstrations, files, metrics."""
+
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from cirl_rl.continuous.expert import (
+    DemoParamsMismatchError,
+    TrackingExpert,
+    TrackingGains,
+    collect_demonstrations,
+    discounted_cost_expectation,
+    discounted_feature_expectation,
+    evaluate_policy,
+    kanayama_control,
+    load_continuous_demonstrations,
+    rollout_metrics,
+    save_continuous_demonstrations,
+)
+from cirl_rl.demos import DemoWorldMismatchError, load_demonstrations, save_demonstrations
+from cirl_rl.io import InputError
+
+unicycle = pytest.importorskip("cirl_rl.envs.unicycle")
+
+
+@pytest.fixture(scope="module")
+def expert6(cmdp6):
+    from cirl_rl import exact
+    from cirl_rl.experiment import make_expert
+
+    e = make_expert(cmdp6, 0.1)
+    return e.pi, float(exact.expected_costs(e.mu, cmdp6.Psi, cmdp6.gamma)[0])
+
+
+@pytest.fixture(scope="module")
+def demos6(world6, expert6):
+    params = unicycle.UnicycleParams()
+    return collect_demonstrations(world6, expert6[0], 64, params, seed=0), params
+
+
+# ----------------------------------------------------------------------------- the tracking law
+def test_kanayama_turns_on_the_spot_then_drives_within_bounds():
+    g = TrackingGains()
+    pose = torch.tensor([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    ref = torch.tensor([[0.0, 1.0, math.pi / 2],     # target to the left: turn on the spot, counter-clockwise
+                        [1.0, 0.0, 0.0],             # straight ahead: drive, no turn
+                        [1.0, 0.1, 0.0],             # ahead, a bit to the left: drive and steer left
+                        [0.01, 0.0, 0.0]])           # nearly there: slow
+    a = kanayama_control(pose, ref, torch.tensor([0.7, 0.7, 0.7, 0.0]), g, gridsize=1.0, v_max=0.7, omega_max=3.0)
+    assert a[0, 0] == 0 and a[0, 1] > 0
+    assert a[1, 0] == pytest.approx(0.7) and a[1, 1] == pytest.approx(0.0)
+    assert a[2, 0] > 0 and a[2, 1] > 0
+    assert 0 < a[3, 0] < 0.05
+    assert (a[:, 0] >= 0).all() and (a[:, 0] <= 0.7).all() and (a[:, 1].abs() <= 3.0).all()
+
+
+def test_expert_targets_the_intended_neighbour_and_keeps_legs(world6):
+    """Greedy: at an episode start the target is move(s, argmax pi); the target is kept until reached."""
+    S, A = world6.n_states, world6.n_actions
+    pi = torch.zeros(S, A)
+    pi[:, 1] = 1.0  # always +x
+    ex = TrackingExpert(world6, pi, unicycle.UnicycleParams(), greedy=True)
+    s0, s_edge = world6.state_index(1, 2), world6.state_index(5, 2)
+    td = TensorDict(pose=torch.tensor([[1.0, 2.0, math.pi / 2], [5.0, 2.0, 0.0]]), cell=torch.tensor([s0, s_edge]),
+                    step_count=torch.zeros(2, 1, dtype=torch.long), batch_size=[2])
+    a = ex(td)["action"]
+    assert ex._state["target"].tolist() == [world6.state_index(2, 2), s_edge]  # off the grid: stays
+    assert a[0, 0] == 0 and a[0, 1] < 0                                     # turns right towards +x first
+    assert a[1].abs().max() == 0                                           # a stay leg does not move
+    td2 = td.clone()
+    td2["step_count"] += 1
+    td2["pose"][0] = torch.tensor([1.5, 2.0, 0.0])
+    ex(td2)
+    assert ex._state["target"][0] == world6.state_index(2, 2)              # half way: same target
+
+
+# ----------------------------------------------------------------------------- the expert in the env
+def test_expert_reaches_an_exit_and_keeps_near_the_tabular_cost(world6, demos6, expert6):
+    td, params = demos6
+    env_gamma = unicycle.resolved_gamma(world6, params)
+    m = rollout_metrics(td, env_gamma)
+    tau = unicycle.cell_time(world6, params)
+    budget = unicycle.continuous_budget(world6, params)
+    print(f"\n6x6 expert, 64 episodes: success {float(m['success_rate']):.3f}, return "
+          f"{float(m['discounted_return']):.3f}, cost {m['discounted_cost'].tolist()} (tabular cost x tau "
+          f"{expert6[1] * tau:.4f}, budget {budget.tolist()}), length {float(m['episode_length']):.1f}")
+    assert td.batch_size[0] == 64 and td.batch_size[1] <= params.max_steps
+    assert float(m["success_rate"]) >= 0.9
+    assert float(m["discounted_cost"][0]) <= 2.0 * expert6[1] * tau + 1e-3  # near the tabular expert's
+    # rows are one episode each: valid steps form a prefix that ends at the first done
+    mask, done = td["mask"], td["next", "done"].squeeze(-1)
+    assert mask[:, 0].all() and (mask[:, 1:] <= mask[:, :-1]).all()
+    assert (done & mask).sum(-1).le(1).all()
+    assert td["step_count"][mask].max() < params.max_steps
+    assert torch.equal(discounted_cost_expectation(td, env_gamma), m["discounted_cost"])
+    for key in ("observation", "action", "pose", "cell", "step_count", ("next", "observation"), ("next", "pose"),
+                ("next", "cell"), ("next", "reward"), ("next", "constraint_cost"), ("next", "terminated"),
+                ("next", "truncated"), ("next", "done")):
+        assert key in td.keys(True), key
+    assert td["action"][..., 0].abs().max() <= params.v_max + 1e-6
+
+
+def test_evaluate_policy_batches_runs(world6, expert6):
+    params = unicycle.UnicycleParams()
+    ex = TrackingExpert(world6, expert6[0], params, seed=1)
+    m = evaluate_policy(world6, ex, params, n_episodes=8, seed=1, batch=(2,))
+    assert m["success_rate"].shape == (2,) and m["discounted_cost"].shape == (2, len(world6.constraint_ids))
+    assert (m["success_rate"] >= 0.5).all() and (m["episode_length"] > 0).all()
+
+
+def test_expert_drives_a_torchrl_collector(world6, expert6):
+    from torchrl.collectors import Collector
+
+    params = unicycle.UnicycleParams()
+    env = unicycle.UnicycleEnv(world6, params, batch_size=(4,), seed=0)
+    ex = TrackingExpert(world6, expert6[0], params)
+    col = Collector(env, ex, frames_per_batch=4 * 30, total_frames=4 * 30, auto_register_policy_transforms=False)
+    for batch in col:
+        assert batch["action"].shape == (4, 30, 2)
+    col.shutdown()
+
+
+# ----------------------------------------------------------------------------- files
+def test_demos_round_trip_and_fingerprint_checks(tmp_path, world6, lab_world, demos6):
+    td, params = demos6
+    path = save_continuous_demonstrations(tmp_path / "demos.pt", td, world6, params, meta={"seed": 0})
+    td2, params2, meta = load_continuous_demonstrations(path, world6, params)
+    assert params2 == params and meta == {"seed": 0}
+    assert (td2 == td).all()
+    with pytest.raises(DemoWorldMismatchError, match=r"demos\.pt.*fields that differ: .*dimensions"):
+        load_continuous_demonstrations(path, lab_world)
+    other = unicycle.UnicycleParams(dt=0.05)
+    with pytest.raises(DemoParamsMismatchError, match=r"demos\.pt.*dt \(file 0\.1, asked 0\.05\)"):
+        load_continuous_demonstrations(path, world6, other)
+    with pytest.raises(InputError, match="load_continuous_demonstrations"):  # this file to the tabular loader
+        load_demonstrations(path, world6)
+
+
+def test_tabular_demos_refused_with_the_right_loader(tmp_path, world6):
+    td = TensorDict(observation=torch.zeros(1, 2, dtype=torch.long), action=torch.zeros(1, 2, dtype=torch.long),
+                    step_count=torch.zeros(1, 2, 1, dtype=torch.long),
+                    next=TensorDict(observation=torch.zeros(1, 2, dtype=torch.long),
+                                    terminated=torch.zeros(1, 2, 1, dtype=torch.bool), batch_size=[1, 2]),
+                    batch_size=[1, 2])
+    path = save_demonstrations(tmp_path / "tab.pt", td, world6)
+    with pytest.raises(InputError, match=r"tab\.pt.*tabular.*cirl_rl\.demos\.load_demonstrations"):
+        load_continuous_demonstrations(path, world6)
+
+
+# ----------------------------------------------------------------------------- metrics and expectations
+def _hand_made(gamma_tail_cost=0.0):
+    """Two episodes of T = 3: m = 0 enters an exit at t = 1 (then padding), m = 1 runs all 3 steps."""
+    pose = torch.tensor([[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [9.0, 9.0, 0.0]],
+                         [[0.0, 1.0, 0.0], [0.0, 2.0, 0.0], [0.0, 3.0, 0.0]]])
+    nxt_pose = torch.tensor([[[1.0, 0.0, 0.0], [2.0, 0.0, 0.0], [9.0, 9.0, 0.0]],
+                             [[0.0, 2.0, 0.0], [0.0, 3.0, 0.0], [0.0, 4.0, 0.0]]])
+    reward = torch.tensor([[0.0, 5.0, 7.0], [0.0, 0.0, 0.0]])[..., None]
+    cost = torch.tensor([[0.1, 0.2, 0.3], [0.0, 0.1, 0.1]])[..., None]
+    term = torch.tensor([[False, True, False], [False, False, False]])[..., None]
+    trunc = torch.tensor([[False, False, False], [False, False, True]])[..., None]
+    mask = torch.tensor([[True, True, False], [True, True, True]])
+    return TensorDict(pose=pose, mask=mask,
+                      next=TensorDict(pose=nxt_pose, reward=reward, constraint_cost=cost, terminated=term,
+                                      truncated=trunc, done=term | trunc, batch_size=[2, 3]),
+                      batch_size=[2, 3])
+
+
+def test_rollout_metrics_by_hand():
+    g = 0.5
+    td = _hand_made()
+    m = rollout_metrics(td, g)
+    assert float(m["success_rate"]) == pytest.approx(0.5)
+    assert float(m["discounted_return"]) == pytest.approx((g * 5.0 + 0.0) / 2)       # padding's 7 ignored
+    assert m["discounted_cost"].tolist() == pytest.approx([((0.1 + g * 0.2) + (g * 0.1 + g * g * 0.1)) / 2])
+    assert float(m["episode_length"]) == pytest.approx(2.5)
+    # leading run dim: [R, M, T] -> per-run [R]
+    td2 = torch.stack([td, td.clone()], 0)
+    td2["next", "reward"][1] *= 2
+    m2 = rollout_metrics(td2, g)
+    assert m2["discounted_return"].tolist() == pytest.approx([1.25, 2.5]) and m2["discounted_cost"].shape == (2, 1)
+    # without a mask: valid up to the first done
+    td3 = td.exclude("mask")
+    assert float(rollout_metrics(td3, g)["discounted_return"]) == pytest.approx(1.25)
+
+
+def test_feature_expectation_by_hand_with_the_exit_tail():
+    g = 0.5
+    td = _hand_made()
+
+    def phi(pos):  # D = 2: x and y
+        return pos.clone()
+
+    # m = 0: (1-g) [phi(0,0) + g phi(1,0)] + g^2 phi(exit = (2,0));  m = 1: (1-g) [phi(0,1) + g phi(0,2) + g^2 phi(0,3)]
+    m0 = (1 - g) * (torch.tensor([0.0, 0.0]) + g * torch.tensor([1.0, 0.0])) + g ** 2 * torch.tensor([2.0, 0.0])
+    m1 = (1 - g) * (torch.tensor([0.0, 1.0]) + g * torch.tensor([0.0, 2.0]) + g ** 2 * torch.tensor([0.0, 3.0]))
+    out = discounted_feature_expectation(td, phi, g)
+    assert out.shape == (2,)
+    assert out.tolist() == pytest.approx(((m0 + m1) / 2).tolist())
+    # a constant feature: a terminated episode's weights sum to 1, a truncated one's to 1 - g^T
+    ones = discounted_feature_expectation(td, lambda p: torch.ones(*p.shape[:-1], 1), g)
+    assert float(ones) == pytest.approx((1.0 + (1 - g ** 3)) / 2)
+    td2 = torch.stack([td, td], 0)
+    assert discounted_feature_expectation(td2, phi, g).shape == (2, 2)
