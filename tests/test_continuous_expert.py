@@ -20,9 +20,8 @@ from cirl_rl.continuous.expert import (
     save_continuous_demonstrations,
 )
 from cirl_rl.demos import DemoWorldMismatchError, load_demonstrations, save_demonstrations
+from cirl_rl.envs import unicycle
 from cirl_rl.io import InputError
-
-unicycle = pytest.importorskip("cirl_rl.envs.unicycle")
 
 
 @pytest.fixture(scope="module")
@@ -203,3 +202,24 @@ def test_feature_expectation_by_hand_with_the_exit_tail():
     assert float(ones) == pytest.approx((1.0 + (1 - g ** 3)) / 2)
     td2 = torch.stack([td, td], 0)
     assert discounted_feature_expectation(td2, phi, g).shape == (2, 2)
+
+
+def test_expert_in_the_lab_maze_does_not_drive_into_walls(lab_world):
+    """With solid walls, moves whose leg touches a wall are dropped, so the robot never pushes against one."""
+    from cirl_rl.cmdp import TabularCMDP
+    from cirl_rl.continuous.expert import wall_blocked_moves
+    from cirl_rl.experiment import make_expert
+
+    params = unicycle.UnicycleParams(solid=("walls",))
+    pi = make_expert(TabularCMDP.from_world(lab_world), 0.1).pi
+    ex = TrackingExpert(lab_world, pi, params)
+    assert ex.walled.any() and not ex.walled.all()
+    assert not wall_blocked_moves(lab_world, unicycle.UnicycleParams(), ex._succ, 0.15).any()
+    td = collect_demonstrations(lab_world, pi, 32, params, seed=0)
+    m = rollout_metrics(td, unicycle.resolved_gamma(lab_world, params))
+    moved = (td["next", "pose"][..., :2] - td["pose"][..., :2]).norm(dim=-1)
+    pushed = (td["action"][..., 0] > 0.1) & (moved < 1e-6) & td["mask"]
+    print(f"\nlab maze expert, 32 episodes: success {float(m['success_rate']):.3f}, cost "
+          f"{m['discounted_cost'].tolist()} (budget {unicycle.continuous_budget(lab_world, params).tolist()})")
+    assert float(m["success_rate"]) >= 0.85
+    assert int(pushed.sum()) <= 2

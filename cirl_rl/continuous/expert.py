@@ -57,6 +57,7 @@ __all__ = [
     "FORMAT", "DemoParamsMismatchError", "TrackingExpert", "TrackingGains", "collect_demonstrations",
     "discounted_cost_expectation", "discounted_feature_expectation", "evaluate_policy", "kanayama_control",
     "load_continuous_demonstrations", "rollout", "rollout_metrics", "save_continuous_demonstrations",
+    "wall_blocked_moves",
 ]
 
 FORMAT = CONTINUOUS_FORMAT
@@ -153,6 +154,32 @@ def kanayama_control(pose: torch.Tensor, ref: torch.Tensor, v_ref: torch.Tensor,
 
 
 # --------------------------------------------------------------------------- the expert
+def wall_blocked_moves(world: World, params: Any, succ: torch.Tensor, reach_tol: float) -> torch.Tensor:
+    """``[S, A]`` bool: the straight leg of move ``a`` from cell ``s`` touches a solid wall.
+
+    A leg runs from near the centre of ``s`` (within ``reach_tol * gridsize``) to the centre of
+    ``succ[s, a]``; it is walled if the chord between the centres, or either of the two parallel
+    chords offset sideways by ``reach_tol * gridsize``, touches a wall of ``params.solid``
+    (:meth:`~cirl_rl.envs.unicycle.UnicycleGeometry.blocked`). No solid walls: all False.
+    """
+    S, A = succ.shape
+    if not tuple(getattr(params, "solid", ()) or ()):
+        return torch.zeros(S, A, dtype=torch.bool)
+    from ..envs.unicycle import UnicycleGeometry
+
+    geo = UnicycleGeometry.from_world(world, params)
+    c = torch.as_tensor(world.state_positions(), dtype=torch.float32)
+    p0, p1 = c[:, None, :].expand(S, A, 2).reshape(-1, 2), c[succ].reshape(-1, 2)
+    d = p1 - p0
+    side = torch.stack([-d[:, 1], d[:, 0]], dim=-1)
+    side = side / side.norm(dim=-1, keepdim=True).clamp_min(1e-12) * (reach_tol * world.gridsize)
+    moving = d.norm(dim=-1) > 0
+    hit = torch.zeros(S * A, dtype=torch.bool)
+    for off in (0.0, 1.0, -1.0):
+        hit |= geo.blocked(p0 + off * side, p1 + off * side)
+    return (hit & moving).reshape(S, A)
+
+
 class TrackingExpert(TensorDictModuleBase):
     """The tabular expert ``pi_E[S, A]`` driven cell to cell by a tracking controller, batched.
 
@@ -164,10 +191,14 @@ class TrackingExpert(TensorDictModuleBase):
     Per env it keeps a *leg*: a target cell ``g``, the leg's heading ``th_r`` and its age.
 
     1. A new leg starts at an episode start (``step_count == 0``), when the robot is within
-       ``reach_tol * gridsize`` of the target's centre, and when a leg is older than
-       ``max_leg_steps`` (blocked by a wall): ``a ~ pi_E(. | s)`` for the current cell ``s``
-       (``argmax`` if ``greedy``) and ``g = move(s, a)``, the intended neighbour without the
-       tabular noise (a move off the grid keeps ``s``, as :meth:`World.move`). The leg's heading
+       ``reach_tol * gridsize`` of the target's centre, when a leg is older than
+       ``max_leg_steps``, and when the robot drove but did not move (a wall held it):
+       ``a ~ pi_E(. | s)`` for the current cell ``s`` (``argmax`` if ``greedy``) and
+       ``g = move(s, a)``, the intended neighbour without the tabular noise (a move off the grid
+       keeps ``s``, as :meth:`World.move`). With solid walls (``params.solid``), moves whose leg
+       would touch a wall (:func:`wall_blocked_moves`) are dropped from ``pi_E(. | s)`` and the
+       rest renormalised: the tabular model lets the expert cross a wall's cell at a cost, the
+       robot cannot cross the wall itself. The leg's heading
        is the bearing from the robot's position ``p_0`` to the centre ``c_g``:
        ``th_r = atan2(c_g - p_0)``; a leg that stays in its cell keeps the robot's heading.
     2. The robot tracks the reference pose ``(c_g, th_r)`` with :func:`kanayama_control`: it turns
@@ -216,9 +247,12 @@ class TrackingExpert(TensorDictModuleBase):
             nominal = (math.pi / self.omega_max + self.gridsize / self.v_max) / self.dt
             max_leg_steps = int(math.ceil(3 * nominal))
         self.max_leg_steps = int(max_leg_steps)
+        succ = torch.tensor([[world.move(s, a) for a in range(A)] for s in range(S)], dtype=torch.long)
+        self.walled = wall_blocked_moves(world, params, succ, reach_tol)
+        allowed = pi * ~self.walled
+        pi = torch.where(allowed.sum(-1, keepdim=True) > 0, allowed, pi)  # every move walled: keep pi_E's row
         cdf = (pi / pi.sum(-1, keepdim=True)).cumsum(-1)
         cdf[:, -1] = 2.0  # u in [0, 1) always lands on an action
-        succ = torch.tensor([[world.move(s, a) for a in range(A)] for s in range(S)], dtype=torch.long)
         self.register_buffer("_cdf", cdf.to(torch.float32))
         self.register_buffer("_greedy_action", pi.argmax(-1))
         self.register_buffer("_succ", succ)
@@ -267,13 +301,15 @@ class TrackingExpert(TensorDictModuleBase):
         st = self._state
         if st is None or st["target"].shape[0] != B or st["target"].device != dev:
             st = {"target": cell.clone(), "heading": pose[:, 2].clone(),
-                  "age": torch.zeros(B, dtype=torch.long, device=dev)}
+                  "age": torch.zeros(B, dtype=torch.long, device=dev), "xy": xy.clone(),
+                  "v": torch.zeros(B, device=dev)}
             start = torch.ones(B, dtype=torch.bool, device=dev)
         target, heading, age = st["target"], st["heading"], st["age"]
 
-        # 1. new legs: episode start, target reached, or leg given up
+        # 1. new legs: episode start, target reached, leg too old, or stuck (drove and did not move: a wall)
         dist = (self._centres[target] - xy).norm(dim=-1)
-        new = start | (dist < self.reach) | (age >= self.max_leg_steps)
+        stuck = (st["v"] > 0.05 * self.v_max) & ((xy - st["xy"]).norm(dim=-1) < 1e-6)
+        new = start | (dist < self.reach) | (age >= self.max_leg_steps) | stuck
         if self.greedy:
             a = self._greedy_action[cell]
         else:
@@ -298,7 +334,7 @@ class TrackingExpert(TensorDictModuleBase):
         v_ref = self.v_max * (e_x / (self.gains.slow_down * self.gridsize)).clamp(0.0, 1.0)
         action = kanayama_control(pose, ref, v_ref, self.gains, self.gridsize, self.v_max, self.omega_max)
         action = torch.where(stay[:, None], torch.zeros_like(action), action)
-        self._state = {"target": target, "heading": heading, "age": age}
+        self._state = {"target": target, "heading": heading, "age": age, "xy": xy, "v": action[:, 0]}
         tensordict.set("action", action.reshape(*batch, 2))
         return tensordict
 
