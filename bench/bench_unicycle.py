@@ -11,6 +11,7 @@ Usage::
     python bench/bench_unicycle.py                       # N = 4096 and N = 1 on the CPU
     python bench/bench_unicycle.py --device cuda         # also on a GPU
     python bench/bench_unicycle.py --n 1 64 4096 --steps 50 --repeats 7
+    python bench/bench_unicycle.py --threads 1            # one torch thread (a loaded, shared machine)
 """
 
 from __future__ import annotations
@@ -64,8 +65,11 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--repeats", type=int, default=9, help="timed blocks")
     ap.add_argument("--device", nargs="+", default=None,
                     help="devices (default: cpu, plus cuda when available)")
+    ap.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
     ap.add_argument("--worlds", nargs="+", default=list(WORLDS), choices=list(WORLDS))
     args = ap.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
     devices = args.device or (["cpu", "cuda"] if torch.cuda.is_available() else ["cpu"])
     print(f"UnicycleEnv via EnvBase.step; torch {torch.__version__}, {torch.get_num_threads()} CPU threads")
     print(f"{'world':6s} {'device':6s} {'N':>6s} {'us/step med':>12s} {'us/step min':>12s} "

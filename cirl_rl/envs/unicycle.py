@@ -250,18 +250,31 @@ class UnicycleGeometry:
         self.exit_mask, self.exit_reward, self.start_probs, self.centres = exit_mask, exit_reward, start_probs, centres
         self.shape, self.gridsize, self.origin = shape, gridsize, origin
         dev = lo.device
-        # wall test tables (module docstring): signed distances of points to each wall's line are
-        # p @ wall_normals - wall_offsets; the walls' end points, stacked [2, 2W], give those of
-        # the walls' ends to the motion line in one matmul
+        # wall test table (see blocked): for the features X = [p0 + p1, p1 - p0, cross, 1] of a chord,
+        # X @ wall_table = [a + b, b - a, c + d, c - d] for each wall, where a, b are the signed distances
+        # of p0, p1 to the wall's line and c, d those of the wall's ends to the chord's line (times |p1 - p0|)
         seg = segments.to(torch.float64)
+        W = seg.shape[0]
         d = seg[:, 1] - seg[:, 0]
         length = d.norm(dim=-1, keepdim=True)
-        u = torch.where(length > 0, d / length.clamp_min(1e-300), torch.tensor([1.0, 0.0], dtype=torch.float64,
-                                                                                  device=dev))
-        normal = torch.stack([-u[:, 1], u[:, 0]], dim=-1)  # [W, 2]
-        self._normals = normal.T.contiguous().to(torch.float32)                               # [2, W]
-        self._offsets = (normal * seg[:, 0]).sum(-1).to(torch.float32)                         # [W]
-        self._ends = torch.cat([seg[:, 0], seg[:, 1]], dim=0).T.contiguous().to(torch.float32)  # [2, 2W]
+        u = torch.where(length > 0, d / length.clamp_min(1e-300),
+                        torch.tensor([1.0, 0.0], dtype=torch.float64, device=dev))  # a point wall: any direction
+        n = torch.stack([-u[:, 1], u[:, 0]], dim=-1)  # [W, 2] unit normals
+        off = (n * seg[:, 0]).sum(-1)                 # [W]: distance of p to wall line = n . p - off
+
+        def rot(w):  # perp(m) . w = m . rot(w), perp(m) = (-m_y, m_x)
+            return torch.stack([w[:, 1], -w[:, 0]], dim=-1)
+
+        tab = torch.zeros(6, 4 * W, dtype=torch.float64, device=dev)
+        tab[0:2, :W] = n.T                                   # a + b = n . (p0 + p1) - 2 off
+        tab[5, :W] = -2.0 * off
+        tab[2:4, W:2 * W] = n.T                              # b - a = n . (p1 - p0)
+        tab[2:4, 2 * W:3 * W] = rot(seg[:, 0] + seg[:, 1]).T  # c + d = m . rot(w0 + w1) - 2 perp(m) . p0
+        tab[4, 2 * W:3 * W] = -2.0
+        tab[2:4, 3 * W:] = rot(seg[:, 0] - seg[:, 1]).T       # c - d = m . rot(w0 - w1)
+        self._wall_table = tab.T.to(torch.float32).contiguous()  # [4W, 6]
+        self._n_walls = W
+        self._work: torch.Tensor | None = None  # [4W, N] scratch of blocked (no per-step allocation)
 
     @classmethod
     def from_world(cls, world: World, params: UnicycleParams, device: torch.device | str = "cpu") -> UnicycleGeometry:
@@ -320,20 +333,28 @@ class UnicycleGeometry:
         for the two signed distances ``a, b``).
         """
         out = ((p1 < self.lo) | (p1 > self.hi)).any(-1)
-        if self.segments.shape[0] == 0:
+        W = self._n_walls
+        if W == 0:
             return out
         m = WALL_MARGIN
-        a = p0 @ self._normals - self._offsets  # [N, W] signed distances of p0, p1 to the wall lines
-        b = p1 @ self._normals - self._offsets
-        straddle = (a + b).abs_() <= (a - b).abs_().add_(2 * m)
         mv = p1 - p0
-        perp = torch.stack([-mv[:, 1], mv[:, 0]], dim=-1)                   # [N, 2], |perp| = |mv|
-        e = perp @ self._ends - (perp * p0).sum(-1, keepdim=True)          # [N, 2W], scaled by |mv|
-        W = self.segments.shape[0]
-        c, d = e[:, :W], e[:, W:]
-        tol = torch.linalg.vector_norm(mv, dim=-1, keepdim=True).mul_(2 * m)
-        straddle &= (c + d).abs_() <= (c - d).abs_().add_(tol)
-        return out | straddle.any(-1)
+        cross = p1[:, 0:1] * p0[:, 1:2] - p0[:, 0:1] * p1[:, 1:2]  # perp(p1 - p0) . p0
+        x = torch.cat([p0 + p1, mv, cross, torch.ones_like(cross)], dim=-1)  # [N, 6]
+        # walls along dim 0, the batch contiguous along dim 1: the reduction over walls is then
+        # elementwise, and the scratch buffer is reused (reductions over a short last dim and
+        # fresh [N, 4W] temporaries cost more than the arithmetic)
+        N = x.shape[0]
+        y = self._work
+        if y is None or y.shape[1] != N or y.dtype != x.dtype:
+            y = self._work = torch.empty(4 * W, N, dtype=x.dtype, device=x.device)
+        torch.matmul(self._wall_table, x.T, out=y)
+        y.abs_()
+        y4 = y.view(4, W, N)  # |a + b|, |a - b|, |c + d|, |c - d|
+        tol = torch.linalg.vector_norm(mv, dim=-1).mul_(2 * m)
+        e1 = y4[0].sub_(y4[1]).sub_(2 * m)  # <= 0: p0, p1 not strictly on one side of the wall's line
+        e2 = y4[2].sub_(y4[3]).sub_(tol)    # <= 0: the wall's ends not strictly on one side of the chord's
+        hit = torch.maximum(e1, e2, out=e1).amin(0) <= 0
+        return out | hit
 
 
 class UnicycleEnv(EnvBase):
