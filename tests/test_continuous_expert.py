@@ -144,6 +144,7 @@ def test_tabular_demos_refused_with_the_right_loader(tmp_path, world6):
                                     terminated=torch.zeros(1, 2, 1, dtype=torch.bool), batch_size=[1, 2]),
                     batch_size=[1, 2])
     path = save_demonstrations(tmp_path / "tab.pt", td, world6)
+    assert load_demonstrations(path, world6).td.batch_size == (1, 2)  # the tabular loader still reads its own
     with pytest.raises(InputError, match=r"tab\.pt.*tabular.*cirl_rl\.demos\.load_demonstrations"):
         load_continuous_demonstrations(path, world6)
 
@@ -223,3 +224,29 @@ def test_expert_in_the_lab_maze_does_not_drive_into_walls(lab_world):
           f"{m['discounted_cost'].tolist()} (budget {unicycle.continuous_budget(lab_world, params).tolist()})")
     assert float(m["success_rate"]) >= 0.85
     assert int(pushed.sum()) <= 2
+
+
+def test_evaluate_policy_takes_a_torchrl_actor_over_runs(world6):
+    """Any TensorDict policy: a TorchRL ProbabilisticActor (as SAC's) over batch (R, M), its mode by default."""
+    from tensordict.nn import NormalParamExtractor, TensorDictModule
+    from torchrl.modules import ProbabilisticActor, TanhNormal
+
+    params = unicycle.UnicycleParams(max_steps=20)
+    env = unicycle.UnicycleEnv(world6, params)
+    torch.manual_seed(0)
+    net = torch.nn.Sequential(torch.nn.Linear(4, 4), NormalParamExtractor())
+    actor = ProbabilisticActor(TensorDictModule(net, ["observation"], ["loc", "scale"]), in_keys=["loc", "scale"],
+                               spec=env.action_spec_unbatched, distribution_class=TanhNormal,
+                               distribution_kwargs={"low": env.action_spec_unbatched.space.low,
+                                                    "high": env.action_spec_unbatched.space.high})
+    m = evaluate_policy(world6, actor, params, n_episodes=3, seed=0, batch=(2,))
+    assert m["episode_length"].shape == (2,) and (m["episode_length"] <= 20).all()
+    assert m["discounted_cost"].shape == (2, 1)
+
+
+def test_collection_is_reproducible(world6, expert6):
+    params = unicycle.UnicycleParams()
+    a = collect_demonstrations(world6, expert6[0], 8, params, seed=3, max_steps=30)
+    b = collect_demonstrations(world6, expert6[0], 8, params, seed=3, max_steps=30)
+    c = collect_demonstrations(world6, expert6[0], 8, params, seed=4, max_steps=30)
+    assert a.batch_size == (8, 30) and (a == b).all() and not torch.equal(a["pose"], c["pose"])
