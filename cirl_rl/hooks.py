@@ -84,7 +84,12 @@ def evaluate(trainer: CIRLTrainer) -> dict[str, torch.Tensor]:
 
 
 class EvaluationHook(Hook):
-    """Exact metrics every ``every`` iterations (and at the end), kept in ``trainer.history``."""
+    """Exact metrics every ``every`` iterations (and at the end), kept in ``trainer.history``.
+
+    ``metrics(trainer) -> {name: [R]}`` is :func:`evaluate`; a learner scored otherwise overrides it
+    (:class:`cirl_rl.continuous.evaluation.ContinuousEvaluationHook`)."""
+
+    metrics = staticmethod(evaluate)
 
     def __init__(self, every: int = 500):
         self.every = int(every)
@@ -97,7 +102,7 @@ class EvaluationHook(Hook):
         h = trainer.history
         if h.get("iteration") and h["iteration"][-1] == it:
             return
-        vals = evaluate(trainer)
+        vals = self.metrics(trainer)
         h.setdefault("iteration", []).append(int(it))
         for k, v in vals.items():
             h.setdefault(k, []).append(v.cpu().numpy().astype(np.float64))

@@ -1,0 +1,164 @@
+"""Building SAC-CIRL from the config: the same :class:`~cirl_rl.parts.Parts` the tabular learners fill.
+
+=================  ==========================================  ==============================================
+piece              SAC-CIRL                                     tabular SGDA-CIRL, for comparison
+=================  ==========================================  ==============================================
+collector          TorchRL ``Collector`` over ``UnicycleEnv``   ``TabularCollector``
+                   ``[R, N]``, the actor acting
+critic             :class:`~.sac.SACCritic`: replay, relabel,   ``TDCritic`` (soft TD on ``Q[R, S, A]``)
+                   ``SACLoss.qvalue_v2_loss``
+policy update      :class:`~.sac.SACActorStep`                  ``TablePolicyUpdate`` (NPG)
+estimator          :class:`~.estimator.EpisodeExpectations`     ``SampledOccupancy``
+dual steps         ``objectives.dual`` (the same classes)       ``objectives.dual``
+=================  ==========================================  ==============================================
+
+``sac.reward: true`` swaps the relabelling for the env's reward and the dual steps for
+:class:`~cirl_rl.objectives.dual.NoDualStep`: plain SAC on the true reward, the baseline of the overhead bench.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+
+from ..averaging import IterateAverager
+from ..cmdp import TabularCMDP
+from ..config import Config, ConfigError
+from ..critics import config_errors
+from ..envs.unicycle import UnicycleEnv, UnicycleParams
+from ..modules import ConstraintTerm
+from ..objectives.dual import DUAL_CONSTRAINT_STEPS, DUAL_REWARD_STEPS, NoDualStep
+from ..parts import Parts
+from ..schedule import StepSchedule
+from ..schema import list_valued, per_run_values
+from . import evaluation as _evaluation  # noqa: F401  (registers the continuous_evaluation hook)
+from .estimator import EpisodeExpectations
+from .expert import discounted_feature_expectation
+from .features import CONTINUOUS_FEATURES, ContinuousReward, PositionFeatures
+from .networks import make_actor, make_qvalue
+from .sac import LagrangianRelabel, SACActorStep, SACCritic, TrueRewardRelabel
+
+__all__ = ["ContinuousDemos", "build_sac", "check_sac_config", "env_params"]
+
+
+def env_params(cfg: Config) -> UnicycleParams:
+    """The config's ``env`` section as :class:`~cirl_rl.envs.unicycle.UnicycleParams`."""
+    e = cfg.env
+    kw: dict[str, Any] = dict(dt=float(e.dt), omega_max=float(e.omega_max), noise_rel=float(e.noise_rel),
+                              noise_abs=float(e.noise_abs), max_steps=int(e.max_steps),
+                              gamma=None if e.gamma is None else float(e.gamma), solid=tuple(e.solid),
+                              start_jitter=float(e.start_jitter))
+    if e.v_max is not None:
+        kw["v_max"] = float(e.v_max)
+    try:
+        return UnicycleParams(**kw)
+    except ValueError as err:
+        raise ConfigError(f"config section 'env': {err}") from None
+
+
+def check_sac_config(cfg: Config) -> None:
+    """The config errors of ``algorithm: sac`` that do not need the world."""
+    if cfg.reward.features not in CONTINUOUS_FEATURES:
+        raise ConfigError(f"config key 'reward.features': {cfg.reward.features!r} is not a state feature class a "
+                          f"continuous learner can use; choose one of {list(CONTINUOUS_FEATURES)}")
+    for key, name, reg in (("dual.reward", cfg.dual.reward, ("projected_gradient", "none")),
+                           ("dual.constraint", cfg.dual.constraint, tuple(DUAL_CONSTRAINT_STEPS))):
+        if name not in reg:
+            raise ConfigError(f"config key '{key}': {name!r} is not available with algorithm: sac; choose one of "
+                              f"{sorted(reg)}")
+    lists = list_valued(cfg)
+    for key in ("optim.eta_q", "optim.eta_pi", "beta", "collector.explore_eps"):
+        if key in lists:
+            raise ConfigError(f"config key '{key}': one value per run is not supported with algorithm: sac; "
+                              "give one number (recipes/sweep.py runs the values as separate trials)")
+    bad = [k for k in cfg.optim.decay if k not in ("eta_w", "eta_xi")]
+    if bad and cfg.optim.schedule != "constant":
+        raise ConfigError(f"config key 'optim.decay': {bad} have no step in SAC-CIRL (Adam steps sac.lr_actor, "
+                          "sac.lr_q); keep eta_w and eta_xi only")
+    env_params(cfg).validate()
+    if int(cfg.sac.batch_size) > int(cfg.sac.buffer_size):
+        raise ConfigError(f"config key 'sac.batch_size' ({cfg.sac.batch_size}) exceeds 'sac.buffer_size' "
+                          f"({cfg.sac.buffer_size}); lower the batch or enlarge the buffer")
+    with config_errors("projection.kind", {"radius": "projection.radius"}):
+        if cfg.dual.reward != "none":
+            DUAL_REWARD_STEPS[cfg.dual.reward](1.0, projection=cfg.projection.kind,
+                                               radius=per_run_values(cfg.projection.radius, int(cfg.runs)))
+
+
+class ContinuousDemos:
+    """The expert's continuous demonstrations ``[N, T]``, shared by every run (no expert batches are drawn:
+    SAC-CIRL reads only their feature expectation ``phi_E``)."""
+
+    def __init__(self, demos):
+        self.demos = demos
+
+    def sample(self):  # pragma: no cover - no SAC-CIRL piece reads expert batches
+        raise TypeError("SAC-CIRL reads no expert batches")
+
+    def state_dict(self) -> dict[str, Any]:
+        return {}
+
+    def load_state_dict(self, st: dict[str, Any]) -> None: ...
+
+
+def build_sac(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
+    """The pieces of SAC-CIRL for the world of ``cmdp`` and the continuous demonstrations ``demos[N, T]``."""
+    from torchrl.collectors import Collector
+    from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+    from torchrl.objectives import SACLoss, SoftUpdate
+
+    check_sac_config(cfg)
+    world = cmdp.world
+    if world is None:
+        raise ConfigError("algorithm: sac needs a world file (config key 'world'), not a bare CMDP")
+    R, N, s = int(cfg.runs), int(cfg.env.num_envs), cfg.sac
+    params = env_params(cfg)
+    torch.manual_seed(int(cfg.seed))                       # replay sampling and the actor's draws
+    env = UnicycleEnv(world, params, batch_size=(R, N), seed=int(cfg.seed))
+    gamma = float(env.gamma)
+    features = PositionFeatures(cfg.reward.features, cmdp, env.geometry)
+    reward = ContinuousReward(features, R, cmdp.n_actions)
+    constraint = ConstraintTerm(cmdp.Psi, R, dtype=torch.float32)
+    gen = torch.Generator().manual_seed(int(cfg.seed) + 1)
+    low, high = env.action_spec.space.low[0, 0].clone(), env.action_spec.space.high[0, 0].clone()
+    obs_dim = int(env.observation_spec["observation"].shape[-1])
+    actor = make_actor(R, obs_dim, low, high, int(s.hidden), int(s.depth), gen)
+    qvalue = make_qvalue(R, obs_dim, int(low.numel()), int(s.hidden), int(s.depth), gen)
+    alpha = float(s.alpha) if s.alpha is not None else float(cfg.beta)
+    loss = SACLoss(actor, qvalue, num_qvalue_nets=2, fixed_alpha=True, alpha_init=alpha, loss_function="l2",
+                   target_entropy=-float(low.numel()))  # unused: the temperature is fixed
+    loss.make_value_estimator(gamma=gamma)
+    target = SoftUpdate(loss, tau=float(s.tau))
+    replay = TensorDictReplayBuffer(storage=LazyTensorStorage(int(s.buffer_size)), batch_size=int(s.batch_size))
+    plain = s.reward == "true"
+    relabel = TrueRewardRelabel() if plain else LagrangianRelabel(features, reward, constraint, gamma)
+    critic = SACCritic(loss, replay, relabel, float(s.lr_q), float(s.lr_actor), target,
+                       warmup=max(int(s.init_random_frames), int(s.batch_size)))
+    collector = Collector(env, actor, frames_per_batch=R * N * int(s.frames_per_batch), total_frames=-1,
+                          init_random_frames=R * int(s.init_random_frames), auto_register_policy_transforms=False)
+
+    phi_E = discounted_feature_expectation(demos, lambda xy: features(xy), gamma).to(torch.float32)
+    phi_E = phi_E.expand(R, features.dim).clone()                                          # [R, D]
+    budget = env.budget.to(torch.float32)                                                  # [K], seconds
+    estimator = EpisodeExpectations(features, gamma, R, N, phi_E, budget, int(s.window))
+    if plain or cfg.dual.reward == "none":
+        reward_step = NoDualStep()
+    else:
+        reward_step = DUAL_REWARD_STEPS[cfg.dual.reward](per_run_values(cfg.optim.eta_w, R),
+                                                         projection=cfg.projection.kind,
+                                                         radius=per_run_values(cfg.projection.radius, R),
+                                                         weight_decay=float(cfg.optim.weight_decay_w))
+    constraint_step = NoDualStep() if plain else DUAL_CONSTRAINT_STEPS[cfg.dual.constraint](
+        per_run_values(cfg.optim.eta_xi, R))
+    schedule = StepSchedule.from_config(cfg.optim, R)
+    base_eta = {k: per_run_values(cfg.optim[k], R) for k in ("eta_w", "eta_xi")}
+    owners = {"eta_w": reward_step.set_eta, "eta_xi": constraint_step.set_eta}
+    averager = IterateAverager({"w": (lambda: reward.w, False)}, cfg.average, cfg.average_follows_schedule,
+                               cfg.average_power, schedule)
+    return Parts(reward=reward, constraint=constraint, policy=actor, critic=critic, policy_step=None,
+                 estimator=estimator, reward_step=reward_step, constraint_step=constraint_step, averager=averager,
+                 schedule=schedule, base_eta=base_eta, eta_owners=owners, collector=collector,
+                 expert=ContinuousDemos(demos), expert_mu_hat=None, expert_target_mu=None, phi_E=phi_E,
+                 budget=budget, policy_update=SACActorStep(), evaluation="continuous_evaluation", state_only=True,
+                 extras={"env": env, "params": params, "features": features, "loss": loss, "gamma": gamma})

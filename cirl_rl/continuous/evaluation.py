@@ -1,0 +1,60 @@
+"""Scores of a continuous learner: rollouts of its actor in a fresh env, and its reward at the cell centres.
+
+Every ``hooks.eval_every`` iterations :class:`ContinuousEvaluationHook` rolls the actor's mode (deterministic
+``(v, omega)``, as TorchRL's SAC evaluates) for ``env.eval_episodes`` episodes per run, from the same seed
+each time (common random numbers: the curves show the learner, not the draw), and records per run ``[R]``:
+
+* ``success_rate``, ``discounted_return`` (the true reward, exit tail included), ``discounted_cost`` (the
+  largest over constraints of ``E[sum_t gamma^t c_t]``, seconds) and ``constraint_violation``
+  (``max_k (cost_k - b_k)_+``), ``episode_length``;
+* ``reward_distance``: the learned state reward at the cell centres against ``r_E``, the tabular definition
+  (:func:`cirl_rl.metrics.reward_distance`, up to a constant); ``w_norm``, ``xi``.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from .. import metrics
+from ..hooks import HOOKS, EvaluationHook
+from .expert import evaluate_policy
+
+__all__ = ["CONTINUOUS_METRICS", "ContinuousEvaluationHook", "evaluate_continuous"]
+
+CONTINUOUS_METRICS = ("success_rate", "discounted_return", "discounted_cost", "constraint_violation",
+                      "episode_length", "reward_distance", "w_norm", "xi")
+
+_EVAL_SEED = 987_654
+
+
+def evaluate_continuous(trainer, episodes: int | None = None) -> dict[str, torch.Tensor]:
+    """The metrics of the module docstring for the trainer's current actor and reward, each ``[R]`` float64."""
+    ex = trainer.parts.extras
+    cfg = trainer.cfg
+    m = evaluate_policy(trainer.cmdp.world, trainer.policy, ex["params"],
+                        int(episodes or cfg.env.eval_episodes), seed=int(cfg.seed) + _EVAL_SEED, batch=(trainer.R,))
+    budget = trainer.parts.budget.to(torch.float64)
+    cost = m["discounted_cost"].to(torch.float64)                                        # [R, K]
+    r = trainer.output_reward().to(torch.float64)
+    dist = metrics.reward_distance(metrics.state_reward(r), metrics.state_reward(trainer.expert.r))
+    K = cost.shape[-1]
+    return {
+        "success_rate": m["success_rate"],
+        "discounted_return": m["discounted_return"],
+        "discounted_cost": cost.max(-1).values if K else torch.zeros(trainer.R, dtype=torch.float64),
+        "constraint_violation": (cost - budget).clamp_min(0).max(-1).values if K else
+        torch.zeros(trainer.R, dtype=torch.float64),
+        "episode_length": m["episode_length"],
+        "reward_distance": dist,
+        "w_norm": trainer.output_w().to(torch.float64).norm(dim=-1),
+        "xi": trainer.constraint.xi.detach().to(torch.float64).sum(-1),
+    }
+
+
+class ContinuousEvaluationHook(EvaluationHook):
+    """:class:`~cirl_rl.hooks.EvaluationHook` with :func:`evaluate_continuous` (``trainer.history``, ``last_eval``)."""
+
+    metrics = staticmethod(evaluate_continuous)
+
+
+HOOKS["continuous_evaluation"] = ContinuousEvaluationHook

@@ -1,0 +1,142 @@
+"""SAC-CIRL's critic and policy pieces: TorchRL's ``SACLoss`` on the learned Lagrangian reward.
+
+The primal player of SGDA-CIRL (Algorithm 2) with neural function classes: the critic step is
+``SACLoss.qvalue_v2_loss`` (soft TD on two Q networks with ``SoftUpdate`` targets, the continuous analogue
+of eq. (2.14)-(2.17)), the policy step ``SACLoss.actor_loss`` (the soft policy improvement that NPG
+approximates in the tabular case, eq. (2.10)), and the entropy temperature is fixed to the learner's
+``beta`` (``sac.alpha``), the temperature of the maximum-entropy IRL objective, so the runs do not share a
+learned temperature.
+
+The reward a minibatch trains on is relabelled when it is sampled, since ``w`` and ``xi`` move
+(:class:`LagrangianRelabel`): the replay buffer keeps positions, costs and terminations, never rewards.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from tensordict import TensorDict
+
+from ..critics import Critic
+
+__all__ = ["LagrangianRelabel", "SACActorStep", "SACCritic", "TrueRewardRelabel"]
+
+
+class LagrangianRelabel:
+    """``("next", "reward") = r_w(s_t) - xi^T c_t + 1[exit] gamma / (1 - gamma) r_w(s_{t+1})``, ``[R, B, 1]``.
+
+    The per-step Lagrangian reward of eq. (2.3), ``r_w - xi^T psi``, for the minibatch ``[R, B]``: ``c_t`` is
+    the env's ``("next", "constraint_cost")`` (seconds in each region, exit tail included) and the step that
+    enters an exit carries the absorbing exit's tail of the learned reward (``shared/GUIDE.md``), as the
+    env's true reward does.
+    """
+
+    def __init__(self, features, reward, constraint, gamma: float):
+        self.features, self.reward, self.constraint = features, reward, constraint
+        self.tail = float(gamma) / (1.0 - float(gamma))
+
+    def __call__(self, td: TensorDict) -> TensorDict:
+        w, xi = self.reward.w, self.constraint.xi                                        # [R, D], [R, K]
+        pos, cell = td["observation"][..., :2], td.get("cell", None)
+        r = self.features.reward(w, pos, cell)                                           # [R, B]
+        cost = td["next", "constraint_cost"]                                             # [R, B, K]
+        r = r - (cost * xi.to(cost.dtype).unsqueeze(1)).sum(-1)
+        term = td["next", "terminated"].squeeze(-1)
+        r_next = self.features.reward(w, td["next", "observation"][..., :2], td["next"].get("cell", None))
+        r = r + term.to(r.dtype) * self.tail * r_next
+        td.set(("next", "reward"), r.unsqueeze(-1).to(torch.float32))
+        return td
+
+
+class TrueRewardRelabel:
+    """Plain SAC: the env's own reward (the baseline SAC-CIRL's overhead is measured against)."""
+
+    def __call__(self, td: TensorDict) -> TensorDict:
+        td.set(("next", "reward"), td["next", "env_reward"])
+        return td
+
+
+class SACCritic(Critic):
+    """The critic of SAC-CIRL: the replay buffer, the relabelling and one Q step of ``SACLoss`` per iteration.
+
+    :meth:`update` stores the collector's batch ``[R, N, T]`` (as ``N * T`` items of shape ``[R]``: each run
+    keeps its own transitions, sampled at the same slots), samples ``[R, B]``, relabels it and takes one Adam
+    step on ``qvalue_v2_loss``. The actor step (:class:`SACActorStep`) then reuses that minibatch, and the
+    target critics follow by ``SoftUpdate``. Nothing is learned before ``warmup`` transitions per run.
+
+    Args:
+        loss: ``torchrl.objectives.SACLoss`` (``fixed_alpha=True``). replay: a TorchRL replay buffer.
+        relabel: :class:`LagrangianRelabel` or :class:`TrueRewardRelabel`. lr_q, lr_actor: Adam steps.
+        target: ``torchrl.objectives.SoftUpdate``. warmup: transitions per run before the first update.
+    """
+
+    needs_samples = True
+    needs_autograd = True
+
+    def __init__(self, loss, replay, relabel, lr_q: float, lr_actor: float, target, warmup: int):
+        self.loss, self.replay, self.relabel, self.target = loss, replay, relabel, target
+        self.q_params = list(loss.qvalue_network_params.values(True, True))
+        self.actor_params = list(loss.actor_network_params.values(True, True))
+        self.q_optim = torch.optim.Adam(self.q_params, lr=lr_q)
+        self.actor_optim = torch.optim.Adam(self.actor_params, lr=lr_actor)
+        self.warmup = int(warmup)
+        self.seen = 0
+        self.minibatch: TensorDict | None = None
+
+    def store(self, batch: TensorDict) -> None:
+        """Append the collector's ``[R, N, T]`` batch as ``N * T`` items ``[R]``."""
+        R = batch.shape[0]
+        items = batch.reshape(R, -1).transpose(0, 1).contiguous()                        # [N * T, R]
+        if "env_reward" not in items["next"].keys():
+            items.set(("next", "env_reward"), items["next", "reward"])
+        self.replay.extend(items)
+        self.seen += items.shape[0]
+
+    def sample(self) -> TensorDict:
+        return self.replay.sample().transpose(0, 1).contiguous()                         # [R, B]
+
+    def update(self, batch, expert=None) -> dict[str, Any]:
+        self.store(batch)
+        if self.seen < self.warmup:
+            self.minibatch = None
+            return {}
+        mb = self.relabel(self.sample())
+        with torch.enable_grad():
+            loss_q, _ = self.loss.qvalue_v2_loss(mb)
+            self.q_optim.zero_grad(set_to_none=True)
+            loss_q.backward()
+            self.q_optim.step()
+        self.minibatch = mb
+        return {"loss_critic": loss_q.detach()}
+
+    def policy_q(self):
+        raise TypeError("SAC-CIRL has no Q table: its policy step is SACLoss's actor term (SACActorStep)")
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"loss": {k: v.detach().clone() for k, v in self.loss.state_dict().items()},
+                "q_optim": self.q_optim.state_dict(), "actor_optim": self.actor_optim.state_dict(),
+                "seen": self.seen}
+
+    def load_state_dict(self, st: dict[str, Any]) -> None:
+        self.loss.load_state_dict(st["loss"])
+        self.q_optim.load_state_dict(st["q_optim"])
+        self.actor_optim.load_state_dict(st["actor_optim"])
+        self.seen = int(st.get("seen", 0))
+
+
+class SACActorStep:
+    """The policy update of SAC-CIRL: one Adam step on ``SACLoss.actor_loss`` over the critic's minibatch,
+    ``E[alpha log pi(a|s) - min_j Q_j(s, a)]``, ``a ~ pi(.|s)`` reparametrised; then the targets' ``SoftUpdate``."""
+
+    def __call__(self, policy, critic: SACCritic) -> dict[str, Any]:
+        mb = critic.minibatch
+        if mb is None:
+            return {}
+        with torch.enable_grad():
+            loss_a, meta = critic.loss.actor_loss(mb)
+            critic.actor_optim.zero_grad(set_to_none=True)
+            loss_a.backward()
+            critic.actor_optim.step()
+        critic.target.step()
+        return {"loss_actor": loss_a.detach(), "entropy": -meta["log_prob"].mean()}
