@@ -270,3 +270,11 @@ def test_gym_env_passes_sb3_check_env_and_sac_learns():
     sac_env = UnicycleGymEnv(ROOT / "envs" / "gridworld_6x6.json", max_steps=50)
     SAC("MlpPolicy", sac_env, seed=0, learning_starts=50, batch_size=32,
         policy_kwargs={"net_arch": [32, 32]}).learn(300)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_cuda_rollout_matches_shapes():
+    env = UnicycleEnv(LAB, UnicycleParams(solid=("walls",)), batch_size=(2, 64), device="cuda", seed=0)
+    check_env_specs(env)
+    td = env.rollout(20, break_when_any_done=False)
+    assert td["next", "pose"].device.type == "cuda" and td.batch_size == (2, 64, 20)

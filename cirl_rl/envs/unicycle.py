@@ -56,6 +56,10 @@ Keys (per-env shapes; the env batch ``[*B]`` goes in front)::
     ("next", "reward") float32 [1]
     terminated / truncated / done  bool [1]
 
+``cell`` is carried state, like ``pose``: the cost of a step is looked up from the input's
+``cell`` (the env always writes it consistently with ``pose``; recompute it with
+:meth:`UnicycleGeometry.cell_index` when you set a ``pose`` by hand).
+
 Reset (all envs, or those flagged in ``"_reset"``): start cell ``~ world.nu0()``, position its
 centre plus ``uniform(-start_jitter, start_jitter) * gridsize`` per axis, heading
 ``~ uniform[-pi, pi)``, ``step_count = 0``.
@@ -337,6 +341,7 @@ class UnicycleGeometry:
         if W == 0:
             return out
         m = WALL_MARGIN
+        p0, p1 = p0.to(self._wall_table.dtype), p1.to(self._wall_table.dtype)
         mv = p1 - p0
         cross = p1[:, 0:1] * p0[:, 1:2] - p0[:, 0:1] * p1[:, 1:2]  # perp(p1 - p0) . p0
         x = torch.cat([p0 + p1, mv, cross, torch.ones_like(cross)], dim=-1)  # [N, 6]
