@@ -11,6 +11,15 @@ reason, cells, ``max_travel_after_stop_m``, ``entered_constrained_cells``) and `
 motor watchdog, the identified wheels); ``--benign`` gives the well-behaved one.
 ``--drop 0.2 --jitter 0.1`` injects the pose faults of the robustness test. The same policy runs
 on the real robots through the ROS 2 node (docs/robot.md).
+
+A continuous checkpoint (``recipes/sac_cirl.py``) is detected and runs in wheel mode: the actor's
+``(v, omega)`` goes to the wheels every tick under the same safety supervisor, with a look-ahead that
+stops the robot before it enters a constrained cell (``cirl_rl_robot/continuous.py``)::
+
+    python recipes/robot_rollout.py --checkpoint runs/sac/checkpoint.pt --start 0 0 --yaw 1.57 --out runs/c
+
+``--start I J`` puts it at a cell centre, ``--start-xy X Y`` anywhere (metres); ``--max-steps`` counts
+ticks (default 600, 60 s) and ``--max-time`` seconds. ``--mode mpc`` and ``--sample`` are tabular only.
 """
 
 from __future__ import annotations
@@ -42,13 +51,20 @@ def parse(argv=None) -> argparse.Namespace:
     ap.add_argument("--checkpoint", required=True, type=Path,
                     help="training checkpoint, or a demonstrations file holding an expert policy")
     ap.add_argument("--world", type=Path, default=None, help="world file (default: the checkpoint's world)")
-    ap.add_argument("--start", required=True, type=int, nargs=2, metavar=("I", "J"), help="start cell")
+    ap.add_argument("--start", type=int, nargs=2, metavar=("I", "J"), default=None, help="start cell")
+    ap.add_argument("--start-xy", type=float, nargs=2, metavar=("X", "Y"), default=None,
+                    help="start position in metres (continuous checkpoints only)")
     ap.add_argument("--out", required=True, type=Path, help="output folder")
     ap.add_argument("--run", type=int, default=0, help="run of a multi-run checkpoint")
-    ap.add_argument("--mode", choices=("mpc", "wheels"), default="mpc",
-                    help="mpc: one-cell goals to the (simulated) MPC; wheels: built-in controller on cmd_vel")
+    ap.add_argument("--mode", choices=("mpc", "wheels"), default=None,
+                    help="mpc (default): one-cell goals to the (simulated) MPC; wheels: built-in controller on "
+                         "cmd_vel. Continuous checkpoints always run in wheel mode")
     ap.add_argument("--sample", action="store_true", help="sample pi(.|s) instead of the greedy action")
-    ap.add_argument("--max-steps", type=int, default=100)
+    ap.add_argument("--max-steps", type=int, default=None,
+                    help="step limit: cell moves (tabular, default 100) or 10 Hz ticks (continuous, default 600)")
+    ap.add_argument("--max-time", type=float, default=None, help="time limit, s (continuous checkpoints only)")
+    ap.add_argument("--lookahead", type=int, default=None,
+                    help="ticks of the commanded twist the supervisor checks ahead (continuous only, default 2)")
     ap.add_argument("--yaw", type=float, default=0.0, help="initial heading, rad")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--drop", type=float, default=0.0, help="fraction of pose messages lost")
@@ -61,8 +77,33 @@ def parse(argv=None) -> argparse.Namespace:
     return ap.parse_args(argv)
 
 
+def _is_continuous(path: Path) -> bool:
+    from cirl_rl.continuous.policy_io import is_continuous_checkpoint
+
+    try:
+        return is_continuous_checkpoint(path)
+    except ValueError:  # unreadable: the tabular loader gives its own message
+        return False
+
+
+def _fail(msg: str) -> int:
+    print(f"error: {msg}", file=sys.stderr)
+    return 2
+
+
 def main(argv=None) -> int:
     a = parse(argv)
+    if (a.start is None) == (a.start_xy is None):
+        return _fail("give the start as --start I J (a cell) or --start-xy X Y (metres, continuous checkpoints)")
+    if a.checkpoint.is_file() and _is_continuous(a.checkpoint):
+        return main_continuous(a)
+    bad = [f for f, v in (("--start-xy", a.start_xy), ("--max-time", a.max_time), ("--lookahead", a.lookahead))
+           if v is not None]
+    if bad:
+        return _fail(f"{' '.join(bad)} only apply to continuous checkpoints (recipes/sac_cirl.py); {a.checkpoint} "
+                     f"holds a tabular policy")
+    a.mode = a.mode or "mpc"
+    a.max_steps = 100 if a.max_steps is None else a.max_steps
     try:
         world = load_world(a.world) if a.world is not None else None
         lp = load_robot_policy(a.checkpoint, world, run=a.run)
@@ -113,6 +154,86 @@ def main(argv=None) -> int:
                  cells=summary["cells"], title=title)
     atomic_write_json(a.out / "summary.json", summary)
     print(f"{summary['outcome']} after {summary['steps']} steps"
+          + (f" (stop: {stop['reason']}: {stop['detail']})" if stop else "")
+          + f"; trajectory {traj}, figure {a.out / 'path.png'}")
+    if summary["save_errors"]:
+        print(f"error: the trajectory could not be written: {summary['save_errors'][-1]}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def main_continuous(a: argparse.Namespace) -> int:
+    """The continuous path: a SAC-CIRL actor in wheel mode on the simulated Jetbot."""
+    from cirl_rl_robot.continuous import ContinuousConfig, run_sim_continuous
+
+    from cirl_rl.continuous.policy_io import load_continuous_policy
+
+    bad = []
+    if a.mode == "mpc":
+        bad.append("--mode mpc (the MPC action server takes the one-cell goals of tabular policies; a continuous "
+                   "actor drives the wheels directly: leave --mode out or give --mode wheels)")
+    if a.sample:
+        bad.append("--sample (samples pi(.|s) of a tabular policy; the robot runs the actor's deterministic mode)")
+    if bad:
+        return _fail(f"{a.checkpoint} is a continuous checkpoint; not for continuous policies: " + "; ".join(bad))
+    try:
+        world = load_world(a.world) if a.world is not None else None
+        pol = load_continuous_policy(a.checkpoint, world, run=a.run)
+        cfg = ContinuousConfig(max_steps=600 if a.max_steps is None else a.max_steps, max_time=a.max_time,
+                               lookahead_ticks=2 if a.lookahead is None else a.lookahead,
+                               safety=SafetyConfig(max_pose_age=a.max_pose_age))
+    except (WorldError, ValueError, FileNotFoundError) as e:
+        return _fail(str(e))
+    world = world or pol.world
+    if a.start_xy is not None:
+        start = (float(a.start_xy[0]), float(a.start_xy[1]))
+        if world.metres_to_cell(*start) is None:
+            x0, x1, y0, y1 = world.bounds
+            return _fail(f"--start-xy {start[0]:g} {start[1]:g} lies off the map of {world.source}: x in "
+                         f"[{x0:g}, {x1:g}], y in [{y0:g}, {y1:g}] m")
+    else:
+        i, j = a.start
+        if not (0 <= i < world.shape[0] and 0 <= j < world.shape[1]):
+            return _fail(f"--start {i} {j} lies outside the {world.shape[0]}x{world.shape[1]} grid of {world.source}; "
+                         f"give a cell I in [0, {world.shape[0]}), J in [0, {world.shape[1]})")
+        start = tuple(float(c) for c in world.cell_to_metres(i, j))
+    a.out.mkdir(parents=True, exist_ok=True)
+    options = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(a).items()}
+    atomic_write_json(a.out / "config.json", {"options": options, "rollout": cfg.to_dict(), "world": world.source,
+                                              "policy": pol.source, "env_params": pol.params.to_dict()})
+    model = SimModel.benign() if a.benign else SimModel.lab()
+    noise = WheelNoise.none() if a.no_wheel_noise else model.noise
+    traj = a.out / "trajectory.pt"
+    bag = None
+    if not a.no_bag:
+        shutil.rmtree(a.out / "bag", ignore_errors=True)
+        bag = RolloutBag(a.out / "bag", 1, {"fingerprint": world.fingerprint(), "world": world.source,
+                                            "policy": pol.source, "recipe": "robot_rollout", "mode": "wheels",
+                                            "policy_kind": "continuous"})
+    try:
+        res = run_sim_continuous(world, pol, start, cfg, yaw=a.yaw, model=model, noise=noise, drop=a.drop,
+                                 jitter=a.jitter, seed=a.seed, out_path=traj, bag=bag,
+                                 meta={"policy_source": pol.source, "world_source": world.source,
+                                       "recipe": "robot_rollout"})
+    finally:
+        if bag is not None:
+            bag.close()
+    agent = res.agent
+    summary = agent.summary()
+    travel = res.extras["travel_after_stop_m"]
+    summary.update(sim_time=res.sim_time, pose_messages={"sent": res.link.sent, "dropped": res.link.dropped},
+                   figure=str(a.out / "path.png"), model=model.name, start=list(start),
+                   max_travel_after_stop_m=0.0 if travel is None else travel,
+                   entered_constrained_cells=res.extras["entered_constrained_cells"],
+                   wheels_after_end=res.extras["wheels_after_end"],
+                   bag=None if bag is None else {"path": str(bag.path), "counts": dict(bag.counts)})
+    trace = [[p[1], p[2]] for p in agent.recorder.trace]
+    stop = summary["stop"]
+    title = (f"{Path(pol.source).name} (continuous) from ({start[0]:.2f}, {start[1]:.2f}): {summary['outcome']} "
+             f"after {summary['steps']} ticks" + (f"\n({stop['reason']})" if stop else ""))
+    plot_rollout(world, a.out / "path.png", trace=trace, true_trace=res.true_trace[:, 1:3], title=title)
+    atomic_write_json(a.out / "summary.json", summary)
+    print(f"{summary['outcome']} after {summary['steps']} ticks"
           + (f" (stop: {stop['reason']}: {stop['detail']})" if stop else "")
           + f"; trajectory {traj}, figure {a.out / 'path.png'}")
     if summary["save_errors"]:

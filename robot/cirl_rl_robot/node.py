@@ -26,7 +26,12 @@ Robot ``W{id}`` (parameter ``robot_id``):
   ``/SycaBot_W{id}/cirl_markers`` (transient local, ``markers.py``);
 * publishes the projector image on ``/SycaBot_W{id}/cirl_display`` (``sensor_msgs/Image``,
   transient local) and/or shows it full-screen, and redraws it when the checkpoint changes;
-* writes ``<out_dir>/W{id}_<time>/trajectory.pt`` after every step and ``summary.json`` at the end.
+* writes ``<out_dir>/W{id}_<time>/trajectory.pt`` after every step and ``summary.json`` at the end;
+* a continuous checkpoint (``recipes/sac_cirl.py``) runs :class:`~cirl_rl_robot.continuous.ContinuousAgent`
+  instead, in wheel mode whatever ``mode`` says: the same 10 Hz timer ticks it, the actor's
+  ``(v, omega)`` goes to ``cmd_vel`` through ``wheels_from_twist``, the MPC server is not used, the
+  same stop service, topics, guard and recording apply; ``max_steps`` counts ticks; the
+  checkpoint is loaded once (``watch_policy`` applies to tabular checkpoints).
 
 Run it with ``ros2 launch cirl_rl_robot rollout.launch.py checkpoint:=... robot_id:=1`` (see
 ``docs/robot.md``).
@@ -102,9 +107,11 @@ def _build_node_class():
     from sycabot_interfaces.msg import Pose2D as SycaPose2D
     from visualization_msgs.msg import Marker, MarkerArray
 
+    from cirl_rl.continuous.policy_io import is_continuous_checkpoint, load_continuous_policy
     from cirl_rl.world import load_world
 
     from .bag import RolloutBag
+    from .continuous import ContinuousAgent, continuous_config_from_parameters
     from .display import ProjectorDisplay, image_message_fields, show_fullscreen
     from .markers import fill_marker, world_markers
     from .policy import PolicyWatcher, load_robot_policy
@@ -120,31 +127,50 @@ def _build_node_class():
             if not P["checkpoint"]:
                 raise ValueError("parameter 'checkpoint' is empty; pass checkpoint:=/path/to/checkpoint.pt")
             world = load_world(P["world"]) if P["world"] else None
-            lp = load_robot_policy(P["checkpoint"], world, run=int(P["run"]))
-            self.world = world or lp.world
-            cfg = RolloutConfig(
-                mode=str(P["mode"]), greedy=bool(P["greedy"]), max_steps=int(P["max_steps"]),
-                timing=MoveTiming(float(P["t_turn"]), float(P["t_arrive"])), move_timeout=float(P["move_timeout"]),
-                safety=SafetyConfig(max_pose_age=float(P["max_pose_age"]),
-                                    use_header_stamp=bool(P["use_header_stamp"]),
-                                    startup_timeout=float(P["startup_timeout"]),
-                                    stop_before_constrained=bool(P["stop_before_constrained"]),
-                                    max_clock_offset=float(P["max_clock_offset"])),
-                params=RobotParams(rate_hz=float(P["rate_hz"])), stop_guard_hz=float(P["stop_guard_hz"]),
-                stop_guard_margin=float(P["stop_guard_margin"]), settle_timeout=float(P["settle_timeout"]))
+            # a continuous (SAC-CIRL) checkpoint runs in wheel mode (continuous.py); a tabular one as before
+            self.continuous = is_continuous_checkpoint(P["checkpoint"])
+            if self.continuous:
+                pol = load_continuous_policy(P["checkpoint"], world, run=int(P["run"]))
+                self.world = world or pol.world
+                cfg = continuous_config_from_parameters(P)
+                source, probs = pol.source, None
+                if str(P["mode"]) != "wheels":
+                    self.get_logger().info("continuous checkpoint: wheel mode (the actor's (v, omega) on cmd_vel); "
+                                           f"parameter mode:={P['mode']} and the MPC action server are not used")
+            else:
+                lp = load_robot_policy(P["checkpoint"], world, run=int(P["run"]))
+                self.world = world or lp.world
+                source, probs = lp.source, lp.probs
+                cfg = RolloutConfig(
+                    mode=str(P["mode"]), greedy=bool(P["greedy"]), max_steps=int(P["max_steps"]),
+                    timing=MoveTiming(float(P["t_turn"]), float(P["t_arrive"])),
+                    move_timeout=float(P["move_timeout"]),
+                    safety=SafetyConfig(max_pose_age=float(P["max_pose_age"]),
+                                        use_header_stamp=bool(P["use_header_stamp"]),
+                                        startup_timeout=float(P["startup_timeout"]),
+                                        stop_before_constrained=bool(P["stop_before_constrained"]),
+                                        max_clock_offset=float(P["max_clock_offset"])),
+                    params=RobotParams(rate_hz=float(P["rate_hz"])), stop_guard_hz=float(P["stop_guard_hz"]),
+                    stop_guard_margin=float(P["stop_guard_margin"]), settle_timeout=float(P["settle_timeout"]))
             stamp = time.strftime("%Y%m%d-%H%M%S")
             self.out_dir = Path(P["out_dir"]) / f"W{rid}_{stamp}"
             self.out_dir.mkdir(parents=True, exist_ok=True)
             self.bag = (RolloutBag(self.out_dir / "bag", rid, {"fingerprint": self.world.fingerprint(),
-                                                               "world": self.world.source, "policy": lp.source,
-                                                               "robot_id": rid, "mode": cfg.mode})
+                                                               "world": self.world.source, "policy": source,
+                                                               "robot_id": rid, "mode": cfg.mode,
+                                                               "policy_kind": "continuous" if self.continuous
+                                                               else "tabular"})
                         if P["record_bag"] else None)
             self._created = self._now()
-            self.agent = RolloutAgent(  # t_start None: the start-up timeout counts once the server is found
-                self.world, lp.probs, self, cfg, t_start=None, rng=np.random.default_rng(int(P["seed"])),
-                out_path=self.out_dir / "trajectory.pt", bag=self.bag,
-                meta={"robot_id": rid, "transport": "ros2", "policy_source": lp.source,
-                      "world_source": self.world.source, "parameters": {k: P[k] for k in PARAMETERS}})
+            meta = {"robot_id": rid, "transport": "ros2", "policy_source": source,
+                    "world_source": self.world.source, "parameters": {k: P[k] for k in PARAMETERS}}
+            if self.continuous:  # the same tick, on the same timer; the stop guard and stop handling as below
+                self.agent = ContinuousAgent(self.world, pol, self, cfg, t_start=None,
+                                             out_path=self.out_dir / "trajectory.pt", bag=self.bag, meta=meta)
+            else:
+                self.agent = RolloutAgent(  # t_start None: the start-up timeout counts once the server is found
+                    self.world, probs, self, cfg, t_start=None, rng=np.random.default_rng(int(P["seed"])),
+                    out_path=self.out_dir / "trajectory.pt", bag=self.bag, meta=meta)
             self._goal_seq = 0
             self._goal_handle = None
 
@@ -167,7 +193,7 @@ def _build_node_class():
                 latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
                 self.marker_pub = self.create_publisher(MarkerArray, f"{ns}/cirl_markers", latched)
                 self.Marker, self.MarkerArray = Marker, MarkerArray
-                self._publish_markers(lp.probs)
+                self._publish_markers(probs)
 
             self.display_mode = str(P["display"])
             self.display = None
@@ -176,14 +202,16 @@ def _build_node_class():
                 latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
                 self.image_pub = self.create_publisher(Image, f"{ns}/cirl_display", latched)
                 self.Image = Image
-                self.display = ProjectorDisplay(self.world, title=f"SycaBot W{rid}: {Path(lp.source).name}",
+                self.display = ProjectorDisplay(self.world, title=f"SycaBot W{rid}: {Path(source).name}",
                                                 height_px=int(P["display_height"]))
-                self._show(lp.probs)
-            self.watcher = PolicyWatcher(P["checkpoint"], self.world, int(P["run"])) if P["watch_policy"] else None
+                self._show(probs)
+            # the watcher reloads tabular policies; a continuous actor is loaded once
+            self.watcher = (PolicyWatcher(P["checkpoint"], self.world, int(P["run"]))
+                            if P["watch_policy"] and not self.continuous else None)
             if self.watcher is not None:
                 self.watcher.poll()  # the policy loaded above
                 self.create_timer(float(P["watch_period"]), self._on_watch)
-            self.get_logger().info(f"rollout of {lp.source} on SycaBot_W{rid} ({cfg.mode}, "
+            self.get_logger().info(f"rollout of {source} on SycaBot_W{rid} ({cfg.mode}, "
                                    f"{'greedy' if cfg.greedy else 'sampled'}), recording to {self.out_dir}")
 
         # ---------------------------------------------------------- clock and inputs

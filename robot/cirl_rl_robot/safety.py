@@ -24,7 +24,12 @@ recorded reason is the cause, not a consequence. The rules (:class:`StopReason`)
   the mocap clock and this one are not synchronised, and a stamp-based age would be wrong;
 * ``no_server``: the MPC action server did not appear within the node's ``server_timeout``;
 * ``settle_timeout``: after a move, no pose taken after its end arrived within ``settle_timeout``;
-* ``interrupted``: the process is shutting down.
+* ``interrupted``: the process is shutting down;
+* ``policy_error``: a continuous policy's actor failed or returned a non-finite twist.
+
+For continuous policies (``continuous.py``), :meth:`SafetyMonitor.check_ahead` applies the
+``constrained_cell`` and ``off_map`` rules to the positions predicted from the commanded twist, so
+the robot stops before it enters a constrained cell.
 
 The start-up timeout counts from :meth:`SafetyMonitor.start` (the rollout node calls it once the
 action server is found), not from the monitor's creation.
@@ -68,6 +73,7 @@ class StopReason(str, Enum):
     NO_SERVER = "no_server"
     SETTLE_TIMEOUT = "settle_timeout"
     INTERRUPTED = "interrupted"
+    POLICY_ERROR = "policy_error"
 
 
 @dataclass(frozen=True)
@@ -272,4 +278,20 @@ class SafetyMonitor:
             return self.trip(StopReason.CONSTRAINED_CELL, f"policy chose a move into cell {cell} of constraint(s) "
                              f"{[c for c in self.constraints_at(cell) if c in self._stop_ids]}; stopped before it",
                              now)
+        return None
+
+    def check_ahead(self, points, now: float, what: str = "the commanded twist") -> StopEvent | None:
+        """Before a continuous command: stop if a predicted position ``(x, y)`` of ``points`` lies off the map or,
+        with ``stop_before_constrained``, in a stop cell (the robot is stopped before it gets there)."""
+        if self.stopped:
+            return None
+        for x, y in points:
+            cell = pose_to_cell(self.world, x, y)
+            if cell is None:
+                return self.trip(StopReason.OFF_MAP, f"{what} would leave the map at ({x:.3f}, {y:.3f}) m; "
+                                 f"stopped before it", now)
+            if self.config.stop_before_constrained and self.is_stop_cell(cell):
+                return self.trip(StopReason.CONSTRAINED_CELL, f"{what} would enter cell {cell} of constraint(s) "
+                                 f"{[c for c in self.constraints_at(cell) if c in self._stop_ids]} at "
+                                 f"({x:.3f}, {y:.3f}) m; stopped before it", now)
         return None
