@@ -160,7 +160,7 @@ class Env:
 class SAC:
     """SAC-CIRL's networks and losses (``algorithm: sac``)."""
 
-    reward: str = _str("cirl", choices=("cirl", "true"), doc="cirl: the learned Lagrangian reward; true: plain SAC")
+    reward: str = _str("cirl", choices=("cirl", "env"), doc="cirl: the learned Lagrangian reward; env: plain SAC")
     hidden: int = _num(128, ge=1, integer=True)
     depth: int = _num(2, ge=1, integer=True)
     lr_actor: float = _num(3e-4, gt=0)

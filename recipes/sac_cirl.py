@@ -2,7 +2,7 @@
 
     python recipes/sac_cirl.py                               # 5 runs on the 6x6 world in metres
     python recipes/sac_cirl.py config=sac_cirl_lab           # the lab maze (walls are solid)
-    python recipes/sac_cirl.py sac.reward=true               # plain SAC on the true reward (the baseline)
+    python recipes/sac_cirl.py sac.reward=env                # plain SAC on the true reward (the baseline)
     python recipes/sac_cirl.py max_iter=200000 resume=outputs/sac_cirl/<stamp>/checkpoint.pt   # continue
 
 The same loop as SGDA-CIRL (cirl_rl/trainer.py), with other pieces: TorchRL's SACLoss on the learned

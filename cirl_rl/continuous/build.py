@@ -12,7 +12,7 @@ estimator          :class:`~.estimator.EpisodeExpectations`     ``SampledOccupan
 dual steps         ``objectives.dual`` (the same classes)       ``objectives.dual``
 =================  ==========================================  ==============================================
 
-``sac.reward: true`` swaps the relabelling for the env's reward and the dual steps for
+``sac.reward: env`` swaps the relabelling for the env's reward and the dual steps for
 :class:`~cirl_rl.objectives.dual.NoDualStep`: plain SAC on the true reward, the baseline of the overhead bench.
 """
 
@@ -131,8 +131,8 @@ def build_sac(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
     loss.make_value_estimator(gamma=gamma)
     target = SoftUpdate(loss, tau=float(s.tau))
     replay = TensorDictReplayBuffer(storage=LazyTensorStorage(int(s.buffer_size)), batch_size=int(s.batch_size))
-    plain = s.reward == "true"
-    relabel = TrueRewardRelabel() if plain else LagrangianRelabel(features, reward, constraint, gamma)
+    plain = s.reward == "env"
+    relabel = TrueRewardRelabel() if plain else LagrangianRelabel(features, reward, constraint, gamma, params.dt)
     critic = SACCritic(loss, replay, relabel, float(s.lr_q), float(s.lr_actor), target,
                        warmup=max(int(s.init_random_frames), int(s.batch_size)))
     collector = Collector(env, actor, frames_per_batch=R * N * int(s.frames_per_batch), total_frames=-1,
@@ -140,8 +140,10 @@ def build_sac(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
 
     phi_E = discounted_feature_expectation(demos, lambda xy: features(xy), gamma).to(torch.float32)
     phi_E = phi_E.expand(R, features.dim).clone()                                          # [R, D]
-    budget = env.budget.to(torch.float32)                                                  # [K], seconds
-    estimator = EpisodeExpectations(features, gamma, R, N, phi_E, budget, int(s.window))
+    # the dual steps' units are the tabular ones (normalised occupancy): (1 - gamma) b / dt for b in seconds
+    budget = ((1.0 - gamma) / params.dt * env.budget).to(torch.float32)                   # [K]
+    warmup_steps = -(-int(s.init_random_frames) // N)                                    # per env
+    estimator = EpisodeExpectations(features, gamma, R, N, phi_E, budget, params.dt, int(s.window), warmup_steps)
     if plain or cfg.dual.reward == "none":
         reward_step = NoDualStep()
     else:
@@ -161,4 +163,5 @@ def build_sac(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
                  schedule=schedule, base_eta=base_eta, eta_owners=owners, collector=collector,
                  expert=ContinuousDemos(demos), expert_mu_hat=None, expert_target_mu=None, phi_E=phi_E,
                  budget=budget, policy_update=SACActorStep(), evaluation="continuous_evaluation", state_only=True,
-                 extras={"env": env, "params": params, "features": features, "loss": loss, "gamma": gamma})
+                 extras={"env": env, "params": params, "features": features, "loss": loss, "gamma": gamma,
+                         "budget_seconds": env.budget.to(torch.float32)})

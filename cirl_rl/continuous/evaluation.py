@@ -33,7 +33,7 @@ def evaluate_continuous(trainer, episodes: int | None = None) -> dict[str, torch
     cfg = trainer.cfg
     m = evaluate_policy(trainer.cmdp.world, trainer.policy, ex["params"],
                         int(episodes or cfg.env.eval_episodes), seed=int(cfg.seed) + _EVAL_SEED, batch=(trainer.R,))
-    budget = trainer.parts.budget.to(torch.float64)
+    budget = ex["budget_seconds"].to(torch.float64)
     cost = m["discounted_cost"].to(torch.float64)                                        # [R, K]
     r = trainer.output_reward().to(torch.float64)
     dist = metrics.reward_distance(metrics.state_reward(r), metrics.state_reward(trainer.expert.r))

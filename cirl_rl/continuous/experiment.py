@@ -77,7 +77,7 @@ def summarise_continuous(trainer, info: dict[str, Any]) -> dict[str, Any]:
     ratios = {
         "success_vs_expert": _stats(final["success_rate"] / max(ex["success_rate"], 1e-12)),
         "return_vs_expert": _stats(final["discounted_return"] / ex["discounted_return"]),
-        "cost_vs_budget": _stats(final["discounted_cost"] / max(max(ex["budget"]), 1e-12)),
+        "cost_vs_budget": _stats(final["discounted_cost"] / max(max(ex["budget"], default=0.0), 1e-12)),
     }
     frames = trainer.iterations_run * int(trainer.cfg.env.num_envs) * int(trainer.cfg.sac.frames_per_batch)
     return {

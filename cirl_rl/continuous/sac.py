@@ -24,16 +24,18 @@ __all__ = ["LagrangianRelabel", "SACActorStep", "SACCritic", "TrueRewardRelabel"
 
 
 class LagrangianRelabel:
-    """``("next", "reward") = r_w(s_t) - xi^T c_t + 1[exit] gamma / (1 - gamma) r_w(s_{t+1})``, ``[R, B, 1]``.
+    """``("next", "reward") = r_w(s_t) - xi^T psi_t + 1[exit] gamma / (1 - gamma) r_w(s_{t+1})``, ``[R, B, 1]``.
 
-    The per-step Lagrangian reward of eq. (2.3), ``r_w - xi^T psi``, for the minibatch ``[R, B]``: ``c_t`` is
-    the env's ``("next", "constraint_cost")`` (seconds in each region, exit tail included) and the step that
+    The per-step Lagrangian reward of eq. (2.3), ``r_w - xi^T psi``, for the minibatch ``[R, B]``: ``psi_t =
+    c_t / dt`` with ``c_t`` the env's ``("next", "constraint_cost")`` (``dt`` seconds per step in a region, exit
+    tail included), the region indicators the dual step on ``xi`` is normalised by (:mod:`.estimator`); the step that
     enters an exit carries the absorbing exit's tail of the learned reward (``shared/GUIDE.md``), as the
     env's true reward does.
     """
 
-    def __init__(self, features, reward, constraint, gamma: float):
+    def __init__(self, features, reward, constraint, gamma: float, dt: float):
         self.features, self.reward, self.constraint = features, reward, constraint
+        self.inv_dt = 1.0 / float(dt)
         self.tail = float(gamma) / (1.0 - float(gamma))
 
     def __call__(self, td: TensorDict) -> TensorDict:
@@ -41,7 +43,7 @@ class LagrangianRelabel:
         pos, cell = td["observation"][..., :2], td.get("cell", None)
         r = self.features.reward(w, pos, cell)                                           # [R, B]
         cost = td["next", "constraint_cost"]                                             # [R, B, K]
-        r = r - (cost * xi.to(cost.dtype).unsqueeze(1)).sum(-1)
+        r = r - self.inv_dt * (cost * xi.to(cost.dtype).unsqueeze(1)).sum(-1)
         term = td["next", "terminated"].squeeze(-1)
         r_next = self.features.reward(w, td["next", "observation"][..., :2], td["next"].get("cell", None))
         r = r + term.to(r.dtype) * self.tail * r_next
@@ -78,8 +80,8 @@ class SACCritic(Critic):
         self.loss, self.replay, self.relabel, self.target = loss, replay, relabel, target
         self.q_params = list(loss.qvalue_network_params.values(True, True))
         self.actor_params = list(loss.actor_network_params.values(True, True))
-        self.q_optim = torch.optim.Adam(self.q_params, lr=lr_q)
-        self.actor_optim = torch.optim.Adam(self.actor_params, lr=lr_actor)
+        self.q_optim = torch.optim.Adam(self.q_params, lr=lr_q, foreach=True)
+        self.actor_optim = torch.optim.Adam(self.actor_params, lr=lr_actor, foreach=True)
         self.warmup = int(warmup)
         self.seen = 0
         self.minibatch: TensorDict | None = None

@@ -99,7 +99,7 @@ env:                         # the continuous env (algorithm: sac only; cirl_rl/
   num_envs: 4                # training envs per run
   eval_episodes: 32          # episodes per run of each evaluation
 sac:                         # SAC-CIRL (algorithm: sac only; cirl_rl/continuous/sac.py)
-  reward: cirl               # cirl: the learned Lagrangian reward r_w - xi^T psi | true: plain SAC on the env's reward
+  reward: cirl               # cirl: the learned Lagrangian reward r_w - xi^T psi | env: plain SAC on the env reward
   hidden: 128                # units per hidden layer (actor and critics; one network per run)
   depth: 2                   # hidden layers
   lr_actor: 0.0003

@@ -1,0 +1,244 @@
+"""SAC-CIRL (issue #13): the continuous learner in the one CIRL loop.
+
+The learning check is a small problem with a known answer (a 3x3 open room of 0.25 m cells, one exit): the
+actor must learn to reach the exit from the learned reward alone."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+from cirl_rl.config import ConfigError, load_config
+from cirl_rl.objectives.dual import ConstraintDualStep, NoDualStep, RewardDualStep
+
+ROOT = Path(__file__).resolve().parent.parent
+
+TINY = {"description": "3x3 open room of 0.25 m cells, one exit in a corner", "gamma": 0.9, "gridsize": 0.25,
+        "dimensions": [0.5, 0.5], "offset": [0.25, 0.25], "noise": 0.0,
+        "actions": [[0, -1], [1, 0], [0, 1], [-1, 0]], "exit_reward": 1.0, "b_values": {"default": 1.0},
+        "exits": [[[0.5, 0.5], [0.5, 0.5]]], "obstacles": {"1": [[[0.0, 0.5], [0.0, 0.5]]]}}
+
+ARGS = ["runs=2", "sac.hidden=64", "sac.batch_size=128", "sac.init_random_frames=200", "env.num_envs=4",
+        "env.max_steps=60", "env.eval_episodes=8", "expert.n_trajectories=32", "projection.radius=1.0",
+        "hooks.tensorboard=false", "hooks.progress=false"]
+
+
+@pytest.fixture(scope="module")
+def tiny_world(tmp_path_factory) -> Path:
+    p = tmp_path_factory.mktemp("world") / "tiny_open.json"
+    p.write_text(json.dumps(TINY))
+    return p
+
+
+def _trainer(world: Path, out: Path, *extra: str):
+    from cirl_rl.continuous.experiment import prepare_continuous
+    from cirl_rl.trainer import CIRLTrainer
+
+    cfg = load_config("sac_cirl", [f"world={world}", *ARGS, f"output.dir={out}", *extra])
+    cmdp, expert, demos, info = prepare_continuous(cfg)
+    return CIRLTrainer(cfg, cmdp, expert, demos, out), info
+
+
+@pytest.fixture(scope="module")
+def trained(tiny_world, tmp_path_factory):
+    """1500 iterations of SAC-CIRL on the tiny room (the learning check and the checkpoint tests share it)."""
+    out = tmp_path_factory.mktemp("sac")
+    tr, info = _trainer(tiny_world, out, "max_iter=1500", "hooks.eval_every=500", "hooks.checkpoint_every=0")
+    tr.run()
+    return tr, info, out
+
+
+def test_learns_to_reach_the_exit(trained):
+    tr, info, out = trained
+    h = tr.history
+    first, last = np.asarray(h["success_rate"][0]), np.asarray(h["success_rate"][-1])
+    assert info["expert"]["success_rate"] == 1.0
+    assert last.mean() >= 0.6, h["success_rate"]                 # from no success at all
+    assert last.mean() >= first.mean() + 0.4
+    ret = np.asarray(h["discounted_return"][-1]).mean()
+    assert ret >= 0.5 * info["expert"]["discounted_return"], (ret, info["expert"])
+    # the reward it learned puts the exit above the rest: the distance to r_E is below the zero reward's
+    assert np.asarray(h["reward_distance"][-1]).mean() < np.asarray(h["reward_distance"][0]).mean()
+
+
+def test_dual_steps_are_the_tabular_classes(trained):
+    tr = trained[0]
+    assert type(tr.parts.reward_step) is RewardDualStep
+    assert type(tr.parts.constraint_step) is ConstraintDualStep
+    from cirl_rl.continuous.sac import SACActorStep, SACCritic
+
+    assert isinstance(tr.critic, SACCritic) and isinstance(tr.parts.policy_update, SACActorStep)
+    assert tr.name == "SAC-CIRL" and tr.reward_is_state_only
+    assert tr.parts.phi_E.shape == tr.reward.w.shape                                  # [R, D]
+    assert tr.parts.budget.shape == (1,)                                             # [K]
+
+
+def test_checkpoint_actor_drives_the_same_as_the_trainer(trained):
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from cirl_rl.continuous.policy_io import is_continuous_checkpoint, load_continuous_policy
+    from cirl_rl.envs.unicycle import observation_from_pose
+
+    tr, _, out = trained
+    ck = out / "checkpoint.pt"
+    assert is_continuous_checkpoint(ck)
+    poses = torch.tensor([[0.1, 0.05, 0.3], [0.4, 0.2, -2.0]])
+    for run in range(tr.R):
+        pol = load_continuous_policy(ck, run=run)
+        obs = observation_from_pose(poses).expand(tr.R, 2, 4).contiguous()
+        with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+            a = tr.policy(TensorDict({"observation": obs}, [tr.R, 2]))["action"][run]
+        np.testing.assert_allclose(pol.act(poses.numpy()), a.double().numpy(), rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="run=5 out of range"):
+        load_continuous_policy(ck, run=5)
+
+
+def test_resume_restores_actor_critic_and_duals(trained, tiny_world, tmp_path):
+    tr, _, out = trained
+    st = torch.load(out / "checkpoint.pt", weights_only=False)["state"]
+    fresh, _ = _trainer(tiny_world, tmp_path, "max_iter=1500")
+    fresh.load_state_dict(st)
+    assert fresh.iteration == tr.iteration
+    torch.testing.assert_close(fresh.reward.w, tr.reward.w)
+    torch.testing.assert_close(fresh.constraint.xi, tr.constraint.xi)
+    for (k, a), b in zip(tr.policy.state_dict().items(), fresh.policy.state_dict().values()):
+        torch.testing.assert_close(a, b, msg=k)
+    for a, b in zip(tr.critic.q_params, fresh.critic.q_params):
+        torch.testing.assert_close(a, b)
+
+
+def test_relabel_is_the_lagrangian_reward_with_the_exit_tail():
+    from cirl_rl.cmdp import TabularCMDP
+    from cirl_rl.continuous.features import ContinuousReward, PositionFeatures
+    from cirl_rl.continuous.sac import LagrangianRelabel
+    from cirl_rl.envs.unicycle import UnicycleGeometry, UnicycleParams
+    from cirl_rl.modules import ConstraintTerm
+    from cirl_rl.world import world_from_dict
+
+    world = world_from_dict(TINY)
+    cmdp = TabularCMDP.from_world(world)
+    params = UnicycleParams()
+    geo = UnicycleGeometry.from_world(world, params)
+    feats = PositionFeatures("states", cmdp, geo)
+    reward, con = ContinuousReward(feats, 1, cmdp.n_actions), ConstraintTerm(cmdp.Psi, 1)
+    with torch.no_grad():
+        reward.w.copy_(torch.arange(9.0).reshape(1, 9))                          # r_w(cell s) = s
+        con.xi.fill_(2.0)
+    gamma = 0.95
+    xy = geo.centres[[0, 4]].unsqueeze(0)                                        # cells 0 and 4
+    nxt = geo.centres[[1, 8]].unsqueeze(0)                                       # then 1, and 8 (the exit)
+    td = TensorDict({"observation": torch.cat([xy, torch.zeros(1, 2, 2)], -1),
+                     ("next", "observation"): torch.cat([nxt, torch.zeros(1, 2, 2)], -1),
+                     ("next", "constraint_cost"): torch.tensor([[[0.1], [0.0]]]),
+                     ("next", "terminated"): torch.tensor([[[False], [True]]])}, [1, 2])
+    LagrangianRelabel(feats, reward, con, gamma, dt=0.1)(td)
+    want = torch.tensor([0.0 - 2.0 * 1.0, 4.0 + gamma / (1 - gamma) * 8.0])   # psi = cost / dt = 1 in the region
+    torch.testing.assert_close(td["next", "reward"].squeeze(), want)
+
+
+def test_episode_estimator_is_the_discounted_average_with_the_exit_tail():
+    from cirl_rl.cmdp import TabularCMDP
+    from cirl_rl.continuous.estimator import EpisodeExpectations
+    from cirl_rl.continuous.expert import discounted_feature_expectation
+    from cirl_rl.continuous.features import PositionFeatures
+    from cirl_rl.envs.unicycle import UnicycleGeometry, UnicycleParams
+    from cirl_rl.world import world_from_dict
+
+    world = world_from_dict(TINY)
+    cmdp = TabularCMDP.from_world(world)
+    geo = UnicycleGeometry.from_world(world, UnicycleParams())
+    feats = PositionFeatures("states", cmdp, geo)
+    g, dt = 0.9, 0.1
+    c = geo.centres
+    # two envs of one run, 3 steps: env 0 walks 0 -> 1 -> 2 -> exit 8 (terminated), env 1 stays in cell 3
+    pos = torch.stack([c[[0, 1, 2]], c[[3, 3, 3]]]).unsqueeze(0)                           # [1, 2, 3, 2]
+    npos = torch.stack([c[[1, 2, 8]], c[[3, 3, 3]]]).unsqueeze(0)
+    term = torch.tensor([[[False, False, True], [False, False, False]]]).unsqueeze(-1)
+    done = torch.tensor([[[False, False, True], [False, False, True]]]).unsqueeze(-1)
+    cost = torch.tensor([[[0.0, 0.1, 0.0], [0.1, 0.1, 0.1]]]).unsqueeze(-1)
+    z = torch.zeros(1, 2, 3, 2)
+    batch = TensorDict({"observation": torch.cat([pos, z], -1),
+                        "next": {"observation": torch.cat([npos, z], -1), "constraint_cost": cost,
+                                 "terminated": term, "done": done}}, [1, 2, 3])
+    est = EpisodeExpectations(feats, g, 1, 2, torch.zeros(1, 9), torch.zeros(1), dt=dt, window=1)
+    out = est(None, batch)
+    phi0 = torch.zeros(9)
+    phi0[0], phi0[1], phi0[2], phi0[8] = 1.0, g, g ** 2, g ** 3 / (1 - g)              # the exit keeps the rest
+    phi1 = torch.zeros(9)
+    phi1[3] = 1 + g + g ** 2                                                          # truncated: no tail
+    want = (1 - g) * (phi0 + phi1) / 2
+    torch.testing.assert_close(out.phi[0].double(), want.double(), rtol=1e-5, atol=1e-6)
+    want_c = (1 - g) / dt * (0.1 * g + 0.1 * (1 + g + g ** 2)) / 2
+    torch.testing.assert_close(out.c[0, 0].double(), torch.tensor(want_c, dtype=torch.float64), rtol=1e-5, atol=1e-6)
+    # the batch function of the expert's side agrees on the same two episodes
+    td = TensorDict({"pose": torch.cat([pos[0], z[0, ..., :1]], -1),
+                     "next": {"pose": torch.cat([npos[0], z[0, ..., :1]], -1), "terminated": term[0],
+                              "done": done[0]}}, [2, 3])
+    torch.testing.assert_close(discounted_feature_expectation(td, feats, g).double(), want.double(),
+                               rtol=1e-5, atol=1e-6)
+
+
+def test_ensemble_runs_are_independent():
+    from cirl_rl.continuous.networks import EnsembleMLP
+
+    net = EnsembleMLP(3, 4, 2, hidden=8, depth=2)
+    x = torch.randn(3, 5, 4)
+    y = net(x)
+    with torch.no_grad():
+        net.layers[0].weight[1].add_(1.0)                                          # change run 1 only
+    y2 = net(x)
+    torch.testing.assert_close(y[[0, 2]], y2[[0, 2]])
+    assert not torch.allclose(y[1], y2[1])
+    x.requires_grad_(True)
+    net(x)[0].sum().backward()                                                       # run 0's output
+    assert x.grad[1:].abs().sum() == 0 and x.grad[0].abs().sum() > 0
+
+
+def test_plain_sac_uses_the_env_reward_and_no_dual_steps(tiny_world, tmp_path):
+    tr, _ = _trainer(tiny_world, tmp_path, "sac.reward=env", "max_iter=60", "sac.init_random_frames=20",
+                     "sac.batch_size=16", "hooks.eval_every=1000", "output.figures=false")
+    assert isinstance(tr.parts.reward_step, NoDualStep) and isinstance(tr.parts.constraint_step, NoDualStep)
+    tr.run()
+    mb = tr.critic.minibatch
+    torch.testing.assert_close(mb["next", "reward"], mb["next", "env_reward"])
+    assert float(tr.reward.w.abs().sum()) == 0.0
+
+
+@pytest.mark.parametrize("override, match", [
+    ("reward.features=state_actions", "reward.features"),
+    ("optim.eta_pi=[0.1,0.2]", "optim.eta_pi"),
+    ("dual.reward=iq_chi2", "dual.reward"),
+    ("sac.batch_size=500000", "sac.batch_size"),
+    ("env.dt=-1", "env.dt"),
+])
+def test_config_errors_name_the_key(override, match):
+    from cirl_rl.build import check_config
+
+    with pytest.raises(ConfigError, match=match):
+        cfg = load_config("sac_cirl", [override])
+        check_config(cfg)
+
+
+def test_recipe_writes_its_outputs(tiny_world, tmp_path):
+    import importlib.util
+    import sys
+
+    spec = importlib.util.spec_from_file_location("sac_cirl_recipe", ROOT / "recipes" / "sac_cirl.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["sac_cirl_recipe"] = mod
+    spec.loader.exec_module(mod)
+    out = tmp_path / "run"
+    summary = mod.main([f"world={tiny_world}", *ARGS, "max_iter=300", "hooks.eval_every=150",
+                        "sac.init_random_frames=100", f"output.dir={out}"])
+    for f in ("summary.json", "config.yaml", "checkpoint.pt", "reward_map.png", "trajectories.png",
+              "training_curves.png"):
+        assert (out / f).exists(), f
+    s = json.loads((out / "summary.json").read_text())
+    assert s["algorithm"] == "SAC-CIRL" and s["iterations"] == 300 == summary["iterations"]
+    assert set(s["final"]) >= {"success_rate", "discounted_return", "discounted_cost", "reward_distance"}
+    assert s["expert"]["success_rate"] == 1.0 and s["frames_per_run"] == 300 * 4
