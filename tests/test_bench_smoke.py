@@ -57,3 +57,11 @@ def test_bench_unicycle_prints_rows(capsys):
     rows = [line.split() for line in capsys.readouterr().out.splitlines() if line.startswith(("6x6", "lab"))]
     assert [(r[0], r[2]) for r in rows] == [("6x6", "1"), ("6x6", "8"), ("lab", "1"), ("lab", "8")], rows
     assert all(float(r[3]) > 0 and float(r[5]) > 0 for r in rows), rows
+
+
+def test_bench_sac_overhead_prints_the_ratio(capsys):
+    res = _load("bench_sac_overhead").main(["--runs", "1", "--envs", "2", "--hidden", "16", "--batch", "16",
+                                            "--warmup", "20", "--demos", "4", "--iters", "5", "--blocks", "1"])
+    out = capsys.readouterr().out
+    assert "SAC-CIRL / plain TorchRL SAC loop" in out
+    assert res["cirl_vs_plain_loop"] > 0 and set(res["median_s_per_frame"]) == {"sac_cirl", "plain_loop", "plain_trainer"}

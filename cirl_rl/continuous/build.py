@@ -33,7 +33,7 @@ from ..parts import Parts
 from ..schedule import StepSchedule
 from ..schema import list_valued, per_run_values
 from . import evaluation as _evaluation  # noqa: F401  (registers the continuous_evaluation hook)
-from .estimator import EpisodeExpectations
+from .estimator import EpisodeExpectations, NoExpectations
 from .expert import discounted_feature_expectation
 from .features import CONTINUOUS_FEATURES, ContinuousReward, PositionFeatures
 from .networks import make_actor, make_qvalue
@@ -143,7 +143,8 @@ def build_sac(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
     # the dual steps' units are the tabular ones (normalised occupancy): (1 - gamma) b / dt for b in seconds
     budget = ((1.0 - gamma) / params.dt * env.budget).to(torch.float32)                   # [K]
     warmup_steps = -(-int(s.init_random_frames) // N)                                    # per env
-    estimator = EpisodeExpectations(features, gamma, R, N, phi_E, budget, params.dt, int(s.window), warmup_steps)
+    estimator = NoExpectations(phi_E, budget) if plain else \
+        EpisodeExpectations(features, gamma, R, N, phi_E, budget, params.dt, int(s.window), warmup_steps)
     if plain or cfg.dual.reward == "none":
         reward_step = NoDualStep()
     else:

@@ -26,7 +26,7 @@ import torch
 
 from ..estimators import Expectations
 
-__all__ = ["EpisodeExpectations"]
+__all__ = ["EpisodeExpectations", "NoExpectations"]
 
 
 class EpisodeExpectations:
@@ -108,3 +108,18 @@ class EpisodeExpectations:
     def load_state_dict(self, st: dict[str, Any]) -> None:
         for k, v in st.items():
             setattr(self, k, v.clone() if torch.is_tensor(v) else v)
+
+
+class NoExpectations:
+    """The targets themselves (``phi_E``, ``budget``): no dual step moves (plain SAC, ``sac.reward: env``)."""
+
+    def __init__(self, phi_E: torch.Tensor, budget: torch.Tensor):
+        self.out = Expectations(phi_E, budget.expand(phi_E.shape[0], -1).clone())
+
+    def __call__(self, policy, batch) -> Expectations:
+        return self.out
+
+    def state_dict(self) -> dict[str, Any]:
+        return {}
+
+    def load_state_dict(self, st: dict[str, Any]) -> None: ...
