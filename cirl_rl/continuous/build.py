@@ -37,7 +37,7 @@ from .estimator import EpisodeExpectations, NoExpectations
 from .expert import discounted_feature_expectation
 from .features import CONTINUOUS_FEATURES, ContinuousReward, PositionFeatures
 from .networks import make_actor, make_qvalue
-from .sac import LagrangianRelabel, SACActorStep, SACCritic, TrueRewardRelabel
+from .sac import ExpertTransitions, LagrangianRelabel, SACActorStep, SACCritic, TrueRewardRelabel
 
 __all__ = ["ContinuousDemos", "build_sac", "check_sac_config", "env_params"]
 
@@ -77,6 +77,9 @@ def check_sac_config(cfg: Config) -> None:
         raise ConfigError(f"config key 'optim.decay': {bad} have no step in SAC-CIRL (Adam steps sac.lr_actor, "
                           "sac.lr_q); keep eta_w and eta_xi only")
     env_params(cfg).validate()
+    if int(round(float(cfg.sac.expert_fraction) * int(cfg.sac.batch_size))) >= int(cfg.sac.batch_size):
+        raise ConfigError("config key 'sac.expert_fraction' leaves no policy transitions in a minibatch; "
+                          "keep it below 1 (e.g. 0.25)")
     if int(cfg.sac.batch_size) > int(cfg.sac.buffer_size):
         raise ConfigError(f"config key 'sac.batch_size' ({cfg.sac.batch_size}) exceeds 'sac.buffer_size' "
                           f"({cfg.sac.buffer_size}); lower the batch or enlarge the buffer")
@@ -130,11 +133,15 @@ def build_sac(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
                    target_entropy=-float(low.numel()))  # unused: the temperature is fixed
     loss.make_value_estimator(gamma=gamma)
     target = SoftUpdate(loss, tau=float(s.tau))
-    replay = TensorDictReplayBuffer(storage=LazyTensorStorage(int(s.buffer_size)), batch_size=int(s.batch_size))
+    expert_batch = int(round(float(s.expert_fraction) * int(s.batch_size)))
+    replay = TensorDictReplayBuffer(storage=LazyTensorStorage(int(s.buffer_size)),
+                                    batch_size=int(s.batch_size) - expert_batch)
     plain = s.reward == "env"
     relabel = TrueRewardRelabel() if plain else LagrangianRelabel(features, reward, constraint, gamma, params.dt)
+    expert = ExpertTransitions(demos, torch.Generator().manual_seed(int(cfg.seed) + 2)) if expert_batch else None
     critic = SACCritic(loss, replay, relabel, float(s.lr_q), float(s.lr_actor), target,
-                       warmup=max(int(s.init_random_frames), int(s.batch_size)))
+                       warmup=max(int(s.init_random_frames), int(s.batch_size)), expert=expert,
+                       expert_batch=expert_batch)
     collector = Collector(env, actor, frames_per_batch=R * N * int(s.frames_per_batch), total_frames=-1,
                           init_random_frames=R * int(s.init_random_frames), auto_register_policy_transforms=False)
 

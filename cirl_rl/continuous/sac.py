@@ -20,7 +20,33 @@ from tensordict import TensorDict
 
 from ..critics import Critic
 
-__all__ = ["LagrangianRelabel", "SACActorStep", "SACCritic", "TrueRewardRelabel"]
+__all__ = ["ExpertTransitions", "LagrangianRelabel", "SACActorStep", "SACCritic", "TrueRewardRelabel"]
+
+#: the keys a minibatch needs: SACLoss's and the relabelling's
+MINIBATCH_KEYS = ("observation", "action", "cell", ("next", "observation"), ("next", "cell"),
+                  ("next", "constraint_cost"), ("next", "terminated"), ("next", "done"), ("next", "env_reward"))
+
+
+class ExpertTransitions:
+    """The demonstrations' valid steps as a flat table of transitions ``[M]``, drawn ``[R, B_E]`` per run.
+
+    A share ``sac.expert_fraction`` of every minibatch comes from here (the expert's transitions, relabelled
+    with the current reward like the policy's): the critic learns the value of the expert's path from the
+    start, as in SQIL and RLPD's symmetric sampling, while ``phi_pi`` stays the policy's own (the estimator
+    reads only its episodes). Seeded by ``generator``.
+    """
+
+    def __init__(self, demos: TensorDict, generator: torch.Generator):
+        valid = demos["mask"].bool() if "mask" in demos.keys() else torch.ones(demos.shape, dtype=torch.bool)
+        flat = demos[valid]
+        flat.set(("next", "env_reward"), flat["next", "reward"])
+        self.data = flat.select(*MINIBATCH_KEYS, strict=False).contiguous()
+        self.data["action"] = self.data["action"].to(torch.float32)
+        self.generator = generator
+
+    def sample(self, runs: int, n: int) -> TensorDict:
+        idx = torch.randint(self.data.shape[0], (runs, n), generator=self.generator)
+        return self.data[idx]
 
 
 class LagrangianRelabel:
@@ -71,13 +97,16 @@ class SACCritic(Critic):
         loss: ``torchrl.objectives.SACLoss`` (``fixed_alpha=True``). replay: a TorchRL replay buffer.
         relabel: :class:`LagrangianRelabel` or :class:`TrueRewardRelabel`. lr_q, lr_actor: Adam steps.
         target: ``torchrl.objectives.SoftUpdate``. warmup: transitions per run before the first update.
+        expert, expert_batch: :class:`ExpertTransitions` and how many of a minibatch come from it.
     """
 
     needs_samples = True
     needs_autograd = True
 
-    def __init__(self, loss, replay, relabel, lr_q: float, lr_actor: float, target, warmup: int):
+    def __init__(self, loss, replay, relabel, lr_q: float, lr_actor: float, target, warmup: int,
+                 expert: ExpertTransitions | None = None, expert_batch: int = 0):
         self.loss, self.replay, self.relabel, self.target = loss, replay, relabel, target
+        self.expert, self.expert_batch = expert, int(expert_batch) if expert is not None else 0
         self.q_params = list(loss.qvalue_network_params.values(True, True))
         self.actor_params = list(loss.actor_network_params.values(True, True))
         self.q_optim = torch.optim.Adam(self.q_params, lr=lr_q, foreach=True)
@@ -96,7 +125,12 @@ class SACCritic(Critic):
         self.seen += items.shape[0]
 
     def sample(self) -> TensorDict:
-        return self.replay.sample().transpose(0, 1).contiguous()                         # [R, B]
+        """``[R, B]``: ``B - B_E`` policy transitions from the replay buffer, then ``B_E`` expert ones."""
+        mb = self.replay.sample().transpose(0, 1)                                         # [R, B - B_E]
+        mb = mb.select(*MINIBATCH_KEYS, strict=False)
+        if self.expert_batch:
+            mb = torch.cat([mb.contiguous(), self.expert.sample(mb.shape[0], self.expert_batch)], dim=1)
+        return mb.contiguous()
 
     def update(self, batch, expert=None) -> dict[str, Any]:
         self.store(batch)

@@ -111,6 +111,7 @@ sac:                         # SAC-CIRL (algorithm: sac only; cirl_rl/continuous
   tau: 0.005                 # SoftUpdate of the target critics
   alpha: null                # fixed entropy temperature; null: beta
   window: 20                 # completed episodes the policy's feature and cost estimate averages (EMA)
+  expert_fraction: 0.25      # share of each minibatch drawn from the demonstrations' transitions (relabelled alike)
 summary:                     # time-to-accuracy in summary.json: the first evaluation after which a run stays at
   target_occupancy_l1: null  # or below this occupancy L1 (null: the thesis's final value for the algorithm)
   target_reward_distance: null  # and this reward distance (null: the thesis's final value)
