@@ -51,8 +51,14 @@ class ContinuousPolicy:
 
 
 def is_continuous_checkpoint(path: str | Path) -> bool:
-    """True if ``path`` is a training checkpoint of a continuous learner (``algorithm: sac``)."""
-    data = torch_load(Path(path), "training checkpoint")
+    """True if ``path`` is a training checkpoint of a continuous learner (``algorithm: sac``); False for any other
+    file, or none."""
+    if not Path(path).is_file():
+        return False
+    try:
+        data = torch_load(Path(path), "training checkpoint")
+    except (InputError, OSError):
+        return False
     return isinstance(data, dict) and isinstance(data.get("config"), dict) and data["config"].get("algorithm") == "sac"
 
 

@@ -14,9 +14,9 @@ expert:
   n_trajectories: 200        # tracking-expert episodes (shared by the runs)
 reward:
   features: states_unconstrained   # the tabular class lifted to metres: r is constant on each cell
-optim:
-  eta_w: 0.05
-  eta_xi: 1.0
+optim:                       # the dual steps, slower than SAC's (two time scales): a few thousand iterations
+  eta_w: 0.005               # per unit change of w, where the tabular loop's NPG needs a few hundred
+  eta_xi: 0.01
   schedule: inverse
   schedule_t0: 20000
 hooks:
