@@ -2,12 +2,16 @@
 
     python bench/bench_compare.py --other /tmp/cirl_before                 # SGDA-CIRL default, R = 10
     python bench/bench_compare.py --other ../old --config gda_cirl --runs 10
+    python bench/bench_compare.py --other /tmp/cirl_before --runs 10,100,1000 --quick-expert --repeats 7
 
 Each repeat runs the same timing job once per checkout, alternating (A B A B ...), in fresh
 subprocesses whose ``PYTHONPATH`` points at the checkout; the job builds the trainer from the
 named config and times ``CIRLTrainer.step`` (no hooks), after a warm-up. Prints the medians per
 run-iteration and their ratio, and the checkout's final occupancy L1 (the same seeds must give the
-same numbers when the change is a pure refactor).
+same numbers when the change is a pure refactor). ``--runs`` takes a list (one trainer per R in each
+subprocess, timed one after the other; ``iters`` is scaled by ``10 / R`` with a floor of 20, about the same
+work per R); ``--quick-expert`` reduces the expert data as ``bench/bench_sweep.py`` does (100
+demonstrations per run, the empirical dual target) so that R = 1000 builds in seconds.
 """
 
 from __future__ import annotations
@@ -26,60 +30,74 @@ import json, sys, time, torch
 from cirl_rl.config import load_config
 from cirl_rl.experiment import prepare
 from cirl_rl.trainer import CIRLTrainer
-name, runs, iters = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
-torch.set_num_threads(1)
-cfg = load_config(name, [f"runs={runs}", "hooks.tensorboard=false", "hooks.progress=false",
-                         "hooks.checkpoint_every=0", "output.figures=false"])
-cmdp, expert, demos, _ = prepare(cfg)
-tr = CIRLTrainer(cfg, cmdp, expert, demos, "/tmp/bench_compare_out")
-for _ in range(200):
-    tr.step()
-t0 = time.perf_counter()
-for _ in range(iters):
-    tr.step()
-dt = (time.perf_counter() - t0) / iters / runs
 from cirl_rl import exact, metrics
-pi = tr.output_policy().double()
-l1 = metrics.occupancy_l1(exact.occupancy(cmdp.P, cmdp.nu0, pi, cmdp.gamma), expert.mu)
-print(json.dumps({"ms_per_run_iteration": dt * 1e3, "occupancy_l1": l1.tolist()}))
+name, runs, iters, quick = sys.argv[1], [int(r) for r in sys.argv[2].split(",")], int(sys.argv[3]), sys.argv[4] == "1"
+torch.set_num_threads(1)
+out = {}
+for R in runs:
+    extra = ["expert.n_trajectories=100", "expert.target=empirical"] if quick else []
+    cfg = load_config(name, [f"runs={R}", "hooks.tensorboard=false", "hooks.progress=false",
+                             "hooks.checkpoint_every=0", "output.figures=false"] + extra)
+    cmdp, expert, demos, _ = prepare(cfg)
+    tr = CIRLTrainer(cfg, cmdp, expert, demos, "/tmp/bench_compare_out")
+    n = max(20, iters * 10 // R)
+    for _ in range(max(20, n // 10)):
+        tr.step()
+    t0 = time.perf_counter()
+    for _ in range(n):
+        tr.step()
+    dt = (time.perf_counter() - t0) / n / R
+    pi = tr.output_policy().double()
+    l1 = metrics.occupancy_l1(exact.occupancy(cmdp.P, cmdp.nu0, pi, cmdp.gamma), expert.mu)
+    out[R] = {"ms_per_run_iteration": dt * 1e3, "occupancy_l1": l1.tolist()}
+    del tr
+print(json.dumps(out))
 """
 
 
-def run(checkout: Path, config: str, runs: int, iters: int) -> dict:
+def run(checkout: Path, config: str, runs: str, iters: int, quick: bool) -> dict:
     env = {"PYTHONPATH": str(checkout), "PATH": "/usr/bin:/bin", "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
     import os
 
     env = {**os.environ, **env}
-    out = subprocess.run([sys.executable, "-c", JOB, config, str(runs), str(iters)], cwd=checkout, env=env,
-                         capture_output=True, text=True, check=True)
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    out = subprocess.run([sys.executable, "-c", JOB, config, runs, str(iters), "1" if quick else "0"], cwd=checkout,
+                         env=env, capture_output=True, text=True)
+    if out.returncode:
+        raise RuntimeError(f"bench_compare: the timing job failed in {checkout}:\n{out.stderr[-3000:]}")
+    return {int(k): v for k, v in json.loads(out.stdout.strip().splitlines()[-1]).items()}
 
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--other", required=True, type=Path, help="the other checkout (its root folder)")
     ap.add_argument("--config", default="sgda_cirl")
-    ap.add_argument("--runs", type=int, default=10)
-    ap.add_argument("--iters", type=int, default=2000)
+    ap.add_argument("--runs", default="10", help="R, or a comma-separated list of R (e.g. 10,100,1000)")
+    ap.add_argument("--iters", type=int, default=2000, help="timed iterations at R = 10 (scaled by 10 / R, >= 20)")
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--quick-expert", action="store_true", help="100 demonstrations, empirical target (fast build)")
     a = ap.parse_args(argv)
     this, other = [], []
     for k in range(a.repeats):
         for checkout, acc in ((ROOT, this), (a.other.resolve(), other)) if k % 2 == 0 else \
                 ((a.other.resolve(), other), (ROOT, this)):
-            acc.append(run(checkout, a.config, a.runs, a.iters))
-    m_this = statistics.median(x["ms_per_run_iteration"] for x in this)
-    m_other = statistics.median(x["ms_per_run_iteration"] for x in other)
-    diff = max(abs(x - y) for x, y in zip(this[0]["occupancy_l1"], other[0]["occupancy_l1"]))
-    print(f"{a.config}, R = {a.runs}, {a.iters} timed iterations x {a.repeats} alternating repeats")
-    def alls(xs):
-        return ", ".join(f"{x['ms_per_run_iteration']:.4f}" for x in xs)
+            acc.append(run(checkout, a.config, a.runs, a.iters, a.quick_expert))
+    result = {}
+    print(f"{a.config}, {a.repeats} alternating repeats (medians; ms per run-iteration)")
+    for R in this[0]:
+        m_this = statistics.median(x[R]["ms_per_run_iteration"] for x in this)
+        m_other = statistics.median(x[R]["ms_per_run_iteration"] for x in other)
+        diff = max(abs(x - y) for x, y in zip(this[0][R]["occupancy_l1"], other[0][R]["occupancy_l1"]))
 
-    print(f"  this checkout   {m_this:.4f} ms per run-iteration (all: {alls(this)})")
-    print(f"  {a.other}  {m_other:.4f} ms per run-iteration (all: {alls(other)})")
-    print(f"  ratio this / other: {m_this / m_other:.3f}; occupancy L1 after warm-up + timing, largest difference "
-          f"over the runs: {diff:.2e} (0: the same iterates)")
-    return {"this_ms": m_this, "other_ms": m_other, "ratio": m_this / m_other, "l1_difference": diff}
+        def alls(xs):
+            return ", ".join(f"{x[R]['ms_per_run_iteration']:.4f}" for x in xs)
+
+        print(f"R = {R}, {max(20, a.iters * 10 // R)} timed iterations per repeat")
+        print(f"  this checkout   {m_this:.4f} ms per run-iteration (all: {alls(this)})")
+        print(f"  {a.other}  {m_other:.4f} ms per run-iteration (all: {alls(other)})")
+        print(f"  ratio this / other: {m_this / m_other:.3f}; occupancy L1 after warm-up + timing, largest difference "
+              f"over the runs: {diff:.2e} (0: the same iterates)")
+        result[R] = {"this_ms": m_this, "other_ms": m_other, "ratio": m_this / m_other, "l1_difference": diff}
+    return result
 
 
 if __name__ == "__main__":

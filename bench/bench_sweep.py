@@ -53,13 +53,17 @@ def per_iteration(tr, iters: int) -> float:
     return (time.perf_counter() - t) / iters
 
 
-def interleaved(trainers: dict, iters: dict, repeats: int) -> dict[str, float]:
+def interleaved(trainers: dict, iters: dict, repeats: int, spread: dict | None = None) -> dict[str, float]:
+    """Median seconds per iteration of each trainer over ``repeats`` interleaved repeats; ``spread`` (if given)
+    receives each trainer's (min, max) over the repeats."""
     for name, tr in trainers.items():          # warm-up
         per_iteration(tr, max(5, iters[name] // 10))
     times = {k: [] for k in trainers}
     for _ in range(repeats):
         for name, tr in trainers.items():
             times[name].append(per_iteration(tr, iters[name]))
+    if spread is not None:
+        spread.update({k: (min(v), max(v)) for k, v in times.items()})
     return {k: statistics.median(v) for k, v in times.items()}
 
 
@@ -88,13 +92,22 @@ def part_along(repeats: int, iters: int) -> None:
         print(f"  {k:50s} {v * 1e3:7.3f} ms/iteration  {v / 100 * 1e3:.4f} ms/run-iteration  ratio {v / base:.3f}")
 
 
-def part_scaling(repeats: int, iters: int, Rs=(10, 100, 1000)) -> None:
+def part_scaling(repeats: int, iters: int, Rs=(10, 100, 1000)) -> dict[int, float]:
+    """Per-run time per iteration at each R (interleaved repeats; at least 50 iterations per repeat, so that the
+    larger R are not timed on a handful of iterations); returns the medians in ms per run-iteration."""
     trainers = {R: make_trainer(R) for R in Rs}
-    its = {R: max(20, iters * 10 // R) for R in Rs}           # about the same work per repeat
-    med = interleaved(trainers, its, repeats)
+    its = {R: max(50, iters * 10 // R) for R in Rs}           # about the same work per repeat at small R
+    spread: dict = {}
+    med = interleaved(trainers, its, repeats, spread)
     print(f"\nper-run time per iteration, SGDA 6x6 default config, median of {repeats} repeats (interleaved)")
+    prev = None
     for R, v in med.items():
-        print(f"  R = {R:5d}: {v * 1e3:8.3f} ms/iteration  {v / R * 1e3:.4f} ms/run-iteration  ({its[R]} iterations)")
+        lo, hi = spread[R]
+        step = "" if prev is None else f"  {(v / R) / prev - 1:+.1%} from the previous R"
+        print(f"  R = {R:5d}: {v * 1e3:8.3f} ms/iteration  {v / R * 1e3:.4f} ms/run-iteration "
+              f"(repeats {lo / R * 1e3:.4f}-{hi / R * 1e3:.4f}; {its[R]} iterations){step}")
+        prev = v / R
+    return {R: v / R * 1e3 for R, v in med.items()}
 
 
 def part_profile(R: int = 1000, iters: int = 30) -> None:

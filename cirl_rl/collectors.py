@@ -10,25 +10,38 @@ samples the same process -- but never calls ``EnvBase.step``, the policy module 
 How (per batch of ``T`` steps, ``B = R * N`` envs, ``S`` states, ``A`` actions, at most ``M``
 successors per row of ``P``; ``g = r * S + s`` is env ``b``'s row in the run-stacked tables):
 
-1. the joint law of ``(a_t, s_{t+1})`` given ``(r, s_t)``, ``pi_r(a | s) P(s' | s, a)``, is laid out
-   as a cumulative table ``cdf[R * S, A * M]`` (float64) from the live policy, once per batch;
+1. the joint law of ``(a_t, s_{t+1})`` given ``(r, s_t)``, ``pi_r(a | s) P(s'|s, a)``, is the cumulative
+   ``before[g, a] + pi[g, a] * cdfP[s, a, k]`` over the outcomes ``c = a * M + k`` (``before[g, a]``: the mass of
+   the actions before ``a``), float64, from the live policy, once per batch;
 2. all ``2 * T * B`` uniforms of the batch come from one call to the collector's numpy
    generator (PCG64), and all candidate reset states ``s_0 ~ nu0`` from them by the alias method;
-3. each step is then ~10 vectorised ops on ``[B]`` arrays: the outcome is ``c = #(cdf[:, g] <= u)``
-   (gather each env's row, compare-and-count over it, ``c = a * M + k``), one lookup gives the next row (-1 on
-   entering an exit), ``done = next < 0 or step_count + 1 >= max_steps``, and done envs jump to
-   their pre-drawn reset row;
+3. each step draws ``c = #(cdf[g] <= u)`` for every env in one of two layouts that make the same comparisons
+   of the same numbers (so the same draws, tested):
+
+   - *columns* (tables up to ``_SPLIT_LAYOUT_BYTES``, ``R`` up to ~30 on the 6x6 world): the whole table
+     ``cdf[A * M, R * S]``, one column per row ``g``; gather each env's column, compare, count: few numpy ops;
+   - *split* (larger tables): the action first, ``a = #(before[g, 1:] <= u)``, then the successor,
+     ``k = #(before[g, a] + pi[g, a] * cdfP[s, a, :] <= u)``, where ``cdfP`` (``S * A * M``) is shared by all
+     runs (see :meth:`TabularCollector._split_tables` for why this is the joint count exactly). The per-batch
+     table is ``R * S * A`` instead of ``R * S * A * M`` and the per-step gathers stay in cache: at ``R = 1000``
+     the joint table was 9.2 MB (and the global next-row table as much), rebuilt every batch and gathered at
+     random, and the per-run time grew with ``R`` (``bench/bench_sweep.py --part scaling``);
+
+   one lookup then gives the next row (-1 on entering an exit), ``done = next < 0 or step_count + 1 >=
+   max_steps``, and done envs jump to their pre-drawn reset row;
 4. everything else -- action, next observation, reward with the exit tail, constraint cost,
    ``terminated``/``truncated``/``done``, trajectory ids -- is looked up or scanned in bulk after
    the loop, and wrapped (zero-copy) into the TensorDict.
 
 The inner loop works on numpy views of the torch buffers: for arrays of a few hundred
 elements an op costs ~0.5-3 us in numpy against ~2-5 us in torch, and the per-step op count is
-what bounds the time (measured in ``bench/bench_env.py``: a batch ``R=10, N=20, T=10`` on the 6x6
-world takes ~0.38 ms with the full layout and ~0.28 ms with ``minimal=True`` on a busy 2-core
-CPU, against ~5.5 ms for ``Collector`` over ``TabularEnv``; about 0.15 ms of the full layout is
-wrapping the 17 result arrays into nested TensorDicts and the trajectory-id scan. The table build
-of step 1 is ``O(R * S * A * M)``: ~0.03 ms on the 6x6 world, ~0.15 ms on the 496-state lab maze).
+what bounds the time at small ``R`` (at large ``R`` it is the passes over memory: the gathers use ``np.take``
+without bounds checks, ~2x faster than fancy indexing, and the split layout keeps them in cache). Measured in
+``bench/bench_env.py``: a batch ``R=10, N=20, T=10`` on the 6x6 world takes ~0.38 ms with the full layout and
+~0.28 ms with ``minimal=True`` on a busy 2-core CPU, against ~5.5 ms for ``Collector`` over ``TabularEnv``;
+about 0.15 ms of the full layout is wrapping the 17 result arrays into nested TensorDicts and the trajectory-id
+scan. The table build of step 1 is ``O(R * S * A * M)`` (columns; ~0.03 ms on the 6x6 world, ~0.15 ms on the
+496-state lab maze) or ``O(R * S * A)`` (split).
 Everything runs on the CPU and no op uses torch's intra-op threads.
 
 The env semantics are those of :class:`~cirl_rl.envs.tabular.TabularEnv` (termination on
@@ -189,16 +202,20 @@ class TabularCollector:
         self._last_k = (prob > 0).sum(-1) - 1                                       # [S, A]
         # within-(s, a) cdf of the successors, exactly 1 from the last successor on (padding included)
         cdfP = np.where(np.arange(M) >= self._last_k[..., None], 1.0, prob.cumsum(-1))
-        last_full = np.tile((A - 1) * M + self._last_k[:, -1], nb)                   # last outcome, pi > 0
-        # the joint cdf's layout: one row per (run, state) for large tables (the gather of each env's row stays
-        # in cache), one column per (run, state) for small ones (a column gather over A * M rows costs fewer
-        # numpy ops per step there); the same comparisons, so the same draws either way (tested)
-        self._rows = nb * S * A * M * 8 > _ROW_LAYOUT_BYTES
-        if self._rows:
-            self._cdfP = np.ascontiguousarray(cdfP)                                  # [S, A, M]
-            self._tail_full = np.arange(A * M)[None, :] >= last_full[:, None]        # [nb*S, A*M]
-            self._cdf_buf = np.empty((nb, S, A, M))
+        # how the outcome is drawn (see _joint_cdf and _split_tables): small tables lay the joint cdf out as one
+        # column per (run, state) (a column gather over A * M rows costs few numpy ops per step); large ones draw
+        # the action and then the successor in two smaller cumulative tables ("split"). The same comparisons of
+        # the same float64 numbers, so the same draws either way (tested).
+        self._split = nb * S * A * M * 8 > _SPLIT_LAYOUT_BYTES
+        if self._split:
+            # successor thresholds cdfP[s, a, k] for k < M - 1, +inf from the last successor on (never counted);
+            # one contiguous [S * A] vector per k (index s * A + a), gathered per env
+            inf_tail = np.where(np.arange(M - 1) >= self._last_k[..., None], np.inf, cdfP[..., : M - 1])
+            self._succ_thr = np.ascontiguousarray(inf_tail.reshape(S * A, M - 1).T)   # [M-1, S*A]
+            self._act_thr = np.empty((A - 1, nb * S))                                # per batch: before[g, a + 1]
+            self._before = np.empty((nb, S, A))
         else:
+            last_full = np.tile((A - 1) * M + self._last_k[:, -1], nb)                # last outcome, pi > 0
             self._cdfP_T = np.ascontiguousarray(cdfP.transpose(1, 2, 0))            # [A, M, S]
             self._tail_full = np.arange(A * M)[:, None] >= last_full[None, :]        # [A*M, nb*S]
             self._cdf_buf = np.empty((A, M, nb, S))
@@ -207,14 +224,17 @@ class TabularCollector:
         self._reward = tab.reward.numpy()
         self._cost = tab.cost.numpy()
         self._action_of = (np.arange(S * self._AM) // M) % A
+        self._state_of = np.arange(S * self._AM) // self._AM
         self._run_of_env = np.arange(B) // (B // nR)
         self._block_of_env = self._run_of_env + nR * explores                         # row block of env b
         self._roff = self._block_of_env * S                                          # its rows' offset
-        # next global row g' = block * S + s' per (global row, outcome), -1 on entering an exit
-        code = np.where(self._term, -1, self._succ).reshape(1, S, self._AM)
-        rows = np.arange(nb).reshape(nb, 1, 1) * S
-        self._code = np.where(code < 0, -1, code + rows).reshape(nb * S, self._AM)
-        self._code_flat = self._code.ravel()
+        self._roff_am = self._roff * self._AM                                        # its outcomes' offset
+        # next state s' per local outcome s * A * M + c, -1 on entering an exit; the column layout's global table
+        # holds the next global row g' = block * S + s' per (global row, outcome) (small there: one lookup less)
+        self._code_local = np.where(self._term, -1, self._succ)                      # [S * A * M]
+        if not self._split:
+            code, rows = self._code_local.reshape(1, S, self._AM), np.arange(nb).reshape(nb, 1, 1) * S
+            self._code_flat = np.where(code < 0, -1, code + rows).reshape(-1)
         self._t1 = np.arange(1, self.T + 1).reshape(self.T, 1)
         nu_prob, nu_alias = alias_table(cmdp.nu0.numpy()[tab.nu_states.numpy()])
         self._nu_states, self._nu_prob = tab.nu_states.numpy(), nu_prob
@@ -306,46 +326,74 @@ class TabularCollector:
         p = self.policy
         return np.concatenate([pi, pi if p.is_greedy() else p.behaviour_probs(pi)])  # greedy: no exploration
 
-    def _joint_cdf(self) -> np.ndarray:
-        """``cdf[nb * S, A * M]``: per global row ``g``, the cdf of ``pi(a|s) P(s'|s,a)`` over outcomes ``(a, k)``.
+    def _cumulative(self, pi: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """``out[..., a] = pi[..., 0] + ... + pi[..., a - 1]`` (``0`` for ``a = 0``), added left to right.
 
-        One contiguous row per ``g``, so that the step loop gathers each env's row in one or two cache lines
-        (the transposed layout gathered ``A * M`` scattered entries per env: at ``R = 1000`` the table is
-        ~11 MB and that gather made the per-run time grow with ``R``).
+        The one place where the mass of the earlier actions is summed: both layouts read it, so their
+        thresholds are the same float64 numbers (``np.cumsum`` is slower on these small trailing axes).
+        """
+        out[..., 0] = 0.0
+        for a in range(1, self._A):
+            np.add(out[..., a - 1], pi[..., a - 1], out=out[..., a])
+        return out
+
+    def _last_positive(self, pi: np.ndarray) -> np.ndarray | None:
+        """``a_last[nb, S]``, the last action of positive probability of each row, or ``None`` if all are."""
+        positive = pi > 0
+        if positive.all():                                                           # softmax policies
+            return None
+        if not positive.any(-1).all():
+            raise ValueError("TabularCollector: the policy gives probability 0 to every action of some state")
+        return self._A - 1 - np.argmax(positive[..., ::-1], -1)
+
+    def _joint_cdf(self) -> np.ndarray:
+        """``cdf[A * M, nb * S]`` (column layout): per global row ``g``, the cdf of ``pi(a|s) P(s'|s,a)``
+        over the outcomes ``(a, k)``, ``before[g, a] + pi[g, a] * cdfP[s, a, k]``.
 
         From the row's last positive outcome on the entries are 2, so ``#(cdf <= u)`` for ``u < 1``
         is always an outcome of positive probability (never padding, never a zero-probability action).
         """
         pi = self._behaviour_probs()                                                 # [nb, S, A]
-        positive = pi > 0
-        if self._rows:
-            before = np.zeros_like(pi)                                               # mass of the earlier actions
-            for a in range(1, self._A):                                              # (np.cumsum is slower here)
-                np.add(before[..., a - 1], pi[..., a - 1], out=before[..., a])
-            buf = self._cdf_buf                                                      # [nb, S, A, M], reused
-            np.multiply(pi[..., None], self._cdfP[None], out=buf)
-            np.add(buf, before[..., None], out=buf)
-            cdf = buf.reshape(-1, self._AM)
-        else:
-            piT = np.ascontiguousarray(pi.transpose(2, 0, 1))                        # [A, nb, S]
-            before = np.zeros_like(piT)
-            for a in range(1, self._A):
-                np.add(before[a - 1], piT[a - 1], out=before[a])
-            buf = self._cdf_buf                                                      # [A, M, nb, S], reused
-            np.multiply(piT[:, None], self._cdfP_T[:, :, None, :], out=buf)
-            np.add(buf, before[:, None], out=buf)
-            cdf = buf.reshape(self._AM, -1)
-        if positive.all():                                                           # softmax policies
+        a_last = self._last_positive(pi)
+        piT = np.ascontiguousarray(pi.transpose(2, 0, 1))                            # [A, nb, S]
+        before = self._cumulative(pi, np.empty_like(pi)).transpose(2, 0, 1)          # [A, nb, S]
+        buf = self._cdf_buf                                                          # [A, M, nb, S], reused
+        np.multiply(piT[:, None], self._cdfP_T[:, :, None, :], out=buf)
+        np.add(buf, before[:, None], out=buf)
+        cdf = buf.reshape(self._AM, -1)
+        if a_last is None:
             tail = self._tail_full
         else:
-            if not positive.any(-1).all():
-                raise ValueError("TabularCollector: the policy gives probability 0 to every action of some state")
-            a_last = self._A - 1 - np.argmax(positive[..., ::-1], -1)                # [nb, S]
             last = (a_last * self._M + self._last_k[np.arange(self._S), a_last]).reshape(-1)
-            tail = np.arange(self._AM)[None, :] >= last[:, None] if self._rows else \
-                np.arange(self._AM)[:, None] >= last[None, :]
+            tail = np.arange(self._AM)[:, None] >= last[None, :]
         np.copyto(cdf, 2.0, where=tail)
         return cdf
+
+    def _split_tables(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The split layout's per-batch tables: ``(act_thr[A - 1, nb * S], before[nb * S * A], pi[nb * S * A])``.
+
+        The joint cdf of the column layout is ``before[g, a] + pi[g, a] * cdfP[s, a, k]``, nondecreasing along
+        ``(a, k)``, and its entry at ``a``'s last successor is ``before[g, a + 1]`` (the same float sum). So its
+        count ``c = #(cdf[g] <= u)`` factors exactly as ``c = a * M + k`` with
+
+        - ``a = #(act_thr[:, g] <= u)``, ``act_thr[a', g] = before[g, a' + 1]`` for ``a' < a_last[g]`` and ``+inf``
+          from the last positive action on (the joint table's tail of 2s): an action of positive probability;
+        - ``k = #(before[g, a] + pi[g, a] * succ_thr[:, s * A + a] <= u)``, where the static ``succ_thr`` is
+          ``cdfP`` with ``+inf`` from the last successor on (``pi[g, a] > 0``, so never a NaN).
+
+        A step then gathers ``A - 1`` action thresholds per env from a table a quarter of the joint one, and
+        ``M - 1`` successor thresholds from a table of ``S * A * (M - 1)`` shared by all runs (cache-resident),
+        instead of the ``A * M`` entries of a ``nb * S * A * M`` table (9.2 MB of float64 at ``R = 1000`` on the
+        6x6 world with its exploring envs, ``nb = 2000``, rebuilt every batch: out of cache).
+        """
+        pi = self._behaviour_probs()                                                 # [nb, S, A]
+        a_last = self._last_positive(pi)
+        before = self._cumulative(pi, self._before)
+        A, thr = self._A, self._act_thr
+        np.copyto(thr, before.reshape(-1, A)[:, 1:].T)
+        if a_last is not None:
+            np.copyto(thr, np.inf, where=np.arange(A - 1)[:, None] >= a_last.reshape(1, -1))
+        return thr, before.reshape(-1), np.ascontiguousarray(pi).reshape(-1)
 
     def _sample_start(self, u: np.ndarray) -> np.ndarray:
         """``s_0 ~ nu0`` by the alias method, from uniforms ``u[...]`` in [0, 1)."""
@@ -356,57 +404,95 @@ class TabularCollector:
         return np.where(v - i < self._nu_prob[i], self._nu_states[i], self._nu_alias_states[i])
 
     # ------------------------------------------------------------------ sampling
+    def _outcome_fn(self):
+        """``draw(g, u, out)``: env ``b``'s drawn outcome ``c[b] = a * M + k`` of its row ``g[b]``, for this batch's
+        policy, as an index into the layout's next-row table: global ``out = g * A * M + c`` into ``_code_flat``
+        (columns; small tables) or local ``out = s * A * M + c`` into ``_code_local`` (split: the global table is as
+        large as the joint cdf, 9.2 MB of int64 at ``R = 1000``, one cache miss per env and step)."""
+        B, AM = self.B, self._AM
+        small = AM < 256
+        if not self._split:
+            cdf = self._joint_cdf()
+            hit = np.empty((AM, B), dtype=bool)                                      # [A*M, B]
+            hits = hit.view(np.uint8) if small else hit                             # count on uint8 when it fits
+            cnt = np.empty(B, dtype=np.uint8 if small else np.int64)
+            col = np.empty((AM, B))
+
+            def draw(g, u, out):
+                np.take(cdf, g, axis=1, out=col, mode="clip")
+                np.less_equal(col, u, out=hit)
+                np.add.reduce(hits, axis=0, dtype=cnt.dtype, out=cnt)
+                np.multiply(g, AM, out=out)
+                return np.add(out, cnt, out=out)
+            return draw
+
+        act_thr, before, pi = self._split_tables()
+        succ_thr, A, M = self._succ_thr, self._A, self._M
+        roff_a = self._roff * A
+        f = np.empty(B)
+        b, p = np.empty(B), np.empty(B)
+        ha = np.empty((A - 1, B), dtype=bool)
+        hk = np.empty((M - 1, B), dtype=bool)
+        na = np.empty(B, dtype=np.uint8 if A < 256 else np.int64)
+        nk = np.empty(B, dtype=np.uint8 if M < 256 else np.int64)
+        sa = np.empty(B, dtype=np.int64)
+        ua, uk = (ha.view(np.uint8), hk.view(np.uint8))
+
+        def draw(g, u, out):
+            for a in range(A - 1):                                                   # the action
+                np.take(act_thr[a], g, out=f, mode="clip")
+                np.less_equal(f, u, out=ha[a])
+            np.add.reduce(ua, axis=0, dtype=na.dtype, out=na)
+            np.multiply(g, A, out=out)
+            np.add(out, na, out=out)                                                 # j = g * A + a
+            np.take(before, out, out=b, mode="clip")
+            np.take(pi, out, out=p, mode="clip")
+            np.subtract(out, roff_a, out=sa)                                         # s * A + a
+            for k in range(M - 1):                                                   # the successor
+                np.take(succ_thr[k], sa, out=f, mode="clip")
+                np.multiply(f, p, out=f)
+                np.add(f, b, out=f)
+                np.less_equal(f, u, out=hk[k])
+            np.add.reduce(uk, axis=0, dtype=nk.dtype, out=nk)
+            np.multiply(sa, M, out=out)
+            return np.add(out, nk, out=out)                                          # (s * A + a) * M + k
+        return draw
+
     def rollout(self) -> TensorDict:
         """Collect one batch ``[*batch_size, T]`` and advance the env state (see the module docstring)."""
         T, B = self.T, self.B
-        cdf = self._joint_cdf()
+        split, roff = self._split, self._roff
+        draw = self._outcome_fn()
         U = self.rng.random((2, T, B))
-        g0 = self._sample_start(U[1]) + self._roff                                   # reset rows [T, B]
+        g0 = self._sample_start(U[1]) + roff                                         # reset rows [T, B]
         X = np.empty((T + 1, B), dtype=np.int64)                                     # rows g_t
         X[0] = self._g
         N = np.empty((T + 1, B), dtype=np.int64)                                     # step_count
         N[0] = self._n
-        # outcome within the row; counted on a uint8 view of the comparison when A * M < 256
-        small = self._AM < 256
-        C = np.empty((T, B), dtype=np.uint8 if small else np.int64)
+        G = np.empty((T, B), dtype=np.int64)                                         # outcome (see _outcome_fn)
         D = np.empty((T, B), dtype=bool)                                             # done
-        if self._rows:
-            rows = np.empty((B, self._AM))                                           # each env's cdf row
-            hit = np.empty((B, self._AM), dtype=bool)
-        else:
-            rows, hit = None, np.empty((self._AM, B), dtype=bool)
-        hits = hit.view(np.uint8) if small else hit
-        # many envs: the gather, compare and count in blocks of envs whose rows stay in cache (the same counts)
-        blocks = [slice(i, min(i + _ENV_BLOCK, B)) for i in range(0, B, _ENV_BLOCK)] if B > 2 * _ENV_BLOCK else None
-        if not self._rows:
-            blocks = "columns"
-        code, AM = self._code_flat, self._AM
+        code = self._code_local if split else self._code_flat
         last = None if self.max_steps is None else self.max_steps - 1               # truncate after it
-        if last is not None and int(self._n.max()) + T > last:
-            # some episode can reach max_steps inside this batch: track step counts step by step
-            for t in range(T):
-                g, d, x, n, nt = X[t], D[t], X[t + 1], N[t + 1], N[t]
-                c = _count_outcomes(cdf, g, U[0, t], rows, hit, hits, C[t], blocks)
-                x2 = code[g * AM + c]
-                np.less(x2, 0, out=d)                                                # entered an exit
+        track = last is not None and int(self._n.max()) + T > last
+        for t in range(T):
+            g, d, x = X[t], D[t], X[t + 1]
+            np.take(code, draw(g, U[0, t], G[t]), out=x, mode="clip")                # next row, -1: an exit
+            np.less(x, 0, out=d)                                                     # entered an exit
+            if split:
+                x += roff                                                            # s' -> the env's row
+            if track:
+                # some episode can reach max_steps inside this batch: track step counts step by step
+                n, nt = N[t + 1], N[t]
                 d |= nt >= last                                                      # step_count + 1 >= max_steps
-                np.copyto(x, x2)
-                np.copyto(x, g0[t], where=d)
                 np.add(nt, 1, out=n)
                 n *= ~d
-        else:
+            np.copyto(x, g0[t], where=d)
+        if not track:
             # no truncation possible in this batch: only exits end episodes, step counts follow in bulk
-            for t in range(T):
-                g, d, x = X[t], D[t], X[t + 1]
-                c = _count_outcomes(cdf, g, U[0, t], rows, hit, hits, C[t], blocks)
-                x2 = code[g * AM + c]
-                np.less(x2, 0, out=d)
-                np.copyto(x, x2)
-                np.copyto(x, g0[t], where=d)
             t1 = self._t1                                                            # [T, 1]: t + 1
             latest = np.maximum.accumulate(np.where(D, t1, 0), axis=0)               # t + 1 of the latest reset
             np.copyto(N[1:], np.where(latest > 0, t1 - latest, N[0] + t1))
-        out = self._assemble(X, N, C, D)
+        out = self._assemble(X, N, G, D)
         self._g, self._n = X[T].copy(), N[T].copy()
         self._frames += self.batch_frames
         return out
@@ -420,19 +506,21 @@ class TabularCollector:
         self._traj = cur[-1].copy()
         return ids
 
-    def _assemble(self, X: np.ndarray, N: np.ndarray, C: np.ndarray, D: np.ndarray) -> TensorDict:
+    def _assemble(self, X: np.ndarray, N: np.ndarray, G: np.ndarray, D: np.ndarray) -> TensorDict:
         T, K, B = self.T, self._K, self.B
         shp = (*self.batch_size, T)
 
         def tt(x: np.ndarray, *trail: int) -> torch.Tensor:
             return torch.from_numpy(x).view(*shp, *trail)
 
-        jl = np.ascontiguousarray(((X[:-1] - self._roff) * self._AM + C).T)          # [B, T] local outcome
-        obs = jl // self._AM
-        act = self._action_of[jl]
-        s2 = self._succ[jl]
-        cost = self._cost[jl]                                                        # [B, T, K]
-        term = self._term[jl]
+        jl = np.empty((B, T), dtype=np.int64)                                         # [B, T] local outcome
+        np.subtract(G.T, 0 if self._split else self._roff_am[:, None], out=jl)
+        # lookups in the small static tables: np.take without bounds checks (jl is in range) is ~2x fancy indexing
+        obs = np.take(self._state_of, jl, mode="clip")
+        act = np.take(self._action_of, jl, mode="clip")
+        s2 = np.take(self._succ, jl, mode="clip")
+        cost = np.take(self._cost, jl, axis=0, mode="clip")                           # [B, T, K]
+        term = np.take(self._term, jl, mode="clip")
         done = np.ascontiguousarray(D.T)
         nb = np.ascontiguousarray(N[:-1].T)
         new = TensorDict._new_unsafe  # every entry is built here with the batch shape: skip the checks
@@ -491,30 +579,10 @@ class TabularCollector:
                 f"max_steps={self.max_steps}, minimal={self.minimal})")
 
 
-#: envs per block of the step loop's gather-compare-count when a batch has many envs (a block's rows, ~0.5 MB
-#: of float64, stay in L2; at R = 1000 this halves the per-run time of the loop, bench/bench_sweep.py)
-_ENV_BLOCK = 4096
-_ROW_LAYOUT_BYTES = 1 << 20  # joint cdf tables above 1 MiB take the row layout (TabularCollector._joint_cdf)
-
-
-def _count_outcomes(cdf, g, u, rows, hit, hits, out, blocks):
-    """``out[b] = #(cdf row g[b] <= u[b])``: each env's drawn outcome within its (run, state) row, for the
-    column layout (``blocks == "columns"``), the row layout (``None``) or the row layout in env blocks."""
-    if blocks is None:
-        np.less_equal(np.take(cdf, g, axis=0, out=rows), u[:, None], out=hit)
-        return np.add.reduce(hits, axis=1, dtype=out.dtype, out=out)
-    if blocks == "columns":
-        np.less_equal(cdf[:, g], u, out=hit)
-        return np.add.reduce(hits, axis=0, dtype=out.dtype, out=out)
-    return _count_blocks(cdf, g, u, rows, hit, hits, out, blocks)
-
-
-def _count_blocks(cdf, g, u, rows, hit, hits, out, blocks):
-    """``out[b] = #(cdf[g[b]] <= u[b])`` block by block of envs (the single-block lines of the step loop)."""
-    for sl in blocks:
-        np.less_equal(np.take(cdf, g[sl], axis=0, out=rows[sl]), u[sl, None], out=hit[sl])
-        np.add.reduce(hits[sl], axis=1, dtype=out.dtype, out=out[sl])
-    return out
+#: joint cdf tables above this size (``nb * S * A * M`` float64) take the split layout (TabularCollector._split_tables);
+#: measured crossover on the 6x6 world between R = 30 (276 kB: equal) and R = 50 (461 kB: split 12 % faster);
+#: at R = 100 split is 25 % faster, at R = 10 and 20 the columns 25 % and 15 %
+_SPLIT_LAYOUT_BYTES = 1 << 18
 
 
 def make_torchrl_collector(cmdp: TabularCMDP, policy: TabularPolicy, batch_size: Sequence[int], *,

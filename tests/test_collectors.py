@@ -98,16 +98,21 @@ def chi2_pvalue(counts, expected):
     return stats.chi2.sf(stat, keep.sum() - 1)
 
 
-def test_state_law_matches_exact_and_collector(cmdp6):
+@pytest.mark.parametrize("cdf_layout", ["columns", "split"])
+def test_state_law_matches_exact_and_collector(cmdp6, monkeypatch, cdf_layout):
     """(s, step_count) after 11 steps (3 batches of 4, auto-reset, truncation at 6) vs the exact chain,
-    for Collector over TabularEnv and for TabularCollector; and the pooled state-visitation of the
-    ~18k transitions per run of each agree within their (per-env, clustered) standard errors."""
+    for Collector over TabularEnv and for TabularCollector (both cdf layouts); and the pooled state-visitation
+    of the ~18k transitions per run of each agree within their (per-env, clustered) standard errors."""
+    import cirl_rl.collectors as col
+
+    monkeypatch.setattr(col, "_SPLIT_LAYOUT_BYTES", 0 if cdf_layout == "split" else 1 << 40)
     m, R, N, T, ms = cmdp6, 2, 1500, 4, 6
     S, A = m.n_states, m.n_actions
     pol = random_policy([R], S, A, seed=1)
     law = exact_state_law(m, pol.probs().double().numpy(), 3 * T - 1, ms)
     ref = torch.cat(torchrl_batches(m, pol, [R, N], T, 3, max_steps=ms, seed=2), -1)
     tc = TabularCollector(m, pol, [R, N], frames_per_batch=T, max_steps=ms, seed=3)
+    assert tc._split == (cdf_layout == "split")
     ours = torch.cat([tc.rollout() for _ in range(3)], -1)
     for td in (ref, ours):
         s, n = td["observation"][..., -1], td["step_count"][..., -1, 0]
@@ -455,20 +460,61 @@ def test_simulated_occupancy_without_truncation(tiny_cmdp):
 
 @pytest.mark.parametrize("explore", [0, 3])
 def test_both_cdf_layouts_draw_the_same_batches(cmdp6, monkeypatch, explore):
-    """Small tables gather columns, large ones rows (collectors._ROW_LAYOUT_BYTES): the same comparisons,
-    so the same draws, bit for bit, with and without exploring envs and with a policy that rules actions out."""
+    """Small tables gather columns of the joint cdf, large ones draw the action then the successor
+    (collectors._SPLIT_LAYOUT_BYTES): the same comparisons of the same numbers, so the same draws, bit for bit,
+    with and without exploring envs and with a policy that rules actions out (in the middle and at the end)."""
     import cirl_rl.collectors as col
     from cirl_rl.policy import TabularPolicy
 
     lp = torch.log_softmax(torch.randn(2, 36, 4, generator=torch.Generator().manual_seed(0), dtype=torch.float64), -1)
-    lp[0, 3, 1] = -float("inf")  # an impossible action: the tail of the cdf moves
+    lp[0, 3, 1] = -float("inf")  # an impossible action in the middle
+    lp[1, 5, 3] = lp[1, 5, 2] = -float("inf")  # the last two actions impossible: the tail of the cdf moves
     out = {}
-    for name, limit in (("columns", 1 << 40), ("rows", 0)):
-        monkeypatch.setattr(col, "_ROW_LAYOUT_BYTES", limit)
+    for name, limit in (("columns", 1 << 40), ("split", 0)):
+        monkeypatch.setattr(col, "_SPLIT_LAYOUT_BYTES", limit)
         pol = TabularPolicy(lp.clone(), explore_eps=0.3 if explore else 0.0, explore_envs=explore)
         c = col.TabularCollector(cmdp6, pol, batch_size=[2, 5 + explore], frames_per_batch=7, max_steps=12, seed=3)
-        assert c._rows == (name == "rows")
+        assert c._split == (name == "split")
         out[name] = [c.next() for _ in range(4)]
-    for a, b in zip(out["columns"], out["rows"]):
+    for a, b in zip(out["columns"], out["split"]):
         for k in ("observation", "action", ("next", "observation"), "step_count", ("next", "terminated")):
             assert torch.equal(a[k], b[k]), k
+
+
+@pytest.mark.parametrize("cdf_layout", ["columns", "split"])
+def test_one_step_joint_law_of_action_and_successor(cmdp6, monkeypatch, cdf_layout):
+    """The drawn (a, s') given s follows pi(a|s) P(s'|s, a) exactly (chi-square per run and visited state), in
+    both cdf layouts, with actions ruled out in the middle and at the end of a row and a tiny-probability one."""
+    import cirl_rl.collectors as col
+
+    monkeypatch.setattr(col, "_SPLIT_LAYOUT_BYTES", 0 if cdf_layout == "split" else 1 << 40)
+    m, R, N = cmdp6, 2, 6000
+    S, A = m.n_states, m.n_actions
+    lp = torch.log_softmax(torch.randn(R, S, A, generator=torch.Generator().manual_seed(5), dtype=torch.float64), -1)
+    lp[0, :, 1] = -float("inf")                      # a middle action ruled out everywhere in run 0
+    lp[1, :, 3] = -float("inf")                      # the last action ruled out everywhere in run 1
+    lp[1, :, 0] = -12.0                              # and a tiny-probability first action
+    pol = TabularPolicy(torch.log_softmax(lp, -1))
+    tc = TabularCollector(m, pol, [R, N], frames_per_batch=1, max_steps=50, seed=11)
+    assert tc._split == (cdf_layout == "split")
+    td = torch.cat([tc.rollout() for _ in range(8)], -1)              # 8 steps: envs spread over the states
+    s, a, s2 = (td[k].reshape(R, -1).numpy() for k in ("observation", "action", ("next", "observation")))
+    P = m.P.double().numpy()                                           # [S, A, S]
+    pi = pol.probs().double().numpy()
+    for r in range(R):
+        assert not (pi[r][s[r], a[r]] == 0).any(), "drew an action of probability 0"
+        for st in np.unique(s[r]):
+            sel = s[r] == st
+            counts = np.zeros((A, S))
+            np.add.at(counts, (a[r][sel], s2[r][sel]), 1)
+            expected = sel.sum() * pi[r, st][:, None] * P[st]
+            assert (counts[expected == 0] == 0).all(), "drew an outcome of probability 0"
+            o, e = counts.ravel(), expected.ravel()
+            big = e >= 5
+            if big.sum() >= 2:
+                # the well-filled cells: chi-square given their total; the rarely drawn rest: its count is
+                # binomial with mean rest_e (tail probabilities both ways, where the chi-square would not hold)
+                eb = e[big] * o[big].sum() / e[big].sum()
+                assert stats.chi2.sf(((o[big] - eb) ** 2 / eb).sum(), big.sum() - 1) > 1e-4, (r, st)
+                rest_o, rest_e = o[~big].sum(), e[~big].sum()
+                assert stats.poisson.sf(rest_o - 1, rest_e) > 1e-4 and stats.poisson.cdf(rest_o, rest_e) > 1e-4, (r, st)
