@@ -24,7 +24,8 @@ TINY = {"description": "3x3 open room of 0.25 m cells, one exit in a corner", "g
         "exits": [[[0.5, 0.5], [0.5, 0.5]]], "obstacles": {"1": [[[0.0, 0.5], [0.0, 0.5]]]}}
 
 ARGS = ["runs=2", "sac.hidden=64", "sac.batch_size=128", "sac.init_random_frames=200", "env.num_envs=4",
-        "env.max_steps=60", "env.eval_episodes=8", "expert.n_trajectories=32", "projection.radius=1.0",
+        "env.max_steps=60", "env.eval_episodes=16", "expert.n_trajectories=32", "projection.radius=1.0",
+        "optim.eta_w=0.05", "optim.eta_xi=0.1",
         "hooks.tensorboard=false", "hooks.progress=false"]
 
 
@@ -46,9 +47,9 @@ def _trainer(world: Path, out: Path, *extra: str):
 
 @pytest.fixture(scope="module")
 def trained(tiny_world, tmp_path_factory):
-    """1500 iterations of SAC-CIRL on the tiny room (the learning check and the checkpoint tests share it)."""
+    """2500 iterations of SAC-CIRL on the tiny room (the learning check and the checkpoint tests share it)."""
     out = tmp_path_factory.mktemp("sac")
-    tr, info = _trainer(tiny_world, out, "max_iter=1500", "hooks.eval_every=500", "hooks.checkpoint_every=0")
+    tr, info = _trainer(tiny_world, out, "max_iter=2500", "hooks.eval_every=500", "hooks.checkpoint_every=0")
     tr.run()
     return tr, info, out
 
@@ -101,7 +102,7 @@ def test_checkpoint_actor_drives_the_same_as_the_trainer(trained):
 def test_resume_restores_actor_critic_and_duals(trained, tiny_world, tmp_path):
     tr, _, out = trained
     st = torch.load(out / "checkpoint.pt", weights_only=False)["state"]
-    fresh, _ = _trainer(tiny_world, tmp_path, "max_iter=1500")
+    fresh, _ = _trainer(tiny_world, tmp_path, "max_iter=2500")
     fresh.load_state_dict(st)
     assert fresh.iteration == tr.iteration
     torch.testing.assert_close(fresh.reward.w, tr.reward.w)

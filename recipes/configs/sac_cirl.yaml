@@ -9,6 +9,8 @@ algorithm: sac
 runs: 5
 max_iter: 60000
 beta: 0.05                   # the fixed SAC temperature (sac.alpha null: beta)
+sac:
+  hidden: 64                 # two hidden layers of 64 (128: 1.4x the time per iteration)
 average: 0.0                 # report the last w
 expert:
   n_trajectories: 200        # tracking-expert episodes (shared by the runs)
