@@ -152,6 +152,7 @@ class Env:
     gamma: float | None = _num(None, gt=0, lt=1, none=True, doc="per-step discount; null: world gamma per cell")
     solid: list = _strlist([], doc="constraint ids whose segments are walls too")
     start_jitter: float = _num(0.0, ge=0, le=0.5, doc="start offset from the cell centre, fraction of a cell")
+    action_repeat: int = _num(1, ge=1, integer=True, doc="physics steps of dt per env step (the policy's rate)")
     num_envs: int = _num(4, ge=1, integer=True, doc="training envs per run")
     eval_episodes: int = _num(32, ge=1, integer=True, doc="episodes per run of each evaluation")
 

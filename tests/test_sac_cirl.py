@@ -243,3 +243,25 @@ def test_recipe_writes_its_outputs(tiny_world, tmp_path):
     assert s["algorithm"] == "SAC-CIRL" and s["iterations"] == 300 == summary["iterations"]
     assert set(s["final"]) >= {"success_rate", "discounted_return", "discounted_cost", "reward_distance"}
     assert s["expert"]["success_rate"] == 1.0 and s["frames_per_run"] == 300 * 4
+
+
+def test_macro_steps_group_the_demonstrations_like_action_repeat():
+    from cirl_rl.continuous.sac import macro_steps
+
+    n, T, k, g = 1, 5, 2, 0.9
+    obs = torch.arange(T, dtype=torch.float32).view(1, T, 1).expand(1, T, 4).clone()
+    td = TensorDict({"observation": obs, "action": torch.arange(T, dtype=torch.float32).view(1, T, 1).expand(1, T, 2),
+                     "mask": torch.tensor([[True, True, True, True, False]]),
+                     "next": {"observation": obs + 1, "constraint_cost": torch.full((1, T, 1), 0.1),
+                              "reward": torch.tensor([[[0.0], [0.0], [0.0], [5.0], [0.0]]]),
+                              "terminated": torch.tensor([[[False], [False], [False], [True], [False]]]),
+                              "done": torch.tensor([[[False], [False], [False], [True], [False]]])}}, [n, T])
+    out = macro_steps(td, k, g)
+    assert out.shape == (1, 3)
+    assert out["observation"][0, :, 0].tolist() == [0.0, 2.0, 4.0]                 # the first state of each block
+    assert out["action"][0, :, 0].tolist() == [0.0, 2.0, 4.0]
+    assert out["next", "observation"][0, :2, 0].tolist() == [2.0, 4.0]             # the last valid next state
+    torch.testing.assert_close(out["next", "constraint_cost"][0, :2, 0], torch.tensor([0.1 + g * 0.1] * 2))
+    torch.testing.assert_close(out["next", "reward"][0, 1, 0], torch.tensor(g * 5.0))
+    assert out["next", "terminated"][0, :, 0].tolist() == [False, True, False]
+    assert out["mask"][0].tolist() == [True, True, False]

@@ -278,3 +278,45 @@ def test_cuda_rollout_matches_shapes():
     check_env_specs(env)
     td = env.rollout(20, break_when_any_done=False)
     assert td["next", "pose"].device.type == "cuda" and td.batch_size == (2, 64, 20)
+
+
+def test_action_repeat_is_k_physics_steps_with_discounted_sums():
+    """One env step with action_repeat=k equals k steps of k=1 with the same action (noise off): the same
+    pose, the cost and reward summed with gamma_dt^j, gamma per env step gamma_dt^k, frozen at an exit."""
+    import torch
+    from tensordict import TensorDict
+
+    from cirl_rl.envs.unicycle import UnicycleEnv, UnicycleParams
+    from cirl_rl.world import load_world
+
+    world = load_world(ROOT / "envs" / "gridworld_6x6.json")
+    k = 4
+    one = UnicycleEnv(world, UnicycleParams(noise_rel=0.0, noise_abs=0.0), batch_size=(64,), seed=3)
+    rep = UnicycleEnv(world, UnicycleParams(noise_rel=0.0, noise_abs=0.0, action_repeat=k), batch_size=(64,), seed=3)
+    assert abs(rep.gamma - one.gamma ** k) < 1e-12 and rep.gamma_dt == one.gamma
+    g = one.gamma
+    td = one.reset()
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(30):
+        a = (torch.rand(64, 2, generator=gen) * 2 - 1) * torch.tensor([one.params.v_max, one.params.omega_max])
+        start = td.select("pose", "cell", "step_count").clone()
+        big = rep.step(start.clone().set("action", a))["next"]
+        cur, cost, rew = start.clone(), torch.zeros(64, 1), torch.zeros(64, 1)
+        ended = torch.zeros(64, dtype=torch.bool)
+        for j in range(k):
+            nxt = one.step(cur.clone().set("action", a))["next"]
+            live = (~ended).unsqueeze(-1)
+            cost += live * g ** j * nxt["constraint_cost"]
+            rew += live * g ** j * nxt["reward"]
+            keep = ended.unsqueeze(-1)
+            cur = TensorDict({"pose": torch.where(keep, cur["pose"], nxt["pose"]),
+                              "cell": torch.where(ended, cur["cell"], nxt["cell"]),
+                              "step_count": cur["step_count"]}, [64])
+            ended = ended | nxt["terminated"].squeeze(-1)
+        torch.testing.assert_close(big["pose"], cur["pose"])
+        torch.testing.assert_close(big["constraint_cost"], cost)
+        torch.testing.assert_close(big["reward"], rew)
+        assert torch.equal(big["terminated"].squeeze(-1), ended)
+        assert torch.equal(big["step_count"], start["step_count"] + 1)
+        td = one.reset() if bool(ended.any()) else TensorDict({"pose": big["pose"], "cell": big["cell"],
+                                                               "step_count": big["step_count"]}, [64])

@@ -48,7 +48,7 @@ def env_params(cfg: Config) -> UnicycleParams:
     kw: dict[str, Any] = dict(dt=float(e.dt), omega_max=float(e.omega_max), noise_rel=float(e.noise_rel),
                               noise_abs=float(e.noise_abs), max_steps=int(e.max_steps),
                               gamma=None if e.gamma is None else float(e.gamma), solid=tuple(e.solid),
-                              start_jitter=float(e.start_jitter))
+                              start_jitter=float(e.start_jitter), action_repeat=int(e.get("action_repeat", 1)))
     if e.v_max is not None:
         kw["v_max"] = float(e.v_max)
     try:
@@ -119,7 +119,7 @@ def build_sac(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
     params = env_params(cfg)
     torch.manual_seed(int(cfg.seed))                       # replay sampling and the actor's draws
     env = UnicycleEnv(world, params, batch_size=(R, N), seed=int(cfg.seed))
-    gamma = float(env.gamma)
+    gamma, gamma_dt, k = float(env.gamma), float(env.gamma_dt), int(params.action_repeat)   # per env step, per dt
     features = PositionFeatures(cfg.reward.features, cmdp, env.geometry)
     reward = ContinuousReward(features, R, cmdp.n_actions)
     constraint = ConstraintTerm(cmdp.Psi, R, dtype=torch.float32)
@@ -137,21 +137,23 @@ def build_sac(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
     replay = TensorDictReplayBuffer(storage=LazyTensorStorage(int(s.buffer_size)),
                                     batch_size=int(s.batch_size) - expert_batch)
     plain = s.reward == "env"
-    relabel = TrueRewardRelabel() if plain else LagrangianRelabel(features, reward, constraint, gamma, params.dt)
-    expert = ExpertTransitions(demos, torch.Generator().manual_seed(int(cfg.seed) + 2)) if expert_batch else None
+    relabel = TrueRewardRelabel() if plain else LagrangianRelabel(features, reward, constraint, gamma_dt, params.dt, k)
+    expert = ExpertTransitions(demos, torch.Generator().manual_seed(int(cfg.seed) + 2), k, gamma_dt) \
+        if expert_batch else None
     critic = SACCritic(loss, replay, relabel, float(s.lr_q), float(s.lr_actor), target,
                        warmup=max(int(s.init_random_frames), int(s.batch_size)), expert=expert,
                        expert_batch=expert_batch)
     collector = Collector(env, actor, frames_per_batch=R * N * int(s.frames_per_batch), total_frames=-1,
                           init_random_frames=R * int(s.init_random_frames), auto_register_policy_transforms=False)
 
-    phi_E = discounted_feature_expectation(demos, lambda xy: features(xy), gamma).to(torch.float32)
+    # the demonstrations are 10 Hz (one physics step a row): their expectation with the per-dt discount
+    phi_E = discounted_feature_expectation(demos, lambda xy: features(xy), gamma_dt).to(torch.float32)
     phi_E = phi_E.expand(R, features.dim).clone()                                          # [R, D]
     # the dual steps' units are the tabular ones (normalised occupancy): (1 - gamma) b / dt for b in seconds
-    budget = ((1.0 - gamma) / params.dt * env.budget).to(torch.float32)                   # [K]
+    budget = ((1.0 - gamma_dt) / params.dt * env.budget).to(torch.float32)                # [K]
     warmup_steps = -(-int(s.init_random_frames) // N)                                    # per env
     estimator = NoExpectations(phi_E, budget) if plain else \
-        EpisodeExpectations(features, gamma, R, N, phi_E, budget, params.dt, int(s.window), warmup_steps)
+        EpisodeExpectations(features, gamma_dt, R, N, phi_E, budget, params.dt, int(s.window), warmup_steps, k)
     if plain or cfg.dual.reward == "none":
         reward_step = NoDualStep()
     else:

@@ -36,12 +36,16 @@ class EpisodeExpectations:
         features: :class:`~cirl_rl.continuous.features.PositionFeatures`. gamma: the per-step discount.
         runs, envs: the batch ``[R, N]``. phi_E: ``[R, D]``. budget: ``[K]``, normalised as ``C_ep``.
         dt: the env's step (``c_t / dt = psi_t``). window: episodes averaged. warmup: steps per env before
-        the policy acts (the collector's random frames).
+        the policy acts (the collector's random frames). action_repeat: ``k`` physics steps per env step
+        (``gamma`` is per physics step; an env step weighs ``phi(s_t)`` by ``G = sum_{j<k} gamma^j``, its
+        state held, and its cost is already the discounted sum).
     """
 
     def __init__(self, features, gamma: float, runs: int, envs: int, phi_E: torch.Tensor, budget: torch.Tensor,
-                 dt: float, window: int = 20, warmup: int = 0):
+                 dt: float, window: int = 20, warmup: int = 0, action_repeat: int = 1):
         self.features, self.gamma, self.window, self.dt = features, float(gamma), int(window), float(dt)
+        k = int(action_repeat)
+        self.G, self.gamma_step = (1.0 - self.gamma ** k) / (1.0 - self.gamma), self.gamma ** k
         self.warmup, self.steps = int(warmup), 0
         self.counting = torch.full((runs, envs), self.warmup == 0)   # per env: its episode began after the warm-up
         D, K = phi_E.shape[-1], budget.shape[-1]
@@ -90,13 +94,13 @@ class EpisodeExpectations:
             for t in range(batch.shape[-1]):
                 disc = self.disc.unsqueeze(-1)
                 phi = self.features(pos[..., t, :], None if cell is None else cell[..., t]).to(torch.float64)
-                self.acc_phi += disc * phi
+                self.acc_phi += (self.G * disc) * phi
                 self.acc_c += disc * cost[..., t, :].to(torch.float64)
                 tm = term[..., t]
-                if bool(tm.any()):                                              # the exit's tail: gamma^(t+1) phi(exit)
+                if bool(tm.any()):                                              # the exit's tail: gamma^(t+k) phi(exit)
                     phi_x = self.features(npos[..., t, :], None if ncell is None else ncell[..., t]).to(torch.float64)
-                    self.acc_phi += (disc * self.gamma / (1 - self.gamma)) * phi_x * tm.unsqueeze(-1)
-                self.disc *= self.gamma
+                    self.acc_phi += (disc * self.gamma_step / (1 - self.gamma)) * phi_x * tm.unsqueeze(-1)
+                self.disc *= self.gamma_step
                 self.steps += 1
                 self._push(done[..., t])
         return Expectations(self.phi.to(self.out_dtype), self.c.to(self.out_dtype))

@@ -39,8 +39,12 @@ def prepare_continuous(cfg: Config):
     from ..cmdp import TabularCMDP
     from ..envs.unicycle import UnicycleEnv
 
+    import dataclasses
+
     world = world_of(cfg)
-    params = env_params(cfg)
+    learner = env_params(cfg)
+    # the demonstrations are 10 Hz, as the robots': one physics step a row, the same episode length in seconds
+    params = dataclasses.replace(learner, action_repeat=1, max_steps=learner.max_steps * learner.action_repeat)
     torch.set_num_threads(int(cfg.get("threads", 1) or 1))
     cmdp = TabularCMDP.from_world(world)
     lp_value, expert = _cached_expert(cfg, cmdp, world)
@@ -54,7 +58,7 @@ def prepare_continuous(cfg: Config):
         demos = collect_demonstrations(world, expert.pi, int(cfg.expert.n_trajectories), params,
                                        seed=int(cfg.expert.seed))
         source = f"tracking expert: {int(cfg.expert.n_trajectories)} episodes, seed {int(cfg.expert.seed)}"
-    probe = UnicycleEnv(world, params)
+    probe = UnicycleEnv(world, params)                                 # scored per physics step
     scores = expert_scores(demos, float(probe.gamma), probe.budget)
     print(f"{world.source}: continuous {world.shape[0]}x{world.shape[1]} m/{world.gridsize} cells, dt {params.dt} s, "
           f"gamma {probe.gamma:.4f}/step; LP check feasible ({lp_value:.4f}); expert ({source}): success "

@@ -36,7 +36,9 @@ class ExpertTransitions:
     reads only its episodes). Seeded by ``generator``.
     """
 
-    def __init__(self, demos: TensorDict, generator: torch.Generator):
+    def __init__(self, demos: TensorDict, generator: torch.Generator, action_repeat: int = 1, gamma: float = 1.0):
+        if action_repeat > 1:
+            demos = macro_steps(demos, int(action_repeat), float(gamma))
         valid = demos["mask"].bool() if "mask" in demos.keys() else torch.ones(demos.shape, dtype=torch.bool)
         flat = demos[valid]
         flat.set(("next", "env_reward"), flat["next", "reward"])
@@ -49,25 +51,57 @@ class ExpertTransitions:
         return self.data[idx]
 
 
+def macro_steps(demos: TensorDict, k: int, gamma: float) -> TensorDict:
+    """10 Hz demonstrations ``[n, T]`` as env steps of ``k`` physics steps ``[n, ceil(T / k)]``: the state and
+    action at the first step of each block, the next state at its last valid step, the cost and reward summed
+    with ``gamma^j``, terminated/done if any step of the block is (what ``action_repeat = k`` makes of them)."""
+    n, T = demos.shape
+    M = -(-T // k)
+    pad = M * k - T
+    mask = demos["mask"].bool() if "mask" in demos.keys() else torch.ones(n, T, dtype=torch.bool)
+    if pad:
+        demos = torch.cat([demos, demos[:, -1:].expand(n, pad).clone()], dim=1)
+        mask = torch.cat([mask, torch.zeros(n, pad, dtype=torch.bool)], dim=1)
+    blocks = demos.reshape(n, M, k)
+    m = mask.reshape(n, M, k)
+    disc = (gamma ** torch.arange(k, dtype=torch.float64)) * m.to(torch.float64)             # [n, M, k]
+    last = (m.long().cumsum(-1).argmax(-1)).clamp_min(0)                                     # last valid step
+    nxt = blocks["next"]
+    pick = lambda x: x.gather(2, last.view(n, M, 1, *([1] * (x.ndim - 3))).expand(n, M, 1, *x.shape[3:])).squeeze(2)
+    out = blocks[:, :, 0].clone()
+    for key in nxt.keys():
+        out["next", key] = pick(nxt[key])
+    for key in ("reward", "constraint_cost"):
+        out["next", key] = (disc.unsqueeze(-1) * nxt[key].to(torch.float64)).sum(2).to(nxt[key].dtype)
+    for key in ("terminated", "done"):
+        out["next", key] = (nxt[key] & m.unsqueeze(-1)).any(2)
+    out["mask"] = m[..., 0]
+    return out
+
+
 class LagrangianRelabel:
-    """``("next", "reward") = r_w(s_t) - xi^T psi_t + 1[exit] gamma / (1 - gamma) r_w(s_{t+1})``, ``[R, B, 1]``.
+    """``("next", "reward") = G r_w(s_t) - xi^T psi_t + 1[exit] gamma^k / (1 - gamma) r_w(s_{t+1})``, ``[R, B, 1]``.
 
     The per-step Lagrangian reward of eq. (2.3), ``r_w - xi^T psi``, for the minibatch ``[R, B]``: ``psi_t =
     c_t / dt`` with ``c_t`` the env's ``("next", "constraint_cost")`` (``dt`` seconds per step in a region, exit
     tail included), the region indicators the dual step on ``xi`` is normalised by (:mod:`.estimator`); the step that
     enters an exit carries the absorbing exit's tail of the learned reward (``shared/GUIDE.md``), as the
-    env's true reward does.
+    env's true reward does. With ``k = action_repeat`` physics steps per env step (``gamma`` per ``dt``), the
+    step's reward is held at its start state, ``G = sum_{j<k} gamma^j`` (1 for ``k = 1``), and the env's cost is
+    already the step's discounted sum.
     """
 
-    def __init__(self, features, reward, constraint, gamma: float, dt: float):
+    def __init__(self, features, reward, constraint, gamma: float, dt: float, action_repeat: int = 1):
         self.features, self.reward, self.constraint = features, reward, constraint
+        g, k = float(gamma), int(action_repeat)
         self.inv_dt = 1.0 / float(dt)
-        self.tail = float(gamma) / (1.0 - float(gamma))
+        self.G = (1.0 - g ** k) / (1.0 - g)
+        self.tail = g ** k / (1.0 - g)
 
     def __call__(self, td: TensorDict) -> TensorDict:
         w, xi = self.reward.w, self.constraint.xi                                        # [R, D], [R, K]
         pos, cell = td["observation"][..., :2], td.get("cell", None)
-        r = self.features.reward(w, pos, cell)                                           # [R, B]
+        r = self.G * self.features.reward(w, pos, cell)                                  # [R, B]
         cost = td["next", "constraint_cost"]                                             # [R, B, K]
         r = r - self.inv_dt * (cost * xi.to(cost.dtype).unsqueeze(1)).sum(-1)
         term = td["next", "terminated"].squeeze(-1)

@@ -144,6 +144,10 @@ class UnicycleParams:
         start_jitter: the start position is the start cell's centre plus
             ``uniform(-start_jitter, start_jitter) * gridsize`` per axis (``0 <= start_jitter < 0.5``,
             so it stays inside the start cell).
+        action_repeat: ``k``: one env step holds the action for ``k`` physics steps of ``dt`` (the policy
+            decides every ``k dt`` seconds; the dynamics, walls and exits still step ``dt``). The step's
+            cost and reward are the discounted sums over its physics steps, ``sum_j gamma_dt^j c_j``, the
+            env's ``gamma`` is ``gamma_dt ** k`` per env step, and ``max_steps`` counts env steps. 1: off.
     """
 
     dt: float = 0.1
@@ -156,6 +160,7 @@ class UnicycleParams:
     gamma: float | None = None
     solid: tuple[str, ...] = ()
     start_jitter: float = 0.0
+    action_repeat: int = 1
 
     def __post_init__(self):
         if isinstance(self.solid, (list, tuple)):
@@ -179,6 +184,9 @@ class UnicycleParams:
             raise _fail("gamma", f"must be None (derived from the world) or a number in (0, 1); got {self.gamma!r}")
         if not isinstance(self.solid, tuple) or not all(isinstance(s, str) for s in self.solid):
             raise _fail("solid", f"must be a tuple of constraint ids (strings), e.g. ('walls',); got {self.solid!r}")
+        if isinstance(self.action_repeat, bool) or not isinstance(self.action_repeat, int) or self.action_repeat < 1:
+            raise _fail("action_repeat", f"must be a positive integer (physics steps per env step, 1: off); "
+                        f"got {self.action_repeat!r}")
         if not _is_num(self.start_jitter) or not 0 <= self.start_jitter < 0.5:
             raise _fail("start_jitter", f"must be a number in [0, 0.5) (a fraction of gridsize, so the start stays "
                         f"in its cell); got {self.start_jitter!r}")
@@ -206,7 +214,8 @@ class UnicycleParams:
 
 
 def resolved_gamma(world: World, params: UnicycleParams) -> float:
-    """Per-step discount: ``params.gamma``, or ``world.gamma ** (dt * v_max / gridsize)``."""
+    """Discount per physics step ``dt``: ``params.gamma``, or ``world.gamma ** (dt * v_max / gridsize)`` (the env's
+    own ``gamma``, per env step, is this to the power ``action_repeat``)."""
     if params.gamma is not None:
         return float(params.gamma)
     return float(world.gamma ** (params.dt * params.v_max / world.gridsize))
@@ -398,13 +407,14 @@ class UnicycleEnv(EnvBase):
         self.params = params
         dev = self.device
         self.geometry = g = UnicycleGeometry.from_world(world, params, device=dev)
-        self.gamma = resolved_gamma(world, params)
+        self.gamma_dt = resolved_gamma(world, params)
+        self.gamma = self.gamma_dt ** int(params.action_repeat)     # per env step
         self.budget = continuous_budget(world, params)
         if (g.start_probs[g.exit_mask] > 0).any():
             raise ValueError("UnicycleEnv: the start distribution puts mass on an exit cell; an episode cannot "
                              "start inside an exit, so remove exits from nu0 (world field 'nu0')")
         self._K = g.region.shape[1]
-        tail = self.gamma / (1.0 - self.gamma)
+        tail = self.gamma_dt / (1.0 - self.gamma_dt)
         p = params
         self._cost_tab = (p.dt * g.region).contiguous()                                       # [S, K]
         self._cost_tail = (tail * p.dt * g.region * g.exit_mask.unsqueeze(-1)).contiguous()   # [S, K]
@@ -480,18 +490,10 @@ class UnicycleEnv(EnvBase):
         }
         return TensorDict(out, batch_size=B, device=dev)
 
-    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        B, dev, g, p = self.batch_size, self.device, self.geometry, self.params
-        pose = tensordict.get("pose").reshape(-1, 3)
-        s = tensordict.get("cell").reshape(-1)
-        n = tensordict.get("step_count").reshape(-1, 1) + 1
-        act = tensordict.get("action").reshape(-1, 2).to(torch.float32)
-        # bounds, then wheel saturation (one factor for v and omega keeps the curvature)
-        act = torch.maximum(torch.minimum(act, self._vw_max), -self._vw_max)
-        v, w = act[:, 0], act[:, 1]
-        wheel = v.abs() + w.abs() * self._half_wb
-        scale = (p.v_max / wheel.clamp_min(1e-12)).clamp_max_(1.0)
-        act = act * scale.unsqueeze(-1)
+    def _physics(self, pose: torch.Tensor, s: torch.Tensor, act: torch.Tensor):
+        """One physics step of ``dt`` from ``pose[n, 3]`` in cells ``s[n]`` with the bounded twist ``act[n, 2]``:
+        ``(pose1, s1, entered_exit, reward, cost)``."""
+        dev, g, p = self.device, self.geometry, self.params
         if self._noise:
             e = torch.randn(act.shape[0], 4, generator=self.rng, dtype=torch.float32, device=dev)
             act = act * (1.0 + p.noise_rel * e[:, :2]) + p.noise_abs * e[:, 2:]
@@ -506,12 +508,37 @@ class UnicycleEnv(EnvBase):
         th1 = torch.where(th1 >= math.pi, th1 - _TWO_PI, th1)
         pose1 = torch.cat([xy1, th1.unsqueeze(-1)], dim=-1)
         s1 = g.cell_index(xy1)
-        term = g.exit_mask[s1]
-        entered = term & ~g.exit_mask[s]
+        entered = g.exit_mask[s1] & ~g.exit_mask[s]
         reward = torch.where(entered, self._reward_tail[s1], 0.0)
         cost = self._cost_tab[s]
         if self._has_cost_tail:
             cost = cost + torch.where(entered.unsqueeze(-1), self._cost_tail[s1], 0.0)
+        return pose1, s1, g.exit_mask[s1], reward, cost
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        B, dev, p = self.batch_size, self.device, self.params
+        pose = tensordict.get("pose").reshape(-1, 3)
+        s = tensordict.get("cell").reshape(-1)
+        n = tensordict.get("step_count").reshape(-1, 1) + 1
+        act = tensordict.get("action").reshape(-1, 2).to(torch.float32)
+        # bounds, then wheel saturation (one factor for v and omega keeps the curvature)
+        act = torch.maximum(torch.minimum(act, self._vw_max), -self._vw_max)
+        v, w = act[:, 0], act[:, 1]
+        wheel = v.abs() + w.abs() * self._half_wb
+        scale = (p.v_max / wheel.clamp_min(1e-12)).clamp_max_(1.0)
+        act = act * scale.unsqueeze(-1)
+        pose1, s1, term, reward, cost = self._physics(pose, s, act)
+        if p.action_repeat > 1:  # hold the action: discounted sums over the physics steps, frozen at an exit
+            disc = 1.0
+            for _ in range(p.action_repeat - 1):
+                disc *= self.gamma_dt
+                pose2, s2, term2, r2, c2 = self._physics(pose1, s1, act)
+                live = ~term
+                pose1 = torch.where(live.unsqueeze(-1), pose2, pose1)
+                s1 = torch.where(live, s2, s1)
+                reward = reward + disc * torch.where(live, r2, 0.0)
+                cost = cost + disc * torch.where(live.unsqueeze(-1), c2, 0.0)
+                term = term | term2
         term = term.unsqueeze(-1)
         trunc = n >= p.max_steps
         out = {

@@ -96,6 +96,7 @@ env:                         # the continuous env (algorithm: sac only; cirl_rl/
   gamma: null                # per-step discount; null: world gamma ** (dt v_max / gridsize), one cell = one tabular step
   solid: []                  # constraint ids whose segments are walls as well (the lab maze: [walls])
   start_jitter: 0.0          # start offset from the start cell's centre, fraction of a cell
+  action_repeat: 1           # physics steps of dt per env step: the policy acts every action_repeat * dt seconds
   num_envs: 4                # training envs per run
   eval_episodes: 32          # episodes per run of each evaluation
 sac:                         # SAC-CIRL (algorithm: sac only; cirl_rl/continuous/sac.py)

@@ -361,6 +361,11 @@ class ContinuousAgent:
         self.bag = bag
         self._exit = world.exit_mask()
         self._box = (float(params.v_max), float(params.omega_max))
+        # action_repeat k: the actor was trained to decide every k ticks, so its twist is held for k ticks
+        # (the supervisor still checks every tick)
+        self._repeat = int(getattr(params, "action_repeat", 1) or 1)
+        self._held: np.ndarray | None = None
+        self._held_ticks = 0
         self.phase = ContinuousPhase.WAIT_START
         self.pose: TimedPose | None = None
         self.outcome: str | None = None
@@ -503,11 +508,15 @@ class ContinuousAgent:
             v0, w0 = self.running_twist
             ppose = arc_points(*pose, v0, w0, min(age, 0.3))[-1]
             ppose = (ppose[0], ppose[1], wrap_angle(ppose[2]))
-        try:
-            a = np.asarray(self._act(np.asarray(ppose, dtype=np.float64)), dtype=np.float64).reshape(-1)
-        except Exception as e:
-            self.trip(StopReason.POLICY_ERROR, f"the actor failed: {type(e).__name__}: {e}", now)
-            return
+        if self._held is not None and self._held_ticks < self._repeat:
+            a, self._held_ticks = self._held, self._held_ticks + 1
+        else:
+            try:
+                a = np.asarray(self._act(np.asarray(ppose, dtype=np.float64)), dtype=np.float64).reshape(-1)
+            except Exception as e:
+                self.trip(StopReason.POLICY_ERROR, f"the actor failed: {type(e).__name__}: {e}", now)
+                return
+            self._held, self._held_ticks = a, 1
         if a.shape != (2,) or not np.all(np.isfinite(a)):
             self.trip(StopReason.POLICY_ERROR, f"the actor returned {a.tolist()}, expected a finite (v, omega)", now)
             return
