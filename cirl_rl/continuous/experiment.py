@@ -36,10 +36,10 @@ def prepare_continuous(cfg: Config):
     ``expert.demos`` names a continuous demonstrations file (checked against the world and the env params);
     otherwise ``expert.n_trajectories`` episodes of the tracking expert are rolled (seed ``expert.seed``).
     """
+    import dataclasses
+
     from ..cmdp import TabularCMDP
     from ..envs.unicycle import UnicycleEnv
-
-    import dataclasses
 
     world = world_of(cfg)
     learner = env_params(cfg)

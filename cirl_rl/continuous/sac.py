@@ -67,7 +67,10 @@ def macro_steps(demos: TensorDict, k: int, gamma: float) -> TensorDict:
     disc = (gamma ** torch.arange(k, dtype=torch.float64)) * m.to(torch.float64)             # [n, M, k]
     last = (m.long().cumsum(-1).argmax(-1)).clamp_min(0)                                     # last valid step
     nxt = blocks["next"]
-    pick = lambda x: x.gather(2, last.view(n, M, 1, *([1] * (x.ndim - 3))).expand(n, M, 1, *x.shape[3:])).squeeze(2)
+
+    def pick(x: torch.Tensor) -> torch.Tensor:
+        return x.gather(2, last.view(n, M, 1, *([1] * (x.ndim - 3))).expand(n, M, 1, *x.shape[3:])).squeeze(2)
+
     out = blocks[:, :, 0].clone()
     for key in nxt.keys():
         out["next", key] = pick(nxt[key])
