@@ -120,8 +120,16 @@ def test_walls_are_never_crossed_and_positions_stay_in_the_room(world, solid):
         quiet = UnicycleEnv(world, UnicycleParams(solid=solid, noise_rel=0, noise_abs=0), batch_size=(1,), seed=0)
         poses, _, _ = _drive(quiet, torch.tensor([[[JETBOT_V_MAX, 0.0]]]).expand(20, 1, 2), td=td)
         assert poses[-1, 0, 0] < 0.011 and poses[-1, 0, 0] > -0.1
-    else:
-        assert ((p1 == p0).all(-1)).mean() > 0.005  # the boundary was met
+    else:  # the boundary was met, and the robots slid along it (they end on it, not at their old position)
+        on_wall = (np.minimum(np.abs(p1 - np.array([x0, y0])), np.abs(p1 - np.array([x1, y1]))) < 1e-3).any(-1)
+        assert on_wall.mean() > 0.005
+        assert (moved[on_wall] > 0).mean() > 0.5
+        quiet = UnicycleEnv(world, UnicycleParams(noise_rel=0, noise_abs=0), batch_size=(1,), seed=0)
+        td = TensorDict({"pose": torch.tensor([[x1 - 0.05, 2.0, math.pi / 4]]), "cell": quiet.geometry.cell_index(
+            torch.tensor([[x1 - 0.05, 2.0]])), "step_count": torch.zeros(1, 1, dtype=torch.int64)}, batch_size=(1,))
+        poses, _, _ = _drive(quiet, torch.tensor([[[JETBOT_V_MAX, 0.0]]]).expand(10, 1, 2), td=td)
+        assert poses[-1, 0, 0] <= x1 and poses[-1, 0, 0] > x1 - 1e-3          # at the wall,
+        assert poses[-1, 0, 1] > 2.0 + 0.4                                     # slid up along it
 
 
 def test_constraint_cost_is_time_in_the_region():

@@ -23,9 +23,11 @@ Units and conventions:
   heading turns by ``omega' dt``;
 * walls and the no-tunnelling rule: the room is the grid's outer boundary (the outer edges of the
   cells, ``World.bounds``); the segments of the constraints named in ``params.solid`` are walls
-  too. If the straight motion segment (the chord from the old to the new position) touches any
-  wall segment, or its end leaves the room, the position does not move that step (the heading
-  still turns). The test is conservative by ``WALL_MARGIN`` (0.1 mm): a chord that passes within
+  too. A step whose end leaves the room ends on its boundary instead (the robot slides along the
+  room's wall, as one pushed against it at an angle does; a robot that stops dead at the first
+  touch gets stuck, facing the wall, wherever its policy points it at one). If the straight motion
+  segment (the chord from the old to that new position) touches a solid wall segment, the position
+  does not move that step (the heading still turns). The test is conservative by ``WALL_MARGIN`` (0.1 mm): a chord that passes within
   about that distance of a wall counts as touching it, so float32 rounding can never let a
   position cross a wall. The chord, not the arc, is checked (the arc bulges at most
   ``v_max dt * omega_max dt / 8``, about 2.7 mm at the defaults, from the chord);
@@ -425,6 +427,8 @@ class UnicycleEnv(EnvBase):
         cdf[-1] = 2.0
         self._start_cdf = cdf.contiguous()
         self._half_wb = p.wheel_base / 2.0
+        # the room shrunk by two margins, so that float32 ends never lie outside the float64 bounds
+        self._room_lo, self._room_hi = g.lo + 2 * WALL_MARGIN, g.hi - 2 * WALL_MARGIN
         self._vw_max = torch.tensor([p.v_max, p.omega_max], dtype=torch.float32, device=dev)
         self._noise = p.noise_rel > 0 or p.noise_abs > 0
         self._make_spec()
@@ -503,6 +507,7 @@ class UnicycleEnv(EnvBase):
         mid = th + 0.5 * dth
         chord = act[:, 0] * p.dt * torch.sinc(dth * (0.5 / math.pi))
         xy1 = xy0 + chord.unsqueeze(-1) * torch.stack([torch.cos(mid), torch.sin(mid)], dim=-1)
+        xy1 = torch.maximum(torch.minimum(xy1, self._room_hi), self._room_lo)   # the room's walls: slide along them
         xy1 = torch.where(g.blocked(xy0, xy1).unsqueeze(-1), xy0, xy1)
         th1 = torch.remainder(th + dth + math.pi, _TWO_PI) - math.pi
         th1 = torch.where(th1 >= math.pi, th1 - _TWO_PI, th1)
