@@ -1,27 +1,30 @@
-# SAC-CIRL (issue #13): the 6x6 world in metres (1 m cells), the Jetbot as a unicycle at 10 Hz.
+# SAC-CIRL (issue #13): the 6x6 world in metres (1 m cells), the Jetbot as a unicycle, physics at 10 Hz.
 #   python recipes/sac_cirl.py                         # this config
 #   python recipes/sac_cirl.py config=sac_cirl_lab     # the lab maze
 # One iteration = one env step of the R x num_envs training envs + one SAC update (critic, actor, targets)
-# + the dual steps on w and xi (the same classes as SGDA-CIRL's).
+# + the dual steps on w and xi (the same classes as SGDA-CIRL's). docs/results.md has what this gives.
 base: sgda_cirl
 config_name: sac_cirl
 algorithm: sac
 runs: 5
-max_iter: 60000
+max_iter: 40000
 beta: 0.05                   # the fixed SAC temperature (sac.alpha null: beta)
+average: 0.0005              # the reported w: its running mean (as the tabular default); the actor is the last one
 sac:
   hidden: 64                 # two hidden layers of 64 (128: 1.4x the time per iteration)
-average: 0.0                 # report the last w
+env:
+  action_repeat: 4           # the policy decides every 0.4 s (4 physics steps of 0.1 s): at 10 Hz one step moves
+  max_steps: 75              # 7 cm, and Q(s, a) hardly depends on a (its spread at a state was 1 % of Q)
 expert:
-  n_trajectories: 200        # tracking-expert episodes (shared by the runs)
+  n_trajectories: 200        # tracking-expert episodes (shared by the runs), 10 Hz
 reward:
   features: states_unconstrained   # the tabular class lifted to metres: r is constant on each cell
 optim:                       # the dual steps, slower than SAC's (two time scales): a few thousand iterations
   eta_w: 0.005               # per unit change of w, where the tabular loop's NPG needs a few hundred
-  eta_xi: 0.01
+  eta_xi: 0.02
   schedule: inverse
-  schedule_t0: 20000
+  schedule_t0: 10000
 hooks:
-  eval_every: 5000
+  eval_every: 2500
   log_every: 500
-  checkpoint_every: 20000
+  checkpoint_every: 10000
