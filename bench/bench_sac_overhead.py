@@ -96,7 +96,7 @@ def main(argv=None) -> dict:
     p.add_argument("--world", default=str(ROOT / "envs" / "gridworld_6x6.json"))
     p.add_argument("--runs", type=int, default=5)
     p.add_argument("--envs", type=int, default=4)
-    p.add_argument("--hidden", type=int, default=128)
+    p.add_argument("--hidden", type=int, default=64)
     p.add_argument("--batch", type=int, default=256)
     p.add_argument("--warmup", type=int, default=400, help="random steps per run before learning")
     p.add_argument("--demos", type=int, default=50)
