@@ -265,3 +265,24 @@ def test_macro_steps_group_the_demonstrations_like_action_repeat():
     torch.testing.assert_close(out["next", "reward"][0, 1, 0], torch.tensor(g * 5.0))
     assert out["next", "terminated"][0, :, 0].tolist() == [False, True, False]
     assert out["mask"][0].tolist() == [True, True, False]
+
+
+def test_rbf_features_are_gaussian_bumps_at_the_cell_centres(tiny_world, tmp_path):
+    from cirl_rl.cmdp import TabularCMDP
+    from cirl_rl.continuous.features import PositionFeatures
+    from cirl_rl.envs.unicycle import UnicycleGeometry, UnicycleParams
+    from cirl_rl.world import world_from_dict
+
+    world = world_from_dict(TINY)
+    geo = UnicycleGeometry.from_world(world, UnicycleParams())
+    f = PositionFeatures("rbf", TabularCMDP.from_world(world), geo)
+    phi = f(geo.centres)                                                             # [S, S]
+    torch.testing.assert_close(torch.diagonal(phi), torch.ones(9))
+    # neighbours one cell apart: exp(-g^2 / (2 (g/2)^2)) = exp(-2)
+    torch.testing.assert_close(phi[0, 1], torch.tensor(float(np.exp(-2.0))))
+    w = torch.randn(2, 9)
+    torch.testing.assert_close(f.reward(w, geo.centres.expand(2, 9, 2)), f.table(w), rtol=1e-5, atol=1e-5)
+    tr, _ = _trainer(tiny_world, tmp_path, "reward.features=rbf", "max_iter=40", "sac.init_random_frames=20",
+                     "sac.batch_size=16", "hooks.eval_every=1000", "output.figures=false")
+    tr.run()
+    assert tr.reward.w.shape == (2, 9) and torch.isfinite(tr.reward.w).all()
