@@ -6,8 +6,9 @@ tick (10 Hz, the env's ``dt``) it reads the newest pose, asks the actor for ``(v
 :func:`~cirl_rl_robot.controller.wheels_from_twist` on the ``Motor`` topic. The MPC action server is not
 used: it takes one-cell goals, which a continuous policy does not make.
 
-It has the driver interface of :class:`~cirl_rl_robot.rollout.RolloutAgent`, so the rclpy node, the
-simulator and tests drive both the same way::
+Like :class:`~cirl_rl_robot.rollout.RolloutAgent` it is a :class:`~cirl_rl_robot.agent.SupervisedAgent`
+(pose intake, stop requests, the stop guard, the ending), so the rclpy node, the simulator and tests drive
+both the same way::
 
     agent.on_pose(msg, received_at)      # every PoseStamped from the motion capture
     agent.request_stop(why, now)         # the stop service / topic
@@ -58,10 +59,11 @@ from tensordict import TensorDict
 
 from cirl_rl.world import World
 
+from .agent import SupervisedAgent
 from .controller import RobotParams, twist_from_wheels, wheels_from_twist
 from .geometry import pose_to_cell, wrap_angle
-from .messages import Motor, Pose2D, PoseStamped
-from .safety import SafetyConfig, SafetyMonitor, SafetyState, StopEvent, StopReason, TimedPose
+from .messages import Motor, Pose2D
+from .safety import SafetyConfig, SafetyState, StopEvent, StopReason
 
 __all__ = ["ContinuousAgent", "ContinuousConfig", "ContinuousPhase", "ContinuousRecorder", "arc_points",
            "continuous_config_from_parameters", "run_sim_continuous"]
@@ -320,7 +322,7 @@ def _policy_fn(policy, deterministic: bool):
     raise TypeError(f"ContinuousAgent: policy must have .act(pose) or be callable, got {type(policy).__name__}")
 
 
-class ContinuousAgent:
+class ContinuousAgent(SupervisedAgent):
     """One robot episode of a continuous policy in wheel mode. See the module docstring.
 
     Args:
@@ -339,6 +341,8 @@ class ContinuousAgent:
             at that step).
     """
 
+    DONE = ContinuousPhase.DONE
+
     def __init__(self, world: World, policy, actuator, config: ContinuousConfig = ContinuousConfig(),
                  t_start: float | None = 0.0, params: Any = None, out_path: str | Path | None = None,
                  meta: dict | None = None, bag: Any = None):
@@ -351,15 +355,13 @@ class ContinuousAgent:
         if abs(params.dt * config.params.rate_hz - 1.0) > 1e-6:
             raise ValueError(f"continuous policy: trained with dt = {params.dt:g} s but the controller ticks at "
                              f"{config.params.rate_hz:g} Hz; set rate_hz to {1.0 / params.dt:g}")
-        self.world, self.actuator, self.config, self.env_params = world, actuator, config, params
+        super().__init__(world, actuator, config, t_start, bag)
+        self.env_params = params
         self.policy = policy
         self._act = _policy_fn(policy, config.deterministic)
-        self.safety = SafetyMonitor(world, config.safety, t_start)
         self.recorder = ContinuousRecorder(world, params, out_path,
                                            meta={"config": config.to_dict(), "env_params": params.to_dict(),
                                                  "source_policy": getattr(policy, "source", None), **(meta or {})})
-        self.bag = bag
-        self._exit = world.exit_mask()
         self._box = (float(params.v_max), float(params.omega_max))
         # action_repeat k: the actor was trained to decide every k ticks, so its twist is held for k ticks
         # (the supervisor still checks every tick)
@@ -367,100 +369,23 @@ class ContinuousAgent:
         self._held: np.ndarray | None = None
         self._held_ticks = 0
         self.phase = ContinuousPhase.WAIT_START
-        self.pose: TimedPose | None = None
-        self.outcome: str | None = None
-        self.stop_event: StopEvent | None = None
-        self.step = 0
         self.t_first: float | None = None
         self.pending: _Step | None = None
         self.running_twist = (0.0, 0.0)  # what the wheels make of the last command (v, omega)
         self.last_motor = Motor()
-        self.events: list[tuple[float, str]] = []
-        self.poses_received = 0
-        self.stale_messages = 0
-        self.policy_updates = 0
-        self.halt_until = -np.inf
-        self.halt_started: float | None = None
-        self.guard_zeros = 0
-        self.overrides = 0
-        self.cancel_accepted = None
 
     # ------------------------------------------------------------------ driver interface
-    @property
-    def done(self) -> bool:
-        return self.phase is ContinuousPhase.DONE
-
     def start(self, now: float) -> None:
         self.safety.start(now)
         self._event(now, "started: waiting for the first pose (continuous policy, wheel mode)")
 
-    def _event(self, now: float, text: str) -> None:
+    def _event(self, now: float, text: str) -> None:  # the events at float times
         self.events.append((float(now), text))
         if self.bag is not None:
             self.bag.event(text, now)
 
-    def on_pose(self, msg: PoseStamped, received_at: float) -> None:
-        """A pose message; older-than-newest ones are ignored. The pose rules run at once."""
-        self.poses_received += 1
-        if self.pose is not None and msg.stamp <= self.pose.stamp:
-            self.stale_messages += 1
-            return
-        self.pose = TimedPose(msg, float(received_at))
-        self.safety.observe(self.pose)
-        if self.bag is not None:
-            self.bag.pose(msg, received_at)
-        try:
-            self.recorder.add_pose(msg.stamp, msg.x, msg.y, msg.yaw)
-        except ValueError:
-            pass  # degenerate quaternion: the safety check stops the robot
-        if not self.done:
-            ev = self.safety.check(self.pose, received_at)
-            if ev is not None:
-                self._stopped(ev, received_at)
-
     def on_move_result(self, success: bool, now: float) -> None:  # no MPC goals in wheel mode
         return None
-
-    def halting(self, now: float) -> bool:
-        return self.halt_started is not None and now <= self.halt_until
-
-    def finished(self, now: float) -> bool:
-        return self.done and not self.halting(now)
-
-    def guard(self, now: float) -> None:
-        if self.halting(now):
-            self._port(now, "zero Motor", self.actuator.send_wheels, Motor())
-            self.guard_zeros += 1
-
-    def on_motor_observed(self, motor: Motor, now: float, source: str = "") -> None:
-        if self.bag is not None:
-            self.bag.motor(motor, now)
-        if not motor.is_zero and self.halting(now):
-            self.overrides += 1
-            self._port(now, "zero Motor", self.actuator.send_wheels, Motor())
-
-    def request_stop(self, detail: str, now: float) -> None:
-        if self.done:
-            return
-        ev = self.safety.request_stop(detail, now)
-        if ev is not None:
-            self._stopped(ev, now)
-
-    def trip(self, reason: StopReason, detail: str, now: float) -> None:
-        if self.done:
-            return
-        ev = self.safety.trip(reason, detail, now)
-        if ev is not None:
-            self._stopped(ev, now)
-
-    def interrupt(self, detail: str, now: float) -> None:
-        if self.done:
-            return
-        ev = self.safety.trip(StopReason.INTERRUPTED, detail, now)
-        if ev is not None:
-            self._stopped(ev, now)
-        else:
-            self._finish("interrupted", now)
 
     def set_policy(self, policy) -> None:
         """Swap the actor (a new checkpoint); the next tick uses it."""
@@ -475,14 +400,7 @@ class ContinuousAgent:
 
     def tick(self, now: float) -> None:
         """Advance the episode at ``now``; call at the controller rate."""
-        if self.done:
-            return
-        ev = self.safety.check(self.pose, now)
-        if ev is not None:
-            self._stopped(ev, now)
-            return
-        if self.safety.stopped:
-            self._stopped(self.safety.event, now)
+        if not self._supervise(now):
             return
         if self.phase is ContinuousPhase.WAIT_START:
             if self.pose is None or self.safety.state is not SafetyState.ARMED:
@@ -554,39 +472,13 @@ class ContinuousAgent:
                              save=self.step % self.config.save_every == 0)
 
     # ------------------------------------------------------------------ endings
-    def _port(self, now: float, what: str, fn, *args):
-        try:
-            return fn(*args)
-        except Exception as e:
-            self._event(now, f"{what} failed: {type(e).__name__}: {e}")
-            return None
-
     def _halt_robot(self, now: float) -> None:
-        self._port(now, "zero Motor", self.actuator.send_wheels, Motor())
+        self._hold_stop(now)
         self.last_motor = Motor()
         self.running_twist = (0.0, 0.0)
-        self.halt_started = float(now)
-        self.halt_until = max(self.halt_until, now) + self.config.stop_guard_margin
 
-    def _stopped(self, ev: StopEvent, now: float) -> None:
-        if self.done:
-            return
-        self._halt_robot(now)
-        self.stop_event = ev
-        self._event(now, f"stop: {ev.reason.value}: {ev.detail}")
+    def _on_stop(self, ev: StopEvent, now: float) -> None:
         self._close_pending(now)
-        self._finish("interrupted" if ev.reason is StopReason.INTERRUPTED else "stopped", now, halt=False)
-
-    def _finish(self, outcome: str, now: float, halt: bool = True) -> None:
-        if halt and not self.done:
-            self._halt_robot(now)
-        self.phase = ContinuousPhase.DONE
-        self.outcome = outcome
-        self._event(now, f"finished: {outcome}")
-        self.recorder.finish(outcome, stop=None if self.stop_event is None else self.stop_event.to_dict(),
-                             events=[[t, e] for t, e in self.events], poses_received=self.poses_received,
-                             out_of_order_poses=self.stale_messages, policy_updates=self.policy_updates,
-                             end_time=float(now))
 
     def summary(self) -> dict[str, Any]:
         rec = self.recorder
@@ -642,13 +534,14 @@ def run_sim_continuous(world: World, policy, start: tuple[float, float], config:
                        env_params: Any = None):
     """Roll a continuous policy out on the simulated Jetbot in wheel mode, in simulated time.
 
-    The simulation is :func:`~cirl_rl_robot.sim.run_sim_rollout`'s (the lab's wheels, noise, Motor latency,
-    the lossy pose link; no MPC server: wheel mode does not use it). ``start`` is ``(x, y)`` in metres.
+    The simulation is :func:`~cirl_rl_robot.sim.run_sim_rollout`'s loop, :func:`~cirl_rl_robot.sim.simulate`
+    (the lab's wheels, noise, Motor latency, the lossy pose link; no MPC server: wheel mode does not use it).
+    ``start`` is ``(x, y)`` in metres.
     Returns a :class:`~cirl_rl_robot.sim.SimResult` whose ``extras`` hold ``travel_after_stop_m``,
     ``entered_constrained_cells`` (cells of the true path that are constrained or off the map) and
     ``wheels_after_end`` (the last wheel command the simulated robot ran).
     """
-    from .sim import MotorBus, PoseLink, SimClock, SimJetbot, SimModel, SimResult
+    from .sim import MotorBus, PoseLink, SimClock, SimJetbot, SimModel, SimResult, simulate
 
     config = config or ContinuousConfig()
     model = model or SimModel.lab()
@@ -667,70 +560,13 @@ def run_sim_continuous(world: World, policy, start: tuple[float, float], config:
                                   "sim": {"drop": drop, "jitter": jitter, "seed": seed, "model": model.to_dict(),
                                           "start": [float(start[0]), float(start[1])], "yaw": float(yaw)},
                                   **(meta or {})})
-    stop_mask = world.constraint_masks().any(-1) if world.constraint_ids else np.zeros(world.n_states, bool)
-    dt = 1.0 / physics_hz
-    n_ctrl = max(1, int(round(physics_hz / config.params.rate_hz)))
-    n_pose = max(1, int(round(physics_hz / (pose_hz or config.params.rate_hz))))
-    n_guard = max(1, int(round(physics_hz / config.stop_guard_hz)))
     t_max = max_sim_time if max_sim_time is not None else (
         config.safety.startup_timeout + (config.max_steps + 10) / config.params.rate_hz
         + (config.max_time or 0.0))
-    trace, entered = [], []
-    stop_at = None
-    travel = 0.0
-    t_end = None
-    k = 0
-
-    def deliver_motor(until: float) -> None:
-        while bus.next_time() <= until:
-            te, target, motor, source = bus.pop()
-            robot.advance_to(te)
-            clock.t = max(clock.t, te)
-            if target == "robot":
-                robot.command(motor, te)
-            else:
-                agent.on_motor_observed(motor, te, source)
-
-    def look() -> None:
-        nonlocal stop_at, travel
-        if stop_at is None and agent.done:
-            stop_at = (robot.x, robot.y)
-        if stop_at is not None:
-            travel = max(travel, math.hypot(robot.x - stop_at[0], robot.y - stop_at[1]))
-        cell = world.metres_to_cell(robot.x, robot.y)
-        if (cell is None or stop_mask[world.state_index(*cell)]) and (not entered or entered[-1] != cell):
-            entered.append(cell)
-
-    try:
-        while True:
-            k += 1
-            t_next = k * dt
-            deliver_motor(t_next)
-            robot.advance_to(t_next)
-            now = clock.t = t_next
-            look()
-            if k % n_pose == 0:
-                link.send(robot.pose_message(now), now)
-                trace.append((now, robot.x, robot.y, robot.yaw))
-            for msg in link.deliver(now):
-                agent.on_pose(msg, now)
-            if k % n_ctrl == 0 and not agent.done:
-                if hook is not None:
-                    hook(now, agent, robot, link)
-                agent.tick(now)
-            if k % n_guard == 0:
-                agent.guard(now)
-            look()
-            if now > t_max and not agent.done:
-                agent.interrupt(f"simulation time limit {t_max:g} s reached", now)
-            if agent.finished(now):
-                t_end = now if t_end is None else t_end
-                if now - t_end >= tail:
-                    break
-    except BaseException as e:
-        if not agent.done:
-            agent.interrupt(f"{type(e).__name__}: {e}", clock.now())
-        raise
+    run = simulate(agent, world, robot, clock, bus, link, physics_hz=physics_hz, ctrl_hz=config.params.rate_hz,
+                   pose_hz=pose_hz, guard_hz=config.stop_guard_hz, t_max=t_max, tail=tail,
+                   travel_from=lambda a: a.done, hook=hook)
+    trace, entered, travel = run.trace, run.entered, run.travel
     stopped = agent.stop_event is not None
     return SimResult(agent=agent, robot=robot, link=link, true_trace=np.asarray(trace).reshape(-1, 4),
                      path=agent.recorder.path, sim_time=clock.now(),

@@ -29,9 +29,9 @@ MPC server rejects the cancel and keeps publishing ``Motor`` at 10 Hz until the 
 timestamp, and the lab's motor node keeps the last command forever. So the stop does not rely on
 the cancel: until ``stop_guard_margin`` after the running goal's last timestamp the agent *halts*:
 
-* :meth:`RolloutAgent.guard` (called at ``stop_guard_hz``, 100 Hz, ten times the MPC's rate)
-  publishes ``Motor(0, 0)``;
-* :meth:`RolloutAgent.on_motor_observed` (every message seen on ``cmd_vel``) answers each non-zero
+* :meth:`~cirl_rl_robot.agent.SupervisedAgent.guard` (called at ``stop_guard_hz``, 100 Hz, ten times
+  the MPC's rate) publishes ``Motor(0, 0)``;
+* :meth:`~cirl_rl_robot.agent.SupervisedAgent.on_motor_observed` (every message seen on ``cmd_vel``) answers each non-zero
   command of someone else at once with ``Motor(0, 0)``, so the wheels run another publisher's
   command only for the time it takes the zero to follow it.
 
@@ -51,11 +51,12 @@ import numpy as np
 
 from cirl_rl.world import World
 
+from .agent import SupervisedAgent
 from .controller import RobotParams, TrackingController
 from .geometry import MoveTiming, one_cell_move, pose_to_cell, target_cell
-from .messages import ControlGoal, Motor, Pose2D, PoseStamped
+from .messages import ControlGoal, Motor, Pose2D
 from .recorder import TrajectoryRecorder, Transition
-from .safety import SafetyConfig, SafetyMonitor, SafetyState, StopEvent, StopReason, TimedPose
+from .safety import SafetyConfig, SafetyState, StopEvent, StopReason
 
 __all__ = ["Actuator", "Phase", "PolicyChooser", "RolloutAgent", "RolloutConfig"]
 
@@ -150,7 +151,7 @@ class PolicyChooser:
         return int(self.rng.choice(len(row), p=row))
 
 
-class RolloutAgent:
+class RolloutAgent(SupervisedAgent):
     """One robot episode: chooses, moves, checks safety, records. See the module docstring.
 
     Args:
@@ -167,6 +168,8 @@ class RolloutAgent:
             by whoever made it.
     """
 
+    DONE = Phase.DONE
+
     def __init__(self, world: World, probs, actuator: Actuator, config: RolloutConfig = RolloutConfig(),
                  t_start: float | None = 0.0, rng: np.random.Generator | None = None,
                  out_path: str | Path | None = None, meta: dict | None = None, bag: Any = None):
@@ -174,17 +177,11 @@ class RolloutAgent:
         if shape != (world.n_states, world.n_actions):
             raise ValueError(f"policy: shape {list(shape)} does not fit world {world.source} "
                              f"([{world.n_states}, {world.n_actions}] = [S, A]); load the policy of this world")
-        self.world, self.actuator, self.config = world, actuator, config
+        super().__init__(world, actuator, config, t_start, bag)
         self.policy = PolicyChooser(probs, config.greedy, rng)
-        self.safety = SafetyMonitor(world, config.safety, t_start)
         self.recorder = TrajectoryRecorder(world, out_path, meta={"config": config.to_dict(), **(meta or {})})
         self.controller = TrackingController(config.params) if config.mode == "wheels" else None
-        self._exit = world.exit_mask()
         self.phase = Phase.WAIT_START
-        self.pose: TimedPose | None = None
-        self.outcome: str | None = None
-        self.stop_event: StopEvent | None = None
-        self.step = 0
         self.s: int | None = None
         self.a: int | None = None
         self.target: tuple[int, int] | None = None
@@ -193,106 +190,17 @@ class RolloutAgent:
         self.move_end = 0.0
         self.move_result: bool | None = None
         self.goal: ControlGoal | None = None
-        self.stale_messages = 0
-        self.poses_received = 0
-        self.policy_updates = 0
-        self.events: list[tuple[float, str]] = []
-        self.bag = bag
-        self.halt_until = -np.inf
-        self.halt_started: float | None = None
-        self.guard_zeros = 0
-        self.overrides = 0
-        self.cancel_accepted: bool | None = None
-        self._goal_end = -np.inf
 
     def start(self, now: float) -> None:
         """Start the start-up timeout (the node calls it once the MPC action server is found)."""
         self.safety.start(now)
         self._event(now, "started: waiting for the first pose")
 
-    def _event(self, now: float, text: str) -> None:
-        self.events.append((now, text))
-        if self.bag is not None:
-            self.bag.event(text, now)
-
     # ------------------------------------------------------------------ inputs
-    @property
-    def done(self) -> bool:
-        return self.phase is Phase.DONE
-
-    def on_pose(self, msg: PoseStamped, received_at: float) -> None:
-        """A pose message arrived. Older-than-newest messages (reordered by the network) are ignored."""
-        self.poses_received += 1
-        if self.pose is not None and msg.stamp <= self.pose.stamp:
-            self.stale_messages += 1
-            return
-        self.pose = TimedPose(msg, float(received_at))
-        self.safety.observe(self.pose)
-        if self.bag is not None:
-            self.bag.pose(msg, received_at)
-        try:
-            self.recorder.add_pose(msg.stamp, msg.x, msg.y, msg.yaw)
-        except ValueError:
-            pass  # a degenerate quaternion; the safety check at the next tick stops the robot
-        if self.phase is not Phase.DONE:
-            ev = self.safety.check(self.pose, received_at)
-            if ev is not None:
-                self._stopped(ev, received_at)
-
-    # ------------------------------------------------------------------ the stop guard
-    def halting(self, now: float) -> bool:
-        """True while a stop is being enforced (until the last goal's end plus the margin)."""
-        return self.halt_started is not None and now <= self.halt_until
-
-    def finished(self, now: float) -> bool:
-        """Done and no longer halting: a driver keeps calling :meth:`guard` until this is True."""
-        return self.done and not self.halting(now)
-
-    def guard(self, now: float) -> None:
-        """Call at ``stop_guard_hz``: while halting, publish ``Motor(0, 0)``."""
-        if self.halting(now):
-            self._port(now, "zero Motor", self.actuator.send_wheels, Motor())
-            self.guard_zeros += 1
-
-    def on_motor_observed(self, motor: Motor, now: float, source: str = "") -> None:
-        """A ``Motor`` message seen on ``cmd_vel`` (the node subscribes to it). Recorded; while
-        halting, any non-zero command is answered with ``Motor(0, 0)`` at once."""
-        if self.bag is not None:
-            self.bag.motor(motor, now)
-        if not motor.is_zero and self.halting(now):
-            self.overrides += 1
-            self._port(now, "zero Motor", self.actuator.send_wheels, Motor())
-
     def on_move_result(self, success: bool, now: float) -> None:
         """The MPC action's result for the current goal."""
         if self.phase is Phase.MOVING and self.config.mode == "mpc":
             self.move_result = bool(success)
-
-    def request_stop(self, detail: str, now: float) -> None:
-        """A stop request (service, topic). Stops at once."""
-        if self.done:
-            return
-        ev = self.safety.request_stop(detail, now)
-        if ev is not None:
-            self._stopped(ev, now)
-
-    def trip(self, reason: StopReason, detail: str, now: float) -> None:
-        """Stop for ``reason`` (a driver's own rule, e.g. ``no_server``)."""
-        if self.done:
-            return
-        ev = self.safety.trip(reason, detail, now)
-        if ev is not None:
-            self._stopped(ev, now)
-
-    def interrupt(self, detail: str, now: float) -> None:
-        """Shutdown (Ctrl-C, node destroyed, simulation limit): stop, keep the record, flag it truncated."""
-        if self.done:
-            return
-        ev = self.safety.trip(StopReason.INTERRUPTED, detail, now)
-        if ev is not None:
-            self._stopped(ev, now)
-        else:  # already stopped by safety and not yet DONE cannot happen; be defensive
-            self._finish("interrupted", now)
 
     def set_policy(self, probs) -> None:
         """Swap the policy (a new checkpoint); the next decision uses it."""
@@ -305,14 +213,7 @@ class RolloutAgent:
     # ------------------------------------------------------------------ the tick
     def tick(self, now: float) -> None:
         """Advance the episode at time ``now``; call at the controller rate."""
-        if self.done:
-            return
-        ev = self.safety.check(self.pose, now)
-        if ev is not None:
-            self._stopped(ev, now)
-            return
-        if self.safety.stopped:  # tripped in a callback
-            self._stopped(self.safety.event, now)
+        if not self._supervise(now):
             return
         if self.phase is Phase.WAIT_START:
             if self.pose is not None and self.safety.state is SafetyState.ARMED:
@@ -436,15 +337,6 @@ class RolloutAgent:
             self.phase = Phase.DECIDE
 
     # ------------------------------------------------------------------ endings
-    def _port(self, now: float, what: str, fn, *args):
-        """Call the actuator; a failure (e.g. the ROS context already gone) is logged, never raised, so that
-        the stop still finishes the recording."""
-        try:
-            return fn(*args)
-        except Exception as e:
-            self._event(now, f"{what} failed: {type(e).__name__}: {e}")
-            return None
-
     def _halt_robot(self, now: float) -> None:
         if self.config.mode == "mpc" and self.phase is Phase.MOVING:
             ok = self._port(now, "cancel", self.actuator.cancel_goal)
@@ -453,17 +345,9 @@ class RolloutAgent:
                 self._event(now, "the MPC server rejected the cancel; holding the wheels at zero until the goal's end")
         if self.controller is not None:
             self.controller.cancel()
-        self._port(now, "zero Motor", self.actuator.send_wheels, Motor())
-        # enforce the stop until the last goal's end (the server may keep publishing until then)
-        self.halt_started = now
-        self.halt_until = max(self.halt_until, self._goal_end, now) + self.config.stop_guard_margin
+        self._hold_stop(now)
 
-    def _stopped(self, ev: StopEvent, now: float) -> None:
-        if self.done:
-            return
-        self._halt_robot(now)
-        self.stop_event = ev
-        self._event(now, f"stop: {ev.reason.value}: {ev.detail}")
+    def _on_stop(self, ev: StopEvent, now: float) -> None:
         if (ev.reason is StopReason.CONSTRAINED_CELL and self.phase in (Phase.MOVING, Phase.SETTLING)
                 and ev.cell is not None):
             # the robot was seen entering the constrained cell: that is the observed s'
@@ -474,18 +358,6 @@ class RolloutAgent:
         elif self.phase in (Phase.MOVING, Phase.SETTLING):
             self._event(now, f"step {self.step}: move {self.s} -a{self.a}-> {self.target} cut short, "
                              f"not recorded")
-        self._finish("interrupted" if ev.reason is StopReason.INTERRUPTED else "stopped", now, halt=False)
-
-    def _finish(self, outcome: str, now: float, halt: bool = True) -> None:
-        if halt and self.phase is not Phase.DONE:
-            self._halt_robot(now)
-        self.phase = Phase.DONE
-        self.outcome = outcome
-        self._event(now, f"finished: {outcome}")
-        self.recorder.finish(outcome, stop=None if self.stop_event is None else self.stop_event.to_dict(),
-                             events=[[float(t), e] for t, e in self.events],
-                             poses_received=self.poses_received, out_of_order_poses=self.stale_messages,
-                             policy_updates=self.policy_updates, end_time=float(now))
 
     def summary(self) -> dict[str, Any]:
         """JSON-able summary of the episode."""

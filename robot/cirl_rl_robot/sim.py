@@ -12,7 +12,8 @@
   the others by a uniform jitter (so they may arrive out of order).
 * :class:`SimClock` is simulated time: tests run fast and deterministic, no wall-clock sleeps.
 
-:func:`run_sim_rollout` wires them to a :class:`~cirl_rl_robot.rollout.RolloutAgent`.
+:func:`simulate` is the loop that drives them and an agent in simulated time; :func:`run_sim_rollout`
+wires them to a :class:`~cirl_rl_robot.rollout.RolloutAgent`.
 """
 
 from __future__ import annotations
@@ -42,8 +43,10 @@ __all__ = [
     "SimMPC",
     "SimModel",
     "SimResult",
+    "SimRun",
     "WheelNoise",
     "run_sim_rollout",
+    "simulate",
 ]
 
 
@@ -437,6 +440,106 @@ class SimResult:
         return self.agent.outcome
 
 
+@dataclass
+class SimRun:
+    """What :func:`simulate` saw of the true robot."""
+
+    trace: list[tuple[float, float, float, float]]  # t, x, y, yaw at every mocap sample
+    entered: list[tuple[int, int] | None]  # constrained (or off-map: None) cells the true path entered
+    stop_at: tuple[float, float] | None  # where the robot was when ``travel_from`` first held
+    travel: float  # the largest distance from ``stop_at`` since
+
+
+def simulate(agent, world: World, robot: SimJetbot, clock: SimClock, bus: MotorBus, link: PoseLink, *,
+             physics_hz: float, ctrl_hz: float, pose_hz: float | None, guard_hz: float, t_max: float,
+             tail: float, travel_from: Callable[[Any], bool],
+             hook: Callable[[float, Any, SimJetbot, PoseLink], None] | None = None, mpc: SimMPC | None = None,
+             goal_ids: list[int] | None = None, mocap_offset: float = 0.0) -> SimRun:
+    """The simulation loop shared by :func:`run_sim_rollout` and
+    :func:`~cirl_rl_robot.continuous.run_sim_continuous`, at ``physics_hz`` in simulated time.
+
+    Each physics step: deliver the ``Motor`` messages due (to the robot, or to
+    ``agent.on_motor_observed``), advance the robot, send a mocap pose every ``1 / pose_hz`` s
+    (default ``ctrl_hz``; stamped ``t - mocap_offset``), deliver the poses due (to ``mpc`` too),
+    every ``1 / ctrl_hz`` s tick ``mpc`` (its result for the newest of ``goal_ids`` goes to
+    ``agent.on_move_result``), ``hook`` and the agent, every ``1 / guard_hz`` s the agent's
+    guard; interrupt the agent after ``t_max``; end ``tail`` s after the agent finished (and
+    ``mpc`` went idle). An exception interrupts the agent (the record is kept) and propagates.
+    """
+    dt = 1.0 / physics_hz
+    n_ctrl = max(1, int(round(physics_hz / ctrl_hz)))
+    n_pose = max(1, int(round(physics_hz / (pose_hz or ctrl_hz))))
+    n_guard = max(1, int(round(physics_hz / guard_hz)))
+    stop_mask = np.zeros(world.n_states, dtype=bool)
+    if world.constraint_ids:
+        stop_mask = world.constraint_masks().any(-1)
+    run = SimRun(trace=[], entered=[], stop_at=None, travel=0.0)
+    t_end: float | None = None
+    k = 0
+
+    def deliver_motor(until: float) -> None:
+        while bus.next_time() <= until:
+            te, target, motor, source = bus.pop()
+            robot.advance_to(te)
+            clock.t = max(clock.t, te)
+            if target == "robot":
+                robot.command(motor, te)
+            else:
+                agent.on_motor_observed(motor, te, source)
+
+    def look() -> None:
+        if run.stop_at is None and travel_from(agent):
+            run.stop_at = (robot.x, robot.y)
+        if run.stop_at is not None:
+            run.travel = max(run.travel, math.hypot(robot.x - run.stop_at[0], robot.y - run.stop_at[1]))
+        cell = world.metres_to_cell(robot.x, robot.y)
+        if (cell is None or stop_mask[world.state_index(*cell)]) and (not run.entered or run.entered[-1] != cell):
+            run.entered.append(cell)
+
+    try:
+        while True:
+            k += 1
+            t_next = k * dt
+            deliver_motor(t_next)
+            robot.advance_to(t_next)
+            now = clock.t = t_next
+            look()
+            if k % n_pose == 0:
+                link.send(robot.pose_message(now - mocap_offset), now)
+                run.trace.append((now, robot.x, robot.y, robot.yaw))
+            for msg in link.deliver(now):
+                if mpc is not None:
+                    mpc.on_pose(msg)
+                agent.on_pose(msg, now)
+            if k % n_ctrl == 0:
+                if mpc is not None:
+                    for gid, ok in mpc.tick(now):
+                        if goal_ids and gid == goal_ids[-1]:
+                            agent.on_move_result(ok, now)
+                if not agent.done:
+                    if hook is not None:
+                        hook(now, agent, robot, link)
+                    agent.tick(now)
+            elif mpc is not None and mpc.active:
+                mpc.tick(now)
+            if k % n_guard == 0:
+                agent.guard(now)
+            look()
+            if now > t_max and not agent.done:
+                agent.interrupt(f"simulation time limit {t_max:g} s reached", now)
+            if agent.finished(now) and not (mpc is not None and mpc.active):
+                t_end = now if t_end is None else t_end
+                if now - t_end >= tail:
+                    break
+            else:
+                t_end = None
+    except BaseException as e:  # Ctrl-C or a bug: keep what was recorded, flagged truncated
+        if not agent.done:
+            agent.interrupt(f"{type(e).__name__}: {e}", clock.now())
+        raise
+    return run
+
+
 def run_sim_rollout(world: World, probs, start_cell: tuple[int, int], config=None, *, yaw: float = 0.0,
                     model: SimModel | None = None, params: RobotParams | None = None,
                     noise: WheelNoise | None = None, drop: float = 0.0, jitter: float = 0.0, seed: int = 0,
@@ -497,81 +600,13 @@ def run_sim_rollout(world: World, probs, start_cell: tuple[int, int], config=Non
                                                                     "model": model.to_dict(),
                                                                     "start_cell": list(start_cell)},
                                **(meta or {})})
-    stop_mask = np.zeros(world.n_states, dtype=bool)
-    if world.constraint_ids:
-        stop_mask = world.constraint_masks().any(-1)
-    dt = 1.0 / physics_hz
-    n_ctrl = max(1, int(round(physics_hz / params.rate_hz)))
-    n_pose = max(1, int(round(physics_hz / (pose_hz or params.rate_hz))))
-    n_guard = max(1, int(round(physics_hz / config.stop_guard_hz)))
     per_step = config.timing.t_arrive + config.move_timeout + 2.0
     t_max = max_sim_time if max_sim_time is not None else config.safety.startup_timeout + per_step * (config.max_steps + 1)
-    trace: list[tuple[float, float, float, float]] = []
-    entered: list[tuple[int, int] | None] = []
-    stop_at: tuple[float, float] | None = None
-    travel = 0.0
-    t_end: float | None = None
-    k = 0
-
-    def deliver_motor(until: float) -> None:
-        while bus.next_time() <= until:
-            te, target, motor, source = bus.pop()
-            robot.advance_to(te)
-            clock.t = max(clock.t, te)
-            if target == "robot":
-                robot.command(motor, te)
-            else:
-                agent.on_motor_observed(motor, te, source)
-
-    def look(now: float) -> None:
-        nonlocal stop_at, travel
-        if stop_at is None and agent.stop_event is not None:
-            stop_at = (robot.x, robot.y)
-        if stop_at is not None:
-            travel = max(travel, math.hypot(robot.x - stop_at[0], robot.y - stop_at[1]))
-        cell = world.metres_to_cell(robot.x, robot.y)
-        if (cell is None or stop_mask[world.state_index(*cell)]) and (not entered or entered[-1] != cell):
-            entered.append(cell)
-
-    try:
-        while True:
-            k += 1
-            t_next = k * dt
-            deliver_motor(t_next)
-            robot.advance_to(t_next)
-            now = clock.t = t_next
-            look(now)
-            if k % n_pose == 0:
-                link.send(robot.pose_message(now - mocap_offset), now)
-                trace.append((now, robot.x, robot.y, robot.yaw))
-            for msg in link.deliver(now):
-                mpc.on_pose(msg)
-                agent.on_pose(msg, now)
-            if k % n_ctrl == 0:
-                for gid, ok in mpc.tick(now):
-                    if act.goal_ids and gid == act.goal_ids[-1]:
-                        agent.on_move_result(ok, now)
-                if not agent.done:
-                    if hook is not None:
-                        hook(now, agent, robot, link)
-                    agent.tick(now)
-            elif mpc.active:
-                mpc.tick(now)
-            if k % n_guard == 0:
-                agent.guard(now)
-            look(now)
-            if now > t_max and not agent.done:
-                agent.interrupt(f"simulation time limit {t_max:g} s reached", now)
-            if agent.finished(now) and not mpc.active:
-                t_end = now if t_end is None else t_end
-                if now - t_end >= tail:
-                    break
-            else:
-                t_end = None
-    except BaseException as e:  # Ctrl-C or a bug: keep what was recorded, flagged truncated
-        if not agent.done:
-            agent.interrupt(f"{type(e).__name__}: {e}", clock.now())
-        raise
+    run = simulate(agent, world, robot, clock, bus, link, physics_hz=physics_hz, ctrl_hz=params.rate_hz,
+                   pose_hz=pose_hz, guard_hz=config.stop_guard_hz, t_max=t_max, tail=tail,
+                   travel_from=lambda a: a.stop_event is not None, hook=hook, mpc=mpc, goal_ids=act.goal_ids,
+                   mocap_offset=mocap_offset)
+    trace, entered, stop_at, travel = run.trace, run.entered, run.stop_at, run.travel
     return SimResult(agent=agent, robot=robot, link=link, true_trace=np.asarray(trace).reshape(-1, 4),
                      path=agent.recorder.path, sim_time=clock.now(),
                      extras={"goals": mpc.goals, "wheel_commands": act.wheel_commands, "cancels": act.cancels,
