@@ -125,35 +125,51 @@ def main(argv=None) -> int:
     model = SimModel.benign() if a.benign else SimModel.lab()
     noise = WheelNoise.none() if a.no_wheel_noise else model.noise
     traj = a.out / "trajectory.pt"
+
+    def run(bag):
+        return run_sim_rollout(world, lp.probs, start, cfg, yaw=a.yaw, model=model, noise=noise, drop=a.drop,
+                               jitter=a.jitter, seed=a.seed, out_path=traj, bag=bag,
+                               meta={"policy_source": lp.source, "world_source": world.source,
+                                     "recipe": "robot_rollout"})
+
+    res, summary = _simulate(a, world, lp.source, model, run, {})
+    trace = [[p[1], p[2]] for p in res.agent.recorder.trace]
+    stop = summary["stop"]
+    title = (f"{Path(lp.source).name} from {start}: {summary['outcome']} after {summary['steps']} steps"
+             + (f"\n({stop['reason']})" if stop else ""))
+    plot_rollout(world, a.out / "path.png", policy=lp.probs, trace=trace, true_trace=res.true_trace[:, 1:3],
+                 cells=summary["cells"], title=title)
+    return _report(a, summary, traj, "steps")
+
+
+def _simulate(a: argparse.Namespace, world, source: str, model, run, bag_meta: dict):
+    """Open the rollout's bag (unless ``--no-bag``), ``run(bag)`` the simulated rollout, close the bag; returns the
+    result and the agent's summary with the recipe's common fields."""
     bag = None
     if not a.no_bag:
         shutil.rmtree(a.out / "bag", ignore_errors=True)  # one bag per rollout: the folder is rewritten
         bag = RolloutBag(a.out / "bag", 1, {"fingerprint": world.fingerprint(), "world": world.source,
-                                            "policy": lp.source, "recipe": "robot_rollout"})
+                                            "policy": source, "recipe": "robot_rollout", **bag_meta})
     try:
-        res = run_sim_rollout(world, lp.probs, start, cfg, yaw=a.yaw, model=model, noise=noise, drop=a.drop,
-                              jitter=a.jitter, seed=a.seed, out_path=traj, bag=bag,
-                              meta={"policy_source": lp.source, "world_source": world.source,
-                                    "recipe": "robot_rollout"})
+        res = run(bag)
     finally:
         if bag is not None:
             bag.close()
-    agent = res.agent
-    summary = agent.summary()
+    summary = res.agent.summary()
     travel = res.extras["travel_after_stop_m"]
     summary.update(sim_time=res.sim_time, pose_messages={"sent": res.link.sent, "dropped": res.link.dropped},
                    figure=str(a.out / "path.png"), model=model.name,
                    max_travel_after_stop_m=0.0 if travel is None else travel,
                    entered_constrained_cells=res.extras["entered_constrained_cells"],
                    bag=None if bag is None else {"path": str(bag.path), "counts": dict(bag.counts)})
-    trace = [[p[1], p[2]] for p in agent.recorder.trace]
+    return res, summary
+
+
+def _report(a: argparse.Namespace, summary: dict, traj: Path, unit: str) -> int:
+    """Write ``summary.json``, print the outcome; 1 if the trajectory could not be written."""
     stop = summary["stop"]
-    title = (f"{Path(lp.source).name} from {start}: {summary['outcome']} after {summary['steps']} steps"
-             + (f"\n({stop['reason']})" if stop else ""))
-    plot_rollout(world, a.out / "path.png", policy=lp.probs, trace=trace, true_trace=res.true_trace[:, 1:3],
-                 cells=summary["cells"], title=title)
     atomic_write_json(a.out / "summary.json", summary)
-    print(f"{summary['outcome']} after {summary['steps']} steps"
+    print(f"{summary['outcome']} after {summary['steps']} {unit}"
           + (f" (stop: {stop['reason']}: {stop['detail']})" if stop else "")
           + f"; trajectory {traj}, figure {a.out / 'path.png'}")
     if summary["save_errors"]:
@@ -204,42 +220,21 @@ def main_continuous(a: argparse.Namespace) -> int:
     model = SimModel.benign() if a.benign else SimModel.lab()
     noise = WheelNoise.none() if a.no_wheel_noise else model.noise
     traj = a.out / "trajectory.pt"
-    bag = None
-    if not a.no_bag:
-        shutil.rmtree(a.out / "bag", ignore_errors=True)
-        bag = RolloutBag(a.out / "bag", 1, {"fingerprint": world.fingerprint(), "world": world.source,
-                                            "policy": pol.source, "recipe": "robot_rollout", "mode": "wheels",
-                                            "policy_kind": "continuous"})
-    try:
-        res = run_sim_continuous(world, pol, start, cfg, yaw=a.yaw, model=model, noise=noise, drop=a.drop,
-                                 jitter=a.jitter, seed=a.seed, out_path=traj, bag=bag,
-                                 meta={"policy_source": pol.source, "world_source": world.source,
-                                       "recipe": "robot_rollout"})
-    finally:
-        if bag is not None:
-            bag.close()
-    agent = res.agent
-    summary = agent.summary()
-    travel = res.extras["travel_after_stop_m"]
-    summary.update(sim_time=res.sim_time, pose_messages={"sent": res.link.sent, "dropped": res.link.dropped},
-                   figure=str(a.out / "path.png"), model=model.name, start=list(start),
-                   max_travel_after_stop_m=0.0 if travel is None else travel,
-                   entered_constrained_cells=res.extras["entered_constrained_cells"],
-                   wheels_after_end=res.extras["wheels_after_end"],
-                   bag=None if bag is None else {"path": str(bag.path), "counts": dict(bag.counts)})
-    trace = [[p[1], p[2]] for p in agent.recorder.trace]
+
+    def run(bag):
+        return run_sim_continuous(world, pol, start, cfg, yaw=a.yaw, model=model, noise=noise, drop=a.drop,
+                                  jitter=a.jitter, seed=a.seed, out_path=traj, bag=bag,
+                                  meta={"policy_source": pol.source, "world_source": world.source,
+                                        "recipe": "robot_rollout"})
+
+    res, summary = _simulate(a, world, pol.source, model, run, {"mode": "wheels", "policy_kind": "continuous"})
+    summary.update(start=list(start), wheels_after_end=res.extras["wheels_after_end"])
+    trace = [[p[1], p[2]] for p in res.agent.recorder.trace]
     stop = summary["stop"]
     title = (f"{Path(pol.source).name} (continuous) from ({start[0]:.2f}, {start[1]:.2f}): {summary['outcome']} "
              f"after {summary['steps']} ticks" + (f"\n({stop['reason']})" if stop else ""))
     plot_rollout(world, a.out / "path.png", trace=trace, true_trace=res.true_trace[:, 1:3], title=title)
-    atomic_write_json(a.out / "summary.json", summary)
-    print(f"{summary['outcome']} after {summary['steps']} ticks"
-          + (f" (stop: {stop['reason']}: {stop['detail']})" if stop else "")
-          + f"; trajectory {traj}, figure {a.out / 'path.png'}")
-    if summary["save_errors"]:
-        print(f"error: the trajectory could not be written: {summary['save_errors'][-1]}", file=sys.stderr)
-        return 1
-    return 0
+    return _report(a, summary, traj, "ticks")
 
 
 if __name__ == "__main__":
