@@ -61,7 +61,7 @@ __all__ = [
 
 _DT = torch.float64
 _SIGMA_TOL = 1e-9  # states with sigma(s) <= this are treated as unreached by the solution
-_RESID_TOL = 1e-7   # largest flow or cost-constraint residual accepted from a solver
+_RESID_TOL = 1e-7   # largest flow or cost-constraint residual accepted from a solver (occupancy units)
 # Clarabel settings for the exponential-cone program: tight enough for occupancies to ~1e-8 (the
 # tighter iterative refinement matters when a constraint is far from binding).
 _TIGHT = dict(tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10, iterative_refinement_reltol=1e-14,
@@ -103,6 +103,9 @@ class LPSolution:
         det_expected_costs: ``[K]`` expected discounted costs of ``pi_det``.
         det_feasible: whether ``pi_det`` satisfies every constraint (within 1e-9).
         status: the cvxpy status string.
+        cost_tolerance: what the solve promises on ``expected_costs <= b``, expected-cost units: the
+            residual :func:`_check_solution` accepts on the occupancy row ``Psi^T mu <= (1 - gamma) b``
+            (``1e-7``, HiGHS's own primal feasibility tolerance), divided by ``1 - gamma``.
     """
 
     mu: torch.Tensor
@@ -116,6 +119,7 @@ class LPSolution:
     det_expected_costs: torch.Tensor
     det_feasible: bool
     status: str
+    cost_tolerance: float = _RESID_TOL
 
 
 @dataclass
@@ -132,6 +136,8 @@ class EntropyCMDPSolution:
         expected_costs: ``[K]`` ``Psi^T mu / (1 - gamma)``.
         status: the cvxpy status string (``"optimal"`` or ``"optimal_inaccurate"``, the latter only
             accepted when the flow residual is below 1e-7).
+        cost_tolerance: what the solve promises on ``expected_costs <= b``, expected-cost units: the
+            accepted occupancy-row residual ``1e-7`` divided by ``1 - gamma`` (as :class:`LPSolution`).
     """
 
     mu: torch.Tensor
@@ -141,6 +147,7 @@ class EntropyCMDPSolution:
     xi: torch.Tensor
     expected_costs: torch.Tensor
     status: str
+    cost_tolerance: float = _RESID_TOL
 
 
 @dataclass
@@ -157,6 +164,10 @@ class ExpertSolution:
         expected_costs: ``[K]`` ``Psi^T mu / (1 - gamma)``.
         iterations: dual updates made.
         converged: whether the KKT residual reached ``tol``.
+        cost_tolerance: what the solve promises on ``expected_costs <= b``, expected-cost units: the KKT
+            tolerance it stopped at, ``max(tol, 4 eps max(1, |Q| / beta))`` (occupancy units; the floor is
+            the rounding of ``softmax(Q / beta)``), divided by ``1 - gamma``. It grows with ``|r| / beta``:
+            an exit reward of 1e3 at ``beta = 1e-3`` gives about 1e-7.
         history: one dict per iterate: ``xi``, ``dual`` (``g(xi)``), ``kkt_residual``, ``objective``
             (the unregularised ``r^T mu``, the thesis's criterion), ``objective_change``,
             ``expected_costs``, ``step``.
@@ -172,6 +183,7 @@ class ExpertSolution:
     iterations: int
     converged: bool
     history: list[dict] = field(default_factory=list, repr=False)
+    cost_tolerance: float = 0.0
 
 
 # ---------------------------------------------------------------------------------------------- LP data
@@ -376,7 +388,8 @@ def solve_lp(cmdp: TabularCMDP, reward=None, vertex: bool = True) -> LPSolution:
         expected_costs=exact.expected_costs(mu, cmdp.Psi, cmdp.gamma),
         randomised_states=_effective_randomised(cmdp, r, pi, pi_det, reached),
         det_value=float((r * mu_det).sum()), det_expected_costs=det_costs,
-        det_feasible=bool((det_costs <= cmdp.b + 1e-9).all()), status=status)
+        det_feasible=bool((det_costs <= cmdp.b + 1e-9).all()), status=status,
+        cost_tolerance=_RESID_TOL / (1 - cmdp.gamma))
 
 
 def _vertex(cmdp: TabularCMDP, r: torch.Tensor, value: float, M, rhs) -> np.ndarray:
@@ -439,7 +452,8 @@ def solve_entropy_cmdp(cmdp: TabularCMDP, beta: float, reward=None) -> EntropyCM
     pi, _ = _ratio_policy(mu, lambda: exact.soft_value_iteration(cmdp.P, r_xi, cmdp.gamma, beta).pi)
     return EntropyCMDPSolution(
         mu=mu, pi=pi, value=float(exact.regularised_return(mu, r, pi, beta)), reward_value=float((r * mu).sum()),
-        xi=xi, expected_costs=exact.expected_costs(mu, cmdp.Psi, cmdp.gamma), status=status)
+        xi=xi, expected_costs=exact.expected_costs(mu, cmdp.Psi, cmdp.gamma), status=status,
+        cost_tolerance=_RESID_TOL / (1 - cmdp.gamma))
 
 
 # ---------------------------------------------------------------------------------------------- dual ascent
@@ -558,17 +572,18 @@ def dual_ascent_expert(cmdp: TabularCMDP, beta: float, reward=None, method: str 
         eta_xi = 1.0 / lam if lam > 1e-8 else 1.0
 
     history: list[dict] = []
-    prev_obj, step, converged, it = math.nan, 0.0, False, 0
+    prev_obj, step, converged, it, stop_tol = math.nan, 0.0, False, 0, tol
     for it in range(max_iter + 1):
         res = _kkt_residual(lag.xi, lag.grad)
         # the occupancy is only known to the rounding of softmax(Q / beta): eps |Q| / beta
         floor = 4 * torch.finfo(_DT).eps * max(1.0, float(lag.sol.Q.abs().max()) / beta)
+        stop_tol = max(tol, floor)
         obj = float((r * lag.mu).sum())
         history.append({"iteration": it, "xi": lag.xi.tolist(), "dual": lag.g, "kkt_residual": res,
                         "objective": obj, "objective_change": abs(obj - prev_obj),
                         "expected_costs": (lag.costs / (1 - cmdp.gamma)).tolist(), "step": step})
         prev_obj = obj
-        if res <= max(tol, floor):
+        if res <= stop_tol:
             converged = True
             break
         if it == max_iter:
@@ -586,7 +601,7 @@ def dual_ascent_expert(cmdp: TabularCMDP, beta: float, reward=None, method: str 
     return ExpertSolution(pi=sol.pi, mu=lag.mu, xi=lag.xi, Q=sol.Q, V=sol.V,
                           value=float(exact.regularised_return(lag.mu, r, sol.pi, beta)),
                           expected_costs=lag.costs / (1 - cmdp.gamma), iterations=it, converged=converged,
-                          history=history)
+                          history=history, cost_tolerance=stop_tol / (1 - cmdp.gamma))
 
 
 def _gradient_step(cmdp: TabularCMDP, r: torch.Tensor, beta: float, lag: _Lagrangian,

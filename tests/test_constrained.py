@@ -147,8 +147,8 @@ def test_convex_constraint_active_and_satisfied(grid, convex):
     unconstrained = exact.occupancy(grid.P, grid.nu0, exact.soft_value_iteration(grid.P, grid.r, GAMMA, BETA).pi,
                                     GAMMA)
     assert exact.expected_costs(unconstrained, grid.Psi, GAMMA).item() > 0.25     # ~0.267: the constraint binds
-    assert convex.expected_costs.item() <= B_THESIS + 1e-8
-    assert convex.expected_costs.item() == pytest.approx(B_THESIS, abs=1e-7)
+    assert convex.expected_costs.item() <= B_THESIS + convex.cost_tolerance        # the solve's own promise
+    assert convex.expected_costs.item() == pytest.approx(B_THESIS, abs=convex.cost_tolerance)
     assert convex.xi.item() > 0
     assert convex.mu.sum().item() == pytest.approx(1.0, abs=1e-9)
 
@@ -166,7 +166,8 @@ def test_dual_ascent_matches_convex_program(grid, convex, expert):
     assert (expert.mu - convex.mu).abs().sum().item() <= 1e-5
     assert expert.xi.item() == pytest.approx(convex.xi.item(), abs=1e-5)
     assert expert.value == pytest.approx(convex.value, abs=1e-7)
-    assert expert.expected_costs.item() <= B_THESIS + 1e-9
+    assert expert.expected_costs.item() <= B_THESIS + expert.cost_tolerance
+    assert expert.cost_tolerance == pytest.approx(1e-10 / (1 - GAMMA))              # tol=1e-10 above the floor
     # Q, V are the soft-optimal pair of the Lagrangian reward, pi its softmax (eq. (2.5)-(2.7))
     torch.testing.assert_close(expert.V, exact.soft_value(expert.Q, BETA), atol=1e-10, rtol=0)
     torch.testing.assert_close(expert.pi, exact.softmax_policy(expert.Q, BETA), atol=1e-12, rtol=0)

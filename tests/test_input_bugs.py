@@ -71,8 +71,11 @@ def test_the_expert_converges_for_every_temperature(cmdps, world, beta):
     sol = constrained.dual_ascent_expert(cmdp, beta)
     assert sol.converged
     costs = exact.expected_costs(sol.mu, cmdp.Psi, cmdp.gamma)
-    assert (costs <= cmdp.b + 1e-7).all() and (sol.xi >= 0).all()
-    assert ((sol.xi > 1e-6) <= ((cmdp.b - costs).abs() < 1e-6)).all()     # complementary slackness
+    # the solver's promise (ExpertSolution.cost_tolerance): KKT residual <= max(tol, rounding of softmax(Q/beta))
+    # in occupancy units, so violation and, where xi_k is above it, slack are within that / (1 - gamma)
+    tol = sol.cost_tolerance
+    assert (costs <= cmdp.b + tol).all() and (sol.xi >= 0).all()
+    assert ((sol.xi > tol * (1 - cmdp.gamma)) <= ((cmdp.b - costs).abs() <= tol)).all()  # complementary slackness
     # the policy is the soft-optimal one of its Lagrangian reward (the fixed point, to the value scale)
     r_xi = cmdp.r - torch.einsum("sak,k->sa", cmdp.Psi, sol.xi)
     again = exact.soft_policy_iteration(cmdp.P, r_xi, cmdp.gamma, beta, pi0=sol.pi)
@@ -240,11 +243,15 @@ def test_valid_extremes_solve(change):
     spec = json.loads((ROOT / "envs" / "gridworld_6x6.json").read_text())
     cmdp = TabularCMDP.from_world(world_from_dict({**spec, **change}, source="edge"))
     lp = constrained.solve_lp(cmdp)
-    assert (lp.expected_costs <= cmdp.b + 1e-7).all()
+    # each solver's own promise, scaled to the problem: LPSolution / ExpertSolution.cost_tolerance (the accepted
+    # occupancy-row residual, and the KKT tolerance that grows with |Q| / beta, over 1 - gamma); plus the rounding
+    # of the recomputed costs, a few eps of the largest per-state cost times 1 / (1 - gamma)
+    rounding = 16 * torch.finfo(torch.float64).eps * max(1.0, float(cmdp.Psi.abs().max())) / (1 - cmdp.gamma)
+    assert (lp.expected_costs <= cmdp.b + lp.cost_tolerance + rounding).all()
     for beta in (1e-3, 100.0):
         sol = constrained.dual_ascent_expert(cmdp, beta, check=False)
         costs = exact.expected_costs(sol.mu, cmdp.Psi, cmdp.gamma)
-        assert sol.converged and (costs <= cmdp.b * (1 + 1e-6) + 1e-9).all()
+        assert sol.converged and (costs <= cmdp.b + sol.cost_tolerance + rounding).all(), (costs, sol.cost_tolerance)
 
 
 def test_a_world_with_one_action_has_a_stochastic_law():
