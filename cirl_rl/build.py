@@ -186,7 +186,8 @@ def build(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
         radius=per_run_values(cfg.projection.radius, R),
         weight_decay=float(cfg.optim.weight_decay_w), **_reward_step_options(cfg, reward, target_mu, dt))
     with config_errors("dual.constraint"):
-        constraint_step = DUAL_CONSTRAINT_STEPS[cfg.dual.constraint](per_run_values(cfg.optim.eta_xi, R))
+        constraint_step = DUAL_CONSTRAINT_STEPS[cfg.dual.constraint](per_run_values(cfg.optim.eta_xi, R),
+                                                                     **dict(cfg.dual.constraint_kwargs))
     schedule = StepSchedule.from_config(cfg.optim, R)
     # floats, or [R] float64 arrays for the keys given one value per run (the schedule scales either)
     base_eta = {k: per_run_values(cfg.optim[k], R) for k in ("eta_w", "eta_xi", "eta_pi", "eta_q", "eta_qc")}

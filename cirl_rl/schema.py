@@ -121,7 +121,8 @@ class Projection:
 class Dual:
     reward: str = _str("projected_gradient")
     constraint: str = _str("projected_gradient")
-    reward_kwargs: dict = _mapping("options of the dual.reward step by name (e.g. alpha for iq_chi2)")
+    reward_kwargs: dict = _mapping("options of the dual.reward step by name (e.g. alpha for iq_chi2, kp for pid)")
+    constraint_kwargs: dict = _mapping("options of the dual.constraint step by name (e.g. kp, kd, xi_max for pid)")
 
 
 @dataclass

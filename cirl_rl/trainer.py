@@ -206,6 +206,8 @@ class CIRLTrainer:
             "hooks": {type(h).__name__: h.state_dict() for h in self.hooks},  # by class: hooks may differ on resume
             "estimator": p.estimator.state_dict(),
             "expert_buffer": self.expert_data.state_dict(),
+            "dual_steps": {k: step.state_dict() for k, step in (("reward", p.reward_step), ("constraint",
+                           p.constraint_step)) if hasattr(step, "state_dict")},   # a PID step's integral
         }
         if isinstance(self.policy, TabularPolicy):  # the tabular result, as cirl_rl.checkpoint and the robot read it
             st.update({"Q": self.critic.policy_q().clone(), "policy_log_probs": self.policy.log_probs.detach().clone(),
@@ -245,6 +247,9 @@ class CIRLTrainer:
             est = {"starts": st["occupancy_starts"]}
         p.estimator.load_state_dict(est or {})
         self.expert_data.load_state_dict(st.get("expert_buffer", {}))
+        for k, step in (("reward", p.reward_step), ("constraint", p.constraint_step)):
+            if k in st.get("dual_steps", {}) and hasattr(step, "load_state_dict"):
+                step.load_state_dict(st["dual_steps"][k])
 
     def checkpoint(self) -> dict[str, Any]:
         """Everything to resume bit-identically and to use the result: state, config, world, expert."""

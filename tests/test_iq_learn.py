@@ -6,6 +6,7 @@ import math
 
 import pytest
 import torch
+from learning_checks import IQ_VARIANTS, assert_margins, iq_learn_imitates
 from tensordict import TensorDict
 
 from cirl_rl import exact
@@ -335,30 +336,9 @@ def test_constraint_q_td_reaches_the_exact_constraint_q(tiny_cmdp):
 
 
 # ---------------------------------------------------------------- learning: the policy imitates the expert
-@pytest.mark.parametrize("kw", [{}, {"second_term": "value", "mixture": True}, {"absorbing": "zero"}])
-def test_iq_learn_imitates_the_expert(tiny_cmdp, kw):
-    """pi = softmax(Q_r / beta) re-read every step; 300 SGD steps with the closed-form gradient bring the
-    policy's exact occupancy within 0.06 (L1) of the expert's; the sampled expert occupancy itself is
-    ~0.08 away (the demos' sampling noise), the uniform start ~0.7."""
-    S, A, g, beta = tiny_cmdp.n_states, tiny_cmdp.n_actions, tiny_cmdp.gamma, 0.1
-    expert = exact.soft_value_iteration(tiny_cmdp.P, tiny_cmdp.r, g, beta)
-    mu_E = exact.occupancy(tiny_cmdp.P, tiny_cmdp.nu0, expert.pi, g)
-    demos = next(iter(TabularCollector(tiny_cmdp, expert.pi.unsqueeze(0), [1, 300], frames_per_batch=30,
-                                       max_steps=30, seed=0)))
-    demos.set("mask", first_episode_mask(demos))
-    q = TabularSoftQ(1, S, A, dtype=torch.float64)
-    pi = torch.full((1, S, A), 1.0 / A, dtype=torch.float64)
-    loss = IQLearnLoss(q, lambda: pi.log(), beta, terminal=tiny_cmdp.terminal, **kw).make_value_estimator(gamma=g)
-    col = iter(TabularCollector(tiny_cmdp, pi, [1, 20], frames_per_batch=10, max_steps=100, seed=1))
-    mu0 = exact.occupancy(tiny_cmdp.P, tiny_cmdp.nu0, pi[0], g)
-    assert (mu0 - mu_E).abs().sum() > 0.5
-    for _ in range(300):
-        td = {"expert": demos}
-        if loss.needs_policy_batch:
-            td["policy"] = next(col)  # the collector re-reads pi (updated in place)
-        loss.grad_(TensorDict(td, batch_size=[1]))
-        with torch.no_grad():
-            q.Q -= 4.0 * q.Q.grad
-            pi.copy_(torch.softmax(q.Q / beta, -1))
-    mu = exact.occupancy(tiny_cmdp.P, tiny_cmdp.nu0, pi[0], g)
-    assert (mu - mu_E).abs().sum() < 0.06
+@pytest.mark.parametrize("variant", list(IQ_VARIANTS))
+def test_iq_learn_imitates_the_expert(variant):
+    """``learning_checks.iq_learn_imitates``: 300 closed-form steps bring the policy within 0.06 (L1) of the expert's
+    occupancy (the sampled expert occupancy itself is ~0.08 away, the uniform start ~0.7); seeds 0-9 in
+    ``bench/bench_seeds.py``."""
+    assert_margins(iq_learn_imitates(0, variant))

@@ -236,3 +236,65 @@ def test_exact_soft_q_evaluation_is_the_linear_solve(cmdp6):
     step.step(exact.PolicySystem(cmdp6.P.double(), log_pi.exp(), g))  # the trainer's path
     Q_ref, _ = exact.soft_policy_evaluation(cmdp6.P, r[1], log_pi[1].exp(), g, beta)
     torch.testing.assert_close(q.Q.detach()[1], Q_ref, rtol=1e-10, atol=1e-10)
+
+
+# ------------------------------------------------------------------------------------------ PID dual steps
+def test_pid_steps_with_zero_gains_are_the_plain_steps():
+    from cirl_rl.objectives.dual import PIDConstraintStep, PIDRewardStep
+
+    g = torch.Generator().manual_seed(0)
+    w_a, w_b = torch.zeros(2, 5, dtype=torch.float64), torch.zeros(2, 5, dtype=torch.float64)
+    xi_a, xi_b = torch.zeros(2, 1, dtype=torch.float64), torch.zeros(2, 1, dtype=torch.float64)
+    plain_w, pid_w = RewardDualStep(0.3, projection="l1_ball", radius=1.0), PIDRewardStep(0.3, "l1_ball", 1.0)
+    plain_x, pid_x = ConstraintDualStep(0.7), PIDConstraintStep(0.7)
+    budget = torch.tensor([0.2], dtype=torch.float64)
+    for _ in range(20):
+        phi, phi_E = torch.rand(2, 5, generator=g, dtype=torch.float64), torch.rand(2, 5, generator=g,
+                                                                                      dtype=torch.float64)
+        c = torch.rand(2, 1, generator=g, dtype=torch.float64) * 0.4
+        plain_w(w_a, phi, phi_E), pid_w(w_b, phi, phi_E)
+        plain_x(xi_a, c, budget), pid_x(xi_b, c, budget)
+    torch.testing.assert_close(w_a, w_b, rtol=0, atol=1e-15)
+    torch.testing.assert_close(xi_a, xi_b, rtol=0, atol=1e-15)
+    assert w_a.abs().sum() > 0 and xi_a.sum() > 0                                    # the steps moved
+
+
+def test_pid_constraint_step_does_not_wind_up():
+    """A cost over the budget for 50 steps, then under it: the integral-only xi keeps what it wound up; with the
+    proportional term carrying part of the answer, xi falls back as soon as the cost does (Stooke et al. 2020)."""
+    from cirl_rl.objectives.dual import PIDConstraintStep
+
+    budget = torch.tensor([0.1])
+    plain, pid = torch.zeros(1, 1), torch.zeros(1, 1)
+    s_plain, s_pid = ConstraintDualStep(0.1), PIDConstraintStep(0.02, kp=2.0)
+    for t in range(80):
+        c = torch.tensor([[0.3 if t < 50 else 0.1]])
+        s_plain(plain, c, budget), s_pid(pid, c, budget)
+        if t == 49:
+            assert pid.item() == pytest.approx(0.02 * 0.2 * 50 + 2.0 * 0.2)          # integral + proportional
+    assert plain.item() == pytest.approx(0.1 * 0.2 * 50)                             # wound up, stays at 1.0
+    assert pid.item() == pytest.approx(0.02 * 0.2 * 50) and pid.item() < plain.item() / 4
+    with pytest.raises(ValueError, match="kp must be >= 0"):
+        PIDConstraintStep(0.1, kp=-1)
+    capped = torch.zeros(1, 1)
+    s = PIDConstraintStep(1.0, kp=1.0, xi_max=0.5)
+    for _ in range(10):
+        s(capped, torch.tensor([[1.0]]), budget)
+    assert capped.item() == pytest.approx(0.5) and s.integral.item() == pytest.approx(0.5)
+
+
+def test_pid_reward_step_answers_the_error_at_once_and_resumes():
+    from cirl_rl.objectives.dual import PIDRewardStep
+
+    w = torch.zeros(1, 2)
+    step = PIDRewardStep(0.1, projection="none", kp=1.0)
+    step(w, torch.tensor([[0.2, 0.8]]), torch.tensor([[0.6, 0.4]]))
+    torch.testing.assert_close(w, torch.tensor([[0.44, -0.44]]))                      # I - eta e - kp e
+    step(w, torch.tensor([[0.6, 0.4]]), torch.tensor([[0.6, 0.4]]))                   # error gone: w = I
+    torch.testing.assert_close(w, torch.tensor([[0.04, -0.04]]))
+    again = PIDRewardStep(0.1, projection="none", kp=1.0)
+    again.load_state_dict(step.state_dict())
+    w2 = w.clone()
+    for s, ww in ((step, w), (again, w2)):
+        s(ww, torch.tensor([[0.5, 0.5]]), torch.tensor([[0.6, 0.4]]))
+    torch.testing.assert_close(w, w2)

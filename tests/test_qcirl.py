@@ -4,30 +4,17 @@ its state-only variant's reward ignores the action, and its pieces are the loop'
 import numpy as np
 import pytest
 import torch
+from learning_checks import assert_margins, q_cirl_tiny
 from tensordict import TensorDict
 from test_trainer import _trainer
 
 from cirl_rl.config import ConfigError
 
 
-def test_q_cirl_learns_tiny_world(tiny_setup, tmp_path):
-    """The known answer: the expert's occupancy (a uniform policy is at L1 ~1 here), its constraint kept,
-    xi learned (the expert's multiplier is 0.246: the constraint binds), and the recovered reward makes the
-    expert optimal (best response close to the expert)."""
-    from cirl_rl import exact, metrics
-
-    tr = _trainer(tiny_setup, "q_cirl", ["max_iter=1500", "hooks.eval_every=500"], tmp_path).run()
-    cmdp, expert, _ = tiny_setup
-    l1 = tr.history["occupancy_l1"][-1]
-    assert (l1 < 0.06).all(), l1
-    uniform = exact.occupancy(cmdp.P, cmdp.nu0, torch.full((cmdp.n_states, cmdp.n_actions), 0.25,
-                                                          dtype=torch.float64), cmdp.gamma)
-    assert float(metrics.occupancy_l1(uniform, expert.mu)) > 0.5
-    assert (tr.history["constraint_violation"][-1] < 2e-3).all()
-    xi = tr.constraint.xi.detach().flatten()
-    assert ((xi > 0.05) & (xi < 1.0)).all(), xi
-    br = metrics.best_response_l1(cmdp.P, cmdp.nu0, tr.lagrangian_reward(), expert.mu, cmdp.gamma, tr.beta)
-    assert (br < 0.08).all(), br
+def test_q_cirl_learns_tiny_world():
+    """Q-CIRL's learning check (``learning_checks.q_cirl_tiny``): the expert's occupancy, its constraint kept, xi
+    learned, the recovered reward makes the expert optimal; seeds 0-9 in ``bench/bench_seeds.py``."""
+    assert_margins(q_cirl_tiny(0))
 
 
 def test_loss_q_swaps_between_soft_td_and_iq_learn(tiny_setup, tmp_path):

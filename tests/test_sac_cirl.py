@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from learning_checks import SAC_ARGS, TINY_ROOM, assert_margins, sac_margins, sac_trainer, train_sac_tiny
 from tensordict import TensorDict
 
 from cirl_rl.config import ConfigError, load_config
@@ -18,15 +19,7 @@ from cirl_rl.objectives.dual import ConstraintDualStep, NoDualStep, RewardDualSt
 
 ROOT = Path(__file__).resolve().parent.parent
 
-TINY = {"description": "3x3 open room of 0.25 m cells, one exit in a corner", "gamma": 0.9, "gridsize": 0.25,
-        "dimensions": [0.5, 0.5], "offset": [0.25, 0.25], "noise": 0.0,
-        "actions": [[0, -1], [1, 0], [0, 1], [-1, 0]], "exit_reward": 1.0, "b_values": {"default": 1.0},
-        "exits": [[[0.5, 0.5], [0.5, 0.5]]], "obstacles": {"1": [[[0.0, 0.5], [0.0, 0.5]]]}}
-
-ARGS = ["runs=2", "sac.hidden=64", "sac.batch_size=128", "sac.init_random_frames=200", "env.num_envs=4",
-        "env.max_steps=60", "env.eval_episodes=16", "expert.n_trajectories=32", "projection.radius=1.0",
-        "optim.eta_w=0.05", "optim.eta_xi=0.1",
-        "hooks.tensorboard=false", "hooks.progress=false"]
+TINY, ARGS = TINY_ROOM, SAC_ARGS
 
 
 @pytest.fixture(scope="module")
@@ -37,34 +30,21 @@ def tiny_world(tmp_path_factory) -> Path:
 
 
 def _trainer(world: Path, out: Path, *extra: str):
-    from cirl_rl.continuous.experiment import prepare_continuous
-    from cirl_rl.trainer import CIRLTrainer
-
-    cfg = load_config("sac_cirl", [f"world={world}", *ARGS, f"output.dir={out}", *extra])
-    cmdp, expert, demos, info = prepare_continuous(cfg)
-    return CIRLTrainer(cfg, cmdp, expert, demos, out), info
+    return sac_trainer(world, out, *extra)
 
 
 @pytest.fixture(scope="module")
-def trained(tiny_world, tmp_path_factory):
-    """2500 iterations of SAC-CIRL on the tiny room (the learning check and the checkpoint tests share it)."""
-    out = tmp_path_factory.mktemp("sac")
-    tr, info = _trainer(tiny_world, out, "max_iter=2500", "hooks.eval_every=500", "hooks.checkpoint_every=0")
-    tr.run()
+def trained(tmp_path_factory):
+    """The learning check's run (``learning_checks.train_sac_tiny``, seed 0): the checkpoint tests share it."""
+    tr, info, out, _ = train_sac_tiny(0, tmp_path_factory.mktemp("sac"))
     return tr, info, out
 
 
 def test_learns_to_reach_the_exit(trained):
-    tr, info, out = trained
-    h = tr.history
-    first, last = np.asarray(h["success_rate"][0]), np.asarray(h["success_rate"][-1])
-    assert info["expert"]["success_rate"] == 1.0
-    assert last.mean() >= 0.6, h["success_rate"]                 # from no success at all
-    assert last.mean() >= first.mean() + 0.4
-    ret = np.asarray(h["discounted_return"][-1]).mean()
-    assert ret >= 0.5 * info["expert"]["discounted_return"], (ret, info["expert"])
-    # the reward it learned puts the exit above the rest: the distance to r_E is below the zero reward's
-    assert np.asarray(h["reward_distance"][-1]).mean() < np.asarray(h["reward_distance"][0]).mean()
+    """Every run reaches the exit in each of its last five evaluations (``learning_checks.sac_margins``; seeds 0-9
+    and 1 or 2 threads in ``bench/bench_seeds.py``)."""
+    tr, info, _ = trained
+    assert_margins(sac_margins(tr, info))
 
 
 def test_dual_steps_are_the_tabular_classes(trained):

@@ -4,6 +4,7 @@ bit-identically, and swaps pieces from the config."""
 import numpy as np
 import pytest
 import torch
+from learning_checks import assert_margins, gda_tiny, sgda_tiny
 from tensordict import TensorDict
 from torchrl.objectives import LossModule
 
@@ -27,45 +28,31 @@ def _l1(tr):
     return tr.history["occupancy_l1"][-1]
 
 
-def test_gda_learns_tiny_world(tiny_setup, tmp_path):
-    tr = _trainer(tiny_setup, "gda_cirl", ["max_iter=3000", "hooks.eval_every=500"], tmp_path).run()
-    assert (_l1(tr) < 0.06).all(), _l1(tr)
-    assert (tr.history["constraint_violation"][-1] < 2e-3).all()
-    cm = tiny_setup[0]
-    exit_s = int(torch.nonzero(cm.terminal)[0])
-    w = tr.reward.w.detach()
-    assert (w.argmax(-1) == exit_s).all()  # the exit is the rewarding state: the known answer
-    _assert_constraint_and_reward_learned(tr)
+def test_gda_learns_tiny_world():
+    """GDA-CIRL's learning check (``learning_checks.gda_tiny``; seeds 0-9 in ``bench/bench_seeds.py``)."""
+    assert_margins(gda_tiny(0))
 
 
-def _assert_constraint_and_reward_learned(tr):
-    # the expert's multiplier is 0.246: the constraint binds, so xi must be learned, not left at 0,
-    # and the reward must be close to r_E (a zero reward is at distance ~1 on this world)
-    xi = tr.constraint.xi.detach().flatten()
-    assert ((xi > 0.1) & (xi < 1.0)).all(), xi
-    assert (tr.history["reward_distance"][-1] < 0.45).all(), tr.history["reward_distance"][-1]
-    from cirl_rl import metrics
-    zero = metrics.reward_distance(torch.zeros_like(tr.cmdp.r).mean(-1), tr.cmdp.r.double().mean(-1))
-    assert float(zero) > 0.8
+def test_sgda_learns_tiny_world():
+    """SGDA-CIRL's learning check (``learning_checks.sgda_tiny``; seeds 0-9 in ``bench/bench_seeds.py``)."""
+    assert_margins(sgda_tiny(0))
 
 
-def test_sgda_learns_tiny_world(tiny_setup, tmp_path):
-    tr = _trainer(tiny_setup, "sgda_cirl", ["max_iter=6000", "hooks.eval_every=1000"], tmp_path).run()
-    assert (_l1(tr) < 0.12).all(), _l1(tr)
-    assert (tr.history["occupancy_l1"][0] > 0.5).all()  # it started far away
-    cm = tiny_setup[0]
-    exit_s = int(torch.nonzero(cm.terminal)[0])
-    assert (tr.reward.w.detach().argmax(-1) == exit_s).all()
-    _assert_constraint_and_reward_learned(tr)
+PID = ["dual.reward=pid", "dual.reward_kwargs.kp=0.5", "dual.constraint=pid", "dual.constraint_kwargs.kp=2"]
 
 
-@pytest.mark.parametrize("kind", ["tabular", "torchrl"])
-def test_checkpoint_round_trip_and_bit_identical_resume(tiny_setup, tmp_path, kind):
+@pytest.mark.parametrize("kind,dual", [("tabular", []), ("torchrl", []), ("tabular", PID)],
+                         ids=["tabular", "torchrl", "pid-dual-steps"])
+def test_checkpoint_round_trip_and_bit_identical_resume(tiny_setup, tmp_path, kind, dual):
     n = 400 if kind == "tabular" else 60
-    ov = [f"max_iter={n}", f"hooks.eval_every={n // 4}", f"collector.kind={kind}"]
+    ov = [f"max_iter={n}", f"hooks.eval_every={n // 4}", f"collector.kind={kind}", *dual]
     full = _trainer(tiny_setup, "sgda_cirl", ov, tmp_path / "a").run()
-    _trainer(tiny_setup, "sgda_cirl", [f"max_iter={n // 2}", f"hooks.eval_every={n // 4}", f"collector.kind={kind}"],
-             tmp_path / "b").run()
+    _trainer(tiny_setup, "sgda_cirl", [f"max_iter={n // 2}", f"hooks.eval_every={n // 4}", f"collector.kind={kind}",
+                                       *dual], tmp_path / "b").run()
+    if dual:  # a PID step's integral is its own state, apart from w and xi: the checkpoint carries it
+        steps = full.parts.constraint_step, full.parts.reward_step
+        assert all(type(st).__name__.startswith("PID") for st in steps)
+        assert not torch.equal(full.parts.constraint_step.integral, full.constraint.xi)
     torch.manual_seed(12345)  # the resumed process starts from another global RNG state
     ck = torch_load(tmp_path / "b" / "checkpoint.pt")
     assert ck["format"].startswith("cirl_rl.checkpoint") and ck["state"]["iteration"] == n // 2

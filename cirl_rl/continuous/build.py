@@ -62,7 +62,7 @@ def check_sac_config(cfg: Config) -> None:
     if cfg.reward.features not in CONTINUOUS_FEATURES:
         raise ConfigError(f"config key 'reward.features': {cfg.reward.features!r} is not a state feature class a "
                           f"continuous learner can use; choose one of {list(CONTINUOUS_FEATURES)}")
-    for key, name, reg in (("dual.reward", cfg.dual.reward, ("projected_gradient", "none")),
+    for key, name, reg in (("dual.reward", cfg.dual.reward, ("projected_gradient", "pid", "none")),
                            ("dual.constraint", cfg.dual.constraint, tuple(DUAL_CONSTRAINT_STEPS))):
         if name not in reg:
             raise ConfigError(f"config key '{key}': {name!r} is not available with algorithm: sac; choose one of "
@@ -160,9 +160,10 @@ def build_sac(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
         reward_step = DUAL_REWARD_STEPS[cfg.dual.reward](per_run_values(cfg.optim.eta_w, R),
                                                          projection=cfg.projection.kind,
                                                          radius=per_run_values(cfg.projection.radius, R),
-                                                         weight_decay=float(cfg.optim.weight_decay_w))
+                                                         weight_decay=float(cfg.optim.weight_decay_w),
+                                                         **dict(cfg.dual.reward_kwargs))
     constraint_step = NoDualStep() if plain else DUAL_CONSTRAINT_STEPS[cfg.dual.constraint](
-        per_run_values(cfg.optim.eta_xi, R))
+        per_run_values(cfg.optim.eta_xi, R), **dict(cfg.dual.constraint_kwargs))
     schedule = StepSchedule.from_config(cfg.optim, R)
     base_eta = {k: per_run_values(cfg.optim[k], R) for k in ("eta_w", "eta_xi")}
     owners = {"eta_w": reward_step.set_eta, "eta_xi": constraint_step.set_eta}

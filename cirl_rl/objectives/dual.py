@@ -27,7 +27,7 @@ import torch
 from ..projections import project, project_numpy
 
 __all__ = ["DUAL_CONSTRAINT_STEPS", "DUAL_REWARD_STEPS", "ConstraintDualStep", "IQRewardStep", "NoDualStep",
-           "RewardDualStep"]
+           "PIDConstraintStep", "PIDRewardStep", "RewardDualStep"]
 
 
 def _eta(eta, like: np.ndarray):
@@ -174,6 +174,113 @@ class ConstraintDualStep:
         return {"constraint_slack": slack}
 
 
+def _gain(k, name: str) -> float | np.ndarray:
+    if np.ndim(k) == 0:
+        if not float(k) >= 0:
+            raise ValueError(f"{name} must be >= 0, got {k}")
+        return float(k)
+    k = np.asarray(k, dtype=np.float64)
+    if not (k >= 0).all():
+        raise ValueError(f"{name} must be >= 0, got {k.tolist()}")
+    return k
+
+
+class PIDRewardStep(RewardDualStep):
+    """A PID controller on the feature-matching error (Stooke, Achiam and Abbeel, 2020, "Responsive Safety in
+    Reinforcement Learning by PID Lagrangian Methods", Algorithm 2, here for the reward player too).
+
+    With the error ``e_t = phi_pi - phi_E`` (the gradient of eq. (2.21)), the integral term is the plain
+    projected step of :class:`RewardDualStep` on its own state ``I``, and the weights the learner sees add a
+    proportional and a derivative term::
+
+        I   <- P_{B_c}((1 - eta_w lambda) I - eta_w e_t)                      (eq. (2.21): k_I = eta_w)
+        w_t  = P_{B_c}(I - k_p e_t - k_d (e_t - e_{t-1}))
+
+    The plain step is the integral-only controller, and with a player that answers late (a neural policy takes
+    hundreds of updates to follow ``w``) an integral controller overshoots and cycles: ``w`` keeps moving for as
+    long as the lagged policy has not answered. The proportional term moves ``w`` back as soon as the error
+    falls, so the iterate settles where the error is zero, the same fixed point (``e = 0``: ``w = I``).
+    ``k_p = k_d = 0`` is :class:`RewardDualStep` exactly.
+
+    Args:
+        eta, projection, radius, weight_decay: as :class:`RewardDualStep` (``eta`` is ``k_I``).
+        kp, kd: the proportional and derivative gains (``dual.reward_kwargs``), floats or ``[R]``.
+    """
+
+    def __init__(self, eta, projection: str = "l2_ball", radius: float = math.sqrt(2), weight_decay: float = 0.0,
+                 kp: float = 0.0, kd: float = 0.0):
+        super().__init__(eta, projection, radius, weight_decay)
+        self.kp, self.kd = _gain(kp, "dual.reward_kwargs.kp"), _gain(kd, "dual.reward_kwargs.kd")
+        self.integral: torch.Tensor | None = None
+        self.prev: torch.Tensor | None = None
+
+    def __call__(self, w: torch.Tensor, phi_pi: torch.Tensor, phi_E: torch.Tensor) -> dict[str, Any]:
+        if self.integral is None:
+            self.integral = w.detach().clone()
+        e = (phi_pi - phi_E).to(w.dtype)
+        de = e - self.prev if self.prev is not None else torch.zeros_like(e)
+        out = super().__call__(self.integral, phi_pi, phi_E)              # I <- P(I - eta e)
+        with torch.no_grad():
+            kp = torch.as_tensor(self.kp, dtype=w.dtype).reshape(-1, *([1] * (w.ndim - 1)))
+            kd = torch.as_tensor(self.kd, dtype=w.dtype).reshape(-1, *([1] * (w.ndim - 1)))
+            w.copy_(project(self.integral - kp * e - kd * de, self.projection, self.radius))
+        self.prev = e.detach().clone()
+        return out
+
+    def state_dict(self) -> dict[str, Any]:
+        return {k: None if v is None else v.clone() for k, v in (("integral", self.integral), ("prev", self.prev))}
+
+    def load_state_dict(self, st: dict[str, Any]) -> None:
+        self.integral, self.prev = (None if st.get(k) is None else st[k].clone() for k in ("integral", "prev"))
+
+
+class PIDConstraintStep(ConstraintDualStep):
+    """The PID Lagrangian multiplier of Stooke, Achiam and Abbeel (2020, Algorithm 2) on ``xi``.
+
+    With the violation ``e_t = c_pi - budget`` (``budget = (1 - gamma) b``)::
+
+        I    <- max(0, I + eta_xi e_t)                                  (eq. (2.32): k_I = eta_xi)
+        xi_t  = max(0, I + k_p e_t + k_d max(0, c_t - c_{t-1}))
+
+    The integral is :class:`ConstraintDualStep`'s step on its own state; the proportional term answers the
+    violation at once and drops as soon as the cost falls, so ``xi`` does not wind up while the policy is still
+    finding its way (the integral alone keeps growing for as long as the cost is over the budget). The
+    derivative term reacts only to rising cost. ``k_p = k_d = 0`` is :class:`ConstraintDualStep` exactly.
+    An upper bound ``xi_max`` (``dual.constraint_kwargs.xi_max``, default none) caps both ``I`` and ``xi``.
+    """
+
+    def __init__(self, eta, kp: float = 0.0, kd: float = 0.0, xi_max: float | None = None):
+        super().__init__(eta)
+        self.kp, self.kd = _gain(kp, "dual.constraint_kwargs.kp"), _gain(kd, "dual.constraint_kwargs.kd")
+        if xi_max is not None and not float(xi_max) > 0:
+            raise ValueError(f"dual.constraint_kwargs.xi_max must be > 0 (or null), got {xi_max}")
+        self.xi_max = None if xi_max is None else float(xi_max)
+        self.integral: torch.Tensor | None = None
+        self.prev: torch.Tensor | None = None
+
+    def __call__(self, xi: torch.Tensor, c_pi: torch.Tensor, budget: torch.Tensor) -> dict[str, Any]:
+        if self.integral is None:
+            self.integral = xi.detach().clone()
+        c = c_pi.to(xi.dtype)
+        rise = (c - self.prev).clamp_min(0) if self.prev is not None else torch.zeros_like(c)
+        out = super().__call__(self.integral, c_pi, budget)               # I <- max(0, I + eta (c - b))
+        with torch.no_grad():
+            if self.xi_max is not None:
+                self.integral.clamp_(max=self.xi_max)
+            kp = torch.as_tensor(self.kp, dtype=xi.dtype).reshape(-1, *([1] * (xi.ndim - 1)))
+            kd = torch.as_tensor(self.kd, dtype=xi.dtype).reshape(-1, *([1] * (xi.ndim - 1)))
+            new = (self.integral + kp * (c - budget.to(xi.dtype)) + kd * rise).clamp_(min=0.0)
+            xi.copy_(new if self.xi_max is None else new.clamp_(max=self.xi_max))
+        self.prev = c.detach().clone()
+        return out
+
+    def state_dict(self) -> dict[str, Any]:
+        return {k: None if v is None else v.clone() for k, v in (("integral", self.integral), ("prev", self.prev))}
+
+    def load_state_dict(self, st: dict[str, Any]) -> None:
+        self.integral, self.prev = (None if st.get(k) is None else st[k].clone() for k in ("integral", "prev"))
+
+
 class NoDualStep:
     """Keeps the variable fixed (``dual.constraint: none`` for unconstrained IRL; Q-CIRL's reward)."""
 
@@ -187,5 +294,6 @@ class NoDualStep:
         return {}
 
 
-DUAL_REWARD_STEPS = {"projected_gradient": RewardDualStep, "iq_chi2": IQRewardStep, "none": NoDualStep}
-DUAL_CONSTRAINT_STEPS = {"projected_gradient": ConstraintDualStep, "none": NoDualStep}
+DUAL_REWARD_STEPS = {"projected_gradient": RewardDualStep, "pid": PIDRewardStep, "iq_chi2": IQRewardStep,
+                     "none": NoDualStep}
+DUAL_CONSTRAINT_STEPS = {"projected_gradient": ConstraintDualStep, "pid": PIDConstraintStep, "none": NoDualStep}

@@ -71,9 +71,10 @@ projection:
   radius: 2.0                # ||r_E||_1 of the 6x6 world (two exits of reward 1)
 
 dual:
-  reward: projected_gradient # projected_gradient (eq. 2.21) | iq_chi2 (IQ-Learn's objective for a reward head) | none
-  constraint: projected_gradient
-  reward_kwargs: {}          # options of the reward step by name (iq_chi2: alpha)
+  reward: projected_gradient # projected_gradient (eq. 2.21) | pid | iq_chi2 (IQ-Learn's objective for a reward head) | none
+  constraint: projected_gradient  # projected_gradient (eq. 2.32) | pid (Stooke et al. 2020: no wind-up) | none
+  reward_kwargs: {}          # options of the reward step by name (iq_chi2: alpha; pid: kp, kd)
+  constraint_kwargs: {}      # options of the constraint step by name (pid: kp, kd, xi_max)
 
 hooks:
   eval_every: 500            # exact metrics every K iterations (§4.1.4)
