@@ -6,6 +6,7 @@ seed 0. Each (check, seed, threads) runs in a fresh process, so that nothing cac
     python bench/bench_seeds.py                          # every check, seeds 0-9, threads 1 and 2
     python bench/bench_seeds.py --checks sac_tiny --seeds 0 1 2 --threads 1
     python bench/bench_seeds.py --jobs 2                 # two processes at a time (each at its own thread count)
+    python bench/bench_seeds.py --slow                   # and the slow tier's checks (6x6 world, PPO transfer)
 
 Prints one line per run as it ends, then per check and row: the pass rate and the smallest margin (relative to
 the threshold) over every seed and thread count. Exit status 1 if any row failed.
@@ -29,8 +30,8 @@ _CHILD = """
 import json, sys, torch
 sys.path[:0] = [{root!r}, {tests!r}]
 torch.set_num_threads({threads})
-from learning_checks import CHECKS
-rows = CHECKS[{check!r}]({seed})
+from learning_checks import CHECKS, SLOW_CHECKS
+rows = {{**CHECKS, **SLOW_CHECKS}}[{check!r}]({seed})
 print("ROWS " + json.dumps([[r.name, r.value, r.threshold, r.upper] for r in rows]))
 """
 
@@ -48,14 +49,18 @@ def run_one(check: str, seed: int, threads: int) -> tuple[list | None, float, st
 
 
 def main(argv=None) -> int:
-    from learning_checks import CHECKS, Margin
+    from learning_checks import CHECKS, SLOW_CHECKS, Margin
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--checks", nargs="*", default=list(CHECKS), choices=list(CHECKS))
+    ap.add_argument("--checks", nargs="*", default=None, choices=list(CHECKS) + list(SLOW_CHECKS),
+                    help="default: the default tier's checks (with --slow: the slow tier's too)")
+    ap.add_argument("--slow", action="store_true", help="add the slow tier's checks (6x6 world, 20k iterations)")
     ap.add_argument("--seeds", nargs="*", type=int, default=list(range(10)))
     ap.add_argument("--threads", nargs="*", type=int, default=[1, 2])
     ap.add_argument("--jobs", type=int, default=1, help="processes at a time")
     a = ap.parse_args(argv)
+    if a.checks is None:
+        a.checks = list(CHECKS) + (list(SLOW_CHECKS) if a.slow else [])
     jobs = [(c, s, t) for c in a.checks for t in a.threads for s in a.seeds]
     results: dict[tuple, list] = {}
     failed_runs = 0
@@ -92,7 +97,7 @@ def main(argv=None) -> int:
             ok = sum(m.ok for m, _ in cells)
             m, key = min(cells, key=lambda x: x[0].margin)
             any_fail |= ok < len(cells)
-            print(f"  {name[:50]:50s} {ok:3d}/{len(cells):<3d}    {m.margin:+8.1%}  ({m.value:.4g} vs {m.threshold:.4g};"
+            print(f"  {name[:50]:50s} {ok:3d}/{len(cells):<3d}    {m.margin_text:>8s}  ({m.value:.4g} vs {m.threshold:.4g};"
                   f" seed {key[0]}, {key[1]} thread{'s' if key[1] > 1 else ''})")
     return 1 if any_fail else 0
 

@@ -16,9 +16,18 @@ from cirl_rl.world import load_world, world_from_dict
 ROOT = Path(__file__).resolve().parent.parent
 
 
+#: the torch thread count the whole suite runs at: 1, or CIRL_TEST_THREADS (2 changes the summation order of torch's
+#: kernels, as another CPU's would). With the variable set, the count is held for every test: the trainers' own
+#: ``torch.set_num_threads(cfg.threads)`` is a no-op then, so each test computes at that count.
+TEST_THREADS = int(os.environ.get("CIRL_TEST_THREADS", "1"))
+torch.set_num_threads(TEST_THREADS)
+if "CIRL_TEST_THREADS" in os.environ:
+    torch.set_num_threads = lambda n: None
+
+
 @pytest.fixture(autouse=True)
-def _one_thread():
-    torch.set_num_threads(1)
+def _test_threads():
+    torch.set_num_threads(TEST_THREADS)
 
 
 @pytest.fixture(scope="session")

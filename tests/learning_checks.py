@@ -24,6 +24,12 @@ ROOT = Path(__file__).resolve().parent.parent
 QUIET = ["hooks.tensorboard=false", "hooks.progress=false", "hooks.checkpoint_every=0"]
 
 
+def threads() -> str:
+    """The caller's torch thread count as a config override: the trainer sets ``cfg.threads`` when it starts, and a
+    check run at 2 threads (``bench/bench_seeds.py``, ``CIRL_TEST_THREADS=2``) must train at 2."""
+    return f"threads={torch.get_num_threads()}"
+
+
 @dataclass(frozen=True)
 class Margin:
     """One assertion of a learning check: ``value <= threshold`` (``upper``) or ``value >= threshold``."""
@@ -44,7 +50,11 @@ class Margin:
 
     def __str__(self) -> str:
         op = "<=" if self.upper else ">="
-        return f"{self.name}: {self.value:.4g} {op} {self.threshold:.4g} (margin {self.margin:+.1%})"
+        return f"{self.name}: {self.value:.4g} {op} {self.threshold:.4g} (margin {self.margin_text})"
+
+    @property
+    def margin_text(self) -> str:
+        return f"{self.margin:+.1%}" if self.threshold else f"{self.margin:+.4g}"
 
 
 def below(name: str, values, threshold: float) -> Margin:
@@ -87,7 +97,7 @@ def tabular_trainer(setup, name: str, overrides: list[str], out, seed: int = 0):
     from cirl_rl.trainer import CIRLTrainer
 
     cmdp, expert, demos = setup
-    cfg = load_config(name, ["runs=2", "world=tiny", f"seed={seed}"] + QUIET + overrides)
+    cfg = load_config(name, ["runs=2", "world=tiny", f"seed={seed}", threads()] + QUIET + overrides)
     return CIRLTrainer(cfg, cmdp, expert, demos, out)
 
 
@@ -204,7 +214,7 @@ def sac_trainer(world: Path, out: Path, *extra: str, seed: int = 0):
     from cirl_rl.trainer import CIRLTrainer
 
     cfg = load_config("sac_cirl", [f"world={world}", *SAC_ARGS, f"output.dir={out}", f"seed={seed}",
-                                   f"expert.seed={1000 + seed}", *extra])
+                                   f"expert.seed={1000 + seed}", threads(), *extra])
     cmdp, expert, demos, info = prepare_continuous(cfg)
     return CIRLTrainer(cfg, cmdp, expert, demos, out), info
 
@@ -230,8 +240,8 @@ def sac_margins(tr, info) -> list[Margin]:
     expert_sr = float(info["expert"]["success_rate"])
     ret = np.asarray(h["discounted_return"][-1])
     rd = np.asarray(h["reward_distance"])
-    return [above("expert success_rate", [expert_sr], 1.0),
-            above("success_rate, every run, last 5 evaluations", sr[-5:].min(0), 0.9 * expert_sr),
+    assert expert_sr == 1.0, f"the problem's premise: the tracking expert reaches the exit every time ({expert_sr})"
+    return [above("success_rate, every run, last 5 evaluations", sr[-5:].min(0), 0.9 * expert_sr),
             Margin("mean success_rate, last - first evaluation", float(sr[-1].mean() - sr[0].mean()), 0.4, False),
             above("discounted_return / expert's", ret / float(info["expert"]["discounted_return"]), 0.5),
             below("reward_distance, last / first", rd[-1] / rd[0], 1.0)]
@@ -250,4 +260,83 @@ CHECKS: dict[str, Callable[[int], list[Margin]]] = {
     "q_cirl_tiny": q_cirl_tiny,
     **{f"iq_learn_{v}": (lambda seed, v=v: iq_learn_imitates(seed, v)) for v in IQ_VARIANTS},
     "sac_tiny": sac_tiny,
+}
+
+
+# ------------------------------------------------------------------------------------------ slow tier (6x6 world)
+def _run6(name: str, overrides: list[str], seed: int):
+    from cirl_rl.config import load_config
+    from cirl_rl.experiment import prepare
+    from cirl_rl.trainer import CIRLTrainer
+
+    cfg = load_config(name, QUIET + [f"seed={seed}", f"expert.seed={1000 + seed}", threads()] + overrides)
+    cmdp, expert, demos, _ = prepare(cfg)
+    with tempfile.TemporaryDirectory() as d:
+        return CIRLTrainer(cfg, cmdp, expert, demos, d).run()
+
+
+def sgda_default_20k(seed: int = 0) -> list[Margin]:
+    """The SGDA-CIRL default at 20k iterations (measured: occupancy L1 0.013, reward distance 0.10): the mean over
+    runs within the thresholds, and the expert (nearly) soft-optimal for the learned ``r_w - Psi xi``."""
+    from cirl_rl.experiment import _best_response_l1
+
+    tr = _run6("sgda_cirl", ["max_iter=20000", "hooks.eval_every=1000"], seed)
+    h = tr.history
+    return [below("mean occupancy_l1", [np.mean(h["occupancy_l1"][-1])], 0.05),
+            below("constraint_violation", h["constraint_violation"][-1], 1e-3),
+            below("mean reward_distance", [np.mean(h["reward_distance"][-1])], 0.40),
+            below("mean best_response_l1", [float(_best_response_l1(tr).mean())], 0.05)]
+
+
+def sgda_stale_critic_20k(seed: int = 0) -> list[Margin]:
+    """The same run with ``collector.explore_batch=0``: the soft-optimal policy of its learned reward is far from
+    the expert (the stale critic, ``docs/equations.md``)."""
+    from cirl_rl.experiment import _best_response_l1
+
+    tr = _run6("sgda_cirl", ["max_iter=20000", "hooks.eval_every=1000", "collector.explore_batch=0"], seed)
+    return [above("mean best_response_l1", [float(_best_response_l1(tr).mean())], 0.10)]
+
+
+def gda_default_20k(seed: int = 0) -> list[Margin]:
+    """GDA-CIRL's default (L2 ball) at 20k iterations."""
+    h = _run6("gda_cirl", ["max_iter=20000", "hooks.eval_every=1000"], seed).history
+    return [below("mean occupancy_l1", [np.mean(h["occupancy_l1"][-1])], 0.05),
+            below("constraint_violation", h["constraint_violation"][-1], 1e-3)]
+
+
+def gda_l1_cloned_20k(seed: int = 0) -> list[Margin]:
+    """The cloned dual target with the L1 ball recovers the reward (measured 0.28 at 20k)."""
+    h = _run6("gda_cirl", ["config=gda_cirl_l1", "max_iter=20000", "hooks.eval_every=1000"], seed).history
+    return [below("mean reward_distance", [np.mean(h["reward_distance"][-1])], 0.40),
+            below("mean occupancy_l1", [np.mean(h["occupancy_l1"][-1])], 0.05)]
+
+
+def ppo_transfer(seed: int = 0) -> list[Margin]:
+    """PPO (``recipes/sb3_retrain.py``) on a noisy copy of the true state reward in the moved-obstacles world: >= 90 %
+    of the target expert's true return with the constraint cost within b + 10 % (about 2 min)."""
+    import sys
+
+    sys.path.insert(0, str(ROOT / "recipes"))
+    import sb3_retrain
+    from test_sb3_retrain import _fake_checkpoint, _reward
+
+    from cirl_rl.world import load_world
+
+    world = load_world(ROOT / "envs" / "gridworld_6x6.json")
+    r = torch.as_tensor(np.stack([np.repeat(_reward(world, seed)[:, None], 4, 1)]))
+    with tempfile.TemporaryDirectory() as d:
+        ck = _fake_checkpoint(Path(d) / "checkpoint.pt", world, r)
+        s = sb3_retrain.main([f"reward={ck}", "progress=false", f"output.dir={d}/out", f"seed={seed}", threads()])
+    a = s["agent"]["policy"]
+    return [above("true_return / target expert's", [a["fraction_of_expert_return"]], 0.9),
+            below("cost / b", a["cost_over_b"], 1.1)]
+
+
+#: the slow tier's learning checks (``CIRL_RUN_SLOW=1``), by name
+SLOW_CHECKS: dict[str, Callable[[int], list[Margin]]] = {
+    "sgda_default_20k": sgda_default_20k,
+    "sgda_stale_critic_20k": sgda_stale_critic_20k,
+    "gda_default_20k": gda_default_20k,
+    "gda_l1_cloned_20k": gda_l1_cloned_20k,
+    "ppo_transfer": ppo_transfer,
 }

@@ -65,3 +65,21 @@ def test_bench_sac_overhead_prints_the_ratio(capsys):
     out = capsys.readouterr().out
     assert "SAC-CIRL / plain TorchRL SAC loop" in out
     assert res["cirl_vs_plain_loop"] > 0 and set(res["median_s_per_frame"]) == {"sac_cirl", "plain_loop", "plain_trainer"}
+
+
+def test_bench_seeds_reports_pass_rate_and_margin(capsys):
+    """bench_seeds runs a check in a child process per seed and thread count and prints each row's pass rate."""
+    code = _load("bench_seeds").main(["--checks", "iq_learn_plain", "--seeds", "3", "--threads", "1", "2"])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    assert out.count("iq_learn_plain           seed 3 threads") == 2 and "ERROR" not in out, out
+    rows = [line for line in out.splitlines() if line.startswith("  occupancy_l1")]
+    assert len(rows) == 2 and all(" 2/2 " in r for r in rows), out              # both rows, both runs pass
+
+
+def test_ci_runs_the_readme_test_command():
+    """.ci/run must call the README's test command itself (set-up, machine check, tests), word for word."""
+    readme = (ROOT / "README.md").read_text()
+    cmd = next(line for line in readme.splitlines() if line.startswith("python3 -m venv") and "pytest" in line)
+    assert cmd in (ROOT / ".ci" / "run").read_text().splitlines()
+    assert ".ci/machine_check.py" in cmd

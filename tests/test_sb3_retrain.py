@@ -170,19 +170,11 @@ def test_recipe_smoke(tmp_path, algo):
 
 @pytest.mark.slow
 def test_ppo_learns_a_transferred_reward():
-    """PPO on a noisy copy of the true state reward in the moved-obstacles world: >= 90 % of the target
-    expert's true return with the constraint cost within b + 10 % (the issue's target, about 2 min)."""
-    sys.path.insert(0, str(ROOT / "recipes"))
-    import tempfile
+    """PPO on a noisy copy of the true state reward in the moved-obstacles world: >= 90 % of the target expert's
+    true return with the constraint cost within b + 10 % (``learning_checks.ppo_transfer``, about 2 min)."""
+    from learning_checks import assert_margins, ppo_transfer
 
-    import sb3_retrain
-
-    world = load_world(ROOT / "envs" / "gridworld_6x6.json")
-    r = torch.as_tensor(np.stack([np.repeat(_reward(world)[:, None], 4, 1)]))
-    with tempfile.TemporaryDirectory() as d:
-        ck = _fake_checkpoint(Path(d) / "checkpoint.pt", world, r)
-        s = sb3_retrain.main([f"reward={ck}", "progress=false", f"output.dir={d}/out"])
-    assert s["targets"]["return_ge_90pct_expert"] and s["targets"]["cost_le_b_plus_10pct"], s["agent"]
+    assert_margins(ppo_transfer(0))
 
 
 def test_export_cli(tmp_path, capsys):

@@ -61,12 +61,15 @@ def test_true_reward_has_zero_regret(path):
     # J_true of the reference, independently: nu0^T V with V the unregularised evaluation of pi_E'
     _, V = exact.soft_policy_evaluation(cm.P, cm.r, t.reference["entropy"], cm.gamma, beta=0.0)
     assert t.J_expert["entropy"] == pytest.approx(float(cm.nu0 @ V), abs=1e-9)
-    pi_cvx = constrained.solve_entropy_cmdp(cm, BETA).pi
-    s = transfer.score(t, pi_cvx.unsqueeze(0), "entropy")
-    assert abs(float(s["regret"][0])) < 1e-5 and float(s["violation"][0]) < 1e-6
-    pi_lp = constrained.solve_lp(cm, vertex=False).pi
-    s = transfer.score(t, pi_lp.unsqueeze(0), "lp")
-    assert abs(float(s["regret"][0])) < 1e-5 and float(s["violation"][0]) < 1e-6
+    # the solvers' own promises: costs within sol.cost_tolerance (the accepted occupancy-row residual 1e-7 over
+    # 1 - gamma); the value within ten such residuals on the return's scale |r|max / (1 - gamma) (1e-5 here)
+    value_tol = 10 * 1e-7 * float(cm.r.abs().max()) / (1 - cm.gamma)
+    cvx = constrained.solve_entropy_cmdp(cm, BETA)
+    s = transfer.score(t, cvx.pi.unsqueeze(0), "entropy")
+    assert abs(float(s["regret"][0])) < value_tol and float(s["violation"][0]) < cvx.cost_tolerance
+    lp = constrained.solve_lp(cm, vertex=False)
+    s = transfer.score(t, lp.pi.unsqueeze(0), "lp")
+    assert abs(float(s["regret"][0])) < value_tol and float(s["violation"][0]) < lp.cost_tolerance
     # and the LP optimum is the best feasible true return, so the soft expert's is below it
     assert t.J_expert["lp"] >= t.J_expert["entropy"] - 1e-9
 
