@@ -437,6 +437,7 @@ def summarise(trainer: CIRLTrainer) -> dict[str, Any]:
                             "measured_over": "state vector r[S] (state-only features)" if st
                             else "state-action vector r[S*A]",
                             "definition": "min_k ||r - (r_E + k)||_2 (Table 4.2): the norm of the centred difference"},
+        "epic": {**_stats(final["epic"]), **_epic_references(trainer)},
         "constraint_violation": _stats(final["constraint_violation"]),
         "best_response_occupancy_l1": {**_stats(_best_response_l1(trainer)),
                                        "meaning": "occupancy L1 to the exact expert of the soft-optimal policy for the "
@@ -482,8 +483,17 @@ def _accuracy(trainer: CIRLTrainer, steps: np.ndarray) -> dict[str, Any]:
     ceiling = float(metrics.reward_distance(metrics.state_reward(zero), metrics.state_reward(r_E)) if st
                     else metrics.reward_distance(zero, r_E))
     thesis = THESIS_FINAL.get(trainer.cfg.algorithm, THESIS_FINAL["sgda"])
+    # the thesis's reward-distance threshold in the space this learner's distance is measured in: Q-CIRL's 2.687 is
+    # over (s, a); a state-only reward is scored as a state vector, whose thesis threshold is SGDA-CIRL's
+    space = "state" if st else "state_action"
+    dist_ref = thesis if thesis["reward_distance_space"] == space else THESIS_FINAL["sgda" if st else "q"]
     targets = {"occupancy_l1": trainer.cfg.summary.target_occupancy_l1 or thesis["occupancy_l1"],
-               "reward_distance": trainer.cfg.summary.target_reward_distance or thesis["reward_distance"]}
+               "reward_distance": trainer.cfg.summary.target_reward_distance or dist_ref["reward_distance"],
+               "epic": float(trainer.cfg.summary.target_epic)}
+    rules = {"occupancy_l1": f"the thesis's final value for {trainer.name}",
+             "reward_distance": f"the thesis's final value over the {'state vector' if st else '(s, a) table'}, "
+                                f"the space this reward is scored in",
+             "epic": "summary.target_epic"}
     h = trainer.history
     r = trainer.output_reward().double()
     out: dict[str, Any] = {"reward_distance_zero_reward": {
@@ -503,13 +513,31 @@ def _accuracy(trainer: CIRLTrainer, steps: np.ndarray) -> dict[str, Any]:
                                      "mean": float(np.nanmean(t)) if np.isfinite(t).any() else None,
                                      "runs_reached": int(np.isfinite(t).sum()),
                                      "rule": f"first evaluation after which the run stays at or below the target "
-                                             f"(default: the thesis's final value for {trainer.name})"}
-    both = np.fmax(per["occupancy_l1"], per["reward_distance"])
-    both = np.where(np.isnan(per["occupancy_l1"]) | np.isnan(per["reward_distance"]), np.nan, both)
+                                             f"(default: {rules[k]})"}
+    # the policy's accuracy and the shaping-invariant reward's: the thesis's distance stays a secondary figure,
+    # since a recovered reward is only defined up to a potential (docs/results.md, "Two reward distances")
+    both = np.fmax(per["occupancy_l1"], per["epic"])
+    both = np.where(np.isnan(per["occupancy_l1"]) | np.isnan(per["epic"]), np.nan, both)
     out["iterations_to_accuracy"] = {"per_run": [None if np.isnan(x) else int(x) for x in both],
                                      "max": None if np.isnan(both).any() else int(np.max(both)),
-                                     "rule": "both targets above reached and kept"}
+                                     "rule": "the occupancy L1 and EPIC targets above both reached and kept"}
     return out
+
+
+def _epic_references(trainer: CIRLTrainer) -> dict[str, Any]:
+    """What EPIC values mean on this world: a random reward's (``N(0, 1)`` per ``(s, a)``, mean of 20) and the true
+    reward's under a random potential shaping (0 up to rounding: the invariance itself)."""
+    from . import metrics
+
+    cm, r_E = trainer.cmdp, trainer.expert.r.double()
+    g = torch.Generator().manual_seed(0)
+    rand = torch.randn(20, *r_E.shape, generator=g, dtype=torch.float64)
+    phi = torch.randn(cm.n_states, generator=g, dtype=torch.float64) * float(r_E.abs().max())
+    shaped = r_E.unsqueeze(-1) + cm.gamma * phi.view(1, 1, -1) - phi.view(-1, 1, 1)
+    return {"random_reward": float(metrics.epic_distance(rand, r_E, cm.P, cm.gamma).mean()),
+            "true_reward_shaped": float(metrics.epic_distance(shaped, r_E, cm.P, cm.gamma)),
+            "definition": "EPIC (Gleave et al., 2021): Pearson distance of the canonically shaped rewards over "
+                          "s ~ U(S), a ~ U(A), s' ~ P; invariant to potential shaping and scale, in [0, 1]"}
 
 
 def _best_response_l1(trainer: CIRLTrainer) -> np.ndarray:
@@ -558,8 +586,8 @@ def write_figures(trainer: CIRLTrainer, out: Path) -> None:
                        "title": f"{trainer.name} run {k} ({why}: L1 {l1[k]:.3f}, r-dist {dist[k]:.2f})"})
     plot_comparison(world, panels, share_scale=False, path=out / "reward_policy.png")
     steps = np.asarray(h["iteration"])
-    curves = {k: np.stack(h[k]).T for k in ("occupancy_l1", "occupancy_l1_empirical", "reward_distance",
-                                             "reward_gap", "constraint_violation", "w_norm", "xi")}
+    curves = {k: np.stack(h[k]).T for k in ("occupancy_l1", "occupancy_l1_empirical", "reward_distance", "epic",
+                                             "reward_gap", "constraint_violation", "w_norm", "xi") if k in h}
     plot_curves(curves, steps=steps, path=out / "training_curves.png",
                 log={"occupancy_l1": True, "occupancy_l1_empirical": True, "constraint_violation": False},
                 title=f"{trainer.name}: mean ± std over {trainer.R} runs")
@@ -572,15 +600,19 @@ def print_summary(summary: dict[str, Any], out: Path, file=sys.stdout) -> None:
 
     print(f"\n{summary['algorithm']} on {summary['world']}: {summary['runs']} runs x {summary['iterations']} iterations "
           f"({summary['stop_reason']})", file=file)
-    for k in ("occupancy_l1_exact_expert", "occupancy_l1_empirical_expert", "reward_distance", "reward_gap",
+    for k in ("occupancy_l1_exact_expert", "occupancy_l1_empirical_expert", "epic", "reward_distance", "reward_gap",
               "constraint_violation", "best_response_occupancy_l1", "iterations_to_convergence_pm5",
               "expert_sample_error_l1"):
+        if k not in summary:
+            continue
         extra = ""
         if k == "reward_distance" and "reward_distance_zero_reward" in summary:
             extra = f"   (the all-zero reward: {summary['reward_distance_zero_reward']['value']:.4g}; " \
                     f"{summary['reward_distance']['measured_over']})"
+        if k == "epic":
+            extra = f"   (a random reward: {summary['epic']['random_reward']:.3g}; shaping-invariant)"
         print(f"  {k:32s} {f(k)}{extra}", file=file)
-    for k in ("iterations_to_occupancy_l1", "iterations_to_reward_distance"):
+    for k in ("iterations_to_occupancy_l1", "iterations_to_epic", "iterations_to_reward_distance"):
         if k in summary:
             s = summary[k]
             mean = "never" if s["mean"] is None else f"{s['mean']:.4g}"

@@ -54,7 +54,7 @@ class Hook:
 
 
 #: the keys :func:`evaluate` returns: what ``trainer.history`` holds and ``hooks.early_stop_metric`` may name
-METRICS = ("reward_gap", "occupancy_l1", "occupancy_l1_empirical", "reward_distance", "constraint_violation",
+METRICS = ("reward_gap", "occupancy_l1", "occupancy_l1_empirical", "reward_distance", "epic", "constraint_violation",
            "w_norm", "xi")
 
 
@@ -76,6 +76,7 @@ def evaluate(trainer: CIRLTrainer) -> dict[str, torch.Tensor]:
         "occupancy_l1": metrics.occupancy_l1(mu, ex.mu),
         "occupancy_l1_empirical": metrics.occupancy_l1(mu, trainer.expert_mu_hat),
         "reward_distance": dist,
+        "epic": metrics.epic_distance(r, ex.r, cmdp.P, cmdp.gamma),    # shaping-invariant (Gleave et al., 2021)
         "constraint_violation": metrics.constraint_violation(mu, cmdp.Psi, cmdp.b, cmdp.gamma),
         # ||w|| (||r|| over (s, a) for a learner without reward weights, Q-CIRL)
         "w_norm": (w if w is not None else r.flatten(1)).to(torch.float64).norm(dim=-1),
@@ -268,9 +269,9 @@ HOOKS = {
 
 
 #: the thesis's final values (Table 4.2) per algorithm: the default time-to-accuracy targets
-THESIS_FINAL = {"gda": {"occupancy_l1": 0.144, "reward_distance": 0.427},
-                "sgda": {"occupancy_l1": 0.112, "reward_distance": 0.4048},
-                "q": {"occupancy_l1": 0.058, "reward_distance": 2.687}}
+THESIS_FINAL = {"gda": {"occupancy_l1": 0.144, "reward_distance": 0.427, "reward_distance_space": "state"},
+                "sgda": {"occupancy_l1": 0.112, "reward_distance": 0.4048, "reward_distance_space": "state"},
+                "q": {"occupancy_l1": 0.058, "reward_distance": 2.687, "reward_distance_space": "state_action"}}
 
 
 def time_to_accuracy(values: np.ndarray, steps: np.ndarray, target: float) -> np.ndarray:
@@ -283,7 +284,7 @@ def time_to_accuracy(values: np.ndarray, steps: np.ndarray, target: float) -> np
         ``[R]`` float (iterations, or nan).
     """
     values = np.asarray(values, dtype=np.float64)
-    above = values > target                                             # [E, R]
+    above = ~(values <= target)                                         # [E, R]; NaN (undefined) is not reached
     E = values.shape[0]
     last_above = np.where(above.any(0), E - 1 - above[::-1].argmax(0), -1)
     out = np.asarray(steps, dtype=np.float64)[np.minimum(last_above + 1, E - 1)]

@@ -10,8 +10,8 @@ import torch
 
 from .exact import as64, constraint_values, occupancy, soft_policy_iteration
 
-__all__ = ["best_response_l1", "constraint_violation", "occupancy_l1", "reward_distance", "reward_gap",
-           "state_reward"]
+__all__ = ["best_response_l1", "canonical_reward", "constraint_violation", "epic_distance", "occupancy_l1",
+           "reward_distance", "reward_gap", "state_reward"]
 
 
 def reward_gap(mu_pi, mu_E, r_E) -> torch.Tensor:
@@ -69,3 +69,53 @@ def best_response_l1(P, nu0, r, mu_E, gamma: float, beta: float) -> torch.Tensor
     """
     pi = soft_policy_iteration(P, r, gamma, beta).pi
     return occupancy_l1(occupancy(P, nu0, pi, gamma), mu_E)
+
+
+def canonical_reward(r, gamma: float) -> torch.Tensor:
+    """EPIC's canonically shaped reward (Gleave et al., 2021, "Quantifying Differences in Reward Functions", Def. 4.1)
+    with uniform ``D_S`` and ``D_A``, ``[*, S, A, S']``::
+
+        C(R)(s, a, s') = R(s, a, s') + E[gamma R(s', A, S') - R(s, A, S') - gamma R(S, A, S')],  S, S' ~ U(S), A ~ U(A)
+
+    ``C(R + gamma Phi(s') - Phi(s)) = C(R)`` for every potential ``Phi``: the shaping that IRL cannot identify
+    (``docs/results.md``: the recovered reward is ``beta log pi + xi Psi + Phi - gamma P Phi``) is removed.
+    ``r``: ``[*, S, A]`` (a reward of ``(s, a)``) or ``[*, S, A, S']``.
+    """
+    r = as64(r)
+    if r.ndim < 3 or r.shape[-1] != r.shape[-3]:
+        r = r.unsqueeze(-1)                                                  # R(s, a) for every s'
+    m = r.mean((-2, -1))                                                     # [*, S]: E_{A, S'} R(s, A, S')
+    if r.shape[-1] == 1:
+        r = r.expand(*r.shape[:-1], m.shape[-1])
+    g = float(gamma)
+    return r + g * m[..., None, None, :] - m[..., :, None, None] - g * m.mean(-1)[..., None, None, None]
+
+
+def epic_distance(r, r_ref, P, gamma: float) -> torch.Tensor:
+    """EPIC pseudometric (Gleave et al., 2021, Def. 4.2) between rewards ``r`` and ``r_ref``, ``[*]`` in ``[0, 1]``.
+
+    The Pearson distance ``sqrt((1 - rho) / 2)`` of the canonical rewards (:func:`canonical_reward`) over the
+    coverage distribution ``s ~ U(S)``, ``a ~ U(A)``, ``s' ~ P(.|s, a)`` (the exact model, uniform coverage). It is
+    invariant to potential shaping and to positive scaling (the true reward, shaped by any ``Phi`` and scaled,
+    scores 0; a random reward about 0.7), where the thesis's distance (:func:`reward_distance`) is neither: a
+    recovered reward that differs from ``r_E`` by a potential is at distance 0 here, however far in L2.
+    A reward whose canonical form is constant (the zero reward) has no correlation: NaN.
+
+    Args:
+        r, r_ref: ``[*, S, A]`` or ``[*, S, A, S']``. P: ``[S, A, S']``. gamma: the discount.
+    """
+    P = as64(P)
+    S, A = P.shape[0], P.shape[1]
+    w = P / (S * A)                                                          # coverage weights, sum 1
+    x, y = canonical_reward(r, gamma), canonical_reward(r_ref, gamma)
+    x, y = torch.broadcast_tensors(x, y)
+
+    def centred(z):
+        return z - (w * z).sum((-3, -2, -1), keepdim=True)
+
+    x, y = centred(x), centred(y)
+    cov = (w * x * y).sum((-3, -2, -1))
+    var = (w * x * x).sum((-3, -2, -1)) * (w * y * y).sum((-3, -2, -1))
+    tiny = 1e-24 * (1.0 + (w * x.abs()).sum((-3, -2, -1)) * (w * y.abs()).sum((-3, -2, -1))) ** 2
+    rho = torch.where(var > tiny, cov / var.clamp_min(1e-300).sqrt(), torch.full_like(cov, float("nan")))
+    return ((1.0 - rho.clamp(-1.0, 1.0)) / 2.0).sqrt()

@@ -134,7 +134,7 @@ class Hooks:
     progress: bool = _bool(True)
     early_stop: bool = _bool(False)
     early_stop_metric: str = _str("occupancy_l1", choices=("reward_gap", "occupancy_l1", "occupancy_l1_empirical",
-                                                           "reward_distance", "constraint_violation", "w_norm", "xi",
+                                                           "reward_distance", "epic", "constraint_violation", "w_norm", "xi",
                                                            "success_rate", "discounted_return", "discounted_cost"))
     early_stop_patience: int = _num(20, ge=2, integer=True)
     early_stop_tol: float = _num(0.0, ge=0)
@@ -181,6 +181,7 @@ class SAC:
 class Summary:
     target_occupancy_l1: float | None = _num(None, gt=0, none=True, doc="null: the thesis's final value")
     target_reward_distance: float | None = _num(None, gt=0, none=True, doc="null: the thesis's final value")
+    target_epic: float = _num(0.05, gt=0, le=1, doc="the EPIC distance time-to-accuracy counts to")
 
 
 @dataclass

@@ -222,6 +222,16 @@ def score(target: Target, pi, solver: str = "entropy") -> dict[str, torch.Tensor
             "violation": viol, "expected_costs": costs}
 
 
+def epic(reward, world) -> torch.Tensor:
+    """The EPIC distance ``[R]`` of rewards ``[R, S, A]`` to the world's true reward, on the world's own model
+    (:func:`cirl_rl.metrics.epic_distance`: invariant to potential shaping and scale)."""
+    from .cmdp import TabularCMDP
+    from .metrics import epic_distance
+
+    cm = TabularCMDP.from_world(world)
+    return epic_distance(exact.as64(reward), cm.r, cm.P, cm.gamma)
+
+
 def reward_distance(reward, r_true) -> torch.Tensor:
     """Distance up to a constant, ``min_k ||r - (r_true + k)||_2 / sqrt(A)`` over ``[S, A]``, ``[R]``.
 
@@ -323,7 +333,8 @@ def plot_regret_bars(results: Mapping[str, Mapping[str, Mapping[str, Any]]], wor
 
 
 def plot_regret_vs_distance(points: Mapping[str, tuple[np.ndarray, np.ndarray]], path: str | Path,
-                            title: str = "") -> None:
+                            title: str = "", xlabel: str = "reward distance to r_E, up to a constant (source world)"
+                            ) -> None:
     """Scatter of each run's reward distance (source world) against its mean regret over target worlds."""
     import matplotlib
 
@@ -336,7 +347,7 @@ def plot_regret_vs_distance(points: Mapping[str, tuple[np.ndarray, np.ndarray]],
     ax = fig.add_subplot(1, 1, 1)
     for alg, (d, r) in points.items():
         ax.scatter(d, r, s=18, label=alg)
-    ax.set_xlabel("reward distance to r_E, up to a constant (source world)")
+    ax.set_xlabel(xlabel)
     ax.set_ylabel("mean regret over the new-constraint worlds")
     ax.set_title(title, fontsize=10)
     ax.legend(fontsize=8)

@@ -141,7 +141,8 @@ def main(argv: list[str]) -> dict:
 
     # aggregates, reward distance, and the issue's targets
     dist = {n: transfer.reward_distance(ck.reward, ck.world.reward()) for n, (ck, _) in ckpts.items()}
-    agg, points = {}, {}
+    epic = {n: transfer.epic(ck.reward, ck.world) for n, (ck, _) in ckpts.items()}
+    agg, points, thesis_points = {}, {}, {}
     for solver in cfg.solvers:
         agg[solver] = {}
         for row in algs + ["true_reward", "zero_reward"]:
@@ -154,8 +155,9 @@ def main(argv: list[str]) -> dict:
             agg[solver][row] = a
     for n in algs:
         if new_c:
-            points[n] = (dist[n].numpy(), np.asarray(agg["entropy" if "entropy" in cfg.solvers else cfg.solvers[0]][n]
-                                                      ["mean_regret_new_constraints"]["per_run"]))
+            reg = np.asarray(agg["entropy" if "entropy" in cfg.solvers else cfg.solvers[0]][n]
+                             ["mean_regret_new_constraints"]["per_run"])
+            points[n], thesis_points[n] = (epic[n].numpy(), reg), (dist[n].numpy(), reg)
     checks = {}
     for solver in cfg.solvers:  # the issue's targets, per solver (Fig. 4.5 used the LP)
         mr = {n: agg[solver][n].get("mean_regret_new_constraints", {}).get("mean") for n in agg[solver]}
@@ -187,21 +189,29 @@ def main(argv: list[str]) -> dict:
                         "regret": "J_true(pi_E') - J_true(pi'), pi_E' the target's constrained expert (entropy: soft at "
                                   "the expert's beta; lp: the LP optimum of the true reward)",
                         "violation": "max_k (E[sum_t gamma^t psi_k] - b_k)_+, expected-cost units",
-                        "reward_distance": "min_k ||r - (r_E + k)||_2 / sqrt(A) over [S, A] on the source world"},
+                        "epic": "EPIC (Gleave et al., 2021) to r_E on the source world's model: invariant to potential "
+                                "shaping and scale, in [0, 1] (a random reward ~0.7)",
+                        "reward_distance": "min_k ||r - (r_E + k)||_2 / sqrt(A) over [S, A] on the source world "
+                                           "(the thesis's; secondary: not invariant to shaping)"},
         "results": results,
         "aggregate": agg,
+        "epic": {n: transfer.stats(d) for n, d in epic.items()},
         "reward_distance": {n: transfer.stats(d) for n, d in dist.items()},
-        "regret_vs_distance_spearman": {n: transfer.spearman(*points[n]) for n in points},
-        "regret_vs_distance_spearman_all": transfer.spearman(np.concatenate([p[0] for p in points.values()]),
-                                                             np.concatenate([p[1] for p in points.values()]))
-        if points else None,
+        "regret_vs_epic_spearman": {n: transfer.spearman(*points[n]) for n in points},
+        "regret_vs_epic_spearman_all": _spearman_all(points),
+        "regret_vs_distance_spearman": {n: transfer.spearman(*thesis_points[n]) for n in thesis_points},
+        "regret_vs_distance_spearman_all": _spearman_all(thesis_points),
         "targets": checks,
         "wall_time_s": {"total": t_end - t0, "solve_and_score": t_end - t_solve},
     }
     atomic_write_json(out / "summary.json", summary)
     atomic_write_text(out / "config.yaml", yaml.safe_dump(cfg.to_dict(), sort_keys=False))
     rows = algs + ["true_reward", "zero_reward"]
-    md = [f"# Transfer: {', '.join(algs)} -> {len(wnames)} target worlds\n"]
+    md = [f"# Transfer: {', '.join(algs)} -> {len(wnames)} target worlds\n",
+          "\n## the learned rewards on the source world (mean ± std over runs)\n",
+          "| reward | EPIC | thesis distance |\n|---|---|---|\n" + "\n".join(
+              f"| {n} | {float(epic[n].mean()):.3g} ± {float(epic[n].std(unbiased=False)):.2g} | "
+              f"{float(dist[n].mean()):.3g} ± {float(dist[n].std(unbiased=False)):.2g} |" for n in algs) + "\n"]
     for solver in cfg.solvers:
         for metric in ("regret", "occupancy_l1", "violation"):
             md += [f"\n## {metric}, {solver} solver (mean ± std over runs)\n",
@@ -210,10 +220,17 @@ def main(argv: list[str]) -> dict:
     atomic_write_text(out / "transfer_table.md", "\n".join(md) + "\n")
     if cfg.output.get("figures", True):
         write_figures(cfg, out, results, policies, wnames, algs, worlds, points)
-    print("\n".join(md[:3]))
+    print("\n".join(md[:5]))
     print(f"\ntargets: {checks}\nwall time {t_end - t0:.1f} s (solve and score {t_end - t_solve:.1f} s); "
           f"outputs in {out}")
     return summary
+
+
+def _spearman_all(points):
+    if not points:
+        return None
+    return transfer.spearman(np.concatenate([p[0] for p in points.values()]),
+                             np.concatenate([p[1] for p in points.values()]))
 
 
 def write_figures(cfg, out, results, policies, wnames, algs, worlds, points):
@@ -235,7 +252,8 @@ def write_figures(cfg, out, results, policies, wnames, algs, worlds, points):
                         suptitle=f"{wname}: policies for the learned rewards ({fig_solver} solver)")
     if points:
         transfer.plot_regret_vs_distance(points, out / "regret_vs_distance.png",
-                                         title="each run: reward distance vs transfer regret")
+                                         title="each run: EPIC distance vs transfer regret",
+                                         xlabel="EPIC distance to r_E (source world; shaping-invariant)")
 
 
 if __name__ == "__main__":

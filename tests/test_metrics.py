@@ -1,5 +1,8 @@
 import math
 
+import numpy as np
+import pytest
+
 import torch
 
 from cirl_rl import exact, metrics
@@ -41,3 +44,65 @@ def test_best_response_l1_is_zero_for_the_expert_and_not_for_a_wrong_reward(cmdp
     r = torch.stack([shaped, cmdp6.r.double()])
     l1 = metrics.best_response_l1(cmdp6.P, cmdp6.nu0, r, ex.mu, cmdp6.gamma, 0.1)
     assert l1[0] < 1e-3 and l1[1] > 0.05, l1
+
+
+# ------------------------------------------------------------------------------------------ EPIC
+def _epic_by_hand(r1, r2, P, g):
+    """Gleave et al. (2021), Def. 4.1-4.2, term by term with loops (uniform D_S, D_A; coverage U(S) U(A) P)."""
+    import functools
+    import itertools
+    import math
+
+    S, A = P.shape[0], P.shape[1]
+    r1, r2, P = r1.tolist(), r2.tolist(), P.tolist()
+
+    def R(r, s, a, s2):
+        v = r[s][a]
+        return v if isinstance(v, float) else v[s2]
+
+    @functools.lru_cache(maxsize=None)
+    def shift(rid, s, s2):  # E[gamma R(s', A, S') - R(s, A, S') - gamma R(S, A, S')], independent of a
+        r, e = rs[rid], 0.0
+        for A_, S_, S2 in itertools.product(range(A), range(S), range(S)):
+            e += g * R(r, s2, A_, S2) - R(r, s, A_, S2) - g * R(r, S_, A_, S2)
+        return e / (A * S * S)
+
+    rs = {1: r1, 2: r2}
+
+    def canon(r, s, a, s2):
+        return R(r, s, a, s2) + shift(1 if r is r1 else 2, s, s2)
+
+    xs, ys, ws = [], [], []
+    for s, a, s2 in itertools.product(range(S), range(A), range(S)):
+        xs.append(canon(r1, s, a, s2)), ys.append(canon(r2, s, a, s2)), ws.append(P[s][a][s2] / (S * A))
+    mx, my = sum(w * x for w, x in zip(ws, xs)), sum(w * y for w, y in zip(ws, ys))
+    cov = sum(w * (x - mx) * (y - my) for w, x, y in zip(ws, xs, ys))
+    vx, vy = sum(w * (x - mx) ** 2 for w, x in zip(ws, xs)), sum(w * (y - my) ** 2 for w, y in zip(ws, ys))
+    return math.sqrt((1 - cov / math.sqrt(vx * vy)) / 2)
+
+
+def test_epic_equals_its_definition_and_ignores_shaping_and_scale(tiny_cmdp):
+    from cirl_rl.metrics import epic_distance
+
+    cm, g = tiny_cmdp, tiny_cmdp.gamma
+    gen = torch.Generator().manual_seed(0)
+    r = torch.randn(cm.n_states, cm.n_actions, generator=gen, dtype=torch.float64)
+    r3 = torch.randn(cm.n_states, cm.n_actions, cm.n_states, generator=gen, dtype=torch.float64)
+    assert float(epic_distance(r, cm.r, cm.P, g)) == pytest.approx(_epic_by_hand(r, cm.r, cm.P, g), abs=1e-12)
+    assert float(epic_distance(r3, cm.r, cm.P, g)) == pytest.approx(_epic_by_hand(r3, cm.r, cm.P, g), abs=1e-12)
+    phi = 5 * torch.randn(cm.n_states, generator=gen, dtype=torch.float64)
+    shaped = 3.0 * (cm.r.unsqueeze(-1) + g * phi.view(1, 1, -1) - phi.view(-1, 1, 1)) + 7.0
+    assert float(epic_distance(shaped, cm.r, cm.P, g)) < 1e-7                      # shaping, scale, shift: 0
+    assert float(epic_distance(shaped, r, cm.P, g)) == pytest.approx(float(epic_distance(cm.r, r, cm.P, g)))
+    assert float(epic_distance(-cm.r, cm.r, cm.P, g)) == pytest.approx(1.0)         # anti-correlated: 1
+    batch = epic_distance(torch.stack([cm.r, r, -cm.r]), cm.r, cm.P, g)              # [*] batched
+    assert batch.shape == (3,) and float(batch[0]) < 1e-7 and 0.2 < float(batch[1]) < 0.95
+    assert torch.isnan(epic_distance(torch.zeros_like(cm.r), cm.r, cm.P, g))         # no correlation is defined
+
+
+def test_time_to_accuracy_counts_an_undefined_value_as_not_reached():
+    from cirl_rl.hooks import time_to_accuracy
+
+    v = np.array([[np.nan, np.nan], [0.01, np.nan], [0.02, 0.01]])
+    t = time_to_accuracy(v, np.array([0, 10, 20]), 0.05)
+    assert t[0] == 10 and t[1] == 20

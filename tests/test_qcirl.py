@@ -164,6 +164,22 @@ def test_summary_reports_the_zero_reward_ceiling_and_time_to_accuracy(tmp_path):
     assert s["reward_distance_state_action"]["mean"] == s["reward_distance"]["mean"]
     t = s["iterations_to_occupancy_l1"]
     assert t["target"] == 0.058 and t["runs_reached"] == 2 and all(x is not None and x <= 400 for x in t["per_run"])
+    # the shaping-invariant distance beside it, with what its values mean on this world
+    e = s["epic"]
+    assert 0.6 < e["random_reward"] < 0.8 and e["true_reward_shaped"] < 1e-6 and 0 <= e["mean"] <= 1
+    assert s["iterations_to_epic"]["target"] == 0.05 and "epic" in s["iterations_to_accuracy"]["rule"].lower()
+    assert s["iterations_to_reward_distance"]["target"] == 2.687                    # Q-CIRL's, over (s, a)
+
+
+def test_time_to_accuracy_is_stated_in_the_space_of_the_distance(tiny_setup, tmp_path):
+    """A state-only reward is scored as a state vector: its reward-distance target is the thesis's state-vector
+    value (SGDA-CIRL's 0.4048), not Q-CIRL's (s, a) value 2.687 it would pass at once."""
+    from cirl_rl.experiment import summarise
+
+    tr = _trainer(tiny_setup, "q_cirl", ["config=q_cirl_state_only", "max_iter=20", "hooks.eval_every=10"],
+                  tmp_path).run()
+    assert tr.reward_is_state_only
+    assert summarise(tr)["iterations_to_reward_distance"]["target"] == 0.4048
 
 
 @pytest.mark.parametrize("config, argv, key", [

@@ -214,6 +214,10 @@ def test_recipe_writes_summary_table_and_figures(tmp_path, source):
     assert len(res["sgda_cirl"]["regret"]["per_run"]) == 3
     assert s["targets"]["violation_le_1e-3"] is True
     assert "| sgda_cirl |" in (out / "transfer_table.md").read_text()
+    # EPIC beside the thesis's distance: the less noisy reward is the closer one on both
+    assert s["epic"]["sgda_cirl"]["mean"] < s["epic"]["gda_cirl"]["mean"] < 0.7
+    assert s["reward_distance"]["sgda_cirl"]["mean"] < s["reward_distance"]["gda_cirl"]["mean"]
+    assert "regret_vs_epic_spearman" in s and "| reward | EPIC | thesis distance |" in (out / "transfer_table.md").read_text()
     with pytest.raises(Exception, match="no key 'worldz'"):
         recipe.main(["worldz=[]"])
 

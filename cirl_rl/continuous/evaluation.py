@@ -8,7 +8,8 @@ each time (common random numbers: the curves show the learner, not the draw), an
   largest over constraints of ``E[sum_t gamma^t c_t]``, seconds) and ``constraint_violation``
   (``max_k (cost_k - b_k)_+``), ``episode_length``;
 * ``reward_distance``: the learned state reward at the cell centres against ``r_E``, the tabular definition
-  (:func:`cirl_rl.metrics.reward_distance`, up to a constant); ``w_norm``, ``xi``.
+  (:func:`cirl_rl.metrics.reward_distance`, up to a constant); ``epic``: the shaping-invariant EPIC distance of
+  that table (:func:`cirl_rl.metrics.epic_distance`, the world's tabular model); ``w_norm``, ``xi``.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from .expert import evaluate_policy
 __all__ = ["CONTINUOUS_METRICS", "ContinuousEvaluationHook", "evaluate_continuous"]
 
 CONTINUOUS_METRICS = ("success_rate", "discounted_return", "discounted_cost", "constraint_violation",
-                      "episode_length", "reward_distance", "w_norm", "xi")
+                      "episode_length", "reward_distance", "epic", "w_norm", "xi")
 
 _EVAL_SEED = 987_654
 
@@ -46,6 +47,7 @@ def evaluate_continuous(trainer, episodes: int | None = None) -> dict[str, torch
         torch.zeros(trainer.R, dtype=torch.float64),
         "episode_length": m["episode_length"],
         "reward_distance": dist,
+        "epic": metrics.epic_distance(r, trainer.expert.r, trainer.cmdp.P, trainer.cmdp.gamma),
         "w_norm": trainer.output_w().to(torch.float64).norm(dim=-1),
         "xi": trainer.constraint.xi.detach().to(torch.float64).sum(-1),
     }

@@ -127,7 +127,7 @@ def write_continuous_figures(trainer, out: Path, episodes: int = 6) -> None:
     plt.close(fig)
     steps = np.asarray(h["iteration"])
     curves = {k: np.stack(h[k]).T for k in ("success_rate", "discounted_return", "discounted_cost",
-                                             "reward_distance", "w_norm", "xi") if k in h}
+                                             "reward_distance", "epic", "w_norm", "xi") if k in h}
     ex = trainer.parts.extras.get("expert_scores") or {}
     ref = {k: ex[k] for k in ("success_rate", "discounted_return") if k in ex}
     if ex.get("budget"):
@@ -156,8 +156,10 @@ def print_continuous_summary(summary: dict[str, Any], out: Path) -> None:
     print(f"{summary['algorithm']} ({summary['runs']} runs, {summary['iterations']} iterations, "
           f"{summary['frames_per_run']} frames per run, {summary['wall_s']:.0f} s):")
     for k, label in (("success_rate", "success rate"), ("discounted_return", "discounted return"),
-                     ("discounted_cost", "discounted cost"), ("reward_distance", "reward distance")):
-        print(f"  {label:18s} {f[k]['mean']:.4g} ± {f[k]['std']:.2g}")
+                     ("discounted_cost", "discounted cost"), ("reward_distance", "reward distance"),
+                     ("epic", "EPIC distance")):
+        if k in f:
+            print(f"  {label:18s} {f[k]['mean']:.4g} ± {f[k]['std']:.2g}")
     print(f"  vs expert: success {v['success_vs_expert']['mean']:.3f}, return {v['return_vs_expert']['mean']:.3f}; "
           f"cost / b {v['cost_vs_budget']['mean']:.3f}; zero-reward distance {summary['reward_distance_zero_reward']:.3f}")
     print(f"outputs in {out}")

@@ -117,6 +117,7 @@ sac:                         # SAC-CIRL (algorithm: sac only; cirl_rl/continuous
 summary:                     # time-to-accuracy in summary.json: the first evaluation after which a run stays at
   target_occupancy_l1: null  # or below this occupancy L1 (null: the thesis's final value for the algorithm)
   target_reward_distance: null  # and this reward distance (null: the thesis's final value)
+  target_epic: 0.05             # and this EPIC distance (shaping-invariant; a random reward scores ~0.7)
 
 output:
   dir: null                  # null: outputs/<config_name>/<timestamp>
