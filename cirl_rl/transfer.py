@@ -222,6 +222,25 @@ def score(target: Target, pi, solver: str = "entropy") -> dict[str, torch.Tensor
             "violation": viol, "expected_costs": costs}
 
 
+def train_reward(recipe: str | Path, config: str, world: str, out: Path, max_iter: int, runs: int,
+                 root: Path | None = None) -> Path:
+    """Train a reward where none is found: run ``recipe`` (e.g. ``recipes/sgda_cirl.py``) with ``config`` on ``world``
+    for ``max_iter`` iterations and ``runs`` runs into ``out``; returns its ``checkpoint.pt``. What
+    ``recipes/transfer.py`` and ``recipes/sb3_retrain.py`` do on a fresh checkout."""
+    import importlib.util
+    import sys
+
+    root = Path(root) if root is not None else Path(__file__).resolve().parent.parent
+    path = root / recipe
+    spec = importlib.util.spec_from_file_location(f"_recipe_{Path(recipe).stem}", path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.path.insert(0, str(path.parent))
+    spec.loader.exec_module(mod)
+    mod.main([f"config={config}", f"world={world}", f"output.dir={out}", f"max_iter={int(max_iter)}",
+              f"runs={int(runs)}", "hooks.progress=false"])
+    return Path(out) / "checkpoint.pt"
+
+
 def epic(reward, world) -> torch.Tensor:
     """The EPIC distance ``[R]`` of rewards ``[R, S, A]`` to the world's true reward, on the world's own model
     (:func:`cirl_rl.metrics.epic_distance`: invariant to potential shaping and scale)."""

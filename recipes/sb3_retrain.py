@@ -35,15 +35,19 @@ from cirl_rl.io import atomic_write_json, atomic_write_text
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def learned_reward(cfg, target) -> tuple[np.ndarray, str]:
-    """Run ``cfg.run``'s reward ``[S, A]`` on the target's states, and where it came from."""
+def learned_reward(cfg, target, out: Path) -> tuple[np.ndarray, str]:
+    """Run ``cfg.run``'s reward ``[S, A]`` on the target's states, and where it came from (a reward trained into
+    ``out/train`` when none is given or found)."""
     src = cfg.reward
     if src is None:
         src = transfer.find_checkpoint(ROOT / cfg.search, cfg.reward_config, target.world)
-        if src is None:
-            raise FileNotFoundError(f"no checkpoint of config {cfg.reward_config} under {cfg.search}/ on the grid of "
-                                    f"{cfg.world}; train one (python recipes/sgda_cirl.py config={cfg.reward_config}) "
-                                    f"or pass reward=<checkpoint.pt or reward.npz>")
+        if src is None:  # a fresh checkout: train the reward first, as recipes/transfer.py does
+            runs = max(int(cfg.train.runs), int(cfg.run) + 1)
+            print(f"no checkpoint of config {cfg.reward_config} under {cfg.search}/ on the grid of {cfg.world}; "
+                  f"training one now ({cfg.train.recipe} config={cfg.reward_config} world={cfg.train.world}, "
+                  f"{runs} runs x {int(cfg.train.max_iter)} iterations)", flush=True)
+            src = transfer.train_reward(cfg.train.recipe, cfg.reward_config, cfg.train.world, out / "train",
+                                        int(cfg.train.max_iter), runs, ROOT)
     src = Path(src)
     if src.suffix in (".npz", ".json"):
         tab = load_reward_table(src)
@@ -86,7 +90,7 @@ def main(argv: list[str]) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     target = transfer.load_target(ROOT / cfg.world if not Path(cfg.world).exists() else cfg.world,
                                   float(cfg.beta))                                # LP check + target expert
-    reward, src = learned_reward(cfg, target)
+    reward, src = learned_reward(cfg, target, out)
     env = LearnedRewardWrapper(gym.make("cirl_rl/Gridworld-v0", world=str(target.world.source),
                                         max_episode_steps=int(cfg.max_episode_steps)), reward)
     cb = LagrangeCallback(env.b, env.gamma, eta_xi=float(cfg.lagrange.eta_xi),

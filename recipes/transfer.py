@@ -14,7 +14,6 @@ Writes into the output folder: summary.json, transfer_table.md, config.yaml, reg
 policies_<world>.png (Fig. 4.5 style), regret_vs_distance.png.
 """
 
-import importlib.util
 import sys
 import time
 from pathlib import Path
@@ -31,18 +30,6 @@ from cirl_rl.io import atomic_write_json, atomic_write_text
 from cirl_rl.world import load_world
 
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def train_briefly(name: str, spec, source_world: str, cfg, out: Path) -> Path:
-    """Run the algorithm's recipe for ``train.max_iter`` iterations; returns its checkpoint."""
-    spec_ = importlib.util.spec_from_file_location(f"_recipe_{name}", ROOT / spec["recipe"])
-    mod = importlib.util.module_from_spec(spec_)
-    sys.path.insert(0, str(ROOT / "recipes"))
-    spec_.loader.exec_module(mod)
-    run_dir = out / "train" / name
-    mod.main([f"config={spec['config']}", f"world={source_world}", f"output.dir={run_dir}",
-              f"max_iter={int(cfg.train.max_iter)}", f"runs={int(cfg.train.runs)}", "hooks.progress=false"])
-    return run_dir / "checkpoint.pt"
 
 
 def resolve_checkpoints(cfg, grid, source_world: str, out: Path) -> dict[str, tuple[Path, str]]:
@@ -77,7 +64,8 @@ def resolve_checkpoints(cfg, grid, source_world: str, out: Path) -> dict[str, tu
         else:
             print(f"{name}: no checkpoint of config {spec['config']} under {cfg.search}/; training one briefly "
                   f"({int(cfg.train.runs)} runs x {int(cfg.train.max_iter)} iterations)", flush=True)
-            found[name] = (train_briefly(name, spec, source_world, cfg, out),
+            found[name] = (transfer.train_reward(spec["recipe"], spec["config"], source_world, out / "train" / name,
+                                                 int(cfg.train.max_iter), int(cfg.train.runs), ROOT),
                            f"trained now: config {spec['config']}, {int(cfg.train.max_iter)} iterations")
     return found
 

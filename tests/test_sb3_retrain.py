@@ -168,6 +168,22 @@ def test_recipe_smoke(tmp_path, algo):
         sb3_retrain.main([f"reward={ck}", "run=5", f"output.dir={out}"])
 
 
+def test_recipe_trains_the_reward_it_needs_on_a_fresh_checkout(tmp_path):
+    """No reward given and no checkpoint under `search`: the recipe trains reward_config's recipe first (into
+    <output>/train), then retrains on that reward, as recipes/transfer.py does."""
+    sys.path.insert(0, str(ROOT / "recipes"))
+    import sb3_retrain
+
+    out = tmp_path / "out"
+    s = sb3_retrain.main([f"search={tmp_path / 'empty'}", "train.max_iter=200", "run=1", "total_timesteps=150",
+                          "ppo.n_steps=150", "ppo.batch_size=50", "progress=false", "tensorboard=false",
+                          f"output.dir={out}"])
+    ck = out / "train" / "checkpoint.pt"
+    assert s["reward"] == str(ck) and ck.is_file() and s["run"] == 1
+    assert json.loads((out / "train" / "summary.json").read_text())["runs"] == 2     # run=1 needs two runs
+    assert (out / "summary.json").is_file()
+
+
 @pytest.mark.slow
 def test_ppo_learns_a_transferred_reward():
     """PPO on a noisy copy of the true state reward in the moved-obstacles world: >= 90 % of the target expert's

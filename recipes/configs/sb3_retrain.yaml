@@ -7,6 +7,11 @@ reward: null                 # a checkpoint.pt or an exported reward .npz/.json;
                              # config `reward_config` under `search` (recipes/sgda_cirl.py config=sgda_cirl_l1_nonneg)
 reward_config: sgda_cirl_l1_nonneg
 search: outputs
+train:                       # when no checkpoint is found: train reward_config first (a fresh checkout)
+  recipe: recipes/sgda_cirl.py
+  world: envs/gridworld_6x6.json   # the source world, on the target's grid
+  max_iter: 20000
+  runs: 1
 run: 0                       # which run's reward (checkpoints hold R runs)
 world: envs/transfer/gridworld_6x6_moved.json   # the target world (same grid as the reward's)
 algo: ppo                    # ppo | dqn
