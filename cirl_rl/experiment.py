@@ -457,7 +457,25 @@ def summarise(trainer: CIRLTrainer) -> dict[str, Any]:
             (trainer.expert_mu_hat - trainer.expert.mu).abs().sum((-1, -2)).numpy()),
         **_accuracy(trainer, steps),
         **_per_run_settings(trainer.cfg),
+        **convergence_summary(trainer),
     }
+
+
+def convergence_summary(trainer) -> dict[str, Any]:
+    """``convergence``: where each run met the stopping rule (``hooks.converge``), and the rule; none when off."""
+    from .hooks import ConvergenceHook
+
+    hook = next((h for h in trainer.hooks if isinstance(h, ConvergenceHook)), None)
+    if hook is None:
+        return {}
+    at = hook.converged_at if hook.converged_at is not None else np.full(trainer.R, -1)
+    return {"convergence": {
+        "converged_at": [None if x < 0 else int(x) for x in at], "stopped_at": int(trainer.iteration),
+        "stop_reason": trainer.stop_reason,
+        "rule": f"per run: the first check at which w (the reported reward weights; Q-CIRL: the reported policy) and "
+                f"xi have each moved by <= {hook.tol:g} of their L1 size (xi: of max(||xi||, 1)) at every one of the "
+                f"last {hook.window} checks, {hook.every} iterations apart, after >= {hook.min_iter} iterations; "
+                f"training stops when every run has (max_iter is the cap)"}}
 
 
 def _per_run_settings(cfg) -> dict[str, Any]:

@@ -26,6 +26,7 @@ __all__ = [
     "HOOKS",
     "METRICS",
     "CheckpointHook",
+    "ConvergenceHook",
     "EarlyStopHook",
     "EvaluationHook",
     "Hook",
@@ -205,16 +206,20 @@ def pm5_convergence(values: np.ndarray, steps: np.ndarray, band: float = 0.05) -
 
 class EarlyStopHook(Hook):
     """Stop when ``metric`` has stayed within ``±band`` (relative) for ``patience`` evaluations in every
-    run, or has changed by less than ``tol`` (absolute) over that window. Needs the evaluation hook."""
+    run, or has changed by less than ``tol`` (absolute) over that window. Needs the evaluation hook; the metric
+    is any the learner's evaluation records (:data:`METRICS`, or a continuous learner's ``success_rate``...)."""
 
     def __init__(self, metric: str = "occupancy_l1", band: float = 0.05, patience: int = 20, tol: float = 0.0):
-        if metric not in METRICS:
-            raise ConfigError(f"config key 'hooks.early_stop_metric': unknown metric {metric!r}; choose one of {list(METRICS)}")
         self.metric, self.band, self.patience, self.tol = metric, float(band), int(patience), float(tol)
 
     def after_iteration(self, trainer, it, info):
         h = trainer.history
-        if h.get("iteration", [None])[-1] != it + 1 or len(h[self.metric]) < self.patience:
+        if h.get("iteration", [None])[-1] != it + 1:
+            return None
+        if self.metric not in h:
+            raise ConfigError(f"config key 'hooks.early_stop_metric': {trainer.name} does not record {self.metric!r}; "
+                              f"choose one of {sorted(k for k in h if k != 'iteration')}")
+        if len(h[self.metric]) < self.patience:
             return None
         win = np.stack(h[self.metric][-self.patience:])  # [W, R]
         ref = win[-1]
@@ -224,6 +229,69 @@ class EarlyStopHook(Hook):
             trainer.stop_reason = f"early stop: {self.metric} stable over {self.patience} evaluations"
             return True
         return None
+
+
+class ConvergenceHook(Hook):
+    """Stop when every run has converged by what a user can see: the reported iterates, never the exact expert.
+
+    Every ``every`` iterations it reads, per run, the reported reward weights ``w`` (:meth:`CIRLTrainer.output_w`;
+    the reported policy table for a learner without reward weights, Q-CIRL) and the multipliers ``xi``. A run has
+    converged at the first check where, over the last ``window`` checks, each moved by at most ``tol`` relative to
+    its size, ``||x_k - x_(k-1)||_1 <= tol * max(||x_k||_1, floor)`` (``floor``: 1 for ``xi``, whose scale is the
+    reward's; 1e-12 for ``w``), after at least ``min_iter`` iterations. Training stops when every run has
+    (``trainer.stop_reason`` says so); :attr:`converged_at` holds each run's iteration (``summary.json``'s
+    ``convergence``). The rule reads the iterates and consumes no random numbers: with it off
+    (``hooks.converge: false``) a run is what it was before the rule existed, to the last digit.
+    """
+
+    def __init__(self, every: int = 500, window: int = 5, tol: float = 0.01, min_iter: int = 0):
+        self.every, self.window, self.tol, self.min_iter = int(every), int(window), float(tol), int(min_iter)
+        self.records: list[tuple[int, torch.Tensor, torch.Tensor]] = []
+        self.converged_at: np.ndarray | None = None
+
+    @staticmethod
+    def _iterates(trainer) -> tuple[torch.Tensor, torch.Tensor]:
+        w = trainer.output_w()
+        if w is None:
+            pol = trainer.output_policy()
+            w = pol if torch.is_tensor(pol) else torch.zeros(trainer.R, 0)
+        return (w.detach().to(torch.float64).reshape(trainer.R, -1).clone(),
+                trainer.constraint.xi.detach().to(torch.float64).reshape(trainer.R, -1).clone())
+
+    def _moved(self, a: torch.Tensor, b: torch.Tensor, floor: float) -> torch.Tensor:
+        """``[R]``: whether ``b`` moved from ``a`` by more than ``tol`` relative to its size."""
+        size = b.abs().sum(-1).clamp_min(floor)
+        return (b - a).abs().sum(-1) > self.tol * size
+
+    def after_iteration(self, trainer, it, info):
+        if (it + 1) % self.every:
+            return None
+        if self.converged_at is None:
+            self.converged_at = np.full(trainer.R, -1, dtype=np.int64)
+        w, xi = self._iterates(trainer)
+        self.records.append((it + 1, w, xi))
+        self.records = self.records[-(self.window + 1):]
+        if len(self.records) <= self.window or it + 1 < self.min_iter:
+            return None
+        moved = torch.zeros(trainer.R, dtype=torch.bool)
+        for (_, w0, x0), (_, w1, x1) in zip(self.records[:-1], self.records[1:]):
+            moved |= self._moved(w0, w1, 1e-12) | self._moved(x0, x1, 1.0)
+        new = (~moved).numpy() & (self.converged_at < 0)
+        self.converged_at[new] = it + 1
+        if (self.converged_at >= 0).all():
+            trainer.stop_reason = (f"converged: w and xi moved by <= {self.tol:g} (relative) over {self.window} checks "
+                                   f"{self.every} iterations apart, in every run")
+            return True
+        return None
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"records": [(i, w.clone(), x.clone()) for i, w, x in self.records],
+                "converged_at": None if self.converged_at is None else self.converged_at.copy()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.records = [(int(i), w.clone(), x.clone()) for i, w, x in state.get("records", [])]
+        c = state.get("converged_at")
+        self.converged_at = None if c is None else np.asarray(c, dtype=np.int64).copy()
 
 
 class ProgressBarHook(Hook):
@@ -264,6 +332,7 @@ HOOKS = {
     "tensorboard": TensorBoardHook,
     "checkpoint": CheckpointHook,
     "early_stop": EarlyStopHook,
+    "converge": ConvergenceHook,
     "progress": ProgressBarHook,
 }
 

@@ -138,6 +138,11 @@ class Hooks:
                                                            "success_rate", "discounted_return", "discounted_cost"))
     early_stop_patience: int = _num(20, ge=2, integer=True)
     early_stop_tol: float = _num(0.0, ge=0)
+    converge: bool = _bool(True, doc="stop when w and xi have stopped moving (hooks.ConvergenceHook)")
+    converge_every: int = _num(500, ge=1, integer=True, doc="iterations between the rule's checks")
+    converge_window: int = _num(5, ge=1, integer=True, doc="checks in a row that must show no move")
+    converge_tol: float = _num(0.01, gt=0, doc="largest move per check, relative to the iterate's L1 norm")
+    converge_min_iter: int = _num(0, ge=0, integer=True, doc="iterations before the rule may stop a run")
 
 
 @dataclass

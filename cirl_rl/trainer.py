@@ -96,6 +96,9 @@ class CIRLTrainer:
         if h.early_stop:
             hooks.append(HOOKS["early_stop"](metric=h.early_stop_metric, patience=h.early_stop_patience,
                                              tol=h.early_stop_tol))
+        if h.converge:
+            hooks.append(HOOKS["converge"](every=h.converge_every, window=h.converge_window, tol=h.converge_tol,
+                                           min_iter=h.converge_min_iter))
         if h.tensorboard:
             hooks.append(HOOKS["tensorboard"](every=h.log_every))
         hooks.append(HOOKS["checkpoint"](every=h.checkpoint_every))

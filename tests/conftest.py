@@ -45,13 +45,7 @@ def lab_world():
     return load_world(ROOT / "envs" / "lab_maze.json")
 
 
-TINY = {
-    # 4 x 3 grid, exit in the top-right corner, one constrained cell in the middle of the straight path
-    "gamma": 0.8, "noise": 0.05, "gridsize": 1, "dimensions": [3, 2], "offset": [1.5, 1.0],
-    "actions": [[0, -1], [1, 0], [0, 1], [-1, 0]], "b_values": {"default": 0.02}, "b_units": "occupancy",
-    "exits": [[[3, 2], [3, 2]]],
-    "obstacles": {"c": [[[1, 1], [2, 1]]]},
-}
+from learning_checks import TINY_GRID as TINY  # noqa: E402  (the tiny world with a known answer, one place)
 
 
 @pytest.fixture(scope="session")

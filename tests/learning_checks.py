@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 ROOT = Path(__file__).resolve().parent.parent
-QUIET = ["hooks.tensorboard=false", "hooks.progress=false", "hooks.checkpoint_every=0"]
+QUIET = ["hooks.tensorboard=false", "hooks.progress=false", "hooks.checkpoint_every=0", "hooks.converge=false"]
 
 
 def threads() -> str:
@@ -73,20 +73,26 @@ def assert_margins(rows: list[Margin]) -> None:
 
 
 # ------------------------------------------------------------------------------------------ tabular (tiny world)
+TINY_GRID = {
+    # 4 x 3 grid, exit in the top-right corner, one constrained cell in the middle of the straight path
+    "gamma": 0.8, "noise": 0.05, "gridsize": 1, "dimensions": [3, 2], "offset": [1.5, 1.0],
+    "actions": [[0, -1], [1, 0], [0, 1], [-1, 0]], "b_values": {"default": 0.02}, "b_units": "occupancy",
+    "exits": [[[3, 2], [3, 2]]],
+    "obstacles": {"c": [[[1, 1], [2, 1]]]},
+}
+
 _SETUPS: dict[int, tuple] = {}
 
 
 def tiny_setup(seed: int = 0):
-    """The tiny world of ``tests/conftest.py`` with its exact expert (beta 0.1) and 3000 demonstrations per run for
+    """The tiny world :data:`TINY_GRID` (also ``tests/conftest.py``'s ``TINY``) with its exact expert (beta 0.1) and 3000 demonstrations per run for
     2 runs, sampled with ``seed`` (cached per seed)."""
     if seed not in _SETUPS:
-        from conftest import TINY
-
         from cirl_rl.cmdp import TabularCMDP
         from cirl_rl.experiment import make_expert, sample_demonstrations
         from cirl_rl.world import world_from_dict
 
-        cmdp = TabularCMDP.from_world(world_from_dict(TINY, source="tests/conftest.py:TINY"))
+        cmdp = TabularCMDP.from_world(world_from_dict(TINY_GRID, source="tests/conftest.py:TINY"))
         expert = make_expert(cmdp, beta=0.1)
         _SETUPS[seed] = (cmdp, expert, sample_demonstrations(cmdp, expert.pi, 3000, horizon=60, seed=seed, runs=2))
     return _SETUPS[seed]

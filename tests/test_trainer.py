@@ -15,7 +15,7 @@ from cirl_rl.experiment import sample_demonstrations
 from cirl_rl.io import torch_load
 from cirl_rl.trainer import CIRLTrainer
 
-QUIET = ["hooks.tensorboard=false", "hooks.progress=false", "hooks.checkpoint_every=0"]
+QUIET = ["hooks.tensorboard=false", "hooks.progress=false", "hooks.checkpoint_every=0", "hooks.converge=false"]
 
 
 def _trainer(setup, name, overrides, tmp_path):
@@ -412,3 +412,40 @@ def test_exploring_trajectories_feed_the_q_step_only(tiny_setup, tmp_path):
         _trainer(tiny_setup, "sgda_cirl", ["collector.explore_batch=2", "collector.explore_eps=0.0"], tmp_path)
     # GDA-CIRL (exact Q) has no critic to feed: no exploring envs
     assert _trainer(tiny_setup, "gda_cirl", ["max_iter=1"], tmp_path).policy.explore_envs == 0
+
+
+def test_convergence_rule_stops_when_w_and_xi_settle(tiny_setup, tmp_path):
+    """hooks.converge: every run's reported w and xi moved <= 1 % at each of the last 5 checks -> stop; the summary
+    says where each run met the rule and why training stopped. The rule reads iterates only (no expert)."""
+    from cirl_rl.experiment import summarise
+    from cirl_rl.hooks import ConvergenceHook
+
+    on = ["hooks.converge=true", "hooks.converge_every=250", "max_iter=30000", "hooks.eval_every=250"]
+    tr = _trainer(tiny_setup, "sgda_cirl", on, tmp_path).run()
+    hook = next(h for h in tr.hooks if isinstance(h, ConvergenceHook))
+    assert tr.stop_reason.startswith("converged") and tr.iteration < 30000
+    assert (hook.converged_at > 0).all() and hook.converged_at.max() == tr.iteration
+    c = summarise(tr)["convergence"]
+    assert c["stopped_at"] == tr.iteration and c["converged_at"] == hook.converged_at.tolist()
+    # where it stopped, the learner is where a fixed 6000-iteration run gets (learning_checks.sgda_tiny)
+    assert (tr.history["occupancy_l1"][-1] < 0.12).all()
+    w = [r[1] for r in hook.records]
+    assert all(((b - a).abs().sum(-1) <= 0.01 * b.abs().sum(-1)).all() for a, b in zip(w[:-1], w[1:]))
+
+
+def test_convergence_rule_changes_nothing_until_it_stops(tiny_setup, tmp_path):
+    """The rule consumes no random numbers and writes nothing: with it on but unable to stop (min_iter past the end),
+    a run is bit-identical to one with it off; its state survives a checkpoint."""
+    from cirl_rl.hooks import ConvergenceHook
+
+    base = ["max_iter=1500", "hooks.eval_every=500"]
+    off = _trainer(tiny_setup, "sgda_cirl", base, tmp_path / "off").run()
+    on = _trainer(tiny_setup, "sgda_cirl", base + ["hooks.converge=true", "hooks.converge_every=100",
+                                                   "hooks.converge_min_iter=100000"], tmp_path / "on").run()
+    assert torch.equal(off.reward.w, on.reward.w) and torch.equal(off.constraint.xi, on.constraint.xi)
+    np.testing.assert_array_equal(np.stack(off.history["occupancy_l1"]), np.stack(on.history["occupancy_l1"]))
+    hook = next(h for h in on.hooks if isinstance(h, ConvergenceHook))
+    again = ConvergenceHook(every=100)
+    again.load_state_dict(hook.state_dict())
+    assert len(again.records) == 6 and torch.equal(again.records[-1][1], hook.records[-1][1])
+    assert (again.converged_at == -1).all()                                          # min_iter: none stopped

@@ -10,7 +10,7 @@ import numpy as np
 import torch
 
 from ..config import Config
-from ..experiment import _cached_expert, _stats, world_of
+from ..experiment import _cached_expert, _stats, convergence_summary, world_of
 from ..io import InputError, atomic_write_json, atomic_write_text
 from .build import env_params
 from .expert import collect_demonstrations, load_continuous_demonstrations, rollout_metrics
@@ -93,6 +93,7 @@ def summarise_continuous(trainer, info: dict[str, Any]) -> dict[str, Any]:
         "final": per_run, "expert": ex, "vs_expert": ratios,
         "reward_distance_zero_reward": float(zero), "lp_value": info.get("lp_value"), "demos": info.get("demos"),
         "reward_features": trainer.cfg.reward.features,
+        **convergence_summary(trainer),
     }
 
 

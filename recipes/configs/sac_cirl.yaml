@@ -25,6 +25,7 @@ optim:                       # the dual steps, slower than SAC's (two time scale
   schedule: inverse
   schedule_t0: 10000
 hooks:
+  converge: false            # the stopping rule is not measured on SAC-CIRL yet (docs/results.md): run to max_iter
   eval_every: 2500
   log_every: 500
   checkpoint_every: 10000

@@ -86,6 +86,11 @@ hooks:
   early_stop_metric: occupancy_l1
   early_stop_patience: 20
   early_stop_tol: 0.0
+  converge: true             # stop when every run's reported w and xi have stopped moving (max_iter: the cap);
+  converge_every: 500        #   checked every 500 iterations: each moved <= converge_tol of its L1 size at each
+  converge_window: 5         #   of the last 5 checks (summary.json: convergence). false: run to max_iter, as
+  converge_tol: 0.01         #   before the rule existed, to the last digit
+  converge_min_iter: 0
 
 env:                         # the continuous env (algorithm: sac only; cirl_rl/envs/unicycle.py)
   dt: 0.1                    # seconds per step (the lab controller's 10 Hz)
