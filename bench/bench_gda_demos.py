@@ -30,7 +30,7 @@ from cirl_rl.experiment import prepare
 from cirl_rl.plotting import save_figure
 from cirl_rl.trainer import CIRLTrainer
 
-QUIET = ["hooks.tensorboard=false", "hooks.progress=false", "hooks.checkpoint_every=0"]
+QUIET = ["hooks.tensorboard=false", "hooks.progress=false", "hooks.converge=false", "hooks.checkpoint_every=0"]
 
 
 def curve(n_demos: int, iters: int, runs: int, extra: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -42,7 +42,7 @@ from cirl_rl.config import load_config
 from cirl_rl.experiment import prepare, write_outputs
 from cirl_rl.trainer import CIRLTrainer
 
-QUIET = ["hooks.tensorboard=false", "hooks.progress=false", "hooks.checkpoint_every=0", "hooks.eval_every=10000000"]
+QUIET = ["hooks.tensorboard=false", "hooks.progress=false", "hooks.converge=false", "hooks.checkpoint_every=0", "hooks.eval_every=10000000"]
 GYM_IDS = {"gridworld_6x6.json": "cirl_rl/Gridworld-v0", "lab_maze.json": "cirl_rl/LabMaze-v0"}
 THESIS_MS = 2.04  # Table 4.1: Q-CIRL, seconds per iteration 0.00204
 

@@ -35,7 +35,7 @@ from cirl_rl.config import load_config
 from cirl_rl.experiment import prepare
 from cirl_rl.trainer import CIRLTrainer
 
-QUIET = ["hooks.tensorboard=false", "hooks.progress=false", "hooks.checkpoint_every=0", "hooks.eval_every=10000000",
+QUIET = ["hooks.tensorboard=false", "hooks.progress=false", "hooks.converge=false", "hooks.checkpoint_every=0", "hooks.eval_every=10000000",
          "expert.n_trajectories=100", "expert.target=empirical"]
 
 

@@ -83,7 +83,7 @@ def main(argv: list[str] | None = None) -> None:
                 ts = time_steps(world, params, n, args.steps, args.repeats, dev)
                 med, lo = statistics.median(ts), min(ts)
                 print(f"{name:6s} {dev:6s} {n:6d} {med * 1e6:12.1f} {lo * 1e6:12.1f} "
-                      f"{n / med / 1e6:13.3f} {n / lo / 1e6:13.3f}")
+                      f"{n / med / 1e6:13.4g} {n / lo / 1e6:13.4g}")   # significant digits: N = 1 is ~5e-4
 
 
 if __name__ == "__main__":

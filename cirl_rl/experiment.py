@@ -552,8 +552,8 @@ def _epic_references(trainer: CIRLTrainer) -> dict[str, Any]:
     rand = torch.randn(20, *r_E.shape, generator=g, dtype=torch.float64)
     phi = torch.randn(cm.n_states, generator=g, dtype=torch.float64) * float(r_E.abs().max())
     shaped = r_E.unsqueeze(-1) + cm.gamma * phi.view(1, 1, -1) - phi.view(-1, 1, 1)
-    return {"random_reward": float(metrics.epic_distance(rand, r_E, cm.P, cm.gamma).mean()),
-            "true_reward_shaped": float(metrics.epic_distance(shaped, r_E, cm.P, cm.gamma)),
+    return {"random_reward": float(metrics.epic_distance(rand, r_E, cm.P, cm.gamma, sas=False).mean()),
+            "true_reward_shaped": float(metrics.epic_distance(shaped, r_E, cm.P, cm.gamma, sas=True)),
             "definition": "EPIC (Gleave et al., 2021): Pearson distance of the canonically shaped rewards over "
                           "s ~ U(S), a ~ U(A), s' ~ P; invariant to potential shaping and scale, in [0, 1]"}
 

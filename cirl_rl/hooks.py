@@ -77,7 +77,7 @@ def evaluate(trainer: CIRLTrainer) -> dict[str, torch.Tensor]:
         "occupancy_l1": metrics.occupancy_l1(mu, ex.mu),
         "occupancy_l1_empirical": metrics.occupancy_l1(mu, trainer.expert_mu_hat),
         "reward_distance": dist,
-        "epic": metrics.epic_distance(r, ex.r, cmdp.P, cmdp.gamma),    # shaping-invariant (Gleave et al., 2021)
+        "epic": metrics.epic_distance(r, ex.r, cmdp.P, cmdp.gamma, sas=False),  # shaping-invariant (Gleave et al., 2021)
         "constraint_violation": metrics.constraint_violation(mu, cmdp.Psi, cmdp.b, cmdp.gamma),
         # ||w|| (||r|| over (s, a) for a learner without reward weights, Q-CIRL)
         "w_norm": (w if w is not None else r.flatten(1)).to(torch.float64).norm(dim=-1),

@@ -71,7 +71,7 @@ def best_response_l1(P, nu0, r, mu_E, gamma: float, beta: float) -> torch.Tensor
     return occupancy_l1(occupancy(P, nu0, pi, gamma), mu_E)
 
 
-def canonical_reward(r, gamma: float) -> torch.Tensor:
+def canonical_reward(r, gamma: float, n_states: int, n_actions: int, sas: bool | None = None) -> torch.Tensor:
     """EPIC's canonically shaped reward (Gleave et al., 2021, "Quantifying Differences in Reward Functions", Def. 4.1)
     with uniform ``D_S`` and ``D_A``, ``[*, S, A, S']``::
 
@@ -79,19 +79,26 @@ def canonical_reward(r, gamma: float) -> torch.Tensor:
 
     ``C(R + gamma Phi(s') - Phi(s)) = C(R)`` for every potential ``Phi``: the shaping that IRL cannot identify
     (``docs/results.md``: the recovered reward is ``beta log pi + xi Psi + Phi - gamma P Phi``) is removed.
-    ``r``: ``[*, S, A]`` (a reward of ``(s, a)``) or ``[*, S, A, S']``.
+    ``r``: ``[*, S, A]`` (a reward of ``(s, a)``, ``sas=False``) or ``[*, S, A, S']`` (``sas=True``). ``None`` reads
+    the shape, ``(s, a, s')`` when the trailing dims are ``(S, A, S)``; a batch ``[R, S, A]`` with ``R = S`` and
+    ``A = S`` would be read so, so callers with batches pass ``sas`` (the library's do).
     """
     r = as64(r)
-    if r.ndim < 3 or r.shape[-1] != r.shape[-3]:
-        r = r.unsqueeze(-1)                                                  # R(s, a) for every s'
+    S, A = int(n_states), int(n_actions)
+    if sas is None:
+        sas = r.ndim >= 3 and tuple(r.shape[-3:]) == (S, A, S) and not (r.ndim == 3 and tuple(r.shape[-2:]) == (S, A))
+    if not sas:
+        if tuple(r.shape[-2:]) != (S, A):
+            raise ValueError(f"canonical_reward: a reward of (s, a) must be [*, {S}, {A}], got {list(r.shape)}")
+        r = r.unsqueeze(-1).expand(*r.shape, S)                              # R(s, a) for every s'
+    elif tuple(r.shape[-3:]) != (S, A, S):
+        raise ValueError(f"canonical_reward: a reward of (s, a, s') must be [*, {S}, {A}, {S}], got {list(r.shape)}")
     m = r.mean((-2, -1))                                                     # [*, S]: E_{A, S'} R(s, A, S')
-    if r.shape[-1] == 1:
-        r = r.expand(*r.shape[:-1], m.shape[-1])
     g = float(gamma)
     return r + g * m[..., None, None, :] - m[..., :, None, None] - g * m.mean(-1)[..., None, None, None]
 
 
-def epic_distance(r, r_ref, P, gamma: float) -> torch.Tensor:
+def epic_distance(r, r_ref, P, gamma: float, sas: bool | None = None) -> torch.Tensor:
     """EPIC pseudometric (Gleave et al., 2021, Def. 4.2) between rewards ``r`` and ``r_ref``, ``[*]`` in ``[0, 1]``.
 
     The Pearson distance ``sqrt((1 - rho) / 2)`` of the canonical rewards (:func:`canonical_reward`) over the
@@ -102,12 +109,13 @@ def epic_distance(r, r_ref, P, gamma: float) -> torch.Tensor:
     A reward whose canonical form is constant (the zero reward) has no correlation: NaN.
 
     Args:
-        r, r_ref: ``[*, S, A]`` or ``[*, S, A, S']``. P: ``[S, A, S']``. gamma: the discount.
+        r: ``[*, S, A]``, or ``[*, S, A, S']`` with ``sas=True`` (``canonical_reward`` for the inference).
+        r_ref: ``[S, A]`` or ``[S, A, S']`` (read alone). P: ``[S, A, S']``. gamma: the discount.
     """
     P = as64(P)
     S, A = P.shape[0], P.shape[1]
     w = P / (S * A)                                                          # coverage weights, sum 1
-    x, y = canonical_reward(r, gamma), canonical_reward(r_ref, gamma)
+    x, y = canonical_reward(r, gamma, S, A, sas), canonical_reward(r_ref, gamma, S, A, as64(r_ref).ndim == 3)
     x, y = torch.broadcast_tensors(x, y)
 
     def centred(z):

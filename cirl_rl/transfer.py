@@ -248,7 +248,7 @@ def epic(reward, world) -> torch.Tensor:
     from .metrics import epic_distance
 
     cm = TabularCMDP.from_world(world)
-    return epic_distance(exact.as64(reward), cm.r, cm.P, cm.gamma)
+    return epic_distance(exact.as64(reward), cm.r, cm.P, cm.gamma, sas=False)
 
 
 def reward_distance(reward, r_true) -> torch.Tensor:

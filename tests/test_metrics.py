@@ -97,6 +97,10 @@ def test_epic_equals_its_definition_and_ignores_shaping_and_scale(tiny_cmdp):
     batch = epic_distance(torch.stack([cm.r, r, -cm.r]), cm.r, cm.P, g)              # [*] batched
     assert batch.shape == (3,) and float(batch[0]) < 1e-7 and 0.2 < float(batch[1]) < 0.95
     assert torch.isnan(epic_distance(torch.zeros_like(cm.r), cm.r, cm.P, g))         # no correlation is defined
+    # a batch of (s, a) rewards with as many runs as actions is still a batch when it says so
+    four = torch.stack([cm.r, r, -cm.r, 2 * cm.r])
+    assert four.shape[0] == cm.n_actions
+    torch.testing.assert_close(epic_distance(four, cm.r, cm.P, g, sas=False)[:3], batch)
 
 
 def test_time_to_accuracy_counts_an_undefined_value_as_not_reached():

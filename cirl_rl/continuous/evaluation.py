@@ -47,7 +47,7 @@ def evaluate_continuous(trainer, episodes: int | None = None) -> dict[str, torch
         torch.zeros(trainer.R, dtype=torch.float64),
         "episode_length": m["episode_length"],
         "reward_distance": dist,
-        "epic": metrics.epic_distance(r, trainer.expert.r, trainer.cmdp.P, trainer.cmdp.gamma),
+        "epic": metrics.epic_distance(r, trainer.expert.r, trainer.cmdp.P, trainer.cmdp.gamma, sas=False),
         "w_norm": trainer.output_w().to(torch.float64).norm(dim=-1),
         "xi": trainer.constraint.xi.detach().to(torch.float64).sum(-1),
     }
