@@ -9,6 +9,7 @@ os.environ.setdefault("CIRL_RL_CACHE", tempfile.mkdtemp(prefix="cirl_rl_test_cac
 
 import pytest
 import torch
+from learning_checks import TINY_GRID as TINY  # the tiny world with a known answer, written once
 
 from cirl_rl.cmdp import TabularCMDP
 from cirl_rl.world import load_world, world_from_dict
@@ -44,8 +45,6 @@ def cmdp6(world6):
 def lab_world():
     return load_world(ROOT / "envs" / "lab_maze.json")
 
-
-from learning_checks import TINY_GRID as TINY  # noqa: E402  (the tiny world with a known answer, one place)
 
 
 @pytest.fixture(scope="session")
