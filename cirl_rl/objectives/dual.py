@@ -185,7 +185,20 @@ def _gain(k, name: str) -> float | np.ndarray:
     return k
 
 
-class PIDRewardStep(RewardDualStep):
+class _PIDState:
+    """A PID step's own state: its integral term and the last error (or cost), kept in the checkpoint."""
+
+    integral: torch.Tensor | None = None
+    prev: torch.Tensor | None = None
+
+    def state_dict(self) -> dict[str, Any]:
+        return {k: None if v is None else v.clone() for k, v in (("integral", self.integral), ("prev", self.prev))}
+
+    def load_state_dict(self, st: dict[str, Any]) -> None:
+        self.integral, self.prev = (None if st.get(k) is None else st[k].clone() for k in ("integral", "prev"))
+
+
+class PIDRewardStep(_PIDState, RewardDualStep):
     """A PID controller on the feature-matching error (Stooke, Achiam and Abbeel, 2020, "Responsive Safety in
     Reinforcement Learning by PID Lagrangian Methods", Algorithm 2, here for the reward player too).
 
@@ -227,14 +240,8 @@ class PIDRewardStep(RewardDualStep):
         self.prev = e.detach().clone()
         return out
 
-    def state_dict(self) -> dict[str, Any]:
-        return {k: None if v is None else v.clone() for k, v in (("integral", self.integral), ("prev", self.prev))}
 
-    def load_state_dict(self, st: dict[str, Any]) -> None:
-        self.integral, self.prev = (None if st.get(k) is None else st[k].clone() for k in ("integral", "prev"))
-
-
-class PIDConstraintStep(ConstraintDualStep):
+class PIDConstraintStep(_PIDState, ConstraintDualStep):
     """The PID Lagrangian multiplier of Stooke, Achiam and Abbeel (2020, Algorithm 2) on ``xi``.
 
     With the violation ``e_t = c_pi - budget`` (``budget = (1 - gamma) b``)::
@@ -273,12 +280,6 @@ class PIDConstraintStep(ConstraintDualStep):
             xi.copy_(new if self.xi_max is None else new.clamp_(max=self.xi_max))
         self.prev = c.detach().clone()
         return out
-
-    def state_dict(self) -> dict[str, Any]:
-        return {k: None if v is None else v.clone() for k, v in (("integral", self.integral), ("prev", self.prev))}
-
-    def load_state_dict(self, st: dict[str, Any]) -> None:
-        self.integral, self.prev = (None if st.get(k) is None else st[k].clone() for k in ("integral", "prev"))
 
 
 class NoDualStep:
