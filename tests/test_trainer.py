@@ -314,6 +314,18 @@ def test_early_stop_hook_stops_a_converged_run(tiny_setup, tmp_path):
     assert (np.abs(last - last[-1]) <= 0.05 * last[-1]).all()
 
 
+def test_early_stop_takes_any_recorded_metric_and_names_the_recorded_ones(tiny_setup, tmp_path):
+    """EPIC stops a run like any metric the evaluation records; a metric this learner does not record (a continuous
+    learner's success_rate on a tabular one) is refused naming the key and the metrics it does record."""
+    tr = _trainer(tiny_setup, "gda_cirl", ["max_iter=20000", "hooks.eval_every=100", "hooks.early_stop=true",
+                                           "hooks.early_stop_patience=5", "hooks.early_stop_metric=epic"],
+                  tmp_path / "a").run()
+    assert tr.iteration < 20000 and "epic" in tr.stop_reason
+    with pytest.raises(ConfigError, match=r"hooks.early_stop_metric.*'success_rate'.*occupancy_l1"):
+        _trainer(tiny_setup, "gda_cirl", ["max_iter=300", "hooks.eval_every=100", "hooks.early_stop=true",
+                                          "hooks.early_stop_metric=success_rate"], tmp_path / "b").run()
+
+
 def test_torchrl_collector_swaps_in_from_the_config(tiny_setup, tmp_path):
     from cirl_rl.collectors import TabularCollector
 
