@@ -33,7 +33,7 @@ from .averaging import IterateAverager
 from .cmdp import TabularCMDP
 from .collectors import collector_state, load_collector_state
 from .config import Config, ConfigError
-from .critics import CRITICS, BuildContext, check_options, config_errors
+from .critics import CRITICS, BuildContext, check_dual_options, check_options, config_errors
 from .estimation import empirical_occupancy
 from .estimators import ExactOccupancy, PolicySystemCache, SampledOccupancy, _Projections
 from .expert_data import ExpertBuffer, expert_target
@@ -67,6 +67,7 @@ def check_config(cfg: Config, gamma: float | None = None) -> None:
     _known("dual.reward", cfg.dual.reward, DUAL_REWARD_STEPS)
     _known("dual.constraint", cfg.dual.constraint, DUAL_CONSTRAINT_STEPS)
     _known("loss.constraint_q", cfg.loss.constraint_q, ("none", "td"))
+    check_dual_options(cfg)
     if cfg.loss.policy == "soft_policy_iteration" and cfg.optim.schedule != "constant" and "eta_pi" in cfg.optim.decay:
         raise ConfigError("config key 'optim.decay' names eta_pi, but loss.policy=soft_policy_iteration has "
                           "no step size (eta = (1-gamma)/beta); drop eta_pi from optim.decay or use loss.policy=npg")

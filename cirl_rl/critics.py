@@ -191,6 +191,21 @@ def check_options(key: str, cls, kwargs: dict, skip: int = 0) -> None:
                               f"Options: {sorted(params)}")
 
 
+def check_dual_options(cfg) -> None:
+    """``dual.reward_kwargs`` and ``dual.constraint_kwargs`` name options their steps take ("did you mean"), with
+    values the steps accept: one ConfigError naming the key, before any data is built (every builder calls it)."""
+    from .objectives.dual import DUAL_CONSTRAINT_STEPS, DUAL_REWARD_STEPS
+
+    d = cfg.dual
+    for key, reg, name, kw in (("dual.reward_kwargs", DUAL_REWARD_STEPS, d.reward, d.reward_kwargs),
+                               ("dual.constraint_kwargs", DUAL_CONSTRAINT_STEPS, d.constraint, d.constraint_kwargs)):
+        if not kw or name not in reg:
+            continue
+        check_options(key, reg[name], dict(kw), skip=1)
+        with config_errors(key):
+            reg[name](1.0, **dict(kw))
+
+
 @dataclass
 class BuildContext:
     """What a critic builder gets: the config, the CMDP, sizes, dtype and the pieces built before it."""

@@ -187,6 +187,9 @@ def test_time_to_accuracy_is_stated_in_the_space_of_the_distance(tiny_setup, tmp
     ("sgda_cirl", ["loss.q=dqn"], "collector.write_reward"),
     ("sgda_cirl", ["optim.eta_pi=50"], "optim.eta_pi"),
     ("q_cirl", ["loss.q=soft_td", "dual.reward=projected_gradient"], "loss.q_kwargs.divergence"),
+    ("q_cirl", ["config=q_cirl_state_only", "dual.reward_kwargs.divergnce=plain"], "dual.reward_kwargs.divergence"),
+    ("sgda_cirl", ["dual.constraint=pid", "dual.constraint_kwargs.kpp=1"], "dual.constraint_kwargs.kp"),
+    ("sgda_cirl", ["dual.reward=pid", "dual.reward_kwargs.kd=x"], "dual.reward_kwargs.kd"),
 ])
 def test_piece_errors_answer_before_the_lp_and_the_expert(config, argv, key, capsys):
     import sys

@@ -196,12 +196,14 @@ def test_plain_sac_uses_the_env_reward_and_no_dual_steps(tiny_world, tmp_path):
     ("dual.reward=iq_chi2", "dual.reward"),
     ("sac.batch_size=500000", "sac.batch_size"),
     ("env.dt=-1", "env.dt"),
+    ("dual.constraint=pid dual.constraint_kwargs.xi_mx=5", "dual.constraint_kwargs.xi_max"),
+    ("dual.reward=pid dual.reward_kwargs.kp=-2", "dual.reward_kwargs.kp"),
 ])
 def test_config_errors_name_the_key(override, match):
     from cirl_rl.build import check_config
 
     with pytest.raises(ConfigError, match=match):
-        cfg = load_config("sac_cirl", [override])
+        cfg = load_config("sac_cirl", override.split())
         check_config(cfg)
 
 

@@ -25,7 +25,7 @@ import torch
 from ..averaging import IterateAverager
 from ..cmdp import TabularCMDP
 from ..config import Config, ConfigError
-from ..critics import config_errors
+from ..critics import check_dual_options, config_errors
 from ..envs.unicycle import UnicycleEnv, UnicycleParams
 from ..modules import ConstraintTerm
 from ..objectives.dual import DUAL_CONSTRAINT_STEPS, DUAL_REWARD_STEPS, NoDualStep
@@ -67,6 +67,7 @@ def check_sac_config(cfg: Config) -> None:
         if name not in reg:
             raise ConfigError(f"config key '{key}': {name!r} is not available with algorithm: sac; choose one of "
                               f"{sorted(reg)}")
+    check_dual_options(cfg)
     lists = list_valued(cfg)
     for key in ("optim.eta_q", "optim.eta_pi", "beta", "collector.explore_eps"):
         if key in lists:

@@ -175,6 +175,10 @@ class ConstraintDualStep:
 
 
 def _gain(k, name: str) -> float | np.ndarray:
+    try:
+        np.asarray(k, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number >= 0 (or one per run), got {k!r}") from None
     if np.ndim(k) == 0:
         if not float(k) >= 0:
             raise ValueError(f"{name} must be >= 0, got {k}")
@@ -259,7 +263,7 @@ class PIDConstraintStep(_PIDState, ConstraintDualStep):
     def __init__(self, eta, kp: float = 0.0, kd: float = 0.0, xi_max: float | None = None):
         super().__init__(eta)
         self.kp, self.kd = _gain(kp, "dual.constraint_kwargs.kp"), _gain(kd, "dual.constraint_kwargs.kd")
-        if xi_max is not None and not float(xi_max) > 0:
+        if xi_max is not None and not (isinstance(xi_max, (int, float)) and float(xi_max) > 0):
             raise ValueError(f"dual.constraint_kwargs.xi_max must be > 0 (or null), got {xi_max}")
         self.xi_max = None if xi_max is None else float(xi_max)
         self.integral: torch.Tensor | None = None
