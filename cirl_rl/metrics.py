@@ -114,8 +114,13 @@ def epic_distance(r, r_ref, P, gamma: float, sas: bool | None = None) -> torch.T
     """
     P = as64(P)
     S, A = P.shape[0], P.shape[1]
+    r, r_ref = as64(r), as64(r_ref)
+    if sas is None:
+        sas = r.ndim >= 3 and tuple(r.shape[-3:]) == (S, A, S) and not (r.ndim == 3 and tuple(r.shape[-2:]) == (S, A))
+    if not sas and r_ref.ndim == 2:
+        return _epic_state_action(r, r_ref, P, float(gamma))
     w = P / (S * A)                                                          # coverage weights, sum 1
-    x, y = canonical_reward(r, gamma, S, A, sas), canonical_reward(r_ref, gamma, S, A, as64(r_ref).ndim == 3)
+    x, y = canonical_reward(r, gamma, S, A, sas), canonical_reward(r_ref, gamma, S, A, r_ref.ndim == 3)
     x, y = torch.broadcast_tensors(x, y)
 
     def centred(z):
@@ -126,4 +131,37 @@ def epic_distance(r, r_ref, P, gamma: float, sas: bool | None = None) -> torch.T
     var = (w * x * x).sum((-3, -2, -1)) * (w * y * y).sum((-3, -2, -1))
     tiny = 1e-24 * (1.0 + (w * x.abs()).sum((-3, -2, -1)) * (w * y.abs()).sum((-3, -2, -1))) ** 2
     rho = torch.where(var > tiny, cov / var.clamp_min(1e-300).sqrt(), torch.full_like(cov, float("nan")))
+    return ((1.0 - rho.clamp(-1.0, 1.0)) / 2.0).sqrt()
+
+
+def _epic_state_action(r: torch.Tensor, r_ref: torch.Tensor, P: torch.Tensor, g: float) -> torch.Tensor:
+    """:func:`epic_distance` for rewards of ``(s, a)`` without the ``[*, S, A, S']`` tables (the lab maze's are 80 MB
+    for 10 runs). Their canonical form is ``u(s, a) + gamma m(s')`` (a constant dropped), ``m(s) = mean_a R(s, a)``,
+    ``u = R - m(s)``; under the coverage ``U(S) U(A) P`` every moment is a mean over ``(s, a)`` of ``u`` and of ``P``
+    applied to ``m``: ``E[x y] = E[u u'] + gamma E[u (P m')] + gamma E[u' (P m)] + gamma^2 E[P (m m')]``."""
+    S, A = P.shape[0], P.shape[1]
+    Pf = P.reshape(S * A, S)
+
+    def parts(x):
+        m = x.mean(-1)                                                       # [*, S]
+        return (x - m.unsqueeze(-1)).flatten(-2), m                          # u [*, S A], m [*, S]
+
+    def apply(z):                                                            # (P z)(s, a), [*, S A]
+        return z @ Pf.T
+
+    u, m = parts(r)
+    u2, m2 = parts(r_ref)
+    Pm, Pm2 = apply(m), apply(m2)
+    ex, ey = u.mean(-1) + g * Pm.mean(-1), u2.mean(-1) + g * Pm2.mean(-1)
+
+    def second(a, Pb, b, Pa, mb, ma):
+        return (a * b).mean(-1) + g * (a * Pb).mean(-1) + g * (b * Pa).mean(-1) + g * g * apply(ma * mb).mean(-1)
+
+    cov = second(u, Pm2, u2, Pm, m2, m) - ex * ey
+    vx = second(u, Pm, u, Pm, m, m) - ex * ex
+    vy = second(u2, Pm2, u2, Pm2, m2, m2) - ey * ey
+    var = (vx * vy).clamp_min(0.0)
+    scale = (u.abs().mean(-1) + g * m.abs().mean(-1)) * (u2.abs().mean(-1) + g * m2.abs().mean(-1))
+    rho = torch.where(var > 1e-24 * (1.0 + scale) ** 2, cov / var.clamp_min(1e-300).sqrt(),
+                      torch.full_like(cov, float("nan")))
     return ((1.0 - rho.clamp(-1.0, 1.0)) / 2.0).sqrt()

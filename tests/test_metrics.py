@@ -101,6 +101,9 @@ def test_epic_equals_its_definition_and_ignores_shaping_and_scale(tiny_cmdp):
     four = torch.stack([cm.r, r, -cm.r, 2 * cm.r])
     assert four.shape[0] == cm.n_actions
     torch.testing.assert_close(epic_distance(four, cm.r, cm.P, g, sas=False)[:3], batch)
+    # the (s, a) path's moments equal the full [*, S, A, S'] canonical tables'
+    full = epic_distance(four.unsqueeze(-1).expand(*four.shape, cm.n_states), cm.r, cm.P, g, sas=True)
+    torch.testing.assert_close(epic_distance(four, cm.r, cm.P, g, sas=False), full, rtol=0, atol=1e-12)
 
 
 def test_time_to_accuracy_counts_an_undefined_value_as_not_reached():
