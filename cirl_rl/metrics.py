@@ -71,6 +71,12 @@ def best_response_l1(P, nu0, r, mu_E, gamma: float, beta: float) -> torch.Tensor
     return occupancy_l1(occupancy(P, nu0, pi, gamma), mu_E)
 
 
+def _reads_as_sas(r: torch.Tensor, S: int, A: int) -> bool:
+    """Whether ``r`` reads as a reward of ``(s, a, s')``: trailing dims ``(S, A, S)``, and not a lone ``[S, A]``-shaped
+    3-D batch (``sas=None`` in :func:`canonical_reward` and :func:`epic_distance`)."""
+    return r.ndim >= 3 and tuple(r.shape[-3:]) == (S, A, S) and not (r.ndim == 3 and tuple(r.shape[-2:]) == (S, A))
+
+
 def canonical_reward(r, gamma: float, n_states: int, n_actions: int, sas: bool | None = None) -> torch.Tensor:
     """EPIC's canonically shaped reward (Gleave et al., 2021, "Quantifying Differences in Reward Functions", Def. 4.1)
     with uniform ``D_S`` and ``D_A``, ``[*, S, A, S']``::
@@ -86,7 +92,7 @@ def canonical_reward(r, gamma: float, n_states: int, n_actions: int, sas: bool |
     r = as64(r)
     S, A = int(n_states), int(n_actions)
     if sas is None:
-        sas = r.ndim >= 3 and tuple(r.shape[-3:]) == (S, A, S) and not (r.ndim == 3 and tuple(r.shape[-2:]) == (S, A))
+        sas = _reads_as_sas(r, S, A)
     if not sas:
         if tuple(r.shape[-2:]) != (S, A):
             raise ValueError(f"canonical_reward: a reward of (s, a) must be [*, {S}, {A}], got {list(r.shape)}")
@@ -116,7 +122,7 @@ def epic_distance(r, r_ref, P, gamma: float, sas: bool | None = None) -> torch.T
     S, A = P.shape[0], P.shape[1]
     r, r_ref = as64(r), as64(r_ref)
     if sas is None:
-        sas = r.ndim >= 3 and tuple(r.shape[-3:]) == (S, A, S) and not (r.ndim == 3 and tuple(r.shape[-2:]) == (S, A))
+        sas = _reads_as_sas(r, S, A)
     if not sas and r_ref.ndim == 2:
         return _epic_state_action(r, r_ref, P, float(gamma))
     w = P / (S * A)                                                          # coverage weights, sum 1
