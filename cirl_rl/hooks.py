@@ -286,11 +286,13 @@ class ConvergenceHook(Hook):
 
     def state_dict(self) -> dict[str, Any]:
         return {"records": [(i, w.clone(), x.clone()) for i, w, x in self.records],
-                "converged_at": None if self.converged_at is None else self.converged_at.copy()}
+                "converged_at": None if self.converged_at is None else torch.from_numpy(self.converged_at.copy())}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.records = [(int(i), w.clone(), x.clone()) for i, w, x in state.get("records", [])]
         c = state.get("converged_at")
+        if isinstance(c, torch.Tensor):      # saved as a tensor: checkpoints load with weights_only=True
+            c = c.numpy()
         self.converged_at = None if c is None else np.asarray(c, dtype=np.int64).copy()
 
 

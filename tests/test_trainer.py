@@ -443,6 +443,13 @@ def test_convergence_rule_stops_when_w_and_xi_settle(tiny_setup, tmp_path):
     assert (tr.history["occupancy_l1"][-1] < 0.12).all()
     w = [r[1] for r in hook.records]
     assert all(((b - a).abs().sum(-1) <= 0.01 * b.abs().sum(-1)).all() for a, b in zip(w[:-1], w[1:]))
+    # the converged run's checkpoint holds tensors and plain values only: transfer, export and resume read it
+    from cirl_rl.checkpoint import load_checkpoint
+
+    ck = tmp_path / "checkpoint.pt"
+    assert ck.exists()
+    torch.load(ck, weights_only=True)
+    assert load_checkpoint(ck).runs == tr.R
 
 
 def test_convergence_rule_changes_nothing_until_it_stops(tiny_setup, tmp_path):
