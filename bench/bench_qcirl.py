@@ -4,7 +4,7 @@
     python bench/bench_qcirl.py --repeats 9 --iters 2000 --project-iters 4000
 
 Prints the median (over interleaved repeats) wall time per run-iteration of ``CIRLTrainer.step`` on the
-default ``q_cirl`` config (the wall time of one iteration of all R runs divided by R: 20 + 4 exploring
+``q_cirl_implicit`` config, the thesis's free ``Q_r`` (the wall time of one iteration of all R runs divided by R: 20 + 4 exploring
 trajectories x 10 steps per run, IQ-Learn on all 1000 demonstrations, TD on Q_Psi, soft policy
 iteration, sampled occupancy, xi step) and the ratio against the thesis-style loop
 (``bench/thesis_baseline.py::ThesisStyleQCIRL``: per-step rollouts through the registered Gymnasium
@@ -16,7 +16,7 @@ and its ratio. The lean row swaps the env for an inline numpy sampler;
 SGDA-CIRL's default config, in the same interleaving, is the load reference. Evaluation, logging and
 checkpoint hooks are off for these rows: this is the iteration itself.
 
-Then the full default recipe (``python recipes/q_cirl.py``: set-up, 200k iterations with the default
+Then the full recipe of that config (``python recipes/q_cirl.py config=q_cirl_implicit``: set-up, 200k iterations with the default
 evaluation / TensorBoard / checkpoint hooks, outputs and figures) projected from a shorter run with
 the same hooks: set-up + 200k x (loop time per iteration) + the end (summary, figures).
 """
@@ -59,7 +59,7 @@ def time_loop(step, iters: int, cpu: list | None = None) -> float:
 
 
 def make_trainer(world, runs, extra=(), out=None):
-    cfg = load_config("q_cirl", [f"world={world}", f"runs={runs}"] + list(extra))
+    cfg = load_config("q_cirl_implicit", [f"world={world}", f"runs={runs}"] + list(extra))
     cmdp, expert, demos, info = prepare(cfg)
     return CIRLTrainer(cfg, cmdp, expert, demos, out or tempfile.mkdtemp(prefix="cirl_bench_q_")), cmdp, cfg, info
 
@@ -153,7 +153,7 @@ def main(argv=None):
           f"thesis Table 4.1: Q-CIRL {THESIS_MS} ms/iter (x{THESIS_MS / 1e3 / med[10]:.1f} at R=10)", flush=True)
     if args.project_iters:
         p = project_recipe(world, args.project_iters, figures=not args.no_figures)
-        print(f"recipe python recipes/q_cirl.py (10 runs x 200k, default hooks): projected {p['total'] / 60:.1f} min = "
+        print(f"recipe python recipes/q_cirl.py config=q_cirl_implicit (10 runs x 200k, default hooks): projected {p['total'] / 60:.1f} min = "
               f"set-up {p['setup']:.1f} s + 200k x {p['per_iter'] * 1e3:.3f} ms/iter "
               f"({p['per_iter'] * 1e3 / 10:.4f} ms/run-iter with hooks, from {p['iters']} iterations, "
               f"{p['evals']} evaluations) + end {p['end']:.1f} s{' (no figures)' if args.no_figures else ''}", flush=True)

@@ -1,9 +1,9 @@
-"""Q-CIRL (Algorithm 3): IQ-Learn's chi2 objective on Q_r, a constraint critic Q_Psi and the dual step on xi.
+"""Q-CIRL (Algorithm 3): IQ-Learn's objective on Q_r, a constraint critic Q_Psi and the dual step on xi.
 
-    python recipes/q_cirl.py                                  # 10 runs x 200k iterations, 6x6 world
+    python recipes/q_cirl.py                                  # 10 runs, 6x6 world, until converged (a reward head)
+    python recipes/q_cirl.py config=q_cirl_implicit           # the thesis's free Q_r, chi2 (its reward holds the cost)
     python recipes/q_cirl.py config=q_cirl_table_b1           # the thesis's Table B.1
-    python recipes/q_cirl.py config=q_cirl_state_only         # a reward of the state alone
-    python recipes/q_cirl.py loss.q_kwargs.alpha=1.0 optim.eta_q=2   # any key can be overridden
+    python recipes/q_cirl.py config=q_cirl_implicit loss.q_kwargs.alpha=1.0 optim.eta_q=2   # any key can be overridden
 
 The same loop and outputs as recipes/sgda_cirl.py: only the config differs.
 """

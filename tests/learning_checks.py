@@ -150,7 +150,7 @@ def q_cirl_tiny(seed: int = 0) -> list[Margin]:
     setup = tiny_setup(seed)
     cmdp, expert, _ = setup
     with tempfile.TemporaryDirectory() as d:
-        tr = tabular_trainer(setup, "q_cirl", ["max_iter=1500", "hooks.eval_every=500"], d, seed).run()
+        tr = tabular_trainer(setup, "q_cirl_implicit", ["max_iter=1500", "hooks.eval_every=500"], d, seed).run()
     xi = tr.constraint.xi.detach().flatten().numpy()
     br = metrics.best_response_l1(cmdp.P, cmdp.nu0, tr.lagrangian_reward(), expert.mu, cmdp.gamma, tr.beta)
     return [below("occupancy_l1", tr.history["occupancy_l1"][-1], 0.06),
@@ -317,6 +317,20 @@ def gda_l1_cloned_20k(seed: int = 0) -> list[Margin]:
             below("mean occupancy_l1", [np.mean(h["occupancy_l1"][-1])], 0.05)]
 
 
+def q_cirl_default_20k(seed: int = 0) -> list[Margin]:
+    """The Q-CIRL default (a reward head on the state features without the constrained cells) learns its constraint
+    as a constraint: ``xi`` far from 0 in every run (measured 0.55-1.05, the expert's 0.972; the thesis's free
+    ``Q_r``, ``config=q_cirl_implicit``, ends at 0-0.33) and a reward at EPIC 0.013 (the free ``Q_r``: 0.48)."""
+    tr = _run6("q_cirl", ["max_iter=20000", "hooks.eval_every=1000"], seed)
+    h, xi = tr.history, tr.constraint.xi.detach().flatten().numpy()
+    xi_E = float(tr.expert.xi.flatten()[0])
+    return [above("xi / expert's", xi / xi_E, 0.4),
+            below("|median xi / expert's - 1|", [abs(float(np.median(xi)) / xi_E - 1)], 0.2),
+            below("mean epic", [np.mean(h["epic"][-1])], 0.05),
+            below("mean occupancy_l1", [np.mean(h["occupancy_l1"][-1])], 0.03),
+            below("constraint_violation", h["constraint_violation"][-1], 1e-3)]
+
+
 def ppo_transfer(seed: int = 0) -> list[Margin]:
     """PPO (``recipes/sb3_retrain.py``) on a noisy copy of the true state reward in the moved-obstacles world: >= 90 %
     of the target expert's true return with the constraint cost within b + 10 % (about 2 min)."""
@@ -344,5 +358,6 @@ SLOW_CHECKS: dict[str, Callable[[int], list[Margin]]] = {
     "sgda_stale_critic_20k": sgda_stale_critic_20k,
     "gda_default_20k": gda_default_20k,
     "gda_l1_cloned_20k": gda_l1_cloned_20k,
+    "q_cirl_default_20k": q_cirl_default_20k,
     "ppo_transfer": ppo_transfer,
 }

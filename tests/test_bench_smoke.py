@@ -83,3 +83,19 @@ def test_ci_runs_the_readme_test_command():
     cmd = next(line for line in readme.splitlines() if line.startswith("python3 -m venv") and "pytest" in line)
     assert cmd in (ROOT / ".ci" / "run").read_text().splitlines()
     assert ".ci/machine_check.py" in cmd
+
+
+def test_bench_qcirl_identification_names_the_selection_that_loses_xi(capsys):
+    """The known answer on the 6x6 world (exact model): of the rewards that explain the expert, the chi2 term's
+    choice (least squares on mu_E) has xi ~0.19 of the expert's 0.9722, the sparse one (least L1) the expert's own
+    xi and EPIC 0; with the state features the explanations leave one direction that moves xi."""
+    import re
+
+    _load("bench_qcirl_identification").main([])
+    out = capsys.readouterr().out
+    rows = {m.group(1).strip(): (float(m.group(2)), float(m.group(3)))
+            for m in re.finditer(r"^  (.+?)\s+xi\s+([\d.]+) \(.*?EPIC to r_E ([\d.]+)$", out, re.M)}
+    assert abs(rows["least squares on mu_E (IQ-Learn's chi2 term)"][0] - 0.191) < 0.01
+    xi_l1, epic_l1 = rows["least L1, uniform (s, a)"]
+    assert abs(xi_l1 - 0.9722) < 1e-3 and epic_l1 < 1e-3
+    assert "1-dimensional set; 1 of its directions move xi" in out

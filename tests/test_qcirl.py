@@ -31,11 +31,11 @@ def test_loss_q_swaps_between_soft_td_and_iq_learn(tiny_setup, tmp_path):
     q.step()  # one Algorithm 3 iteration through the same loop
     assert q.critic.qvalue.Q.detach().abs().sum() > 0
     with pytest.raises(ConfigError, match="dual.reward"):
-        _trainer(tiny_setup, "q_cirl", ["dual.reward=projected_gradient"], tmp_path)
+        _trainer(tiny_setup, "q_cirl_implicit", ["dual.reward=projected_gradient"], tmp_path)
     with pytest.raises(ConfigError, match=r"loss.q_kwargs.alpah.*did you mean 'loss.q_kwargs.alpha'"):
-        _trainer(tiny_setup, "q_cirl", ["loss.q_kwargs.alpah=1"], tmp_path)
+        _trainer(tiny_setup, "q_cirl_implicit", ["loss.q_kwargs.alpah=1"], tmp_path)
     with pytest.raises(ConfigError, match="loss.q_kwargs"):
-        _trainer(tiny_setup, "q_cirl", ["loss.q_kwargs.second_term=v1"], tmp_path)
+        _trainer(tiny_setup, "q_cirl_implicit", ["loss.q_kwargs.second_term=v1"], tmp_path)
 
 
 def test_state_only_variant_reward_ignores_the_action(tiny_setup, tmp_path):
@@ -126,9 +126,9 @@ def test_a_third_learner_from_stock_torchrl_parts(tiny_setup, tmp_path):
 
 def test_q_cirl_checkpoint_resumes_bit_identically(tiny_setup, tmp_path):
     ov = ["max_iter=60", "hooks.eval_every=30"]
-    full = _trainer(tiny_setup, "q_cirl", ov, tmp_path / "a").run()
-    half = _trainer(tiny_setup, "q_cirl", ["max_iter=30", "hooks.eval_every=30"], tmp_path / "b").run()
-    resumed = _trainer(tiny_setup, "q_cirl", ov, tmp_path / "c")
+    full = _trainer(tiny_setup, "q_cirl_implicit", ov, tmp_path / "a").run()
+    half = _trainer(tiny_setup, "q_cirl_implicit", ["max_iter=30", "hooks.eval_every=30"], tmp_path / "b").run()
+    resumed = _trainer(tiny_setup, "q_cirl_implicit", ov, tmp_path / "c")
     resumed.load_state_dict(half.state_dict())
     resumed.run()
     for a, b in ((full.critic.qvalue.Q, resumed.critic.qvalue.Q), (full.critic.cost_q.Q, resumed.critic.cost_q.Q),
@@ -154,21 +154,22 @@ def test_summary_reports_the_zero_reward_ceiling_and_time_to_accuracy(tmp_path):
 
     root = Path(__file__).resolve().parent.parent
     out = tmp_path / "q"
-    subprocess.run([sys.executable, str(root / "recipes" / "q_cirl.py"), "runs=2", "max_iter=400", "hooks.eval_every=100",
+    subprocess.run([sys.executable, str(root / "recipes" / "q_cirl.py"), "runs=2", "max_iter=2000", "hooks.eval_every=250",
                     "hooks.progress=false", "hooks.tensorboard=false", "output.figures=false", f"output.dir={out}"],
                    check=True, cwd=root, capture_output=True)
     s = json.loads((out / "summary.json").read_text())
     assert s["algorithm"] == "Q-CIRL"
-    assert abs(s["reward_distance_zero_reward"]["value"] - 2.7487) < 1e-3  # the 6x6 world's all-zero reward
-    assert abs(s["reward_distance_state_vector"]["zero_reward"] - 1.3744) < 1e-3
-    assert s["reward_distance_state_action"]["mean"] == s["reward_distance"]["mean"]
+    assert abs(s["reward_distance_zero_reward"]["value"] - 1.3744) < 1e-3  # the 6x6 world's all-zero reward, r[S]
+    assert abs(s["reward_distance_state_action"]["zero_reward"] - 2.7487) < 1e-3  # and over (s, a)
+    # the default's reward is of the state alone (a reward head on state features): scored as a state vector
+    assert s["reward_distance_state_vector"]["mean"] == s["reward_distance"]["mean"]
     t = s["iterations_to_occupancy_l1"]
-    assert t["target"] == 0.058 and t["runs_reached"] == 2 and all(x is not None and x <= 400 for x in t["per_run"])
+    assert t["target"] == 0.058 and t["runs_reached"] == 2 and all(x is not None and x <= 2000 for x in t["per_run"])
     # the shaping-invariant distance beside it, with what its values mean on this world
     e = s["epic"]
     assert 0.6 < e["random_reward"] < 0.8 and e["true_reward_shaped"] < 1e-6 and 0 <= e["mean"] <= 1
     assert s["iterations_to_epic"]["target"] == 0.05 and "epic" in s["iterations_to_accuracy"]["rule"].lower()
-    assert s["iterations_to_reward_distance"]["target"] == 2.687                    # Q-CIRL's, over (s, a)
+    assert s["iterations_to_reward_distance"]["target"] == 0.4048                   # the thesis's, state vector
 
 
 def test_time_to_accuracy_is_stated_in_the_space_of_the_distance(tiny_setup, tmp_path):
@@ -183,10 +184,10 @@ def test_time_to_accuracy_is_stated_in_the_space_of_the_distance(tiny_setup, tmp
 
 
 @pytest.mark.parametrize("config, argv, key", [
-    ("q_cirl", ["loss.q_kwargs.alpah=1"], "loss.q_kwargs.alpha"),
+    ("q_cirl_implicit", ["loss.q_kwargs.alpah=1"], "loss.q_kwargs.alpha"),
     ("sgda_cirl", ["loss.q=dqn"], "collector.write_reward"),
     ("sgda_cirl", ["optim.eta_pi=50"], "optim.eta_pi"),
-    ("q_cirl", ["loss.q=soft_td", "dual.reward=projected_gradient"], "loss.q_kwargs.divergence"),
+    ("q_cirl_implicit", ["loss.q=soft_td", "dual.reward=projected_gradient"], "loss.q_kwargs.divergence"),
     ("q_cirl", ["config=q_cirl_state_only", "dual.reward_kwargs.divergnce=plain"], "dual.reward_kwargs.divergence"),
     ("sgda_cirl", ["dual.constraint=pid", "dual.constraint_kwargs.kpp=1"], "dual.constraint_kwargs.kp"),
     ("sgda_cirl", ["dual.reward=pid", "dual.reward_kwargs.kd=x"], "dual.reward_kwargs.kd"),

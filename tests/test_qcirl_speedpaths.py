@@ -184,7 +184,7 @@ QUIET = ["hooks.tensorboard=false", "hooks.progress=false", "hooks.checkpoint_ev
 def q_trainer(tiny_cmdp, tmp_path_factory):
     expert = make_expert(tiny_cmdp, beta=0.1)
     demos = sample_demonstrations(tiny_cmdp, expert.pi, 300, horizon=40, seed=0, runs=2)
-    cfg = load_config("q_cirl", ["runs=2", "world=tiny", "dtype=float64"] + QUIET)
+    cfg = load_config("q_cirl_implicit", ["runs=2", "world=tiny", "dtype=float64"] + QUIET)
     return CIRLTrainer(cfg, tiny_cmdp, expert, demos, tmp_path_factory.mktemp("q"))
 
 

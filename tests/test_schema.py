@@ -21,7 +21,7 @@ def test_every_shipped_config_is_valid():
     names = sorted(p.stem for p in CONFIG_DIR.glob("*.yaml"))
     training = [n for n in names if yaml.safe_load((CONFIG_DIR / f"{n}.yaml").read_text()).get("base")
                 or n == "sgda_cirl"]
-    assert {"sgda_cirl", "gda_cirl", "q_cirl", "q_cirl_table_b1", "q_cirl_state_only"} <= set(training)
+    assert {"sgda_cirl", "gda_cirl", "q_cirl", "q_cirl_implicit", "q_cirl_table_b1", "q_cirl_state_only"} <= set(training)
     for n in training:
         cfg = load_config(n)
         assert validate(cfg.to_dict()) == cfg.to_dict(), n
@@ -66,9 +66,9 @@ def test_scientific_notation_and_integers_given_as_floats():
 
 
 def test_a_variant_mapping_replaces_its_base_and_one_option_adds(tmp_path):
-    base = load_config("q_cirl")
+    base = load_config("q_cirl_implicit")
     assert base.loss.q_kwargs["alpha"] == 0.5
-    assert load_config("q_cirl", ["loss.q_kwargs.alpha=2"]).loss.q_kwargs == {**base.loss.q_kwargs, "alpha": 2}
+    assert load_config("q_cirl_implicit", ["loss.q_kwargs.alpha=2"]).loss.q_kwargs == {**base.loss.q_kwargs, "alpha": 2}
     assert load_config("q_cirl_state_only").loss.q_kwargs == {}
 
 

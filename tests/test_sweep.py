@@ -107,7 +107,7 @@ def test_per_run_lists_are_checked():
 def test_q_cirl_refuses_the_lists_it_cannot_hold(key):
     from cirl_rl.build import check_config
 
-    cfg = load_config("q_cirl", ["runs=2", f"{key}=[0.1,0.2]"])
+    cfg = load_config("q_cirl_implicit", ["runs=2", f"{key}=[0.1,0.2]"])
     with pytest.raises(ConfigError, match=f"'{key}'.*not supported with loss.q=iq_learn"):
         check_config(cfg)
 

@@ -1,5 +1,5 @@
 # Q-CIRL with the thesis's own hyperparameters (appendix B, Table B.1).
-base: q_cirl
+base: q_cirl_implicit
 config_name: q_cirl_table_b1
 beta: 0.01
 expert:
