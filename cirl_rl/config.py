@@ -148,6 +148,19 @@ def _merge(cfg: dict, over: dict, where: str, prefix: str = "") -> None:
         _set(cfg, f"{prefix}{k}", v, where)
 
 
+def check_no_repeats(overrides) -> None:
+    """A key given twice on the command line is refused (as the YAML and JSON readers refuse a duplicate key):
+    the ConfigError names both."""
+    seen: dict[str, str] = {}
+    for ov in overrides:
+        if "=" not in ov:
+            continue
+        k = ov.split("=", 1)[0].strip()
+        if k in seen:
+            raise ConfigError(f"override '{ov}': key '{k}' is given twice (also '{seen[k]}'); give it once")
+        seen[k] = ov
+
+
 def apply_overrides(cfg: dict, overrides: list[str], schema: bool | None = None) -> dict:
     """Apply ``key.sub=value`` strings (values parsed as YAML) to a copy of ``cfg``, checked against the
     training schema (``schema=True``; default when ``cfg`` has the schema's keys) or the types of ``cfg``'s
@@ -155,6 +168,7 @@ def apply_overrides(cfg: dict, overrides: list[str], schema: bool | None = None)
     if schema is None:
         schema = set(cfg) == set(defaults())
     cfg = copy.deepcopy(cfg)
+    check_no_repeats(overrides)
     for ov in overrides:
         if "=" not in ov:
             raise ConfigError(f"override '{ov}': expected key=value, e.g. runs=10 or optim.eta_q=0.05")

@@ -72,31 +72,58 @@ def _one_line(e: BaseException) -> str:
                 "(field 'dimensions', or a larger 'gridsize'), or lower runs, expert.n_trajectories, "
                 "collector.batch_size")
     if isinstance(e, OSError) and not isinstance(e, InputError):
+        if e.filename is None and e.strerror is None:      # OSError(msg), ConnectionError(msg): its own words
+            msg = " ".join(str(e).split())
+            return f"{type(e).__name__}: {msg}" if msg else type(e).__name__
         where = e.filename or "a file"
         return f"{where}: {e.strerror or type(e).__name__}; check the path and its permissions"
     msg = " ".join(str(e).split())
     return msg or type(e).__name__
 
 
-def run_cli(main, argv, check=None) -> None:
-    """Run a recipe's ``main(argv)``; bad input exits with status 2 and one line ``error: ...`` on stderr.
-
-    ``check(argv)``, if given, runs first: the recipe's light checks of its config, its world and the
-    files they name (:func:`check_training_inputs`), before main imports torch and starts the work, so a
-    bad input answers in a fraction of a second and nothing is written.
-    """
+def _debug(argv: list[str]) -> tuple[list[str], bool]:
+    """``argv`` without ``--debug`` (or ``debug=true``), and whether it was there (or ``CIRL_RL_DEBUG=1``)."""
     import os
 
+    flags = {"--debug", "debug=true", "debug=1"}
+    rest = [a for a in argv if a not in flags]
+    return rest, len(rest) != len(argv) or os.environ.get("CIRL_RL_DEBUG") == "1"
+
+
+def run_cli(main, argv, check=None) -> None:
+    """The one error boundary of every entry point: run ``check(argv)`` then ``main(argv)``.
+
+    * Bad input (:func:`user_errors`: every input error of the package names the file or key) exits with
+      status 2 and one line ``error: ...`` on stderr.
+    * Anything else is a bug of cirl-rl, not of the input: one line ``error: internal error ...`` naming the
+      exception, with a pointer to ``--debug``, and exit status 1. No traceback either way.
+    * ``--debug`` (anywhere in ``argv``; or ``CIRL_RL_DEBUG=1``) lets the exception through, traceback and all.
+
+    ``check(argv)``, if given, runs first: the recipe's light checks of its config, its world and the files
+    they name (:func:`check_training_inputs`), before main imports torch and starts the work, so a bad input
+    answers in a fraction of a second and nothing is written. A ``main`` that returns an ``int`` exits with it.
+    """
+    argv, debug = _debug(list(argv))
     try:
         if check is not None:
             check(argv)
-        main(argv)
-    except (*user_errors(), RuntimeError) as e:
-        memory = isinstance(e, RuntimeError) and ("can't allocate memory" in str(e) or "out of memory" in str(e))
-        if os.environ.get("CIRL_RL_DEBUG") == "1" or (isinstance(e, RuntimeError) and not memory):
+        code = main(argv)
+    except (KeyboardInterrupt, SystemExit):
+        raise
+    except BaseException as e:  # noqa: BLE001 - the boundary: every exception ends in one line
+        if debug:
             raise
-        print(f"error: {_one_line(e)}", file=sys.stderr)
-        raise SystemExit(2) from None
+        memory = isinstance(e, RuntimeError) and ("can't allocate memory" in str(e) or "out of memory" in str(e))
+        if isinstance(e, user_errors()) or memory:
+            print(f"error: {_one_line(e)}", file=sys.stderr)
+            raise SystemExit(2) from None
+        msg = " ".join(str(e).split())[:300]
+        print(f"error: internal error, a bug in cirl-rl rather than in the input: {type(e).__name__}"
+              f"{': ' + msg if msg else ''}; rerun with --debug for the traceback, and please report it",
+              file=sys.stderr)
+        raise SystemExit(1) from None
+    if isinstance(code, int) and not isinstance(code, bool) and code:
+        raise SystemExit(code)
 
 
 def _get(cfg: dict, dotted: str) -> Any:

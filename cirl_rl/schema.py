@@ -51,6 +51,10 @@ def _mapping(doc=""):
     return field(default_factory=dict, metadata={"kind": "mapping", "doc": doc})
 
 
+def _any(default=None, doc=""):
+    return field(default=default, metadata={"kind": "any", "doc": doc})
+
+
 def _section(cls):
     return field(default_factory=cls, metadata={"kind": "section"})
 
@@ -281,6 +285,8 @@ def _as_number(key: str, v: Any, meta: dict) -> Any:
 
 def _check_value(key: str, v: Any, meta: dict) -> Any:
     kind = meta["kind"]
+    if kind == "any":       # checked by the entry point that reads it (e.g. transfer's checkpoints)
+        return v
     if v is None:
         if meta.get("none"):
             return None

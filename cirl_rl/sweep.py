@@ -107,17 +107,63 @@ class SweepSpec:
         return d
 
 
+#: the sweep options' ranges (beside their types in _OPTIONS): (lower bound, inclusive)
+_RANGES = {"seeds": 1, "samples": 1, "sweep_seed": 0, "ray.num_cpus": 1, "asha.grace": 1, "report_every": 1}
+
+
+def _option_value(arg: str, k: str, val):
+    """A sweep option's value, checked as the training schema checks a key: its type (an int option refuses a
+    fraction, every number must be finite) and its range."""
+    import math
+
+    typ = _OPTIONS[k]
+    if typ is bool:
+        if not isinstance(val, bool):
+            raise ConfigError(f"sweep argument '{arg}': {k} expects true/false")
+        return val
+    if val is None:
+        if k in ("out", "resume", "ray.address"):
+            return None
+        raise ConfigError(f"sweep argument '{arg}': {k} needs a value")
+    if typ is str:
+        if not isinstance(val, (str, int, float)) or isinstance(val, bool) or not str(val).strip():
+            raise ConfigError(f"sweep argument '{arg}': {k} expects a name or a path, got {val!r}")
+        return str(val)
+    if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val):
+        raise ConfigError(f"sweep argument '{arg}': {k} expects a finite number, got {val!r}")
+    if typ is int:
+        if not float(val).is_integer():
+            raise ConfigError(f"sweep argument '{arg}': {k} expects a whole number, got {val!r}")
+        val = int(val)
+        if k in _RANGES and val < _RANGES[k]:
+            raise ConfigError(f"sweep argument '{arg}': {k} must be >= {_RANGES[k]}, got {val}")
+        return val
+    val = float(val)
+    if not val > 0:
+        raise ConfigError(f"sweep argument '{arg}': {k} must be > 0, got {val:g}")
+    return val
+
+
 def parse_args(argv: list[str]) -> SweepSpec:
     """``grid.<key>=[v1,v2,...]``, ``random.<key>=[lo,hi]`` (or ``[lo,hi,log|uniform]``, or a list of choices for a
     non-numeric key), the options of :class:`SweepSpec` (``seeds=5``, ``samples=20``, ``metric=...``, ``mode=min``,
     ``out=...``, ``resume=<out>``, ``engine=auto|ray|serial``, ``ray.address=auto``, ``ray.num_cpus=2``, ``asha=true``,
     ``confirm=false``, ``along_r=false``), and any other ``key=value``: an override of the base config."""
+    from .config import check_no_repeats
+
     spec = SweepSpec()
+    check_no_repeats(argv)
+    keys = [a.split("=", 1)[0].strip() for a in argv if "=" in a]
+    if "out" in keys and "output.dir" in keys:
+        raise ConfigError("sweep arguments 'out' and 'output.dir' name the same folder; give one of them")
+    samples_given = False
     for arg in argv:
         if "=" not in arg:
             raise ConfigError(f"sweep argument '{arg}': expected key=value, e.g. grid.optim.eta_w=[0.1,0.3] or seeds=5")
         k, v = arg.split("=", 1)
         k = k.strip()
+        if k == "output.dir":          # the other recipes' name for the output folder: the sweep's out=
+            k = "out"
         try:
             val = yaml.safe_load(v) if v != "" else None
         except yaml.YAMLError:
@@ -132,12 +178,8 @@ def parse_args(argv: list[str]) -> SweepSpec:
                 load_config("sgda_cirl", [f"{key}={json.dumps(val[0])}"])  # raises the unknown-key error
             (spec.grid if kind == "grid" else spec.random)[key] = val
         elif k in _OPTIONS:
-            typ = _OPTIONS[k]
-            if val is not None and typ in (int, float) and (isinstance(val, bool) or not isinstance(val, (int, float))):
-                raise ConfigError(f"sweep argument '{arg}': {k} expects a number")
-            if typ is bool and not isinstance(val, bool):
-                raise ConfigError(f"sweep argument '{arg}': {k} expects true/false")
-            val = typ(val) if val is not None and typ is not bool else val
+            val = _option_value(arg, k, val)
+            samples_given |= k == "samples"
             if k.startswith("ray."):
                 spec.ray[k[4:]] = val
             elif k == "asha.grace":
@@ -154,8 +196,11 @@ def parse_args(argv: list[str]) -> SweepSpec:
         raise ConfigError(f"sweep option 'metric': unknown {spec.metric!r}; choose one of {list(METRICS)}")
     if spec.engine not in ("auto", "ray", "serial"):
         raise ConfigError(f"sweep option 'engine' must be auto, ray or serial, got {spec.engine!r}")
-    if spec.random and spec.samples < 1:
+    if spec.random and not samples_given:
         spec.samples = 10
+    if samples_given and not spec.random:
+        raise ConfigError("sweep option 'samples' counts random.<key> draws, but no key is drawn; add "
+                          "random.<key>=[lo,hi] or drop samples")
     if not spec.grid and not spec.random and spec.resume is None:
         raise ConfigError("a sweep needs at least one swept key: grid.<key>=[...] or random.<key>=[lo,hi]")
     return spec

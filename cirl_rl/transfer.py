@@ -411,23 +411,30 @@ def find_checkpoint(search: str | Path, config_name: str, grid: World | None = N
 
 
 # ---------------------------------------------------------------------------------------------- recipe configs
-def load_recipe_config(path: str | Path, argv: Sequence[str]):
-    """A standalone recipe config (``recipes/configs/transfer.yaml``, ``sb3_retrain.yaml``): the YAML file is
-    the schema and the defaults; ``key.sub=value`` overrides (YAML values) must name keys it has.
+def load_recipe_config(path: str | Path, argv: Sequence[str], schema=None):
+    """A standalone recipe config (``recipes/configs/transfer.yaml``, ``sb3_retrain.yaml``): the YAML file holds
+    the values, ``schema`` (a class of :mod:`cirl_rl.tool_schema`; default: the one named by the file's
+    ``config_name``) what each key may be; ``key.sub=value`` overrides (YAML values) must name keys it has,
+    once each.
 
-    Not the training schema of :mod:`cirl_rl.config`: these recipes read checkpoints, they do not train.
-    Raises :class:`~cirl_rl.config.ConfigError` naming the key, the file and the valid keys.
+    Raises :class:`~cirl_rl.config.ConfigError` naming the key, the file and what would fix it.
     """
     import copy
     import difflib
 
     import yaml
 
-    from .config import Config, ConfigError
+    from . import tool_schema
+    from .config import Config, ConfigError, check_no_repeats
+    from .schema import validate
 
     path = Path(path)
     data = yaml.safe_load(path.read_text()) or {}
+    if schema is None:
+        schema = {"transfer": tool_schema.TransferConfig, "sb3_retrain": tool_schema.SB3RetrainConfig}.get(
+            data.get("config_name"))
     cfg = copy.deepcopy(data)
+    check_no_repeats(argv)
     for ov in argv:
         if "=" not in ov:
             raise ConfigError(f"override '{ov}': expected key=value, e.g. output.dir=outputs/x")
@@ -438,6 +445,8 @@ def load_recipe_config(path: str | Path, argv: Sequence[str]):
             val = raw
         node, parts = cfg, key.strip().split(".")
         for i, p in enumerate(parts):
+            if isinstance(node, dict) and i == len(parts) - 1 and i > 0 and ".".join(parts[:i]) == "algorithms":
+                break                                              # algorithms.<name>={recipe, config}: a new one
             if not isinstance(node, dict) or p not in node:
                 valid = sorted(node) if isinstance(node, dict) else []
                 close = difflib.get_close_matches(p, valid, n=1)
@@ -446,15 +455,13 @@ def load_recipe_config(path: str | Path, argv: Sequence[str]):
                                   f"valid keys here: {valid}")
             if i < len(parts) - 1:
                 node = node[p]
-        old = node[parts[-1]]
-        if isinstance(old, bool) and not isinstance(val, bool):
-            raise ConfigError(f"override '{ov}': key '{key}' of {path.name} expects true/false, got {val!r}")
-        if isinstance(old, (int, float)) and not isinstance(old, bool):
-            try:
-                val = type(old)(float(val)) if not isinstance(val, bool) else None
-            except (TypeError, ValueError):
-                val = None
-            if val is None:
-                raise ConfigError(f"override '{ov}': key '{key}' of {path.name} expects a number")
+        if isinstance(node.get(parts[-1]), dict) and not isinstance(val, dict):
+            raise ConfigError(f"override '{ov}': key '{key}' of {path.name} is a section ({sorted(node[parts[-1]])});"
+                              f" set one of its keys, e.g. {key}.{next(iter(node[parts[-1]]), 'x')}=...")
         node[parts[-1]] = val
-    return Config.wrap(cfg)
+    if schema is None:
+        return Config.wrap(cfg)
+    try:
+        return Config.wrap(validate(cfg, schema))
+    except ConfigError as e:
+        raise ConfigError(f"{path.name} (or its override): {e}") from None

@@ -3,6 +3,9 @@
     python recipes/make_expert.py                                   # 6x6 world, beta 0.1, 1000 x 100
     python recipes/make_expert.py world=envs/lab_maze.json n=2000 horizon=150 out=outputs/expert_lab
 
+Writes into ``out`` (default ``outputs/expert/<world name>``); a folder that already holds demonstrations is
+refused unless ``overwrite=true``.
+
 Solves the entropy-regularised CMDP (eq. 2.1) exactly by dual ascent on xi (checked against the
 LP sanity check, §3.4.1), samples N demonstrations of horizon T through the TorchRL TabularEnv,
 and writes, atomically: <out>/demos.pt (TensorDict + world + fingerprint + config + expert),
@@ -10,61 +13,63 @@ and writes, atomically: <out>/demos.pt (TensorDict + world + fingerprint + confi
 world read) before torch is imported: bad input exits with status 2 and one line, writing nothing.
 """
 
-import math
 import sys
 import time
 from pathlib import Path
 
-from cirl_rl.config import ConfigError, apply_overrides
+from cirl_rl.config import ConfigError
 from cirl_rl.experiment import run_cli, world_of
 from cirl_rl.io import check_output_dir, fmt_num
 from cirl_rl.world import memory_budget
 
-DEFAULTS = {"world": "envs/gridworld_6x6.json", "beta": 0.1, "gamma": None, "n": 1000, "horizon": 100,
-            "seed": 0, "out": "outputs/expert"}
 #: bytes a sampled step takes in the demonstrations TensorDict (17 entries, most of them 8 bytes)
 _STEP_BYTES = 120
 
 
-def _number(cfg: dict, key: str, lo: float, hi: float, integer: bool = False, lo_open: bool = False,
-            hi_open: bool = False) -> float:
-    v = cfg[key]
-    if isinstance(v, str):  # YAML 1.1 reads 1e-3 as a string
-        try:
-            v = float(v)
-        except ValueError:
-            pass
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise ConfigError(f"config key '{key}' expects a number, got {v!r}")
-    if not math.isfinite(v):
-        raise ConfigError(f"config key '{key}' must be a finite number, got {fmt_num(v)}")
-    if integer and not float(v).is_integer():
-        raise ConfigError(f"config key '{key}' expects a whole number, got {fmt_num(v)}")
-    if v < lo or (lo_open and v == lo) or v > hi or (hi_open and v == hi):
-        rng = f"{'>' if lo_open else '>='} {fmt_num(lo)} and {'<' if hi_open else '<='} {fmt_num(hi)}"
-        raise ConfigError(f"config key '{key}' must be {rng}, got {fmt_num(v)}")
-    cfg[key] = int(v) if integer else float(v)
-    return cfg[key]
-
-
 def check(argv: list[str]):
-    """The keys, the world and the output folder, before any heavy import. Returns ``(cfg, world)``."""
-    cfg = apply_overrides(DEFAULTS, argv)
-    _number(cfg, "beta", 0, 1e6, lo_open=True)
-    if cfg["gamma"] is not None:
-        _number(cfg, "gamma", 0, 0.995, lo_open=True)  # as a world file's gamma (cirl_rl.world._GAMMA_MAX)
-    n = _number(cfg, "n", 1, 1e9, integer=True)
-    horizon = _number(cfg, "horizon", 1, 1e9, integer=True)
-    _number(cfg, "seed", 0, 2 ** 62, integer=True)
-    if not isinstance(cfg["out"], str) or not cfg["out"].strip():
-        raise ConfigError(f"config key 'out' expects a folder path, got {cfg['out']!r}")
-    check_output_dir(cfg["out"], "out")
+    """The keys (:class:`cirl_rl.tool_schema.MakeExpertConfig`), the world and the output folder, before any heavy
+    import. Returns ``(cfg, world)``."""
+    from cirl_rl.schema import validate
+    from cirl_rl.tool_schema import MakeExpertConfig
+
+    overwrite = "overwrite=true" in argv
+    argv = [a for a in argv if a != "overwrite=true"]
+    cfg = validate(_overrides(argv), MakeExpertConfig)
+    world = world_of(cfg)
+    if cfg["out"] is None:                            # one folder per world: a second world never overwrites
+        cfg["out"] = str(Path("outputs") / "expert" / Path(cfg["world"]).stem)
+    out = check_output_dir(cfg["out"], "out")
+    if (out / "demos.pt").exists() and not overwrite:
+        raise ConfigError(f"config key 'out': {out} already holds demonstrations (demos.pt); choose another out=, "
+                          f"or add overwrite=true to replace them")
+    n, horizon = cfg["n"], cfg["horizon"]
     need = n * horizon * _STEP_BYTES
     if need > memory_budget():
+        fit = max(memory_budget() // (horizon * _STEP_BYTES), 0)
         raise ConfigError(f"config keys 'n' x 'horizon': {n} x {horizon} demonstration steps need about "
-                          f"{need / 2 ** 30:.3g} GiB, more than the memory available; lower n or horizon")
-    world = world_of(cfg)
+                          f"{need / 2 ** 30:.3g} GiB, more than the memory available; lower n (at most {fit} fit "
+                          f"at this horizon) or horizon")
     return cfg, world
+
+
+def _overrides(argv: list[str]) -> dict:
+    """``key=value`` strings as a mapping (values read as YAML), each key once; unknown keys are refused by the
+    schema."""
+    import yaml
+
+    from cirl_rl.config import check_no_repeats
+
+    check_no_repeats(argv)
+    out = {}
+    for ov in argv:
+        if "=" not in ov:
+            raise ConfigError(f"override '{ov}': expected key=value, e.g. n=1000 or world=envs/lab_maze.json")
+        k, v = ov.split("=", 1)
+        try:
+            out[k.strip()] = yaml.safe_load(v) if v != "" else None
+        except yaml.YAMLError:
+            out[k.strip()] = v
+    return out
 
 
 def main(argv):

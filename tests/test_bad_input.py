@@ -353,7 +353,9 @@ def test_bad_input_exits_2_with_one_line(recipe, build, pattern, made, tmp_path,
         base = [f"out={out}", "n=20", "horizon=20"]
     else:
         base = [f"world={_world(tmp_path)}", f"output.dir={out}", *FAST]
-    code, err, seconds = _run(recipe, base + argv, capfd)
+    given = {a.split("=", 1)[0] for a in argv if "=" in a}
+    base = [a for a in base if a.split("=", 1)[0] not in given]   # a case's key replaces the base's (a key twice
+    code, err, seconds = _run(recipe, base + argv, capfd)          # on the command line is refused)
     lines = [x for x in err.splitlines() if x.strip()]
     assert code == 2, f"exit {code}, stderr: {err[-800:]}"
     assert "Traceback" not in err
