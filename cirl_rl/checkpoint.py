@@ -76,6 +76,12 @@ def _from_data(data: dict, path: Path) -> LoadedCheckpoint:
     if not isinstance(st, dict) or not isinstance(cfg, dict):
         raise InputError(f"{path}: field '{'state' if not isinstance(st, dict) else 'config'}': missing; "
                          f"the file is not a complete cirl-rl checkpoint: pass the checkpoint.pt a recipe wrote")
+    if cfg.get("algorithm") == "sac":   # the kind before the contents: a continuous learner's checkpoint
+        raise InputError(f"{path}: a SAC-CIRL checkpoint (a continuous learner: a neural actor and a reward on "
+                         f"position features), not a tabular one; this command takes a checkpoint of "
+                         f"recipes/sgda_cirl.py, gda_cirl.py or q_cirl.py. A SAC-CIRL checkpoint drives the "
+                         f"simulated robot (recipes/robot_rollout.py checkpoint=...) or resumes "
+                         f"(recipes/sac_cirl.py resume=...)")
     missing = [k for k in _STATE_KEYS if k not in st]
     if missing:
         raise InputError(f"{path}: field 'state': lacks {missing}; the file is not a complete cirl-rl checkpoint: "

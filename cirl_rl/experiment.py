@@ -376,9 +376,20 @@ def check_resume_file(path: str | Path, world: World | None, cfg: dict | None = 
         ck = torch_load(path, "checkpoint")
     except ValueError as e:
         raise ConfigError(f"config key 'resume': {e}") from None
-    if not isinstance(ck, dict) or not isinstance(ck.get("state"), dict) or not isinstance(ck.get("config"), dict):
-        raise ConfigError(f"config key 'resume': {path} is not a cirl-rl training checkpoint (no state/config); "
-                          f"pass the checkpoint.pt a recipe wrote")
+    fmt = ck.get("format", "") if isinstance(ck, dict) else ""
+    if not isinstance(fmt, str) or not fmt.startswith("cirl_rl.checkpoint"):
+        raise ConfigError(f"config key 'resume': {path} is not a cirl-rl training checkpoint (field 'format' is "
+                          f"{fmt!r}); pass the checkpoint.pt a recipe wrote")
+    if not isinstance(ck.get("state"), dict) or not isinstance(ck.get("config"), dict):
+        raise ConfigError(f"config key 'resume': {path} is not a complete cirl-rl training checkpoint (no "
+                          f"state/config); pass the checkpoint.pt a recipe wrote")
+    held = ck["config"].get("algorithm")
+    want = (cfg.get("algorithm") if cfg is not None else None)
+    if held is not None and want is not None and held != want:   # the learner before the world
+        recipe = {"sac": "sac_cirl.py", "gda": "gda_cirl.py", "q": "q_cirl.py", "sgda": "sgda_cirl.py"}.get(held)
+        raise ConfigError(f"config key 'resume': {path} holds a checkpoint of another learner (algorithm "
+                          f"{held!r}, this config trains {want!r})"
+                          + (f"; resume it with recipes/{recipe}" if recipe else ""))
     if ck.get("fingerprint") != fingerprint:
         raise ConfigError(f"config key 'resume': {path} was trained on another world: "
                           f"{_world_difference(ck, world, fingerprint)}; resume with its world= setting")

@@ -1,7 +1,7 @@
 """Export a learned reward as a plain table (``.npz`` and ``.json``), usable without cirl-rl.
 
     python -m cirl_rl.export outputs/sgda_cirl/<stamp>/checkpoint.pt            # -> reward.npz, reward.json beside it
-    python -m cirl_rl.export outputs/.../checkpoint.pt --out exported/ --name sgda
+    python -m cirl_rl.export outputs/.../checkpoint.pt out=exported/ name=sgda   # (--out, --name: the same)
 
 Both files hold the same content:
 
@@ -22,7 +22,6 @@ source world may hold 0 by design (state features without the constrained cells,
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
@@ -31,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from .checkpoint import LoadedCheckpoint, load_checkpoint
-from .io import atomic_write, atomic_write_json
+from .io import atomic_write, atomic_write_json, check_output_dir
 
 __all__ = ["FORMAT", "export_reward", "load_reward_table", "reward_table"]
 
@@ -107,19 +106,33 @@ def load_reward_table(path: str | Path) -> dict[str, np.ndarray]:
     return data
 
 
-def main(argv: list[str] | None = None) -> tuple[Path, Path]:
-    ap = argparse.ArgumentParser(prog="python -m cirl_rl.export", description=__doc__.split("\n")[0])
-    ap.add_argument("checkpoint", help="a training checkpoint.pt")
-    ap.add_argument("--out", default=None, help="output folder (default: the checkpoint's)")
-    ap.add_argument("--name", default="reward", help="file stem (default: reward)")
-    a = ap.parse_args(argv)
-    try:
-        npz, js = export_reward(a.checkpoint, a.out, a.name)
-    except (ValueError, FileNotFoundError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        raise SystemExit(2) from None
+def _main(argv: list[str]) -> tuple[Path, Path]:
+    from .cli import parse_tool_args
+    from .schema import ConfigError
+    from .tool_schema import ExportConfig
+
+    a = parse_tool_args(argv, ExportConfig, tool="python -m cirl_rl.export", positional="checkpoint")
+    if a["checkpoint"] is None:
+        raise ConfigError("python -m cirl_rl.export: give the checkpoint: python -m cirl_rl.export "
+                          "<run>/checkpoint.pt [out=<folder>] [name=reward]")
+    if not a["name"].strip() or any(c in a["name"] for c in "/\\") or a["name"] in (".", ".."):
+        raise ConfigError(f"python -m cirl_rl.export: config key 'name' is a file stem, not a path; got "
+                          f"{a['name']!r}")
+    if a["out"] is not None:
+        check_output_dir(a["out"], "out")
+    npz, js = export_reward(a["checkpoint"], a["out"], a["name"])
     print(f"wrote {npz} and {js}")
     return npz, js
+
+
+def main(argv: list[str] | None = None) -> tuple[Path, Path] | None:
+    """``python -m cirl_rl.export <checkpoint> [out=...] [name=...]`` (``--out``, ``--name`` as aliases), under the
+    one error boundary (:func:`cirl_rl.experiment.run_cli`): bad input exits 2 with one line."""
+    from .experiment import run_cli
+
+    result: list = []
+    run_cli(lambda a: result.append(_main(a)), list(sys.argv[1:] if argv is None else argv))
+    return result[0] if result else None
 
 
 if __name__ == "__main__":

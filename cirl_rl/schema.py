@@ -51,6 +51,10 @@ def _mapping(doc=""):
     return field(default_factory=dict, metadata={"kind": "mapping", "doc": doc})
 
 
+def _pair(default=None, *, integer=False, none=True, doc=""):
+    return field(default=default, metadata={"kind": "pair", "integer": integer, "none": none, "doc": doc})
+
+
 def _any(default=None, doc=""):
     return field(default=default, metadata={"kind": "any", "doc": doc})
 
@@ -298,6 +302,11 @@ def _check_value(key: str, v: Any, meta: dict) -> Any:
                                   f"(or per group of runs)")
             return [_as_number(f"{key}[{i}]", x, meta) for i, x in enumerate(v)]
         return _as_number(key, v, meta)
+    if kind == "pair":      # two finite numbers: a cell (I, J) or a position (x, y) in metres
+        if not isinstance(v, (list, tuple)) or len(v) != 2:
+            raise ConfigError(f"config key '{key}' expects two numbers, e.g. {key}=[7,8], got {v!r}")
+        sub = {"kind": "int" if meta.get("integer") else "float"}
+        return [_as_number(f"{key}[{i}]", x, sub) for i, x in enumerate(v)]
     if kind == "bool":
         if not isinstance(v, bool):
             raise ConfigError(f"config key '{key}' expects true/false, got {v!r}")

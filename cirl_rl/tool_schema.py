@@ -11,9 +11,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .schema import _any, _bool, _mapping, _num, _section, _str, _strlist
+from .schema import _any, _bool, _mapping, _num, _pair, _section, _str, _strlist
 
-__all__ = ["MakeExpertConfig", "SB3RetrainConfig", "TransferConfig"]
+__all__ = ["ExportConfig", "MakeExpertConfig", "RobotRolloutConfig", "SB3RetrainConfig", "TransferConfig"]
 
 
 @dataclass
@@ -113,3 +113,36 @@ class MakeExpertConfig:
     horizon: int = _num(100, ge=1, le=10**9, integer=True)
     seed: int = _num(0, ge=0, le=2**62, integer=True)
     out: str | None = _str(None, none=True, doc="null: outputs/expert/<world name>")
+
+
+@dataclass
+class RobotRolloutConfig:
+    """``recipes/robot_rollout.py``: ``key=value`` (``start=[7,8]``), or the old ``--flags`` (``--start 7 8``)."""
+    checkpoint: str | None = _str(None, none=True, doc="a training checkpoint, or demonstrations holding an expert")
+    world: str | None = _str(None, none=True, doc="null: the checkpoint's world")
+    start: list | None = _pair(None, integer=True, doc="start cell [I, J]")
+    start_xy: list | None = _pair(None, doc="start position [x, y], metres (continuous checkpoints)")
+    out: str | None = _str(None, none=True, doc="output folder")
+    overwrite: bool = _bool(False, doc="replace a previous rollout in out")
+    run: int = _num(0, ge=0, le=10**5, integer=True)
+    mode: str | None = _str(None, choices=("mpc", "wheels"), none=True)
+    sample: bool = _bool(False)
+    max_steps: int | None = _num(None, ge=1, le=10**7, integer=True, none=True)
+    max_time: float | None = _num(None, gt=0, le=10**6, none=True)
+    lookahead: int | None = _num(None, ge=0, le=1000, integer=True, none=True)
+    yaw: float = _num(0.0, ge=-100, le=100, doc="initial heading, rad")
+    seed: int = _num(0, ge=0, le=2**31 - 1, integer=True)
+    drop: float = _num(0.0, ge=0, lt=1, doc="fraction of pose messages lost")
+    jitter: float = _num(0.0, ge=0, le=10, doc="maximal pose delay, s")
+    max_pose_age: float = _num(0.5, gt=0, le=60, doc="stale-pose limit, s")
+    no_wheel_noise: bool = _bool(False)
+    benign: bool = _bool(False)
+    no_bag: bool = _bool(False)
+
+
+@dataclass
+class ExportConfig:
+    """``python -m cirl_rl.export``: ``checkpoint=<path>`` (or the path alone), ``out=``, ``name=``."""
+    checkpoint: str | None = _str(None, none=True, doc="a training checkpoint.pt")
+    out: str | None = _str(None, none=True, doc="output folder (null: the checkpoint's)")
+    name: str = _str("reward", doc="file stem")

@@ -24,10 +24,10 @@ ticks (default 600, 60 s) and ``--max-time`` seconds. ``--mode mpc`` and ``--sam
 
 from __future__ import annotations
 
-import argparse
 import shutil
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 ROOT = Path(__file__).resolve().parents[1]
 for p in (ROOT, ROOT / "robot"):  # run from a checkout without installing anything
@@ -42,39 +42,76 @@ from cirl_rl_robot.rollout import RolloutConfig
 from cirl_rl_robot.safety import SafetyConfig
 from cirl_rl_robot.sim import SimModel, WheelNoise, run_sim_rollout
 
+from cirl_rl.config import ConfigError
 from cirl_rl.io import atomic_write_json
-from cirl_rl.world import WorldError, load_world
+from cirl_rl.world import load_world
 
 
-def parse(argv=None) -> argparse.Namespace:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--checkpoint", required=True, type=Path,
-                    help="training checkpoint, or a demonstrations file holding an expert policy")
-    ap.add_argument("--world", type=Path, default=None, help="world file (default: the checkpoint's world)")
-    ap.add_argument("--start", type=int, nargs=2, metavar=("I", "J"), default=None, help="start cell")
-    ap.add_argument("--start-xy", type=float, nargs=2, metavar=("X", "Y"), default=None,
-                    help="start position in metres (continuous checkpoints only)")
-    ap.add_argument("--out", required=True, type=Path, help="output folder")
-    ap.add_argument("--run", type=int, default=0, help="run of a multi-run checkpoint")
-    ap.add_argument("--mode", choices=("mpc", "wheels"), default=None,
-                    help="mpc (default): one-cell goals to the (simulated) MPC; wheels: built-in controller on "
-                         "cmd_vel. Continuous checkpoints always run in wheel mode")
-    ap.add_argument("--sample", action="store_true", help="sample pi(.|s) instead of the greedy action")
-    ap.add_argument("--max-steps", type=int, default=None,
-                    help="step limit: cell moves (tabular, default 100) or 10 Hz ticks (continuous, default 600)")
-    ap.add_argument("--max-time", type=float, default=None, help="time limit, s (continuous checkpoints only)")
-    ap.add_argument("--lookahead", type=int, default=None,
-                    help="ticks of the commanded twist the supervisor checks ahead (continuous only, default 2)")
-    ap.add_argument("--yaw", type=float, default=0.0, help="initial heading, rad")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--drop", type=float, default=0.0, help="fraction of pose messages lost")
-    ap.add_argument("--jitter", type=float, default=0.0, help="maximal pose delay, s")
-    ap.add_argument("--max-pose-age", type=float, default=0.5, help="stale-pose limit, s")
-    ap.add_argument("--no-wheel-noise", action="store_true")
-    ap.add_argument("--benign", action="store_true",
-                    help="a server that honours cancels and a motor watchdog, instead of the lab's stack")
-    ap.add_argument("--no-bag", action="store_true", help="do not write the ROS 2 bag")
-    return ap.parse_args(argv)
+def parse(argv=None) -> SimpleNamespace:
+    """The options (:class:`cirl_rl.tool_schema.RobotRolloutConfig`) as ``key=value`` or the ``--flags`` above,
+    checked for type and range; ``checkpoint`` and ``out`` are required, the start is a cell or a position."""
+    from cirl_rl.cli import parse_tool_args
+    from cirl_rl.tool_schema import RobotRolloutConfig
+
+    cfg = parse_tool_args(list(sys.argv[1:] if argv is None else argv), RobotRolloutConfig, tool="robot_rollout")
+    for key in ("checkpoint", "out"):
+        if cfg[key] is None:
+            raise ConfigError(f"robot_rollout: config key '{key}' is required: give {key}=<path> (or --{key} <path>)")
+    if (cfg["start"] is None) == (cfg["start_xy"] is None):
+        raise ConfigError("robot_rollout: give the start as start=[I,J] (--start I J, a cell) or start_xy=[X,Y] "
+                          "(--start-xy X Y, metres, continuous checkpoints)")
+    a = SimpleNamespace(**cfg)
+    a.checkpoint, a.out = Path(a.checkpoint), Path(a.out)
+    a.world = None if a.world is None else Path(a.world)
+    _check_out(a.out, a.overwrite)
+    return a
+
+
+def _check_out(out: Path, overwrite: bool) -> None:
+    """``out`` is a folder that holds no earlier rollout, unless ``overwrite``."""
+    from cirl_rl.io import check_output_dir
+
+    check_output_dir(out, "out")
+    done = [n for n in ("summary.json", "trajectory.pt", "config.json") if (out / n).exists()]
+    if done and not overwrite:
+        raise ConfigError(f"config key 'out': {out} already holds a rollout ({', '.join(done)}); choose another "
+                          f"out=, or add overwrite=true to replace it")
+
+
+def check_start_cell(world, cell: tuple[int, int], how: str) -> None:
+    """A start on a constrained cell (a wall of the lab maze) or on an exit is refused, naming which: an exit is
+    absorbing (nothing to drive), and a constrained start pays the cost before the policy acts."""
+    i, j = cell
+    if not (0 <= i < world.shape[0] and 0 <= j < world.shape[1]):
+        raise ConfigError(f"{how} lies outside the {world.shape[0]}x{world.shape[1]} grid of {world.source}; give a "
+                          f"cell I in [0, {world.shape[0]}), J in [0, {world.shape[1]})")
+    s = world.state_index(i, j)
+    if world.exit_mask()[s]:
+        raise ConfigError(f"{how} is on an exit, cell ({i}, {j}) of {world.source}; exits are absorbing, start on a "
+                          f"free cell")
+    hit = [k for k, on in zip(world.constraint_ids, world.constraint_masks()[s]) if on]
+    if hit:
+        raise ConfigError(f"{how} is on cell ({i}, {j}), constrained by {hit} in {world.source}; start on a free "
+                          f"cell")
+
+
+def check_start_xy(world, x: float, y: float, how: str) -> None:
+    """A start position: on the map, and in no constrained or exit cell, nor on the edge of one (a point on a
+    cell boundary touches every cell around it)."""
+    import math
+
+    x0, x1, y0, y1 = world.bounds
+    if world.metres_to_cell(x, y) is None:
+        raise ConfigError(f"{how} lies off the map of {world.source}: x in [{x0:g}, {x1:g}], y in [{y0:g}, {y1:g}] m")
+    g, eps = world.gridsize, 1e-9 * world.gridsize
+    fi, fj = (x - world.origin[0]) / g + 0.5, (y - world.origin[1]) / g + 0.5
+    cis = {math.floor(fi + d) for d in (-eps, eps)}
+    cjs = {math.floor(fj + d) for d in (-eps, eps)}
+    for i in sorted(cis):
+        for j in sorted(cjs):
+            if 0 <= i < world.shape[0] and 0 <= j < world.shape[1]:
+                check_start_cell(world, (i, j), how + (f" (it touches cell ({i}, {j}))"
+                                                       if len(cis) * len(cjs) > 1 else ""))
 
 
 def _is_continuous(path: Path) -> bool:
@@ -87,14 +124,22 @@ def _is_continuous(path: Path) -> bool:
 
 
 def _fail(msg: str) -> int:
-    print(f"error: {msg}", file=sys.stderr)
-    return 2
+    raise ConfigError(msg)
 
 
 def main(argv=None) -> int:
+    """``python recipes/robot_rollout.py ...`` under the one error boundary: the exit status (2: bad input)."""
+    from cirl_rl.experiment import run_cli
+
+    try:
+        run_cli(_main, list(sys.argv[1:] if argv is None else argv))
+    except SystemExit as e:
+        return int(e.code or 0)
+    return 0
+
+
+def _main(argv) -> int:
     a = parse(argv)
-    if (a.start is None) == (a.start_xy is None):
-        return _fail("give the start as --start I J (a cell) or --start-xy X Y (metres, continuous checkpoints)")
     if a.checkpoint.is_file() and _is_continuous(a.checkpoint):
         return main_continuous(a)
     bad = [f for f, v in (("--start-xy", a.start_xy), ("--max-time", a.max_time), ("--lookahead", a.lookahead))
@@ -104,18 +149,11 @@ def main(argv=None) -> int:
                      f"holds a tabular policy")
     a.mode = a.mode or "mpc"
     a.max_steps = 100 if a.max_steps is None else a.max_steps
-    try:
-        world = load_world(a.world) if a.world is not None else None
-        lp = load_robot_policy(a.checkpoint, world, run=a.run)
-    except (WorldError, ValueError, FileNotFoundError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    world = load_world(a.world) if a.world is not None else None
+    lp = load_robot_policy(a.checkpoint, world, run=a.run)
     world = world or lp.world
     start = tuple(a.start)
-    if not (0 <= start[0] < world.shape[0] and 0 <= start[1] < world.shape[1]):
-        print(f"error: --start {start[0]} {start[1]} lies outside the {world.shape[0]}x{world.shape[1]} grid of "
-              f"{world.source}; give a cell I in [0, {world.shape[0]}), J in [0, {world.shape[1]})", file=sys.stderr)
-        return 2
+    check_start_cell(world, start, f"--start {start[0]} {start[1]}")
     cfg = RolloutConfig(mode=a.mode, greedy=not a.sample, max_steps=a.max_steps, timing=MoveTiming(),
                         safety=SafetyConfig(max_pose_age=a.max_pose_age))
     a.out.mkdir(parents=True, exist_ok=True)
@@ -142,7 +180,7 @@ def main(argv=None) -> int:
     return _report(a, summary, traj, "steps")
 
 
-def _simulate(a: argparse.Namespace, world, source: str, model, run, bag_meta: dict):
+def _simulate(a: SimpleNamespace, world, source: str, model, run, bag_meta: dict):
     """Open the rollout's bag (unless ``--no-bag``), ``run(bag)`` the simulated rollout, close the bag; returns the
     result and the agent's summary with the recipe's common fields."""
     bag = None
@@ -165,7 +203,7 @@ def _simulate(a: argparse.Namespace, world, source: str, model, run, bag_meta: d
     return res, summary
 
 
-def _report(a: argparse.Namespace, summary: dict, traj: Path, unit: str) -> int:
+def _report(a: SimpleNamespace, summary: dict, traj: Path, unit: str) -> int:
     """Write ``summary.json``, print the outcome; 1 if the trajectory could not be written."""
     stop = summary["stop"]
     atomic_write_json(a.out / "summary.json", summary)
@@ -178,7 +216,7 @@ def _report(a: argparse.Namespace, summary: dict, traj: Path, unit: str) -> int:
     return 0
 
 
-def main_continuous(a: argparse.Namespace) -> int:
+def main_continuous(a: SimpleNamespace) -> int:
     """The continuous path: a SAC-CIRL actor in wheel mode on the simulated Jetbot."""
     from cirl_rl_robot.continuous import ContinuousConfig, run_sim_continuous
 
@@ -192,26 +230,18 @@ def main_continuous(a: argparse.Namespace) -> int:
         bad.append("--sample (samples pi(.|s) of a tabular policy; the robot runs the actor's deterministic mode)")
     if bad:
         return _fail(f"{a.checkpoint} is a continuous checkpoint; not for continuous policies: " + "; ".join(bad))
-    try:
-        world = load_world(a.world) if a.world is not None else None
-        pol = load_continuous_policy(a.checkpoint, world, run=a.run)
-        cfg = ContinuousConfig(max_steps=600 if a.max_steps is None else a.max_steps, max_time=a.max_time,
-                               lookahead_ticks=2 if a.lookahead is None else a.lookahead,
-                               safety=SafetyConfig(max_pose_age=a.max_pose_age))
-    except (WorldError, ValueError, FileNotFoundError) as e:
-        return _fail(str(e))
+    world = load_world(a.world) if a.world is not None else None
+    pol = load_continuous_policy(a.checkpoint, world, run=a.run)
+    cfg = ContinuousConfig(max_steps=600 if a.max_steps is None else a.max_steps, max_time=a.max_time,
+                           lookahead_ticks=2 if a.lookahead is None else a.lookahead,
+                           safety=SafetyConfig(max_pose_age=a.max_pose_age))
     world = world or pol.world
     if a.start_xy is not None:
         start = (float(a.start_xy[0]), float(a.start_xy[1]))
-        if world.metres_to_cell(*start) is None:
-            x0, x1, y0, y1 = world.bounds
-            return _fail(f"--start-xy {start[0]:g} {start[1]:g} lies off the map of {world.source}: x in "
-                         f"[{x0:g}, {x1:g}], y in [{y0:g}, {y1:g}] m")
+        check_start_xy(world, *start, f"--start-xy {start[0]:g} {start[1]:g}")
     else:
         i, j = a.start
-        if not (0 <= i < world.shape[0] and 0 <= j < world.shape[1]):
-            return _fail(f"--start {i} {j} lies outside the {world.shape[0]}x{world.shape[1]} grid of {world.source}; "
-                         f"give a cell I in [0, {world.shape[0]}), J in [0, {world.shape[1]})")
+        check_start_cell(world, (i, j), f"--start {i} {j}")
         start = tuple(float(c) for c in world.cell_to_metres(i, j))
     a.out.mkdir(parents=True, exist_ok=True)
     options = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(a).items()}

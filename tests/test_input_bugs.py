@@ -124,7 +124,8 @@ def test_the_size_limit_follows_the_memory_budget(monkeypatch):
 
 
 def test_vectorised_transition_law_matches_the_moves(lab_world):
-    w = world_from_dict({**lab_world.to_dict(), "actions": [[0, 1], [2, 0], [0, 0], [-1, -3]]}, source="moves")
+    w = world_from_dict({**lab_world.to_dict(), "actions": [[0, 1], [2, 0], [0, 0], [-1, -3]],
+                        "allow_jumps": True}, source="moves")
     P = w.transition_matrix()
     exits = w.exit_mask()
     for s in range(w.n_states):
