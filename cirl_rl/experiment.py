@@ -180,8 +180,11 @@ def check_training_inputs(argv: list[str], default_config: str = "sgda_cirl") ->
     Cheap (no torch, a few milliseconds), and the same checks main makes, so an input error answers
     before any work starts and before anything is written. Raises the error main would raise.
     """
+    from .cost import check_cost
+
     cfg = load_config(default_config, argv)
     world = world_of(cfg)
+    check_cost(cfg, world)                      # memory the sizes imply, before anything is allocated
     input_file(cfg, "expert.demos", "demonstrations file")
     input_file(cfg, "resume", "training checkpoint")
     output_dir_for(cfg)
