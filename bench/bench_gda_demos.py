@@ -48,7 +48,8 @@ def main(argv=None) -> None:
     ap.add_argument("--iters", type=int, default=100_000)
     ap.add_argument("--runs", type=int, default=10)
     ap.add_argument("--extra", nargs="*", default=[], help="config overrides for gda_cirl")
-    ap.add_argument("--fig", default=str(ROOT / "docs" / "figures" / "gda_l2_demos.png"))
+    ap.add_argument("--fig", default=str(ROOT / "outputs" / "bench_gda_demos" / "gda_l2_demos.png"),
+                    help="where the figure goes (docs/figures/gda_l2_demos.png is the tracked copy: pass it to update it)")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     fig = Figure(figsize=(6.4, 3.8), layout="constrained")

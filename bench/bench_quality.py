@@ -6,7 +6,7 @@
 
 Runs the recipes with their default configs (plus --extra overrides), then prints the mean ± std
 over runs of each metric of summary.json, the occupancy L1 at 20 000 iterations from the
-evaluation history, and whether each target is met. Outputs go to outputs/bench_quality/.
+evaluation history, and whether each target is met. Outputs go to outputs/bench_quality/<timestamp>/.
 """
 
 from __future__ import annotations
@@ -76,7 +76,8 @@ def main():
         if args.table_b1:
             jobs.append(("GDA-CIRL L2 (Table B.1)", "gda_cirl", ["config=gda_cirl_table_b1_l2"], "gda"))
     for title, cfg, ov, kind in jobs:
-        out = ROOT / "outputs" / "bench_quality" / f"{cfg}{'_' + ov[0].split('=')[1] if ov else ''}"
+        stamp = time.strftime("%Y%m%d-%H%M%S")           # a fresh folder per run: a second run never collides
+        out = ROOT / "outputs" / "bench_quality" / stamp / f"{cfg}{'_' + ov[0].split('=')[1] if ov else ''}"
         t = time.perf_counter()
         summary = run_recipe(ov + args.extra + [f"output.dir={out}", "hooks.progress=false"], default_config=cfg)
         print(f"[{title}: {time.perf_counter() - t:.0f} s wall]")

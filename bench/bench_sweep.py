@@ -129,6 +129,11 @@ def part_ray(seeds: int, max_iter: int, keep: bool) -> None:
     """4 trials (collector.explore_batch, a layout key: cannot ride along R) x ``seeds`` seeds: the sweep on Ray
     Tune (num_cpus = this machine's CPUs) against the same trials one after the other in one process; then each
     Ray trial's summary.json against its serial twin (the same config run alone)."""
+    from cirl_rl.sweep import ray_available
+
+    if not ray_available():
+        print("part ray: skipped, Ray Tune is not installed (it is an optional extra: pip install -e \".[sweep]\")")
+        return
     out = Path(tempfile.mkdtemp(prefix="cirl_sweep_bench_"))
     common = ["grid.collector.explore_batch=[0,2,4,8]", f"seeds={seeds}", f"max_iter={max_iter}",
               "hooks.eval_every=500", "hooks.tensorboard=false", "output.figures=false", "confirm=false",
