@@ -69,11 +69,58 @@ def _fits(cfg: Any, world: World, term: str, budget: float, terms: dict[str, flo
     return [(k, v) for k, v in out if v >= 1]
 
 
+#: bytes of one replay-buffer transition of SAC-CIRL (observation, next observation, action, reward, flags, and
+#: TorchRL's storage of the nested keys), on the high side
+TRANSITION_BYTES = 256
+#: float32 copies of each network's weights SAC holds (actor, two critics, their targets, Adam's two moments)
+NET_COPIES = 12
+
+
+def estimate_memory_sac(cfg: Any) -> dict[str, float]:
+    """SAC-CIRL's large allocations: the replay buffers and the networks, by the key that sizes each."""
+    R, sac = int(cfg["runs"]), cfg["sac"]
+    hidden, depth = int(sac["hidden"]), int(sac["depth"])
+    return {"sac.buffer_size": TRANSITION_BYTES * float(R) * int(sac["buffer_size"]),
+            "sac.hidden": 4.0 * NET_COPIES * R * max(depth, 1) * hidden * hidden,
+            "sac.batch_size": 4.0 * 64 * R * int(sac["batch_size"]) * max(hidden, 1)}
+
+
+def _with(cfg: Any, section: str, key: str, value: int) -> dict:
+    """A shallow copy of ``cfg`` with ``cfg[section][key] = value``."""
+    out = dict(cfg)
+    out[section] = {**dict(cfg[section]), key: value}
+    return out
+
+
+def _bisect(ok, hi: int) -> int:
+    """The largest ``v`` in ``[0, hi]`` with ``ok(v)`` (``ok`` monotone, ``ok(0)`` assumed)."""
+    lo = 0
+    while lo < hi:
+        mid = (lo + hi + 1) // 2
+        if ok(mid):
+            lo = mid
+        else:
+            hi = mid - 1
+    return lo
+
+
 def check_cost(cfg: Any, world: World) -> dict[str, float]:
     """Refuse a run that cannot fit in memory, naming the key and the largest value that fits; returns the
-    estimate otherwise. Continuous learners (``algorithm: sac``) size their replay buffers themselves."""
+    estimate otherwise."""
     if cfg.get("algorithm") == "sac":
-        return {}
+        terms = estimate_memory_sac(cfg)
+        need, budget = sum(terms.values()), float(memory_budget())
+        if need > budget:
+            key = max(terms, key=terms.get)
+            field_name = key.split(".")[1]
+            fit = _bisect(lambda v: sum(estimate_memory_sac(_with(cfg, "sac", field_name, v)).values()) <= budget,
+                          int(cfg["sac"][field_name]))
+            raise ConfigError(f"config key '{key}': the run needs about {need / 2 ** 30:.3g} GiB (replay buffers "
+                              f"{terms['sac.buffer_size'] / 2 ** 30:.3g} GiB, networks {terms['sac.hidden'] / 2 ** 30:.3g}"
+                              f" GiB), more than the {budget / 2 ** 30:.3g} GiB of memory available"
+                              + (f"; at most {key}={fit} fits with the rest unchanged" if fit >= 1 else
+                                 "; lower runs"))
+        return terms
     terms = estimate_memory(cfg, world)
     need, budget = sum(terms.values()), float(memory_budget())
     if need <= budget:

@@ -183,6 +183,12 @@ def check_training_inputs(argv: list[str], default_config: str = "sgda_cirl") ->
     from .cost import check_cost
 
     cfg = load_config(default_config, argv)
+    base = load_config(default_config, [])
+    if (cfg.algorithm == "sac") != (base.algorithm == "sac"):     # the learner family the recipe runs
+        name = next((a.split("=", 1)[1] for a in argv if a.startswith("config=")), cfg.get("config_name"))
+        recipe = "recipes/sac_cirl.py" if cfg.algorithm == "sac" else "recipes/sgda_cirl.py (gda_cirl.py, q_cirl.py)"
+        raise ConfigError(f"config '{name}' trains algorithm {cfg.algorithm!r}, which this recipe does not (it runs "
+                          f"{base.algorithm!r}); run it with {recipe}")
     world = world_of(cfg)
     check_cost(cfg, world)                      # memory the sizes imply, before anything is allocated
     input_file(cfg, "expert.demos", "demonstrations file")
