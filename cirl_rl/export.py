@@ -88,13 +88,23 @@ def export_reward(checkpoint: str | Path | LoadedCheckpoint, out: str | Path | N
 
 def load_reward_table(path: str | Path) -> dict[str, np.ndarray]:
     """Read an exported table (``.npz`` or ``.json``) back as numpy arrays; ``reward`` is ``[R, S, A]``."""
+    import zipfile
+
+    from .io import InputError, load_json_text, read_text
+
     path = Path(path)
     if path.suffix == ".npz":
-        with np.load(path, allow_pickle=False) as z:
-            data = {k: z[k] for k in z.files}
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                data = {k: z[k] for k in z.files}
+        except FileNotFoundError:
+            raise InputError(f"{path}: no such reward table; check the path") from None
+        except (zipfile.BadZipFile, EOFError, ValueError, OSError, KeyError) as e:
+            raise InputError(f"{path}: not a readable .npz reward table ({type(e).__name__}: it is truncated or not an "
+                             f"archive); export it again with python -m cirl_rl.export") from None
         fmt = str(data.get("format", ""))
     elif path.suffix == ".json":
-        raw = json.loads(path.read_text())
+        raw = load_json_text(read_text(path, "reward table"), str(path))
         fmt = raw.get("format", "") if isinstance(raw, dict) else ""
         data = {k: np.asarray(v) for k, v in raw.items() if k not in ("world", "conventions", "source_checkpoint",
                                                                        "config_name", "iterations", "format")}
@@ -102,6 +112,8 @@ def load_reward_table(path: str | Path) -> dict[str, np.ndarray]:
         raise ValueError(f"{path}: not a reward table; pass the .npz or .json that cirl_rl.export wrote")
     if fmt != FORMAT:
         raise ValueError(f"{path}: field 'format' is {fmt!r}, not {FORMAT!r}; pass a file that cirl_rl.export wrote")
+    if "reward" not in data:
+        raise InputError(f"{path}: field 'reward' is missing; export it again with python -m cirl_rl.export")
     data["reward"] = np.asarray(data["reward"], dtype=np.float64)
     return data
 
