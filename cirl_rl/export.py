@@ -22,7 +22,6 @@ source world may hold 0 by design (state features without the constrained cells,
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 from typing import Any
