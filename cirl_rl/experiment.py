@@ -81,13 +81,13 @@ def _one_line(e: BaseException) -> str:
     return msg or type(e).__name__
 
 
-def _debug(argv: list[str]) -> tuple[list[str], bool]:
-    """``argv`` without ``--debug`` (or ``debug=true``), and whether it was there (or ``CIRL_RL_DEBUG=1``)."""
+def _flag(argv: list[str], name: str, env: str) -> tuple[list[str], bool]:
+    """``argv`` without ``--<name>`` (or ``<name>=true``), and whether it was there (or the variable ``env`` is 1)."""
     import os
 
-    flags = {"--debug", "debug=true", "debug=1"}
+    flags = {f"--{name}", f"{name}=true", f"{name}=1"}
     rest = [a for a in argv if a not in flags]
-    return rest, len(rest) != len(argv) or os.environ.get("CIRL_RL_DEBUG") == "1"
+    return rest, len(rest) != len(argv) or os.environ.get(env) == "1"
 
 
 def run_cli(main, argv, check=None) -> None:
@@ -98,15 +98,23 @@ def run_cli(main, argv, check=None) -> None:
     * Anything else is a bug of cirl-rl, not of the input: one line ``error: internal error ...`` naming the
       exception, with a pointer to ``--debug``, and exit status 1. No traceback either way.
     * ``--debug`` (anywhere in ``argv``; or ``CIRL_RL_DEBUG=1``) lets the exception through, traceback and all.
+    * ``--check`` (or ``CIRL_RL_CHECK=1``) runs ``check`` alone: the inputs are read and checked, nothing runs and
+      nothing is written; exit 0 and ``inputs ok`` when they pass.
 
     ``check(argv)``, if given, runs first: the recipe's light checks of its config, its world and the files
     they name (:func:`check_training_inputs`), before main imports torch and starts the work, so a bad input
     answers in a fraction of a second and nothing is written. A ``main`` that returns an ``int`` exits with it.
     """
-    argv, debug = _debug(list(argv))
+    argv, debug = _flag(list(argv), "debug", "CIRL_RL_DEBUG")
+    argv, check_only = _flag(argv, "check", "CIRL_RL_CHECK")
     try:
         if check is not None:
             check(argv)
+        if check_only:
+            if check is None:
+                raise ConfigError("--check: this entry point has no separate input check; run it without --check")
+            print("inputs ok")
+            return
         code = main(argv)
     except (KeyboardInterrupt, SystemExit):
         raise

@@ -117,7 +117,8 @@ def load_reward_table(path: str | Path) -> dict[str, np.ndarray]:
     return data
 
 
-def _main(argv: list[str]) -> tuple[Path, Path]:
+def _check(argv: list[str]) -> dict:
+    """The arguments, the output folder and the checkpoint's kind, before anything is written (``--check``)."""
     from .cli import parse_tool_args
     from .schema import ConfigError
     from .tool_schema import ExportConfig
@@ -131,6 +132,12 @@ def _main(argv: list[str]) -> tuple[Path, Path]:
                           f"{a['name']!r}")
     if a["out"] is not None:
         check_output_dir(a["out"], "out")
+    load_checkpoint(a["checkpoint"])
+    return a
+
+
+def _main(argv: list[str]) -> tuple[Path, Path]:
+    a = _check(argv)
     npz, js = export_reward(a["checkpoint"], a["out"], a["name"])
     print(f"wrote {npz} and {js}")
     return npz, js
@@ -142,7 +149,7 @@ def main(argv: list[str] | None = None) -> tuple[Path, Path] | None:
     from .experiment import run_cli
 
     result: list = []
-    run_cli(lambda a: result.append(_main(a)), list(sys.argv[1:] if argv is None else argv))
+    run_cli(lambda a: result.append(_main(a)), list(sys.argv[1:] if argv is None else argv), check=_check)
     return result[0] if result else None
 
 

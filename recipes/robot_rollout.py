@@ -114,6 +114,24 @@ def check_start_xy(world, x: float, y: float, how: str) -> None:
                                                        if len(cis) * len(cjs) > 1 else ""))
 
 
+def check(argv) -> SimpleNamespace:
+    """The options, the checkpoint and its world, and the start (``--check`` stops here; main does it again)."""
+    from cirl_rl.io import torch_load
+    from cirl_rl.world import world_from_dict
+
+    a = parse(argv)
+    data = torch_load(a.checkpoint, "policy checkpoint or demonstrations file")
+    world = load_world(a.world) if a.world is not None else (
+        world_from_dict(data["world"], source=f"{a.checkpoint}[world]")
+        if isinstance(data, dict) and isinstance(data.get("world"), dict) else None)
+    if world is not None:
+        if a.start is not None:
+            check_start_cell(world, tuple(a.start), f"--start {a.start[0]} {a.start[1]}")
+        else:
+            check_start_xy(world, *a.start_xy, f"--start-xy {a.start_xy[0]:g} {a.start_xy[1]:g}")
+    return a
+
+
 def _is_continuous(path: Path) -> bool:
     from cirl_rl.continuous.policy_io import is_continuous_checkpoint
 
@@ -132,7 +150,7 @@ def main(argv=None) -> int:
     from cirl_rl.experiment import run_cli
 
     try:
-        run_cli(_main, list(sys.argv[1:] if argv is None else argv))
+        run_cli(_main, list(sys.argv[1:] if argv is None else argv), check=check)
     except SystemExit as e:
         return int(e.code or 0)
     return 0

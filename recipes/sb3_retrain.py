@@ -31,6 +31,7 @@ from cirl_rl.envs.reward_wrapper import LagrangeCallback, LearnedRewardWrapper, 
 from cirl_rl.experiment import run_cli
 from cirl_rl.export import export_reward, load_reward_table
 from cirl_rl.io import atomic_write_json, atomic_write_text
+from cirl_rl.world import load_world
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -76,9 +77,22 @@ def make_model(cfg, env, out: Path):
     raise ConfigError(f"config key 'algo': unknown {cfg.algo!r}; choose ppo or dqn")
 
 
+def check(argv: list[str]):
+    """The config (typed, ranged), the target world and a named reward file, before any work (``--check``)."""
+    cfg = transfer.load_recipe_config(ROOT / "recipes" / "configs" / "sb3_retrain.yaml", argv)
+    load_world(cfg.world)
+    if cfg.reward:
+        p = Path(cfg.reward)
+        if p.suffix in (".npz", ".json"):
+            load_reward_table(p)
+        else:
+            load_checkpoint(p)
+    return cfg
+
+
 def main(argv: list[str]) -> dict:
     t0 = time.perf_counter()
-    cfg = transfer.load_recipe_config(ROOT / "recipes" / "configs" / "sb3_retrain.yaml", argv)
+    cfg = check(argv)
     if cfg.algo not in ("ppo", "dqn"):
         raise ConfigError(f"config key 'algo': unknown {cfg.algo!r}; choose ppo or dqn")
     if int(cfg.total_timesteps) <= 0 or int(cfg.run) < 0:
@@ -145,7 +159,7 @@ def main(argv: list[str]) -> dict:
 
 if __name__ == "__main__":
     try:
-        run_cli(main, sys.argv[1:])
+        run_cli(main, sys.argv[1:], check=check)
     except transfer.TransferError as e:
         print(f"error: {e}", file=sys.stderr)
         raise SystemExit(2) from None

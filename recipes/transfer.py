@@ -88,10 +88,22 @@ def check_config(cfg) -> None:
                           f"got {cfg.algorithms!r}")
 
 
-def main(argv: list[str]) -> dict:
-    t0 = time.perf_counter()
+def check(argv: list[str]):
+    """The config (typed, ranged) and the files it names, before any work (``--check`` stops here)."""
     cfg = transfer.load_recipe_config(ROOT / "recipes" / "configs" / "transfer.yaml", argv)
     check_config(cfg)
+    for w in cfg.worlds:
+        load_world(w)
+    given = cfg.checkpoints
+    for p in ([given] if isinstance(given, str) else list(given.values()) if isinstance(given, dict)
+              else list(given) if isinstance(given, list) else []):
+        load_checkpoint(p)
+    return cfg
+
+
+def main(argv: list[str]) -> dict:
+    t0 = time.perf_counter()
+    cfg = check(argv)
     torch.set_num_threads(int(cfg.threads))
     out = output_dir_for(cfg)
     out.mkdir(parents=True, exist_ok=True)
@@ -246,7 +258,7 @@ def write_figures(cfg, out, results, policies, wnames, algs, worlds, points):
 
 if __name__ == "__main__":
     try:
-        run_cli(main, sys.argv[1:])
+        run_cli(main, sys.argv[1:], check=check)
     except transfer.TransferError as e:
         print(f"error: {e}", file=sys.stderr)
         raise SystemExit(2) from None

@@ -1,0 +1,173 @@
+"""The commands the documentation shows still run (issue #20): every ``python recipes/<recipe>.py ...`` and
+``python -m cirl_rl.export ...`` line of the README, ``docs/``, the recipes' docstrings and the configs' comments
+is checked with ``--check`` (the entry point reads and checks every input, then stops: nothing runs, nothing is
+written), from the checkout's root as a new user would type it.
+
+A path that names the output of a prior step (``outputs/.../checkpoint.pt``, ``runs/x/...``, ``<stamp>``,
+``robot_demos.pt``) is replaced by a file of the same kind made here; a command that needs what CI does not have
+(a Ray cluster, a recorded ROS 2 bag) is left out and says so in its own words (``ray.address=auto``, ``.../bag``).
+A key the code no longer has, a config that is gone, a value out of range: the test names the file and the line.
+"""
+
+import importlib.util
+import re
+import shlex
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "recipes"))
+
+SOURCES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")), *sorted((ROOT / "recipes").glob("*.py")),
+           *sorted((ROOT / "recipes" / "configs").glob("*.yaml"))]
+COMMAND = re.compile(r"python (recipes/[a-z_0-9]+\.py|-m cirl_rl\.export)((?:[ \t]+[^\s|`\"#)]+)*)")
+#: what CI cannot provide: left out (the docs say what they need next to them)
+NEEDS = {"ray.address=": "a Ray cluster", "/bag": "a recorded ROS 2 bag", "best.yaml": "a finished sweep"}
+
+
+def doc_commands() -> list[tuple[str, str]]:
+    """``(where, command)`` for every documented recipe command, its continuation lines joined."""
+    out = []
+    for path in SOURCES:
+        lines = path.read_text().splitlines()
+        for n, line in enumerate(lines):
+            for m in COMMAND.finditer(line):
+                text = m.group(0)
+                k = n
+                while line.rstrip().endswith("\\") and k + 1 < len(lines) and m.end() >= len(line.rstrip()) - 1:
+                    k += 1
+                    line = lines[k]
+                    text = text.rstrip("\\ ") + " " + COMMAND.sub("", line).strip().split("#")[0].rstrip("\\ `")
+                out.append((f"{path.relative_to(ROOT)}:{n + 1}", text.strip()))
+    return out
+
+
+def _placeholder(arg: str) -> bool:
+    return any(p in arg for p in ("...", "<", "{", "runs/x", "outputs/x", "lab_v8", "sac_cirl_final", "runs/sac/",
+                                  "robot_demos.pt", "outputs/sac_cirl/", "outputs/a/", "outputs/b/", "envs/my.json"))
+
+
+@pytest.fixture(scope="module")
+def made(tmp_path_factory):
+    """The outputs of the prior steps the commands name: a tabular checkpoint of the 6x6 world and one of the lab
+    maze, a SAC-CIRL checkpoint, demonstrations, an exported reward table."""
+    from sgda_cirl import main
+
+    from cirl_rl.export import export_reward
+
+    tmp = tmp_path_factory.mktemp("docs")
+    fast = ["runs=1", "max_iter=2", "expert.n_trajectories=20", "expert.horizon=20", "hooks.progress=false",
+            "hooks.tensorboard=false", "output.figures=false", "hooks.eval_every=1", "expert.cloned_transitions=2000"]
+    main([f"output.dir={tmp / 'g6'}", *fast])
+    main(["world=envs/lab_maze.json", f"output.dir={tmp / 'lab'}", *fast])
+    spec = importlib.util.spec_from_file_location("docs_robot_continuous",
+                                                  ROOT / "tests" / "robot" / "test_robot_continuous.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    from cirl_rl.world import load_world
+
+    sac = mod._continuous_checkpoint(tmp / "sac.pt", load_world(ROOT / "envs" / "gridworld_6x6.json"))
+    npz, _ = export_reward(tmp / "g6" / "checkpoint.pt", tmp / "export", "reward")
+    return {"g6": tmp / "g6" / "checkpoint.pt", "lab": tmp / "lab" / "checkpoint.pt", "sac": sac, "npz": npz,
+            "demos": ROOT / "tests" / "data" / "demos_6x6.pt", "tmp": tmp}
+
+
+def _substitute(argv: list[str], made, tmp: Path) -> list[str]:
+    """Each placeholder path replaced by a file of its kind; output folders moved under ``tmp``."""
+    lab = any("lab_maze" in a for a in argv)
+    out = []
+    for i, a in enumerate(argv):
+        key, eq, val = a.partition("=")
+        value = val if eq else a
+        prev = argv[i - 1] if i else ""
+        if _placeholder(value) or prev in ("--out", "--checkpoint") or key in ("output.dir", "out"):
+            if prev == "--out" or key in ("output.dir", "out"):
+                value = str(tmp / f"out{i}")
+            elif "sac" in value:
+                value = str(made["sac"])
+            elif value.endswith(".npz"):
+                value = str(made["npz"])
+            elif value.endswith("demos.pt"):
+                value = str(made["demos_file"])
+            elif value.endswith(".pt"):
+                value = str(made["lab"] if lab else made["g6"])
+            elif value.endswith(".json"):                 # the user's own world
+                value = str(ROOT / "envs" / "gridworld_6x6.json")
+            elif value.startswith("[") and value.endswith("]"):   # a list of checkpoints
+                n = value.count(",") + 1
+                value = "[" + ",".join([str(made["g6"])] * n) + "]"
+        out.append(f"{key}={value}" if eq else value)
+    return out
+
+
+def _run_check(entry: str, argv: list[str], capfd) -> tuple[int, str]:
+    from cirl_rl.experiment import check_training_inputs, run_cli
+
+    capfd.readouterr()
+    code = 0
+    try:
+        if entry == "-m cirl_rl.export":
+            from cirl_rl.export import main
+            main(argv + ["--check"])
+        else:
+            name = Path(entry).stem
+            spec = importlib.util.spec_from_file_location(f"docs_{name}", ROOT / entry)
+            mod = importlib.util.module_from_spec(spec)
+            spec.loader.exec_module(mod)
+            if name == "robot_rollout":
+                code = mod.main(argv + ["--check"])
+            elif name in ("sgda_cirl", "gda_cirl", "q_cirl", "sac_cirl"):
+                run_cli(lambda a: None, argv + ["--check"], check=lambda a: check_training_inputs(a, name))
+            else:
+                run_cli(mod.main, argv + ["--check"], check=mod.check)
+    except SystemExit as e:
+        code = e.code
+    cap = capfd.readouterr()
+    return code, cap.err + cap.out
+
+
+COMMANDS = doc_commands()
+
+
+def test_the_docs_show_commands_of_every_recipe():
+    shown = {Path(c.split()[1]).stem for _, c in COMMANDS if c.split()[1].startswith("recipes/")}
+    assert {"sgda_cirl", "gda_cirl", "q_cirl", "sac_cirl", "make_expert", "transfer", "sb3_retrain", "sweep",
+            "robot_rollout"} <= shown
+    assert len(COMMANDS) >= 60
+
+
+@pytest.mark.parametrize("where,command", COMMANDS, ids=[w for w, _ in COMMANDS])
+def test_a_documented_command_passes_its_input_checks(where, command, made, tmp_path, capfd, monkeypatch):
+    need = next((why for pat, why in NEEDS.items() if pat in command), None)
+    if need or re.search(r"\s\.\.\.(\s|$)", command):
+        pytest.skip(f"{where}: needs {need or 'the arguments it elides (...)'}")
+    monkeypatch.chdir(ROOT)
+    monkeypatch.setenv("CIRL_RL_CACHE", str(tmp_path / "cache"))
+    made = {**made, "demos_file": _demos(made)}
+    parts = shlex.split(re.sub(r"\[[^\]=]*--[^\]]*\]", " ", command))   # [--optional args] of a synopsis
+    if parts[1] == "-m" and len(parts) == 3:
+        pytest.skip(f"{where}: names the command, gives no arguments")
+    entry = parts[1] if parts[1] != "-m" else "-m cirl_rl.export"
+    argv = _substitute(parts[2:] if parts[1] != "-m" else parts[3:], made, tmp_path)
+    code, text = _run_check(entry, argv, capfd)
+    assert code == 0 and "inputs ok" in text, f"{where}: `{command}` -> exit {code}: {text.strip()[-400:]}"
+
+
+def _demos(made) -> Path:
+    """Demonstrations of the lab maze (the robot commands train on recorded lab demonstrations)."""
+    p = made["tmp"] / "robot_demos.pt"
+    if not p.exists():
+        import torch
+
+        from cirl_rl.cmdp import TabularCMDP
+        from cirl_rl.demos import save_demonstrations
+        from cirl_rl.experiment import sample_demonstrations
+        from cirl_rl.world import load_world
+
+        world = load_world(ROOT / "envs" / "lab_maze.json")
+        cmdp = TabularCMDP.from_world(world)
+        pi = torch.full((cmdp.n_states, cmdp.n_actions), 1.0 / cmdp.n_actions, dtype=torch.float64)
+        save_demonstrations(p, sample_demonstrations(cmdp, pi, 5, 10, seed=0), world)
+    return p
