@@ -383,9 +383,25 @@ def spearman(x, y) -> float:
 
 
 # ---------------------------------------------------------------------------------------------- checkpoints
+_SIZE_KEYS = ("runs", "max_iter", "seed")
+
+
+def overridden_sizes(config: dict, config_name: str) -> dict[str, tuple]:
+    """The keys among ``runs``, ``max_iter`` and ``seed`` in which a checkpoint's saved config differs from the named
+    config's own values (a smoke run: ``runs=2 max_iter=500``): ``{key: (saved, the config's)}``."""
+    from .config import ConfigError, load_config
+
+    try:
+        base = load_config(config_name).to_dict()
+    except (ConfigError, OSError, ValueError):
+        return {}
+    return {k: (config.get(k), base.get(k)) for k in _SIZE_KEYS if config.get(k) != base.get(k)}
+
+
 def find_checkpoint(search: str | Path, config_name: str, grid: World | None = None) -> Path | None:
-    """The checkpoint under ``search`` (any depth) of the config ``config_name`` on ``grid``'s grid:
-    the one with the most iterations, the newest among those. None when there is none."""
+    """The checkpoint under ``search`` (any depth) of the config ``config_name`` on ``grid``'s grid: a run with the
+    config's own sizes (``runs``, ``max_iter``, ``seed``) before one with overridden sizes (a smoke run), then the
+    one with the most iterations, the newest among those. None when there is none."""
     from .io import torch_load
 
     best, key = None, None
@@ -404,7 +420,7 @@ def find_checkpoint(search: str | Path, config_name: str, grid: World | None = N
                 check_same_grid(world_from_dict(data["world"]), grid)
             except TransferError:
                 continue
-        k = (int(data["state"].get("iteration", 0)), p.stat().st_mtime)
+        k = (not overridden_sizes(cfg, config_name), int(data["state"].get("iteration", 0)), p.stat().st_mtime)
         if key is None or k > key:
             best, key = p, k
     return best

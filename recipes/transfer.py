@@ -60,7 +60,7 @@ def resolve_checkpoints(cfg, grid, source_world: str, out: Path) -> dict[str, tu
         p = transfer.find_checkpoint(ROOT / cfg.search if not Path(cfg.search).is_absolute() else cfg.search,
                                      spec["config"], grid)
         if p is not None:
-            found[name] = (p, f"latest run of config {spec['config']} under {cfg.search}/")
+            found[name] = (p, _describe(p, spec["config"], cfg.search))
         else:
             print(f"{name}: no checkpoint of config {spec['config']} under {cfg.search}/; training one briefly "
                   f"({int(cfg.train.runs)} runs x {int(cfg.train.max_iter)} iterations)", flush=True)
@@ -68,6 +68,19 @@ def resolve_checkpoints(cfg, grid, source_world: str, out: Path) -> dict[str, tu
                                                  int(cfg.train.max_iter), int(cfg.train.runs), ROOT),
                            f"trained now: config {spec['config']}, {int(cfg.train.max_iter)} iterations")
     return found
+
+
+def _describe(path: Path, config_name: str, search: str) -> str:
+    """What an implicit choice picked: its config, runs and iterations, and whether its sizes are the config's."""
+    ck = load_checkpoint(path)
+    what = f"found under {search}/: config {config_name}"
+    over = transfer.overridden_sizes(ck.config.to_dict() if hasattr(ck.config, "to_dict") else dict(ck.config),
+                                     config_name)
+    if over:
+        shown = ", ".join(f"{k}={a} (the config's {b})" for k, (a, b) in over.items())
+        return (what + f"; NOTE: not the config's own sizes ({shown}), the only run of that config found: pass "
+                       f"checkpoints= to choose, or train it with its recipe")
+    return what + " with the config's own sizes"
 
 
 def check_config(cfg) -> None:

@@ -192,6 +192,28 @@ def test_find_checkpoint_takes_the_longest_run_of_the_config(tmp_path, source):
     assert transfer.find_checkpoint(tmp_path, "q_cirl", source) is None
 
 
+def test_find_checkpoint_prefers_the_configs_own_sizes_to_a_smoke_run(tmp_path, source):
+    """A smoke run (runs=2 max_iter=500 on the command line) is taken only when nothing else of the config is
+    there, and the choice says so; a run with the config's own runs, max_iter and seed wins, even if it stopped
+    earlier (converged)."""
+    from cirl_rl.config import load_config
+
+    r = _learned_like(TabularCMDP.from_world(source).r, runs=2)
+    own = load_config("sgda_cirl_l1_nonneg").to_dict()
+    smoke = _fake_checkpoint(tmp_path / "smoke" / "checkpoint.pt", source, r, "sgda_cirl_l1_nonneg", 500)
+    data = torch.load(smoke, weights_only=True)
+    data["config"].update(runs=2, max_iter=500, seed=own["seed"])
+    torch.save(data, smoke)
+    assert transfer.find_checkpoint(tmp_path, "sgda_cirl_l1_nonneg", source) == smoke       # the only one
+    assert set(transfer.overridden_sizes(data["config"], "sgda_cirl_l1_nonneg")) == {"runs", "max_iter"}
+    full = _fake_checkpoint(tmp_path / "full" / "checkpoint.pt", source, r, "sgda_cirl_l1_nonneg", 300)
+    data = torch.load(full, weights_only=True)
+    data["config"].update(runs=own["runs"], max_iter=own["max_iter"], seed=own["seed"])
+    torch.save(data, full)
+    assert transfer.find_checkpoint(tmp_path, "sgda_cirl_l1_nonneg", source) == full
+    assert transfer.overridden_sizes(data["config"], "sgda_cirl_l1_nonneg") == {}
+
+
 def test_recipe_writes_summary_table_and_figures(tmp_path, source):
     sys.path.insert(0, str(ROOT / "recipes"))
     import transfer as recipe  # recipes/transfer.py
