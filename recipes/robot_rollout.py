@@ -121,9 +121,11 @@ def check(argv) -> SimpleNamespace:
 
     a = parse(argv)
     data = torch_load(a.checkpoint, "policy checkpoint or demonstrations file")
-    world = load_world(a.world) if a.world is not None else (
-        world_from_dict(data["world"], source=f"{a.checkpoint}[world]")
-        if isinstance(data, dict) and isinstance(data.get("world"), dict) else None)
+    held = data.get("world") if isinstance(data, dict) else None
+    held = world_from_dict(held, source=f"{a.checkpoint}[world]") if isinstance(held, dict) else None
+    world = load_world(a.world) if a.world is not None else held
+    if world is not None and held is not None and world.fingerprint() != held.fingerprint():
+        world = None       # another world: the policy loader names both (main), before any start is read
     if world is not None:
         if a.start is not None:
             check_start_cell(world, tuple(a.start), f"--start {a.start[0]} {a.start[1]}")

@@ -98,12 +98,22 @@ def tiny_setup(seed: int = 0):
     return _SETUPS[seed]
 
 
+def merged(*groups) -> list[str]:
+    """``key=value`` lists joined, a later group's key replacing an earlier one's (the command line refuses a key
+    given twice; a check's own settings override the shared defaults)."""
+    out: dict[str, str] = {}
+    for g in groups:
+        for a in g:
+            out[a.split("=", 1)[0]] = a
+    return list(out.values())
+
+
 def tabular_trainer(setup, name: str, overrides: list[str], out, seed: int = 0):
     from cirl_rl.config import load_config
     from cirl_rl.trainer import CIRLTrainer
 
     cmdp, expert, demos = setup
-    cfg = load_config(name, ["runs=2", "world=tiny", f"seed={seed}", threads()] + QUIET + overrides)
+    cfg = load_config(name, merged(["runs=2", "world=tiny", f"seed={seed}", threads()], QUIET, overrides))
     return CIRLTrainer(cfg, cmdp, expert, demos, out)
 
 
@@ -219,8 +229,8 @@ def sac_trainer(world: Path, out: Path, *extra: str, seed: int = 0):
     from cirl_rl.continuous.experiment import prepare_continuous
     from cirl_rl.trainer import CIRLTrainer
 
-    cfg = load_config("sac_cirl", [f"world={world}", *SAC_ARGS, f"output.dir={out}", f"seed={seed}",
-                                   f"expert.seed={1000 + seed}", threads(), *extra])
+    cfg = load_config("sac_cirl", merged([f"world={world}", *SAC_ARGS, f"output.dir={out}", f"seed={seed}",
+                                          f"expert.seed={1000 + seed}", threads()], extra))
     cmdp, expert, demos, info = prepare_continuous(cfg)
     return CIRLTrainer(cfg, cmdp, expert, demos, out), info
 
@@ -275,7 +285,7 @@ def _run6(name: str, overrides: list[str], seed: int):
     from cirl_rl.experiment import prepare
     from cirl_rl.trainer import CIRLTrainer
 
-    cfg = load_config(name, QUIET + [f"seed={seed}", f"expert.seed={1000 + seed}", threads()] + overrides)
+    cfg = load_config(name, merged(QUIET, [f"seed={seed}", f"expert.seed={1000 + seed}", threads()], overrides))
     cmdp, expert, demos, _ = prepare(cfg)
     with tempfile.TemporaryDirectory() as d:
         return CIRLTrainer(cfg, cmdp, expert, demos, d).run()

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from learning_checks import SAC_ARGS, TINY_ROOM, assert_margins, sac_margins, sac_trainer, train_sac_tiny
+from learning_checks import SAC_ARGS, TINY_ROOM, assert_margins, merged, sac_margins, sac_trainer, train_sac_tiny
 from tensordict import TensorDict
 
 from cirl_rl.config import ConfigError, load_config
@@ -216,8 +216,8 @@ def test_recipe_writes_its_outputs(tiny_world, tmp_path):
     sys.modules["sac_cirl_recipe"] = mod
     spec.loader.exec_module(mod)
     out = tmp_path / "run"
-    summary = mod.main([f"world={tiny_world}", *ARGS, "max_iter=300", "hooks.eval_every=150",
-                        "sac.init_random_frames=100", f"output.dir={out}"])
+    summary = mod.main(merged([f"world={tiny_world}", *ARGS], ["max_iter=300", "hooks.eval_every=150",
+                                                               "sac.init_random_frames=100", f"output.dir={out}"]))
     for f in ("summary.json", "config.yaml", "checkpoint.pt", "reward_map.png", "trajectories.png",
               "training_curves.png"):
         assert (out / f).exists(), f

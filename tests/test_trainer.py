@@ -4,7 +4,7 @@ bit-identically, and swaps pieces from the config."""
 import numpy as np
 import pytest
 import torch
-from learning_checks import assert_margins, gda_tiny, sgda_tiny
+from learning_checks import assert_margins, gda_tiny, merged, sgda_tiny
 from tensordict import TensorDict
 from torchrl.objectives import LossModule
 
@@ -20,7 +20,7 @@ QUIET = ["hooks.tensorboard=false", "hooks.progress=false", "hooks.checkpoint_ev
 
 def _trainer(setup, name, overrides, tmp_path):
     cmdp, expert, demos = setup
-    cfg = load_config(name, ["runs=2", "world=tiny"] + QUIET + overrides)
+    cfg = load_config(name, merged(["runs=2", "world=tiny"], QUIET, overrides))
     return CIRLTrainer(cfg, cmdp, expert, demos, tmp_path)
 
 
