@@ -189,6 +189,39 @@ def check_options(key: str, cls, kwargs: dict, skip: int = 0) -> None:
             hint = f"; did you mean '{key}.{close[0]}'?" if close else ""
             raise ConfigError(f"config key '{key}.{k}': {cls.__name__} has no option {k!r}{hint} "
                               f"Options: {sorted(params)}")
+        _check_option_type(f"{key}.{k}", params[k], kwargs[k])
+
+
+def _check_option_type(key: str, param: inspect.Parameter, v) -> None:
+    """A piece's option has the type of its constructor's default (or annotation): true/false for a flag, a
+    finite number for a float, a whole number for an int, a name for a string. ``None`` where the default is."""
+    import math
+
+    ann = param.annotation if isinstance(param.annotation, str) else getattr(param.annotation, "__name__", "")
+    d = param.default
+    optional = d is None or "None" in ann
+    if v is None:
+        if optional:
+            return
+        raise ConfigError(f"config key '{key}' needs a value (null is not allowed here)")
+    kind = ("bool" if isinstance(d, bool) or ann.startswith("bool") else
+            "int" if (isinstance(d, int) and not isinstance(d, bool)) or ann.startswith("int") else
+            "float" if isinstance(d, float) or ann.startswith("float") else
+            "str" if isinstance(d, str) or ann.startswith("str") else None)
+    if kind == "bool" and not isinstance(v, bool):
+        raise ConfigError(f"config key '{key}' expects true/false, got {v!r}")
+    if kind in ("int", "float"):
+        if isinstance(v, (list, tuple)) and "list" not in ann and "Sequence" not in ann and "Tensor" not in ann:
+            raise ConfigError(f"config key '{key}' expects a number, got {v!r}")
+        if not isinstance(v, (list, tuple)):
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise ConfigError(f"config key '{key}' expects a number, got {v!r}")
+            if not math.isfinite(v):
+                raise ConfigError(f"config key '{key}' must be a finite number, got {v!r}")
+            if kind == "int" and not float(v).is_integer():
+                raise ConfigError(f"config key '{key}' expects a whole number, got {v!r}")
+    if kind == "str" and not isinstance(v, str):
+        raise ConfigError(f"config key '{key}' expects a name, got {v!r}")
 
 
 def check_dual_options(cfg) -> None:

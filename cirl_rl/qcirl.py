@@ -25,7 +25,7 @@ import torch
 from tensordict import TensorDict
 
 from .config import Config, ConfigError
-from .critics import CRITICS, BuildContext, Critic, CriticSpec, check_options, make_qvalue
+from .critics import CRITICS, BuildContext, Critic, CriticSpec, check_options, config_errors, make_qvalue
 from .modules import ConstraintTerm, TabularCostQ
 from .objectives._discount import numpy_view
 from .objectives.constraint_q import ConstraintQLoss
@@ -275,7 +275,8 @@ def _cost_critic(ctx: BuildContext, log_pi):
         return None, None
     cost_q = TabularCostQ(ctx.R, cmdp.n_states, cmdp.n_actions, K, dtype=ctx.dtype)
     opts = {"normalise": cfg.loss.q_normalise, **cfg.loss.constraint_q_kwargs}
-    constraint_q = ConstraintQLoss(cost_q, log_pi, cmdp.Psi.to(ctx.dtype), terminal=cmdp.terminal, **opts)
+    with config_errors("loss.constraint_q_kwargs"):
+        constraint_q = ConstraintQLoss(cost_q, log_pi, cmdp.Psi.to(ctx.dtype), terminal=cmdp.terminal, **opts)
     constraint_q.make_value_estimator(gamma=cmdp.gamma)
     return cost_q, constraint_q
 
