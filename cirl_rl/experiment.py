@@ -134,6 +134,13 @@ def run_cli(main, argv, check=None) -> None:
         raise SystemExit(code)
 
 
+def announce(cfg: Config) -> None:
+    """The run's first line, before the heavy imports and the set-up (torch, the LP check, the expert, the
+    demonstrations take seconds on a cold cache): what runs, on what, for how long at most."""
+    print(f"{cfg.get('config_name') or 'run'}: {int(cfg.runs)} runs, at most {int(cfg.max_iter)} iterations, world "
+          f"{cfg.world}; setting up ...", flush=True)
+
+
 def _get(cfg: dict, dotted: str) -> Any:
     node: Any = cfg
     for p in dotted.split("."):
@@ -206,6 +213,7 @@ def check_training_inputs(argv: list[str], default_config: str = "sgda_cirl") ->
 
 
 __all__ = [
+    "announce",
     "check_resume_file",
     "check_training_inputs",
     "first_episode_mask",

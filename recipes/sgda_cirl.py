@@ -13,6 +13,7 @@ import sys
 
 from cirl_rl.config import load_config
 from cirl_rl.experiment import (
+    announce,
     check_training_inputs,
     output_dir_for,
     prepare,
@@ -25,10 +26,11 @@ from cirl_rl.experiment import (
 
 
 def main(argv: list[str], default_config: str = "sgda_cirl") -> dict:
+    cfg = load_config(default_config, argv)                  # YAML + key=value overrides
+    announce(cfg)                                            # the first line, before the seconds of set-up
     from cirl_rl.build import check_config
     from cirl_rl.trainer import CIRLTrainer  # torch and TorchRL: after run_cli checked the inputs
 
-    cfg = load_config(default_config, argv)                  # YAML + key=value overrides
     check_config(cfg, world_of(cfg).gamma)                   # loss, step and option names: before any work
     out = output_dir_for(cfg)
     cmdp, expert, demos, info = prepare(cfg)                 # world, LP sanity check, expert, demonstrations
