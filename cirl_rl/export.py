@@ -133,6 +133,11 @@ def _check(argv: list[str]) -> dict:
     if a["out"] is not None:
         check_output_dir(a["out"], "out")
     load_checkpoint(a["checkpoint"])
+    folder = Path(a["out"]) if a["out"] is not None else Path(a["checkpoint"]).parent
+    held = [f"{a['name']}{ext}" for ext in (".npz", ".json") if (folder / f"{a['name']}{ext}").exists()]
+    if held and not a["overwrite"]:
+        raise ConfigError(f"python -m cirl_rl.export: {folder} already holds {', '.join(held)}; give another name= "
+                          f"or out=, or add overwrite=true to replace it")
     return a
 
 

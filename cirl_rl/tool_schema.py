@@ -146,3 +146,4 @@ class ExportConfig:
     checkpoint: str | None = _str(None, none=True, doc="a training checkpoint.pt")
     out: str | None = _str(None, none=True, doc="output folder (null: the checkpoint's)")
     name: str = _str("reward", doc="file stem")
+    overwrite: bool = _bool(False, doc="replace an earlier export of the same name")

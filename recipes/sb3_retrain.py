@@ -28,7 +28,7 @@ from cirl_rl import transfer
 from cirl_rl.checkpoint import load_checkpoint
 from cirl_rl.config import ConfigError
 from cirl_rl.envs.reward_wrapper import LagrangeCallback, LearnedRewardWrapper, sb3_policy_table
-from cirl_rl.experiment import run_cli
+from cirl_rl.experiment import output_dir_for, run_cli
 from cirl_rl.export import export_reward, load_reward_table
 from cirl_rl.io import atomic_write_json, atomic_write_text
 from cirl_rl.world import load_world
@@ -80,6 +80,8 @@ def make_model(cfg, env, out: Path):
 def check(argv: list[str]):
     """The config (typed, ranged), the target world and a named reward file, before any work (``--check``)."""
     cfg = transfer.load_recipe_config(ROOT / "recipes" / "configs" / "sb3_retrain.yaml", argv)
+    if cfg.output.dir:
+        output_dir_for(cfg)                     # not a file, and no earlier run there to overwrite
     load_world(cfg.world)
     if cfg.reward:
         p = Path(cfg.reward)
@@ -99,7 +101,7 @@ def main(argv: list[str]) -> dict:
         raise ConfigError(f"config keys 'total_timesteps' / 'run': need total_timesteps > 0 and run >= 0, got "
                           f"{cfg.total_timesteps} / {cfg.run}")
     torch.set_num_threads(int(cfg.threads))
-    out = Path(cfg.output.dir) if cfg.output.dir else \
+    out = output_dir_for(cfg) if cfg.output.dir else \
         Path("outputs") / "sb3_retrain" / _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     out.mkdir(parents=True, exist_ok=True)
     target = transfer.load_target(ROOT / cfg.world if not Path(cfg.world).exists() else cfg.world,

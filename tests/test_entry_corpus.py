@@ -76,13 +76,16 @@ def files(tmp_path_factory):
     good = tmp / "good.npz"
     np.savez(good, reward=np.zeros((1, 36, 4)))
     (tmp / "truncated.npz").write_bytes(good.read_bytes()[:40])
+    from cirl_rl.export import export_reward
+
+    export_reward(tmp / "run" / "checkpoint.pt", tmp / "export", "reward")
     done = tmp / "rollout"
     done.mkdir()
     (done / "summary.json").write_text("{}")
     return {"ckpt": tmp / "run" / "checkpoint.pt", "demos": tmp / "demos.pt",
             "sac": _sac_checkpoint(tmp / "sac.pt", world), "garbage": tmp / "garbage.pt", "file": tmp / "afile",
             "noreward": tmp / "noreward.npz", "truncated": tmp / "truncated.npz", "done": done,
-            "tiny_world": _write_world(tmp, "tiny.json"), "tmp": tmp}
+            "tiny_world": _write_world(tmp, "tiny.json"), "tmp": tmp, "export": tmp / "export"}
 
 
 def _run(entry: str, argv: list[str], capfd) -> tuple[int, str, float]:
@@ -274,6 +277,10 @@ CASES = [
     ("export-key-twice", "export", lambda f, t: [str(f["ckpt"]), "--out", str(t), f"out={t}"], r"given twice"),
     ("export-two-positionals", "export", lambda f, t: [str(f["ckpt"]), str(f["ckpt"])], r"expected key=value"),
     ("export-nothing", "export", lambda f, t: [], r"give the checkpoint"),
+    ("export-would-overwrite", "export", lambda f, t: [str(f["ckpt"]), f"out={f['export']}"],
+     r"already holds reward\.npz.*overwrite=true"),
+    ("sb3-output-holds-a-run", "sb3_retrain", lambda f, t: [f"reward={f['ckpt']}", f"output.dir={f['ckpt'].parent}"],
+     r"'output.dir'.*already holds"),
     ("export-unknown-flag", "export", lambda f, t: [str(f["ckpt"]), "--ouy", str(t)], r"'--ouy'"),
     # ------------------------------------------------------------------ sac_cirl.py
     ("sac-tabular-config", "sac_cirl", lambda f, t: ["config=sgda_cirl"], r"trains algorithm 'sgda'.*sgda_cirl\.py"),

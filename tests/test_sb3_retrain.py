@@ -165,7 +165,7 @@ def test_recipe_smoke(tmp_path, algo):
     assert s["expert"]["true_return"] > s["agent"]["policy"]["true_return"] - 1.0  # scored against the expert
     assert set(s["targets"]) == {"return_ge_90pct_expert", "cost_le_b_plus_10pct"}
     with pytest.raises(Exception, match="config key 'run'"):
-        sb3_retrain.main([f"reward={ck}", "run=5", f"output.dir={out}"])
+        sb3_retrain.main([f"reward={ck}", "run=5", f"output.dir={tmp_path / (algo + '_again')}"])
 
 
 def test_recipe_trains_the_reward_it_needs_on_a_fresh_checkout(tmp_path):
