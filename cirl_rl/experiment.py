@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import datetime as _dt
+import os
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -107,7 +108,12 @@ def run_cli(main, argv, check=None) -> None:
     """
     argv, debug = _flag(list(argv), "debug", "CIRL_RL_DEBUG")
     argv, check_only = _flag(argv, "check", "CIRL_RL_CHECK")
+    import os
+
+    before = os.environ.get("CIRL_RL_CHECK")
     try:
+        if check_only:           # the checks may go deeper (the pieces' options need torch): nothing runs after
+            os.environ["CIRL_RL_CHECK"] = "1"
         if check is not None:
             check(argv)
         if check_only:
@@ -130,6 +136,11 @@ def run_cli(main, argv, check=None) -> None:
               f"{': ' + msg if msg else ''}; rerun with --debug for the traceback, and please report it",
               file=sys.stderr)
         raise SystemExit(1) from None
+    finally:
+        if before is None:
+            os.environ.pop("CIRL_RL_CHECK", None)
+        else:
+            os.environ["CIRL_RL_CHECK"] = before
     if isinstance(code, int) and not isinstance(code, bool) and code:
         raise SystemExit(code)
 
@@ -209,6 +220,19 @@ def check_training_inputs(argv: list[str], default_config: str = "sgda_cirl") ->
     input_file(cfg, "expert.demos", "demonstrations file")
     input_file(cfg, "resume", "training checkpoint")
     output_dir_for(cfg)
+    if os.environ.get("CIRL_RL_CHECK") == "1":  # --check: the pieces' options and the files' contents too
+        from .build import check_config
+
+        check_config(cfg, world.gamma)
+        demos = input_file(cfg, "expert.demos", "demonstrations file")
+        if demos is not None and cfg.algorithm != "sac":
+            from .demos import load_demonstrations
+            try:
+                load_demonstrations(demos, world)
+            except InputError as e:
+                raise type(e)(f"config key 'expert.demos': {e}") from None
+        if cfg.get("resume"):
+            check_resume_file(cfg.resume, world, cfg)
     return cfg, world
 
 

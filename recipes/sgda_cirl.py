@@ -1,9 +1,9 @@
 """SGDA-CIRL (Algorithm 2): model-free constrained IRL with soft-Q TD, NPG and Monte Carlo dual steps.
 
-    python recipes/sgda_cirl.py                                   # 10 runs x 200k iterations, 6x6 world
+    python recipes/sgda_cirl.py                                   # 10 runs, 6x6 world, until converged (200k at most)
     python recipes/sgda_cirl.py world=envs/lab_maze.json runs=10 optim.eta_q=0.05
     python recipes/sgda_cirl.py config=sgda_cirl_table_b1         # the thesis's Table B.1
-    python recipes/sgda_cirl.py expert.demos=robot_demos.pt       # train from recorded demonstrations
+    python recipes/sgda_cirl.py world=envs/lab_maze.json expert.demos=robot_demos.pt       # train from recorded demonstrations
     python recipes/sgda_cirl.py max_iter=400000 resume=outputs/sgda_cirl/<stamp>/checkpoint.pt  # continue
 
 Writes into the output folder: TensorBoard events, config.yaml, checkpoint.pt, summary.json, figures.

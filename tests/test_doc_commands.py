@@ -60,7 +60,7 @@ def made(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("docs")
     fast = ["runs=1", "max_iter=2", "expert.n_trajectories=20", "expert.horizon=20", "hooks.progress=false",
             "hooks.tensorboard=false", "output.figures=false", "hooks.eval_every=1", "expert.cloned_transitions=2000"]
-    main([f"output.dir={tmp / 'g6'}", *fast])
+    main([f"output.dir={tmp / 'g6'}", *fast[1:], "runs=4"])           # the commands name runs up to 3
     main(["world=envs/lab_maze.json", f"output.dir={tmp / 'lab'}", *fast])
     spec = importlib.util.spec_from_file_location("docs_robot_continuous",
                                                   ROOT / "tests" / "robot" / "test_robot_continuous.py")
@@ -150,6 +150,8 @@ def test_a_documented_command_passes_its_input_checks(where, command, made, tmp_
     if parts[1] == "-m" and len(parts) == 3:
         pytest.skip(f"{where}: names the command, gives no arguments")
     entry = parts[1] if parts[1] != "-m" else "-m cirl_rl.export"
+    if any(a.startswith("resume=") for a in parts):
+        pytest.skip(f"{where}: resumes a run of its own config (a prior step)")
     argv = _substitute(parts[2:] if parts[1] != "-m" else parts[3:], made, tmp_path)
     code, text = _run_check(entry, argv, capfd)
     assert code == 0 and "inputs ok" in text, f"{where}: `{command}` -> exit {code}: {text.strip()[-400:]}"
@@ -171,3 +173,100 @@ def _demos(made) -> Path:
         pi = torch.full((cmdp.n_states, cmdp.n_actions), 1.0 / cmdp.n_actions, dtype=torch.float64)
         save_demonstrations(p, sample_demonstrations(cmdp, pi, 5, 10, seed=0), world)
     return p
+
+
+# ------------------------------------------------------------------ slow tier: the commands run, at small sizes
+SMALL_TRAIN = ["runs=1", "max_iter=20", "expert.n_trajectories=20", "expert.horizon=20",
+               "expert.cloned_transitions=2000", "hooks.eval_every=10", "hooks.log_every=10", "hooks.progress=false",
+               "hooks.tensorboard=false", "output.figures=false"]
+SMALL_SAC = ["runs=1", "max_iter=20", "sac.init_random_frames=10", "sac.batch_size=16", "sac.hidden=16",
+             "env.num_envs=2", "env.eval_episodes=2", "hooks.eval_every=10", "hooks.log_every=10",
+             "hooks.progress=false", "hooks.tensorboard=false", "output.figures=false"]
+
+
+def _small(entry: str, argv: list[str], tmp: Path) -> list[str] | None:
+    """``argv`` at small sizes (the command's own keys kept where they do not size the run), or None when the
+    command cannot run small (it resumes a run of its own config)."""
+    from learning_checks import merged
+
+    if any(a.startswith("resume=") for a in argv):
+        return None
+    name = Path(entry).stem
+    out = f"output.dir={tmp / 'run'}"
+    own_runs = any(a.startswith("runs=") for a in argv)       # a per-run list needs the command's own runs
+    if name in ("sgda_cirl", "gda_cirl", "q_cirl"):
+        return merged(argv, [a for a in SMALL_TRAIN if not (own_runs and a.startswith("runs="))], [out])
+    if name == "sac_cirl":
+        return merged(argv, [a for a in SMALL_SAC if not (own_runs and a.startswith("runs="))], [out])
+    if name == "make_expert":
+        return merged(argv, ["n=20", "horizon=10", f"out={tmp / 'expert'}"])
+    if name == "transfer":
+        return merged(argv, [f"search={tmp / 'none'}", "train.max_iter=20", "train.runs=1", out,
+                             "output.figures=false"])
+    if name == "sb3_retrain":
+        return merged(argv, [f"search={tmp / 'none'}", "train.max_iter=20", "total_timesteps=200", "ppo.n_steps=100",
+                             "ppo.batch_size=50", "dqn.learning_starts=50", "progress=false", "tensorboard=false",
+                             out])
+    if name == "sweep":
+        small = [a for a in SMALL_TRAIN if not a.startswith("runs=")]
+        return merged(argv, ["seeds=1", "engine=serial", "confirm=false", f"out={tmp / 'sweep'}"], small,
+                      ["samples=2"] if any(a.startswith("random.") for a in argv) else [])
+    if name == "robot_rollout":
+        return [a for a in argv] + ["--max-steps", "3", "--no-bag"] if "--max-steps" not in argv else argv
+    if entry == "-m cirl_rl.export":
+        return [a for a in argv if not a.startswith(("out=", "--out"))] + [f"out={tmp / 'export'}"]
+    return argv
+
+
+UNIQUE = sorted({c: w for w, c in COMMANDS}.items(), key=lambda kv: kv[1])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("command,where", UNIQUE, ids=[w for _, w in UNIQUE])
+def test_a_documented_command_runs_at_small_sizes(command, where, made, tmp_path, capfd, monkeypatch):
+    need = next((why for pat, why in NEEDS.items() if pat in command), None)
+    if need or re.search(r"\s\.\.\.(\s|$)", command):
+        pytest.skip(f"{where}: needs {need or 'the arguments it elides (...)'}")
+    monkeypatch.chdir(ROOT)
+    monkeypatch.setenv("CIRL_RL_CACHE", str(tmp_path / "cache"))
+    made = {**made, "demos_file": _demos(made)}
+    parts = shlex.split(re.sub(r"\[[^\]=]*--[^\]]*\]", " ", command))
+    if parts[1] == "-m" and len(parts) == 3:
+        pytest.skip(f"{where}: names the command, gives no arguments")
+    entry = parts[1] if parts[1] != "-m" else "-m cirl_rl.export"
+    argv = _small(entry, _substitute(parts[2:] if parts[1] != "-m" else parts[3:], made, tmp_path), tmp_path)
+    if argv is None:
+        pytest.skip(f"{where}: resumes a run of its own config (a prior step)")
+    code, text = _run(entry, argv, capfd)
+    assert code == 0, f"{where}: `{command}` at small sizes -> exit {code}: {text.strip()[-600:]}"
+
+
+def _run(entry: str, argv: list[str], capfd) -> tuple[int, str]:
+    """The entry point in-process, as its ``__main__`` runs it."""
+    from cirl_rl.experiment import check_training_inputs, run_cli
+
+    capfd.readouterr()
+    code = 0
+    try:
+        if entry == "-m cirl_rl.export":
+            from cirl_rl.export import main
+            main(argv)
+        else:
+            name = Path(entry).stem
+            spec = importlib.util.spec_from_file_location(f"docs_run_{name}", ROOT / entry)
+            mod = importlib.util.module_from_spec(spec)
+            sys.modules[f"docs_run_{name}"] = mod
+            spec.loader.exec_module(mod)
+            if name == "robot_rollout":
+                code = mod.main(argv)
+            elif name in ("gda_cirl", "q_cirl"):
+                from sgda_cirl import main as train
+                run_cli(lambda a: train(a, default_config=name), argv, check=lambda a: check_training_inputs(a, name))
+            elif name in ("sgda_cirl", "sac_cirl"):
+                run_cli(mod.main, argv, check=lambda a: check_training_inputs(a, name))
+            else:
+                run_cli(mod.main, argv, check=getattr(mod, "check", None))
+    except SystemExit as e:
+        code = e.code
+    cap = capfd.readouterr()
+    return code, cap.err + cap.out
