@@ -138,8 +138,9 @@ def test_the_docs_show_commands_of_every_recipe():
     assert len(COMMANDS) >= 60
 
 
-@pytest.mark.parametrize("where,command", COMMANDS, ids=[w for w, _ in COMMANDS])
-def test_a_documented_command_passes_its_input_checks(where, command, made, tmp_path, capfd, monkeypatch):
+def _prepared(where: str, command: str, made, tmp_path, monkeypatch) -> tuple[str, list[str]]:
+    """The entry point and its arguments, placeholders replaced, from the checkout's root; skips (with the reason)
+    a command that needs what CI has not, elides its arguments, or resumes a run of its own config."""
     need = next((why for pat, why in NEEDS.items() if pat in command), None)
     if need or re.search(r"\s\.\.\.(\s|$)", command):
         pytest.skip(f"{where}: needs {need or 'the arguments it elides (...)'}")
@@ -149,10 +150,15 @@ def test_a_documented_command_passes_its_input_checks(where, command, made, tmp_
     parts = shlex.split(re.sub(r"\[[^\]=]*--[^\]]*\]", " ", command))   # [--optional args] of a synopsis
     if parts[1] == "-m" and len(parts) == 3:
         pytest.skip(f"{where}: names the command, gives no arguments")
-    entry = parts[1] if parts[1] != "-m" else "-m cirl_rl.export"
     if any(a.startswith("resume=") for a in parts):
         pytest.skip(f"{where}: resumes a run of its own config (a prior step)")
-    argv = _substitute(parts[2:] if parts[1] != "-m" else parts[3:], made, tmp_path)
+    entry = parts[1] if parts[1] != "-m" else "-m cirl_rl.export"
+    return entry, _substitute(parts[2:] if parts[1] != "-m" else parts[3:], made, tmp_path)
+
+
+@pytest.mark.parametrize("where,command", COMMANDS, ids=[w for w, _ in COMMANDS])
+def test_a_documented_command_passes_its_input_checks(where, command, made, tmp_path, capfd, monkeypatch):
+    entry, argv = _prepared(where, command, made, tmp_path, monkeypatch)
     code, text = _run_check(entry, argv, capfd)
     assert code == 0 and "inputs ok" in text, f"{where}: `{command}` -> exit {code}: {text.strip()[-400:]}"
 
@@ -185,12 +191,9 @@ SMALL_SAC = ["runs=1", "max_iter=20", "sac.init_random_frames=10", "sac.batch_si
 
 
 def _small(entry: str, argv: list[str], tmp: Path) -> list[str] | None:
-    """``argv`` at small sizes (the command's own keys kept where they do not size the run), or None when the
-    command cannot run small (it resumes a run of its own config)."""
+    """``argv`` at small sizes (the command's own keys kept where they do not size the run)."""
     from learning_checks import merged
 
-    if any(a.startswith("resume=") for a in argv):
-        return None
     name = Path(entry).stem
     out = f"output.dir={tmp / 'run'}"
     own_runs = any(a.startswith("runs=") for a in argv)       # a per-run list needs the command's own runs
@@ -224,19 +227,8 @@ UNIQUE = sorted({c: w for w, c in COMMANDS}.items(), key=lambda kv: kv[1])
 @pytest.mark.slow
 @pytest.mark.parametrize("command,where", UNIQUE, ids=[w for _, w in UNIQUE])
 def test_a_documented_command_runs_at_small_sizes(command, where, made, tmp_path, capfd, monkeypatch):
-    need = next((why for pat, why in NEEDS.items() if pat in command), None)
-    if need or re.search(r"\s\.\.\.(\s|$)", command):
-        pytest.skip(f"{where}: needs {need or 'the arguments it elides (...)'}")
-    monkeypatch.chdir(ROOT)
-    monkeypatch.setenv("CIRL_RL_CACHE", str(tmp_path / "cache"))
-    made = {**made, "demos_file": _demos(made)}
-    parts = shlex.split(re.sub(r"\[[^\]=]*--[^\]]*\]", " ", command))
-    if parts[1] == "-m" and len(parts) == 3:
-        pytest.skip(f"{where}: names the command, gives no arguments")
-    entry = parts[1] if parts[1] != "-m" else "-m cirl_rl.export"
-    argv = _small(entry, _substitute(parts[2:] if parts[1] != "-m" else parts[3:], made, tmp_path), tmp_path)
-    if argv is None:
-        pytest.skip(f"{where}: resumes a run of its own config (a prior step)")
+    entry, argv = _prepared(where, command, made, tmp_path, monkeypatch)
+    argv = _small(entry, argv, tmp_path)
     code, text = _run(entry, argv, capfd)
     assert code == 0, f"{where}: `{command}` at small sizes -> exit {code}: {text.strip()[-600:]}"
 
