@@ -25,7 +25,7 @@ optim:                       # the dual steps, slower than SAC's (two time scale
   schedule: inverse
   schedule_t0: 10000
 hooks:
-  converge: false            # the stopping rule is not measured on SAC-CIRL yet (docs/results.md): run to max_iter
+  converge: false            # measured: w and xi settle (21-25k) before the actor's cost does (1.8 b there): off (docs/results.md)
   eval_every: 2500
   log_every: 500
   checkpoint_every: 10000
