@@ -83,7 +83,7 @@ def parse_tool_args(argv: list[str], schema, *, tool: str, positional: str | Non
             if key not in fields:
                 close = difflib.get_close_matches(key, list(fields), n=1)
                 hint = f"; did you mean '{close[0]}'?" if close else ""
-                raise ConfigError(f"{tool}: unknown key '{key}'{hint} Keys: {sorted(fields)}")
+                raise ConfigError(f"{tool}: unknown config key '{key}'{hint} Keys: {sorted(fields)}")
             put(key, _value(raw), arg)
         elif positional is not None and positional not in given:
             put(positional, arg, arg)

@@ -52,23 +52,6 @@ def estimate_memory(cfg: Any, world: World) -> dict[str, float]:
     }
 
 
-def _fits(cfg: Any, world: World, term: str, budget: float, terms: dict[str, float]) -> list[tuple[str, int]]:
-    """Keys that would bring the run within ``budget``, each with its largest value, the others unchanged."""
-    R = int(cfg["runs"])
-    e, c = cfg["expert"], cfg["collector"]
-    room = budget - sum(v for k, v in terms.items() if k != term)
-    out = []
-    if term.startswith("expert") and room > 0:
-        out.append(("expert.n_trajectories", int(room // (STEP_BYTES * float(R) * int(e["horizon"])))))
-        out.append(("expert.horizon", int(room // (STEP_BYTES * float(R) * int(e["n_trajectories"])))))
-    if term.startswith("collector") and room > 0:
-        out.append(("collector.batch_size", int(room // (STEP_BYTES * float(R) * _frames(cfg))) - int(c["explore_batch"])))
-    per_run = sum(v for k, v in terms.items() if not k.startswith("world")) / max(R, 1)
-    if R > 1 and per_run:
-        out.append(("runs", int((budget - terms["world (dimensions, gridsize)"]) // per_run)))
-    return [(k, v) for k, v in out if v >= 1]
-
-
 #: bytes of one replay-buffer transition of SAC-CIRL (observation, next observation, action, reward, flags, and
 #: TorchRL's storage of the nested keys), on the high side
 TRANSITION_BYTES = 256
@@ -85,54 +68,62 @@ def estimate_memory_sac(cfg: Any) -> dict[str, float]:
             "sac.batch_size": 4.0 * 64 * R * int(sac["batch_size"]) * max(hidden, 1)}
 
 
-def _with(cfg: Any, section: str, key: str, value: int) -> dict:
-    """A shallow copy of ``cfg`` with ``cfg[section][key] = value``."""
+def _with(cfg: Any, dotted: str, value: int) -> dict:
+    """A copy of ``cfg`` (deep enough) with the dotted key set to ``value``."""
     out = dict(cfg)
-    out[section] = {**dict(cfg[section]), key: value}
+    parts = dotted.split(".")
+    node = out
+    for p in parts[:-1]:
+        node[p] = dict(node[p])
+        node = node[p]
+    node[parts[-1]] = value
     return out
 
 
-def _bisect(ok, hi: int) -> int:
-    """The largest ``v`` in ``[0, hi]`` with ``ok(v)`` (``ok`` monotone, ``ok(0)`` assumed)."""
-    lo = 0
+def _largest_fit(estimate, cfg: Any, key: str, budget: float) -> int:
+    """The largest value of ``key`` (at most its current one) with which ``estimate`` fits in ``budget``, the other
+    keys unchanged (0: none does). Bisection: every estimate grows with every size."""
+    node = cfg
+    for p in key.split("."):
+        node = node[p]
+    lo, hi = 0, int(node)
     while lo < hi:
         mid = (lo + hi + 1) // 2
-        if ok(mid):
+        if sum(estimate(_with(cfg, key, mid)).values()) <= budget:
             lo = mid
         else:
             hi = mid - 1
     return lo
 
 
-def check_cost(cfg: Any, world: World) -> dict[str, float]:
-    """Refuse a run that cannot fit in memory, naming the key and the largest value that fits; returns the
-    estimate otherwise."""
-    if cfg.get("algorithm") == "sac":
-        terms = estimate_memory_sac(cfg)
-        need, budget = sum(terms.values()), float(memory_budget())
-        if need > budget:
-            key = max(terms, key=terms.get)
-            field_name = key.split(".")[1]
-            fit = _bisect(lambda v: sum(estimate_memory_sac(_with(cfg, "sac", field_name, v)).values()) <= budget,
-                          int(cfg["sac"][field_name]))
-            raise ConfigError(f"config key '{key}': the run needs about {need / 2 ** 30:.3g} GiB (replay buffers "
-                              f"{terms['sac.buffer_size'] / 2 ** 30:.3g} GiB, networks {terms['sac.hidden'] / 2 ** 30:.3g}"
-                              f" GiB), more than the {budget / 2 ** 30:.3g} GiB of memory available"
-                              + (f"; at most {key}={fit} fits with the rest unchanged" if fit >= 1 else
-                                 "; lower runs"))
-        return terms
-    terms = estimate_memory(cfg, world)
-    need, budget = sum(terms.values()), float(memory_budget())
-    if need <= budget:
-        return terms
-    term = max(terms, key=terms.get)
-    fits = _fits(cfg, world, term, budget, terms)
+def _refuse(terms: dict[str, float], budget: float, label: str, fits: list[tuple[str, int]]) -> ConfigError:
     gib = 2.0 ** 30
+    fits = [(k, v) for k, v in fits if v >= 1]
     advice = ("; with the rest unchanged, at most " + " or ".join(f"{k}={v}" for k, v in fits) + " fits") if fits \
         else "; shrink the world (dimensions, gridsize) or lower runs"
     top = sorted(terms.items(), key=lambda kv: -kv[1])[:3]
+    return ConfigError(f"{label}: the run needs about {sum(terms.values()) / gib:.3g} GiB "
+                       f"({', '.join(f'{k}: {v / gib:.3g} GiB' for k, v in top)}), more than the {budget / gib:.3g} "
+                       f"GiB of memory available{advice}")
+
+
+#: per largest term, the keys whose lower value would shrink it
+_REMEDIES = {"expert": ("expert.n_trajectories", "expert.horizon"), "collector": ("collector.batch_size",),
+             "runs": (), "world": (), "sac.buffer_size": ("sac.buffer_size",), "sac.hidden": ("sac.hidden",),
+             "sac.batch_size": ("sac.batch_size",)}
+
+
+def check_cost(cfg: Any, world: World) -> dict[str, float]:
+    """Refuse a run that cannot fit in memory, naming the key and the largest value that fits; returns the
+    estimate otherwise."""
+    sac = cfg.get("algorithm") == "sac"
+    estimate = estimate_memory_sac if sac else (lambda c: estimate_memory(c, world))
+    terms, budget = estimate(cfg), float(memory_budget())
+    if sum(terms.values()) <= budget:
+        return terms
+    term = max(terms, key=terms.get)
+    keys = _REMEDIES.get(term, _REMEDIES.get(term.split(" ")[0].split(".")[0], ()))
+    keys = list(keys) + (["runs"] if int(cfg["runs"]) > 1 else [])
     label = ("config keys 'expert.n_trajectories' and 'expert.horizon'" if term.startswith("expert")
              else f"config key '{term.split(' ')[0]}'")
-    raise ConfigError(f"{label}: the run needs about {need / gib:.3g} GiB "
-                      f"({', '.join(f'{k}: {v / gib:.3g} GiB' for k, v in top)}), more than the {budget / gib:.3g} "
-                      f"GiB of memory available{advice}")
+    raise _refuse(terms, budget, label, [(k, _largest_fit(estimate, cfg, k, budget)) for k in keys])

@@ -84,8 +84,6 @@ def _one_line(e: BaseException) -> str:
 
 def _flag(argv: list[str], name: str, env: str) -> tuple[list[str], bool]:
     """``argv`` without ``--<name>`` (or ``<name>=true``), and whether it was there (or the variable ``env`` is 1)."""
-    import os
-
     flags = {f"--{name}", f"{name}=true", f"{name}=1"}
     rest = [a for a in argv if a not in flags]
     return rest, len(rest) != len(argv) or os.environ.get(env) == "1"
@@ -108,8 +106,6 @@ def run_cli(main, argv, check=None) -> None:
     """
     argv, debug = _flag(list(argv), "debug", "CIRL_RL_DEBUG")
     argv, check_only = _flag(argv, "check", "CIRL_RL_CHECK")
-    import os
-
     before = os.environ.get("CIRL_RL_CHECK")
     try:
         if check_only:           # the checks may go deeper (the pieces' options need torch): nothing runs after

@@ -113,6 +113,7 @@ class MakeExpertConfig:
     horizon: int = _num(100, ge=1, le=10**9, integer=True)
     seed: int = _num(0, ge=0, le=2**62, integer=True)
     out: str | None = _str(None, none=True, doc="null: outputs/expert/<world name>")
+    overwrite: bool = _bool(False, doc="replace the demonstrations already in out")
 
 
 @dataclass

@@ -386,16 +386,28 @@ def spearman(x, y) -> float:
 _SIZE_KEYS = ("runs", "max_iter", "seed")
 
 
-def overridden_sizes(config: dict, config_name: str) -> dict[str, tuple]:
-    """The keys among ``runs``, ``max_iter`` and ``seed`` in which a checkpoint's saved config differs from the named
-    config's own values (a smoke run: ``runs=2 max_iter=500``): ``{key: (saved, the config's)}``."""
+def _own_sizes(config_name: str) -> dict | None:
+    """The named config's own ``runs``, ``max_iter`` and ``seed`` (None when it is not a config of this checkout)."""
     from .config import ConfigError, load_config
 
     try:
         base = load_config(config_name).to_dict()
     except (ConfigError, OSError, ValueError):
+        return None
+    return {k: base.get(k) for k in _SIZE_KEYS}
+
+
+_UNREAD = object()
+
+
+def overridden_sizes(config: dict, config_name: str, own=_UNREAD) -> dict[str, tuple]:
+    """The keys among ``runs``, ``max_iter`` and ``seed`` in which a checkpoint's saved config differs from the named
+    config's own values (a smoke run: ``runs=2 max_iter=500``): ``{key: (saved, the config's)}``. ``own``: those
+    values, when the caller has read them already."""
+    own = _own_sizes(config_name) if own is _UNREAD else own
+    if own is None:
         return {}
-    return {k: (config.get(k), base.get(k)) for k in _SIZE_KEYS if config.get(k) != base.get(k)}
+    return {k: (config.get(k), own[k]) for k in _SIZE_KEYS if config.get(k) != own[k]}
 
 
 def find_checkpoint(search: str | Path, config_name: str, grid: World | None = None) -> Path | None:
@@ -405,6 +417,7 @@ def find_checkpoint(search: str | Path, config_name: str, grid: World | None = N
     from .io import torch_load
 
     best, key = None, None
+    own = _own_sizes(config_name)               # read once, compared with every candidate
     for p in Path(search).glob("**/checkpoint.pt"):
         try:
             data = torch_load(p, "training checkpoint")
@@ -420,7 +433,7 @@ def find_checkpoint(search: str | Path, config_name: str, grid: World | None = N
                 check_same_grid(world_from_dict(data["world"]), grid)
             except TransferError:
                 continue
-        k = (not overridden_sizes(cfg, config_name), int(data["state"].get("iteration", 0)), p.stat().st_mtime)
+        k = (not overridden_sizes(cfg, config_name, own), int(data["state"].get("iteration", 0)), p.stat().st_mtime)
         if key is None or k > key:
             best, key = p, k
     return best

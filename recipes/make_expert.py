@@ -22,54 +22,30 @@ from cirl_rl.experiment import run_cli, world_of
 from cirl_rl.io import check_output_dir, fmt_num
 from cirl_rl.world import memory_budget
 
-#: bytes a sampled step takes in the demonstrations TensorDict (17 entries, most of them 8 bytes)
-_STEP_BYTES = 120
-
 
 def check(argv: list[str]):
     """The keys (:class:`cirl_rl.tool_schema.MakeExpertConfig`), the world and the output folder, before any heavy
     import. Returns ``(cfg, world)``."""
-    from cirl_rl.schema import validate
+    from cirl_rl.cli import parse_tool_args
+    from cirl_rl.cost import STEP_BYTES
     from cirl_rl.tool_schema import MakeExpertConfig
 
-    overwrite = "overwrite=true" in argv
-    argv = [a for a in argv if a != "overwrite=true"]
-    cfg = validate(_overrides(argv), MakeExpertConfig)
+    cfg = parse_tool_args(argv, MakeExpertConfig, tool="make_expert")
     world = world_of(cfg)
     if cfg["out"] is None:                            # one folder per world: a second world never overwrites
         cfg["out"] = str(Path("outputs") / "expert" / Path(cfg["world"]).stem)
     out = check_output_dir(cfg["out"], "out")
-    if (out / "demos.pt").exists() and not overwrite:
+    if (out / "demos.pt").exists() and not cfg["overwrite"]:
         raise ConfigError(f"config key 'out': {out} already holds demonstrations (demos.pt); choose another out=, "
                           f"or add overwrite=true to replace them")
     n, horizon = cfg["n"], cfg["horizon"]
-    need = n * horizon * _STEP_BYTES
+    need = n * horizon * STEP_BYTES
     if need > memory_budget():
-        fit = max(memory_budget() // (horizon * _STEP_BYTES), 0)
+        fit = max(memory_budget() // (horizon * STEP_BYTES), 0)
         raise ConfigError(f"config keys 'n' x 'horizon': {n} x {horizon} demonstration steps need about "
                           f"{need / 2 ** 30:.3g} GiB, more than the memory available; lower n (at most {fit} fit "
                           f"at this horizon) or horizon")
     return cfg, world
-
-
-def _overrides(argv: list[str]) -> dict:
-    """``key=value`` strings as a mapping (values read as YAML), each key once; unknown keys are refused by the
-    schema."""
-    import yaml
-
-    from cirl_rl.config import check_no_repeats
-
-    check_no_repeats(argv)
-    out = {}
-    for ov in argv:
-        if "=" not in ov:
-            raise ConfigError(f"override '{ov}': expected key=value, e.g. n=1000 or world=envs/lab_maze.json")
-        k, v = ov.split("=", 1)
-        try:
-            out[k.strip()] = yaml.safe_load(v) if v != "" else None
-        except yaml.YAMLError:
-            out[k.strip()] = v
-    return out
 
 
 def main(argv):
