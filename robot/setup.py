@@ -28,6 +28,8 @@ setup(
             "rollout = cirl_rl_robot.node:main",
             "harvest = cirl_rl_robot.harvest:main",
             "dds_bridge = cirl_rl_robot.dds:main",
+            "watchdog = cirl_rl_robot.watchdog_node:main",
+            "lab_graph = cirl_rl_robot.lab_graph:main",
         ],
     },
 )

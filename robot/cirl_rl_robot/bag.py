@@ -22,10 +22,12 @@ TensorDict file is the one that survives a ``kill -9``.
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 from typing import Any
 
 from .messages import ControlGoal, Motor, PoseStamped
+from .topics import robot_topics
 
 __all__ = ["MSG_DEFS", "RolloutBag", "bag_topics"]
 
@@ -38,8 +40,9 @@ MSG_DEFS = {
 
 def bag_topics(robot_id: int) -> dict[str, tuple[str, str]]:
     """``name -> (topic, type)`` of a rollout bag."""
-    return {"pose": (f"/mocap_node/SycaBot_W{robot_id}/pose", "geometry_msgs/msg/PoseStamped"),
-            "motor": (f"/SycaBot_W{robot_id}/cmd_vel", "sycabot_interfaces/msg/Motor"),
+    t = robot_topics(robot_id)
+    return {"pose": (t.pose, "geometry_msgs/msg/PoseStamped"),
+            "motor": (t.cmd_vel, "sycabot_interfaces/msg/Motor"),
             "goal": (f"/cirl_W{robot_id}/goal", "sycabot_interfaces/action/Control_Goal"),
             "events": (f"/cirl_W{robot_id}/events", "std_msgs/msg/String"),
             "meta": (f"/cirl_W{robot_id}/meta", "std_msgs/msg/String")}
@@ -67,9 +70,11 @@ class RolloutBag:
         path: the bag folder.
         robot_id: the SycaBot id (topic names).
         meta: JSON-able facts stored once on the meta topic (the world fingerprint, ...).
+        t0: the rollout's start (s since the epoch), the meta message's stamp; None: the time of the first
+            message written (a meta message stamped 0 started the bag in 1970: a bag of seconds read as 57 years).
     """
 
-    def __init__(self, path: str | Path, robot_id: int = 1, meta: dict | None = None):
+    def __init__(self, path: str | Path, robot_id: int = 1, meta: dict | None = None, t0: float | None = None):
         from rosbags.rosbag2 import Writer
 
         self.path = Path(path)
@@ -84,11 +89,19 @@ class RolloutBag:
         self.counts = {k: 0 for k in self.topics}
         self.closed = False
         self._t_last = 0.0
-        self.meta(meta or {}, 0.0)
+        self._meta_pending = meta or {}
+        if t0 is not None:
+            self._write_meta(float(t0))
+
+    def _write_meta(self, t: float) -> None:
+        meta, self._meta_pending = self._meta_pending, None
+        self.meta(meta, t)
 
     def _write(self, key: str, msg: Any, t: float) -> None:
         if self.closed:
             return
+        if self._meta_pending is not None and key != "meta":
+            self._write_meta(t)
         self._t_last = max(self._t_last, float(t))
         self.writer.write(self.conn[key], _ns(t), self.ts.serialize_cdr(msg, self.topics[key][1]))
         self.counts[key] += 1
@@ -131,5 +144,7 @@ class RolloutBag:
     def close(self) -> None:
         """Finish the bag (writes ``metadata.yaml``); safe to call twice."""
         if not self.closed:
+            if self._meta_pending is not None:
+                self._write_meta(time.time())
             self.writer.close()
             self.closed = True

@@ -299,7 +299,7 @@ class ContinuousRecorder:
         return td
 
     def save(self) -> Path | None:
-        if self.path is None:
+        if self.path is None or not self.steps:  # no step: no file (a [1, 0] file cannot be loaded)
             return None
         from cirl_rl.continuous.expert import save_continuous_demonstrations
 
@@ -496,7 +496,7 @@ class ContinuousAgent(SupervisedAgent):
                 "last_wheels": [self.last_motor.right, self.last_motor.left],
                 "last_action": None if last is None else list(last.action),
                 "poses_received": self.poses_received, "out_of_order_poses": self.stale_messages,
-                "save_errors": rec.save_errors, "file": None if rec.path is None else str(rec.path),
+                "save_errors": rec.save_errors, "file": None if rec.path is None or not rec.saves else str(rec.path),
                 "guard_zeros": self.guard_zeros, "overrides": self.overrides,
                 "clock_offset": self.safety.clock_offset}
 

@@ -42,6 +42,7 @@ __all__ = ["LAB_DEADZONES", "LAB_F_COEFS", "RobotParams", "TrackingController", 
 LAB_F_COEFS = (40.63955132219712, 40.44475559695126)  # right, left: rim speed = f * d / 2 * input
 LAB_DEADZONES = (0.100, 0.090, -0.110, -0.140)       # right +, left +, right -, left -
 LAB_MAX_WHEEL_RPS = sum(LAB_F_COEFS) / 2.0 / (2.0 * math.pi)
+LAB_MPC_INPUT_LIMIT = 0.6  # the lab MPC bounds its wheel inputs at 0.6 (sycabot_control/MPC.py)
 
 
 @dataclass(frozen=True)

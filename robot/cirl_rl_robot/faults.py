@@ -41,9 +41,11 @@ def fault_starts(world: World, n: int, seed: int = 123) -> list[tuple[int, int]]
 
 
 def _file_matches(path: Path, mem) -> int:
-    """Recorded steps missing from the file, or all of them when the file's tensors differ."""
-    data = torch_load(path, "rollout file")
+    """Recorded steps missing from the file, or all of them when the file's tensors differ (no step: no file)."""
     T = len(mem["observation"][0]) if mem.batch_size[1] else 0
+    if not path.exists():
+        return T
+    data = torch_load(path, "rollout file")
     if data["batch_size"][1] != T:
         return abs(T - int(data["batch_size"][1]))
     flat = mem.flatten_keys(".")

@@ -101,6 +101,30 @@ class MoveTiming:
                              f"t_arrive={self.t_arrive}")
 
 
+CRUISE_FRACTION = 0.7  # of the top speed left above the dead zones: what the trackers hold in a move
+
+
+def check_move_drivable(world: World, timing: MoveTiming, input_limit: float, speed_per_input: float,
+                        deadzone: float, where: str = "") -> float:
+    """Refuse a world whose longest one-cell move cannot be driven in ``t_arrive - t_turn``.
+
+    The move needs ``step / (t_arrive - t_turn)`` m/s, with ``step`` the longest action's length in metres;
+    the robot holds about ``CRUISE_FRACTION * (input_limit - deadzone) * speed_per_input``. Returns the
+    speed needed. Raises ValueError naming the keys to change (a move that cannot arrive would be recorded
+    as whatever cell the robot ends in).
+    """
+    step = max(math.hypot(dx, dy) for dx, dy in world.actions) * world.gridsize
+    window = timing.t_arrive - timing.t_turn
+    need = step / window
+    cruise = CRUISE_FRACTION * max(0.0, input_limit - deadzone) * speed_per_input
+    if need > cruise:
+        raise ValueError(f"{where}world {world.source}: a one-cell move of {step:g} m (gridsize {world.gridsize:g}) "
+                         f"in t_arrive - t_turn = {window:g} s needs {need:.2f} m/s; the robot holds about "
+                         f"{cruise:.2f} m/s at input limit {input_limit:g}. Raise t_arrive to at least "
+                         f"{timing.t_turn + step / cruise:.2f} s (-p t_arrive:=...), or use a world with smaller cells")
+    return need
+
+
 def one_cell_move(world: World, x: float, y: float, yaw: float, cell: tuple[int, int],
                   timing: MoveTiming = MoveTiming()) -> ControlGoal:
     """The MPC goal that moves the robot from its pose to the centre of ``cell``.

@@ -39,6 +39,7 @@ Run it with ``ros2 launch cirl_rl_robot rollout.launch.py checkpoint:=... robot_
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
@@ -82,7 +83,23 @@ PARAMETERS = {
     "watch_period": 2.0,
     "record_bag": True,
     "markers": True,
+    "allow_no_watchdog": False,
+    "heartbeat_hz": 20.0,
+    "watchdog_timeout": 1.0,
 }
+
+DISPLAY_MODES = ("topic", "fullscreen", "both", "off")
+
+
+def display_mode(value) -> str:
+    """The ``display`` parameter: ROS reads ``display:=off`` as the boolean false (and ``on`` as true)."""
+    if value is False:
+        return "off"
+    if value is True:
+        return "topic"
+    if str(value) not in DISPLAY_MODES:
+        raise ValueError(f"parameter 'display' is {value!r}; choose one of {list(DISPLAY_MODES)}")
+    return str(value)
 
 
 def _pose_from_ros(msg) -> PoseStamped:
@@ -97,6 +114,7 @@ def _build_node_class():
     from geometry_msgs.msg import Pose2D as GeoPose2D
     from geometry_msgs.msg import PoseStamped as RosPoseStamped
     from rclpy.action import ActionClient
+    from rcl_interfaces.msg import ParameterDescriptor
     from rclpy.node import Node
     from rclpy.qos import DurabilityPolicy, QoSProfile, qos_profile_sensor_data
     from sensor_msgs.msg import Image
@@ -115,13 +133,16 @@ def _build_node_class():
     from .display import ProjectorDisplay, image_message_fields, show_fullscreen
     from .markers import fill_marker, world_markers
     from .policy import PolicyWatcher, load_robot_policy
+    from .topics import STOP_ALL, robot_topics
+    from .watchdog import heartbeat_text
 
     class RolloutNode(Node):
         def __init__(self):
             super().__init__("cirl_rollout")
-            for name, default in PARAMETERS.items():
-                self.declare_parameter(name, default)
+            for name, default in PARAMETERS.items():  # display:=off arrives as a boolean: typed on read
+                self.declare_parameter(name, default, ParameterDescriptor(dynamic_typing=name == "display"))
             P = {name: self.get_parameter(name).value for name in PARAMETERS}
+            P["display"] = display_mode(P["display"])
             self.P = P
             rid = int(P["robot_id"])
             if not P["checkpoint"]:
@@ -155,13 +176,13 @@ def _build_node_class():
             stamp = time.strftime("%Y%m%d-%H%M%S")
             self.out_dir = Path(P["out_dir"]) / f"W{rid}_{stamp}"
             self.out_dir.mkdir(parents=True, exist_ok=True)
-            self.bag = (RolloutBag(self.out_dir / "bag", rid, {"fingerprint": self.world.fingerprint(),
+            self._created = self._now()
+            self.bag = (RolloutBag(self.out_dir / "bag", rid, t0=self._created, meta={"fingerprint": self.world.fingerprint(),
                                                                "world": self.world.source, "policy": source,
                                                                "robot_id": rid, "mode": cfg.mode,
                                                                "policy_kind": "continuous" if self.continuous
                                                                else "tabular"})
                         if P["record_bag"] else None)
-            self._created = self._now()
             meta = {"robot_id": rid, "transport": "ros2", "policy_source": source,
                     "world_source": self.world.source, "parameters": {k: P[k] for k in PARAMETERS}}
             if self.continuous:  # the same tick, on the same timer; the stop guard and stop handling as below
@@ -174,16 +195,27 @@ def _build_node_class():
             self._goal_seq = 0
             self._goal_handle = None
 
-            ns = f"/SycaBot_W{rid}"
-            self.create_subscription(RosPoseStamped, f"/mocap_node/SycaBot_W{rid}/pose", self._on_pose,
-                                     qos_profile_sensor_data)
-            self.motor_pub = self.create_publisher(RosMotor, f"{ns}/cmd_vel", 10)
-            self.ref_pub = self.create_publisher(GeoPose2D, f"{ns}/visualisation", 10)
-            self.action = ActionClient(self, Control, f"{ns}/MPC_start_control")
-            self.create_service(Trigger, f"{ns}/cirl_stop", self._on_stop_service)
-            self.create_subscription(String, f"{ns}/cirl_stop_request", self._on_stop_topic, 10)
-            self.create_subscription(String, "/cirl_stop_all", self._on_stop_topic, 10)
-            self.create_subscription(RosMotor, f"{ns}/cmd_vel", self._on_motor, 50)  # the MPC's and ours
+            T = self.topics = robot_topics(rid)
+            self.create_subscription(RosPoseStamped, T.pose, self._on_pose, qos_profile_sensor_data)
+            self.motor_pub = self.create_publisher(RosMotor, T.cmd_vel, 10)
+            self.wheels_pub = self.create_publisher(RosMotor, T.wheels, 10)  # relayed by the watchdog
+            self.ref_pub = self.create_publisher(GeoPose2D, T.reference, 10)
+            self.action = ActionClient(self, Control, T.action)
+            self.create_service(Trigger, T.stop_service, self._on_stop_service)
+            self.create_subscription(String, T.stop_request, self._on_stop_topic, 10)
+            self.create_subscription(String, STOP_ALL, self._on_stop_topic, 10)
+            self.create_subscription(RosMotor, T.cmd_vel, self._on_motor, 50)  # the MPC's and ours
+            # the Jetbot-side watchdog (watchdog.py): our heartbeat out, its heartbeat in
+            self.String = String
+            self.session = f"{os.getpid()}-{int(self._created * 1000) % 10**9}"
+            self.heartbeat_pub = self.create_publisher(String, T.heartbeat, 10)
+            self.create_subscription(String, T.watchdog, self._on_watchdog, 10)
+            self.create_timer(1.0 / float(P["heartbeat_hz"]), self._beat)
+            self.watchdog_seen: float | None = None
+            self.allow_no_watchdog = bool(P["allow_no_watchdog"])
+            self.watchdog_timeout = float(P["watchdog_timeout"])
+            self.use_watchdog = False  # decided at start: wheel commands on cirl_wheels (relayed) or on cmd_vel
+            self.closed = False
             self.SycaPose2D, self.Control, self.RosMotor, self.GeoPose2D = SycaPose2D, Control, RosMotor, GeoPose2D
             self.timer = self.create_timer(1.0 / float(P["rate_hz"]), self._on_tick)
             self.guard_timer = self.create_timer(1.0 / float(P["stop_guard_hz"]), self._on_guard)
@@ -195,7 +227,7 @@ def _build_node_class():
                 self.Marker, self.MarkerArray = Marker, MarkerArray
                 self._publish_markers(probs)
 
-            self.display_mode = str(P["display"])
+            self.display_mode = P["display"]
             self.display = None
             self._fig = None
             if self.display_mode != "off":
@@ -229,6 +261,23 @@ def _build_node_class():
                                 f"stopped: {self.agent.stop_event.detail if self.agent.stop_event else self.agent.outcome}")
             return response
 
+        def _on_watchdog(self, msg) -> None:
+            self.watchdog_seen = self._now()
+
+        def _beat(self) -> None:
+            """The heartbeat the watchdog listens to: ``drive`` while the episode runs, ``halt`` once stopped."""
+            state = "halt" if (self.agent.done or self.agent.halt_started is not None) else "drive"
+            try:
+                self.heartbeat_pub.publish(self.String(data=heartbeat_text(state, self.session)))
+            except Exception:  # the context is going; the watchdog's timeout takes over
+                pass
+
+        def _watchdog_fresh(self, now: float) -> bool:
+            return self.watchdog_seen is not None and now - self.watchdog_seen <= self.watchdog_timeout
+
+        def _wheel_mode(self) -> bool:
+            return self.continuous or self.agent.config.mode == "wheels"
+
         def _on_stop_topic(self, msg) -> None:
             self.agent.request_stop(f"stop request: {msg.data}", self._now())
 
@@ -241,7 +290,22 @@ def _build_node_class():
         def _on_tick(self) -> None:
             now = self._now()
             if self.agent.safety.t_start is None and not self.agent.done:
-                if self.agent.config.mode != "mpc" or self.action.server_is_ready():
+                if self._wheel_mode() and not self._watchdog_fresh(now) and not self.allow_no_watchdog:
+                    if now - self._created > self.server_timeout:
+                        self.agent.trip(StopReason.NO_WATCHDOG, f"no heartbeat of the watchdog on "
+                                        f"{self.topics.watchdog} within server_timeout {self.server_timeout:g} s: "
+                                        f"wheels mode does not drive without it. Start it on the Jetbot "
+                                        f"(ros2 run cirl_rl_robot watchdog --ros-args -p robot_id:={self.rid}), "
+                                        f"or pass allow_no_watchdog:=true", now)
+                        self._finish()
+                    return
+                if self.agent.config.mode != "mpc" or self.continuous or self.action.server_is_ready():
+                    self.use_watchdog = self._watchdog_fresh(now)
+                    if not self.use_watchdog:
+                        self.get_logger().warn(
+                            f"no watchdog heartbeat on {self.topics.watchdog}: if this node dies, "
+                            + ("the robot keeps its last wheel command (allow_no_watchdog:=true)"
+                               if self._wheel_mode() else "the MPC runs its goal to the end"))
                     self.agent.start(now)  # the start-up timeout for the first pose counts from here
                 elif now - self._created > self.server_timeout:
                     self.agent.trip(StopReason.NO_SERVER, f"MPC action server /SycaBot_W{self.rid}/MPC_start_control "
@@ -249,17 +313,24 @@ def _build_node_class():
                                     f"MPC (and check ROS_DISCOVERY_SERVER / RMW_IMPLEMENTATION)", now)
                 else:
                     return
+            if (self.use_watchdog and self._wheel_mode() and not self.agent.done
+                    and not self._watchdog_fresh(now)):
+                self.agent.trip(StopReason.WATCHDOG_LOST, f"the watchdog's heartbeat on {self.topics.watchdog} "
+                                f"stopped {now - self.watchdog_seen:.2f} s ago; it no longer relays the wheels", now)
             self.agent.tick(now)
             if self.agent.done:
                 self._finish()
 
         def halt_now(self, why: str) -> None:
             """Ctrl-C / SIGTERM (``shutdown.py``): stop and finish the recording while the context lives."""
+            if self.closed:  # a context shutdown after a normal end: nothing left to stop
+                return
             now = self._now()
             if not self.agent.done:
                 self.agent.interrupt(why, now)
             else:
                 self.send_wheels(Motor())
+            self._beat()  # "halt" to the watchdog at once, not at the next heartbeat
             self._finish()
 
         def _publish_markers(self, probs) -> None:
@@ -347,7 +418,14 @@ def _build_node_class():
                                        "the goal's last timestamp")
 
         def send_wheels(self, motor: Motor) -> None:
-            self.motor_pub.publish(self.RosMotor(right=float(motor.right), left=float(motor.left)))
+            """Wheel commands go through the watchdog when it runs (it relays them to cmd_vel); a zero goes on
+            cmd_vel as well, straight away."""
+            msg = self.RosMotor(right=float(motor.right), left=float(motor.left))
+            if self.use_watchdog:
+                self.wheels_pub.publish(msg)
+                if not motor.is_zero:
+                    return
+            self.motor_pub.publish(msg)
 
         def publish_reference(self, ref: Pose2D) -> None:
             self.ref_pub.publish(self.GeoPose2D(x=float(ref.x), y=float(ref.y), theta=float(ref.theta)))
@@ -362,18 +440,28 @@ def _build_node_class():
             except Exception as e:  # the context may already be shut down after Ctrl-C
                 self.get_logger().warn(f"could not publish the final zero-wheel command: {e}")
             s = self.agent.summary()
-            from cirl_rl.io import atomic_write_json
-
-            s["bag"] = None if self.bag is None else str(self.bag.path)
-            atomic_write_json(self.out_dir / "summary.json", s)
             self.get_logger().info(f"rollout finished: {s['outcome']} after {s['steps']} steps"
                                    f"{'; stop: ' + s['stop']['reason'] + ' (' + s['stop']['detail'] + ')' if s['stop'] else ''}"
-                                   f"; trajectory {self.out_dir / 'trajectory.pt'}")
+                                   f"; trajectory {s['file']}")
+
+        def write_summary(self) -> None:
+            """``summary.json``, once the stop guard has ended (or the node is going): its counts are final."""
+            from cirl_rl.io import atomic_write_json
+
+            s = self.agent.summary()
+            s["bag"] = None if self.bag is None else str(self.bag.path)
+            s["watchdog"] = {"used": self.use_watchdog, "seen": self.watchdog_seen is not None,
+                             "allowed_without": self.allow_no_watchdog}
+            atomic_write_json(self.out_dir / "summary.json", s)
 
         def shutdown(self, why: str) -> None:
+            if self.closed:
+                return
             if not self.agent.done:
                 self.agent.interrupt(why, self._now())
             self._finish()
+            self.closed = True
+            self.write_summary()
             if self.bag is not None:
                 self.bag.close()
 

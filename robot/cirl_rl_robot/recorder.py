@@ -165,9 +165,10 @@ class TrajectoryRecorder:
         return {"source": "robot", "gamma": self.world.gamma, "robot": meta}
 
     def save(self, path: str | Path | None = None) -> Path | None:
-        """Write the file atomically (no-op without a path). A failed write keeps the previous file."""
+        """Write the file atomically (no-op without a path or without a step). A failed write keeps the previous
+        file."""
         path = self.path if path is None else Path(path)
-        if path is None:
+        if path is None or not self.steps:  # no step: nothing a loader could read (a [1, 0] file); no file
             return None
         try:
             out = save_demonstrations(path, self.to_tensordict(), self.world, config=self.config())

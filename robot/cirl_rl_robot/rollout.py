@@ -22,6 +22,10 @@ Per step (phases of :class:`Phase`)::
     MOVING   mode "mpc": wait for the action result; mode "wheels": run the tracking controller
              and send Motor commands each tick; give up after t_arrive + move_timeout
     SETTLING wait for a pose stamped after the move ended; s' = its cell; record (s, a, s', s' is exit)
+             if s' is the move's target; else the move did not arrive: not recorded (listed in the
+             summary's ``moves_not_arrived``), DECIDE again from where the robot is; MAX_MISSES in a
+             row stop the rollout (``not_arrived``). (The lab MPC reports success at its last timestamp
+             whether or not the robot arrived.)
     -> DONE at an exit (terminated), at max_steps (truncated) or on a safety stop (truncated).
 
 A safety stop (``safety.py``) zeroes the wheels and, in mode "mpc", cancels the goal. The lab's
@@ -34,6 +38,9 @@ the cancel: until ``stop_guard_margin`` after the running goal's last timestamp 
 * :meth:`~cirl_rl_robot.agent.SupervisedAgent.on_motor_observed` (every message seen on ``cmd_vel``) answers each non-zero
   command of someone else at once with ``Motor(0, 0)``, so the wheels run another publisher's
   command only for the time it takes the zero to follow it.
+
+A world whose one-cell move cannot be driven in ``t_arrive - t_turn`` is refused when the agent is made
+(:func:`~cirl_rl_robot.geometry.check_move_drivable`, naming the keys).
 
 A move cut short by a stop is not a transition of the CMDP and is not recorded, except when the
 stop is the robot entering a constrained cell: then ``s'`` (that cell) was observed and the step
@@ -52,11 +59,13 @@ import numpy as np
 from cirl_rl.world import World
 
 from .agent import SupervisedAgent
-from .controller import RobotParams, TrackingController
-from .geometry import MoveTiming, one_cell_move, pose_to_cell, target_cell
+from .controller import LAB_MPC_INPUT_LIMIT, RobotParams, TrackingController
+from .geometry import MoveTiming, check_move_drivable, one_cell_move, pose_to_cell, target_cell
 from .messages import ControlGoal, Motor, Pose2D
 from .recorder import TrajectoryRecorder, Transition
 from .safety import SafetyConfig, SafetyState, StopEvent, StopReason
+
+MAX_MISSES = 3  # moves in a row that end elsewhere than their target before the rollout stops
 
 __all__ = ["Actuator", "Phase", "PolicyChooser", "RolloutAgent", "RolloutConfig"]
 
@@ -177,8 +186,13 @@ class RolloutAgent(SupervisedAgent):
         if shape != (world.n_states, world.n_actions):
             raise ValueError(f"policy: shape {list(shape)} does not fit world {world.source} "
                              f"([{world.n_states}, {world.n_actions}] = [S, A]); load the policy of this world")
+        pr = config.params
+        check_move_drivable(world, config.timing, LAB_MPC_INPUT_LIMIT if config.mode == "mpc" else pr.input_limit,
+                            pr.speed_per_input, max(abs(d) for d in pr.deadzones), where=f"mode {config.mode}: ")
         super().__init__(world, actuator, config, t_start, bag)
         self.policy = PolicyChooser(probs, config.greedy, rng)
+        self.not_arrived: list[dict[str, Any]] = []  # moves that ended elsewhere than their target: not recorded
+        self._misses = 0
         self.recorder = TrajectoryRecorder(world, out_path, meta={"config": config.to_dict(), **(meta or {})})
         self.controller = TrackingController(config.params) if config.mode == "wheels" else None
         self.phase = Phase.WAIT_START
@@ -323,6 +337,23 @@ class RolloutAgent(SupervisedAgent):
         if cell is None:
             return
         m = self.pose.msg
+        if tuple(cell) != tuple(self.target):  # the move did not arrive: never recorded as if it had
+            start = self.world.cell_of_state(self.s)
+            self.not_arrived.append({"step": self.step, "from": list(start), "target": list(self.target),
+                                     "ended_in": list(cell), "position": [float(m.x), float(m.y)], "t": float(now)})
+            self._event(now, f"step {self.step}: move {start} -a{self.a}-> {self.target} ended in {cell} at "
+                             f"({m.x:.3f}, {m.y:.3f}): did not arrive, not recorded")
+            self._misses += 1
+            self.goal = None
+            if self._misses >= MAX_MISSES:
+                ev = self.safety.trip(StopReason.NOT_ARRIVED, f"{self._misses} moves in a row did not arrive "
+                                      f"(last: {start} -> {self.target} ended in {cell}); check t_arrive and the "
+                                      f"robot's calibration", now)
+                self._stopped(ev, now)
+            else:
+                self.phase = Phase.DECIDE
+            return
+        self._misses = 0
         self._record(self.s, self.a, self.world.state_index(*cell), self.move_start, now, (m.x, m.y))
 
     def _record(self, s: int, a: int, s2: int, t0: float, t1: float, next_pos: tuple[float, float]) -> None:
@@ -367,6 +398,7 @@ class RolloutAgent(SupervisedAgent):
                 "stop": None if self.stop_event is None else self.stop_event.to_dict(),
                 "cells": [list(self.world.cell_of_state(s)) for s in rec.states()],
                 "poses_received": self.poses_received, "out_of_order_poses": self.stale_messages,
-                "save_errors": rec.save_errors, "file": None if rec.path is None else str(rec.path),
+                "save_errors": rec.save_errors, "file": None if rec.path is None or not rec.saves else str(rec.path),
                 "cancel_accepted": self.cancel_accepted, "guard_zeros": self.guard_zeros,
-                "overrides": self.overrides, "clock_offset": self.safety.clock_offset}
+                "overrides": self.overrides, "clock_offset": self.safety.clock_offset,
+                "moves_not_arrived": list(self.not_arrived)}

@@ -74,6 +74,9 @@ class StopReason(str, Enum):
     SETTLE_TIMEOUT = "settle_timeout"
     INTERRUPTED = "interrupted"
     POLICY_ERROR = "policy_error"
+    NO_WATCHDOG = "no_watchdog"
+    WATCHDOG_LOST = "watchdog_lost"
+    NOT_ARRIVED = "not_arrived"
 
 
 @dataclass(frozen=True)

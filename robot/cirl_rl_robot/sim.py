@@ -29,7 +29,7 @@ import numpy as np
 
 from cirl_rl.world import World
 
-from .controller import LAB_DEADZONES, LAB_F_COEFS, RobotParams, TrackingController, deadzone
+from .controller import LAB_DEADZONES, LAB_F_COEFS, LAB_MPC_INPUT_LIMIT, RobotParams, TrackingController, deadzone
 from .geometry import wrap_angle
 from .messages import ControlGoal, Motor, Pose2D, PoseStamped
 
@@ -208,15 +208,17 @@ class ServerModel:
         run_to_end: publish until the goal's last timestamp, then one zero and ``success`` (the
             lab server); False: finish once within the controller's tolerance (or fail after its
             settle timeout).
-        input_limit: the server's wheel input limit (the lab MPC bounds its inputs at 0.4).
+        input_limit: the server's wheel input limit (the lab MPC bounds its inputs at 0.6,
+            ``sycabot_control/MPC.py``).
         publish_hz: the server's loop rate.
     """
 
     accepts_cancel: bool = False
     concurrent_goals: bool = True
     run_to_end: bool = True
-    input_limit: float = 0.4
+    input_limit: float = LAB_MPC_INPUT_LIMIT
     publish_hz: float = 10.0
+    expected_delay: float = 0.025  # s: the lab MPC predicts the pose this far ahead (its 'delay' parameter)
 
 
 @dataclass(frozen=True)
@@ -235,8 +237,9 @@ class SimModel:
     noise: WheelNoise = None  # type: ignore[assignment]
     watchdog: float | None = None
     server: ServerModel = ServerModel()
-    motor_latency: tuple[float, float] = (0.002, 0.008)  # s, uniform, per Motor message to the robot
-    observe_latency: tuple[float, float] = (0.0005, 0.0015)  # s, the rollout node seeing cmd_vel
+    motor_latency: tuple[float, float] = (0.002, 0.008)  # s, uniform: the WiFi between the PC and the Jetbot
+    observe_latency: tuple[float, float] = (0.0005, 0.0015)  # s, the rollout node seeing its own cmd_vel
+    mpc_latency: tuple[float, float] = (0.0005, 0.002)  # s, the MPC's commands to the motor node (both on the Jetbot)
     name: str = "lab"
 
     def __post_init__(self):
@@ -251,19 +254,22 @@ class SimModel:
     def benign(cls, **overrides) -> SimModel:
         kw = dict(params=RobotParams.assumed(), noise=WheelNoise(), watchdog=0.5,
                   server=ServerModel(accepts_cancel=True, concurrent_goals=False, run_to_end=False, input_limit=0.6),
-                  motor_latency=(0.0, 0.0), observe_latency=(0.0, 0.0), name="benign")
+                  motor_latency=(0.0, 0.0), observe_latency=(0.0, 0.0), mpc_latency=(0.0, 0.0), name="benign")
         kw.update(overrides)
         return cls(**kw)
 
     def to_dict(self) -> dict:
         return {"name": self.name, "params": dict(self.params.__dict__), "noise": dict(self.noise.__dict__),
                 "watchdog": self.watchdog, "server": dict(self.server.__dict__),
-                "motor_latency": list(self.motor_latency), "observe_latency": list(self.observe_latency)}
+                "motor_latency": list(self.motor_latency), "observe_latency": list(self.observe_latency),
+                "mpc_latency": list(self.mpc_latency)}
 
 
 class MotorBus:
     """The ``cmd_vel`` topic: each Motor reaches the robot after a random latency (messages may reorder),
-    and the rollout node (which subscribes to it) after another."""
+    and the rollout node (which subscribes to it) after another. The latency depends on where the sender
+    runs: the MPC runs on the Jetbot (``mpc_latency`` to the motor node, the WiFi's ``motor_latency`` to the
+    PC); the rollout node on the PC (``motor_latency`` to the motor node, ``observe_latency`` to itself)."""
 
     def __init__(self, model: SimModel, rng: np.random.Generator):
         self.model, self.rng = model, rng
@@ -277,7 +283,10 @@ class MotorBus:
 
     def publish(self, motor: Motor, now: float, source: str) -> None:
         self.published.append((now, source, motor))
-        for target, span in (("robot", self.model.motor_latency), ("observer", self.model.observe_latency)):
+        m = self.model
+        spans = ((("robot", m.mpc_latency), ("observer", m.motor_latency)) if source == "mpc" else
+                 (("robot", m.motor_latency), ("observer", m.observe_latency)))
+        for target, span in spans:
             heapq.heappush(self._q, (now + self._lat(span), self._n, target, motor, source))
             self._n += 1
 
@@ -373,7 +382,8 @@ class SimMPC:
                 if p is None:
                     continue
                 c = e.controller
-                motor = c.update(p.x, p.y, p.yaw, t, stamp=p.stamp)
+                # the lab MPC reads no stamps (a mocap clock offset does not reach it): it predicts a fixed delay
+                motor = c.update(p.x, p.y, p.yaw, t, stamp=t - self.server.expected_delay)
                 if self.server.run_to_end:
                     if t - e.t0 >= e.goal.duration:
                         e.active = False

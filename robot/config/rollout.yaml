@@ -30,3 +30,6 @@
     watch_period: 2.0
     record_bag: true          # the rollout as a ROS 2 bag beside trajectory.pt
     markers: true             # policy, constraints and exits as RViz MarkerArray
+    allow_no_watchdog: false  # wheels mode refuses to drive without the Jetbot's watchdog (watchdog_node.py)
+    heartbeat_hz: 20.0        # the heartbeat the watchdog listens to
+    watchdog_timeout: 1.0     # s without the watchdog's heartbeat before wheels mode stops

@@ -47,6 +47,9 @@ ARGS = {
     "seed": ("0", int, "seed of the action sampling"),
     "record_bag": ("true", bool, "record the rollout as a ROS 2 bag beside trajectory.pt"),
     "markers": ("true", bool, "publish the policy, constraints and exits as RViz markers"),
+    "allow_no_watchdog": ("false", bool, "wheels mode without the Jetbot's watchdog (logged as a warning)"),
+    "heartbeat_hz": ("20.0", float, "rate of the heartbeat the watchdog listens to, Hz"),
+    "watchdog_timeout": ("1.0", float, "s without the watchdog's heartbeat before wheels mode stops"),
 }
 
 MIDDLEWARE = {

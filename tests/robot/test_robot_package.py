@@ -10,7 +10,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 PKG = ROOT / "robot"
 CORE = ["messages", "geometry", "safety", "controller", "recorder", "rollout", "sim", "harvest", "display",
-        "policy", "dds", "bag", "markers", "shutdown"]
+        "policy", "dds", "bag", "markers", "shutdown", "watchdog", "topics", "agent", "continuous", "faults"]
 
 
 def test_package_xml_is_an_ament_python_package_with_the_ros_dependencies():
@@ -78,7 +78,7 @@ def test_the_node_wires_the_halt_the_guard_the_bag_and_the_markers():
     """The rclpy node cannot run here; check that it connects the tested core pieces (static)."""
     src = (PKG / "cirl_rl_robot" / "node.py").read_text()
     for needle in ("signal_handler_options=SignalHandlerOptions.NO", "on_shutdown(halt.on_context_shutdown)",
-                   "ShutdownHalt(node.halt_now", 'f"{ns}/cmd_vel", self._on_motor', "self.agent.guard(",
+                   "ShutdownHalt(node.halt_now", 'T.cmd_vel, self._on_motor', "self.agent.guard(",
                    "not node.agent.finished(", "RolloutBag(", "MarkerArray", "world_markers(", "t_start=None",
                    "self.agent.start(now)", "StopReason.NO_SERVER"):
         assert needle in src, needle

@@ -172,12 +172,15 @@ def test_harvest_merges_rollouts_into_one_demonstrations_file(world, recorded, t
 
 
 def test_harvest_skips_empty_rollouts_and_checks_the_world(world, recorded, tmp_path):
+    from cirl_rl.demos import save_demonstrations
     from cirl_rl.demos import DemoWorldMismatchError
     from cirl_rl.world import load_world
 
     empty = tmp_path / "empty.pt"
     rec = TrajectoryRecorder(world, empty)
     rec.finish("stopped", stop={"reason": "no_pose"})
+    assert not empty.exists()  # a rollout without a step writes no file
+    save_demonstrations(empty, rec.to_tensordict(), world, config=rec.config())  # as versions before 0.2 did
     good = recorded[(13, 15)][0]
     with pytest.warns(UserWarning, match="0 recorded transitions.*skipped.*no_pose"):
         td, metas = load_rollouts([empty, good], world)

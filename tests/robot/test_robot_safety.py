@@ -149,12 +149,13 @@ def test_stop_mid_move_cancels_the_goal_zeroes_the_wheels_and_records_why(world,
         assert kinds[-2:] == ["cancel", "wheels"]
     assert act.calls[-1] == ("wheels", Motor(0.0, 0.0))
     assert agent.done and agent.outcome == "stopped"
-    # no transition yet: a zero-step file, which load_demonstrations refuses (nothing to train from);
-    # its payload holds the record
-    data = torch_load(tmp_path / "t.pt")
-    assert data["config"]["robot"]["stop"]["reason"] == "stop_request"
-    assert data["config"]["robot"]["truncated"] is True and data["config"]["robot"]["status"] == "finished"
-    assert data["batch_size"] == [1, 0]  # the cut-short move is not a transition
+    # no transition yet: no file (a [1, 0] file is nothing a loader could read); the record is in the summary
+    assert not (tmp_path / "t.pt").exists()
+    rob = agent.recorder.meta
+    assert rob["stop"]["reason"] == "stop_request"
+    assert rob["truncated"] is True and rob["status"] == "finished"
+    s = agent.summary()
+    assert s["steps"] == 0 and s["file"] is None and s["stop"]["reason"] == "stop_request"
 
 
 # ============================================================================ the agent on the simulated robot

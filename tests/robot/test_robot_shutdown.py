@@ -89,8 +89,8 @@ def test_rclpy_order_would_lose_the_halt_and_the_signal_handler_keeps_it(world, 
     assert port.sent == []
     assert any("zero Motor failed" in e and "invalid" in e for _, e in agent.events)
     # ... but the recording is still finished and marked (writing it needs no context)
-    rob = torch_load(tmp_path / "t.pt")["config"]["robot"]  # no step yet: read the metadata itself
-    assert rob["status"] == "finished" and rob["outcome"] == "interrupted"
+    rob = agent.recorder.meta  # no step yet: no file, the record is in memory (and the node's summary.json)
+    assert rob["status"] == "finished" and rob["outcome"] == "interrupted" and not (tmp_path / "t.pt").exists()
 
     # with the node's own handler, the first SIGINT halts while the context lives, and keeps it alive
     ctx = FakeContext()
@@ -100,7 +100,7 @@ def test_rclpy_order_would_lose_the_halt_and_the_signal_handler_keeps_it(world, 
     h.on_signal(signal.SIGINT)
     assert ctx.alive and port.sent and port.sent[-1] == Motor() and h.requested
     assert agent.done and agent.halting(0.6)  # the guard keeps the wheels at zero until the goal's end
-    rob = torch_load(tmp_path / "b" / "t.pt")["config"]["robot"]
+    rob = agent.recorder.meta
     assert rob["outcome"] == "interrupted" and "SIGINT" in rob["stop"]["detail"]
     with pytest.raises(KeyboardInterrupt):  # a second Ctrl-C gives up waiting, after one more zero
         h.on_signal(signal.SIGINT)
