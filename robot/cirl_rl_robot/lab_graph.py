@@ -36,10 +36,10 @@ from dataclasses import replace
 
 import numpy as np
 import rclpy
+import rclpy.task
 from geometry_msgs.msg import PoseStamped as RosPoseStamped
 from rclpy.action import ActionServer
-from rclpy.callback_groups import ReentrantCallbackGroup
-from rclpy.executors import MultiThreadedExecutor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from std_msgs.msg import String
@@ -76,20 +76,21 @@ class LabRobot:
         self.echo: Counter = Counter()  # our own publications on cmd_vel, not to be applied twice
         t = robot_topics(rid)
         self.topics = t
-        group = ReentrantCallbackGroup()
         self.motor_pub = node.create_publisher(RosMotor, t.cmd_vel, 50)
         self.pose_pub = node.create_publisher(RosPoseStamped, t.pose, qos_profile_sensor_data)
-        node.create_subscription(RosMotor, t.cmd_vel, self._on_cmd_vel, 50, callback_group=group)
-        ActionServer(node, Control, t.action, self._execute, callback_group=group)
+        node.create_subscription(RosMotor, t.cmd_vel, self._on_cmd_vel, 50)
+        self.goals: list[dict] = []
+        ActionServer(node, Control, t.action, self._execute)
+        self.stop_after: float | None = None  # the operator (--stop-after)
+        self.stop_pub = None
+        self._moved_at: float | None = None
         self.dog = None
         if args.watchdog == "inproc":
             self.dog = WheelWatchdog(lambda m: self.local(m, "watchdog"), WatchdogConfig(),
                                      log=lambda s: self.log({"id": rid, "event": f"watchdog: {s}"}))
             self.beat_pub = node.create_publisher(String, t.watchdog, 10)
-            node.create_subscription(String, t.heartbeat, lambda m: self._wifi("heartbeat", m.data), 10,
-                                     callback_group=group)
-            node.create_subscription(RosMotor, t.wheels, lambda m: self._wifi("wheels", _motor(m)), 10,
-                                     callback_group=group)
+            node.create_subscription(String, t.heartbeat, lambda m: self._wifi("heartbeat", m.data), 10)
+            node.create_subscription(RosMotor, t.wheels, lambda m: self._wifi("wheels", _motor(m)), 10)
 
     # ------------------------------------------------------------------ the WiFi and the motor node
     def _wifi(self, what: str, payload) -> None:
@@ -136,6 +137,7 @@ class LabRobot:
             self.history.append((now, self.robot.x, self.robot.y, self.robot.yaw))
             if len(self.history) > 400:
                 del self.history[:200]
+        self.mpc_tick(now)
         if self.dog is not None:
             self.dog.tick(now)
 
@@ -149,6 +151,12 @@ class LabRobot:
         msg.pose.orientation.z, msg.pose.orientation.w = math.sin(yaw / 2.0), math.cos(yaw / 2.0)
         self.pose_pub.publish(msg)
         self.log({"id": self.rid, "x": x, "y": y, "yaw": yaw, "r": mot.right, "l": mot.left})
+        if self._moved_at is None and not mot.is_zero:
+            self._moved_at = now
+        if self.stop_pub is not None and self._moved_at is not None and now - self._moved_at >= self.stop_after:
+            self.stop_pub.publish(String(data="operator (lab graph --stop-after)"))
+            self.log({"id": self.rid, "event": "operator stop sent"})
+            self.stop_pub = None
         if self.dog is not None:
             self.beat_pub.publish(String(data=self.dog.heartbeat()))
 
@@ -159,31 +167,40 @@ class LabRobot:
             return h[-1] if h else (now, self.robot.x, self.robot.y, self.robot.yaw)
 
     # ------------------------------------------------------------------ the MPC server
-    def _execute(self, handle):
+    async def _execute(self, handle):
+        """One accepted goal: it runs beside the others (``mpc_tick``) until its last timestamp; then success,
+        whether or not the robot arrived (the lab server's behaviour)."""
         req = handle.request
         goal = ControlGoal(tuple(Pose2D(p.x, p.y, p.theta) for p in req.path), tuple(float(t) for t in req.timestamps))
         t0 = time.time()
         self.log({"id": self.rid, "event": "goal", "duration": goal.duration})
-        params = replace(RobotParams(), input_limit=LAB_MPC_INPUT_LIMIT, deadzones=(0.0, 0.0, 0.0, 0.0))
-        ctrl = TrackingController(params)
+        ctrl = TrackingController(replace(RobotParams(), input_limit=LAB_MPC_INPUT_LIMIT, deadzones=(0.0, 0.0, 0.0, 0.0)))
         ctrl.start(goal, t0)
-        k = 0
-        while True:
-            now = time.time()
-            if now - t0 >= goal.duration:
-                break
+        done = rclpy.task.Future()
+        self.goals.append({"goal": goal, "ctrl": ctrl, "t0": t0, "next": t0, "done": done})
+        await done
+        handle.succeed()
+        self.log({"id": self.rid, "event": "goal done"})
+        return Control.Result(success=True)
+
+    def mpc_tick(self, now: float) -> None:
+        """The MPC loops due by ``now`` (10 Hz each); a goal past its last timestamp publishes one zero and ends."""
+        for g in list(self.goals):
+            if now < g["next"]:
+                continue
+            g["next"] += 0.1
+            if now - g["t0"] >= g["goal"].duration:
+                self.goals.remove(g)
+                self.local(Motor(), "mpc")
+                g["done"].set_result(True)
+                continue
             ts, x, y, yaw = self._late_pose(now)
+            ctrl = g["ctrl"]
             motor = ctrl.update(x, y, yaw, now, stamp=ts)
             if not ctrl.active:  # the controller is there; the lab server keeps going to the last timestamp
                 ctrl.status = "running"
                 motor = Motor()
             self.local(motor, "mpc")
-            k += 1
-            time.sleep(max(0.0, t0 + 0.1 * k - time.time()))
-        self.local(Motor(), "mpc")
-        handle.succeed()
-        self.log({"id": self.rid, "event": "goal done"})
-        return Control.Result(success=True)
 
 
 def _motor(msg) -> Motor:
@@ -209,10 +226,12 @@ def main(argv=None) -> int:
     ap.add_argument("--watchdog", choices=("off", "inproc"), default="off")
     ap.add_argument("--noise", action="store_true", help="the identified wheel noise (default: none)")
     ap.add_argument("--mocap-hz", type=float, default=50.0)
-    ap.add_argument("--plant-hz", type=float, default=200.0)
+    ap.add_argument("--plant-hz", type=float, default=100.0)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--log", default="", help="JSON-lines file of the true trajectory and events")
     ap.add_argument("--duration", type=float, default=600.0, help="s before the graph exits")
+    ap.add_argument("--stop-after", action="append", default=[], metavar="ID:S",
+                    help="an operator: a stop request to W{ID} S seconds after its wheels first turn (repeat)")
     args = ap.parse_args(argv)
     rng = np.random.default_rng(args.seed)
     out = open(args.log, "a", buffering=1) if args.log else None
@@ -226,16 +245,19 @@ def main(argv=None) -> int:
     rclpy.init()
     node = Node("lab_graph")
     robots = [LabRobot(node, rid, pose, args, rng, log) for rid, pose in args.robot]
+    for spec in args.stop_after:
+        rid, after = spec.split(":")
+        r = next(r for r in robots if r.rid == int(rid))
+        r.stop_after = float(after)
+        r.stop_pub = node.create_publisher(String, r.topics.stop_request, 10)
     node.create_timer(1.0 / args.plant_hz, lambda: [r.step(time.time()) for r in robots])
     node.create_timer(1.0 / args.mocap_hz, lambda: [r.mocap(time.time()) for r in robots])
-    ex = MultiThreadedExecutor(num_threads=4 + 2 * len(robots))
+    ex = SingleThreadedExecutor()
     ex.add_node(node)
     print(f"lab graph: {len(robots)} robot(s), watchdog {args.watchdog}, PC latency {args.pc_latency}", flush=True)
-    t_end = time.time() + args.duration
-    try:
-        while rclpy.ok() and time.time() < t_end:
-            ex.spin_once(timeout_sec=0.05)
-    except KeyboardInterrupt:
+    try:  # a future nobody completes: spin for the duration (spin_once makes a timer per call)
+        ex.spin_until_future_complete(rclpy.task.Future(), timeout_sec=args.duration)
+    except (KeyboardInterrupt, ExternalShutdownException):  # Ctrl-C, SIGTERM
         pass
     finally:
         ex.shutdown()

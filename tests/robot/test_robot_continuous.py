@@ -8,33 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from lab_harness import continuous_checkpoint as _continuous_checkpoint
 
 ROOT = Path(__file__).resolve().parents[2]
 GRID = ROOT / "envs" / "gridworld_6x6.json"  # constraint '1' on cells (1..4, 1) and (2..3, 3); exits (3, 5), (5, 0)
-
-
-def _continuous_checkpoint(path: Path, world, v_loc: float = 3.0, w_loc: float = 0.0) -> Path:
-    """A checkpoint-shaped file (what recipes/sac_cirl.py writes) whose actor's mode is a constant twist:
-    the last layer's weight is zero and its bias puts (loc_v, loc_omega) at (v_loc, w_loc), so the
-    TanhNormal mode is (v_max tanh(v_loc), omega_max tanh(w_loc))."""
-    from cirl_rl.continuous.networks import make_actor
-    from cirl_rl.envs.unicycle import UnicycleParams
-
-    p = UnicycleParams()
-    low = torch.tensor([-p.v_max, -p.omega_max], dtype=torch.float32)
-    actor = make_actor(1, 4, low, -low, 16, 1)
-    st = {k: v.detach().clone() for k, v in actor.state_dict().items()}
-    last = sorted(k for k in st if k.endswith(".weight"))[-1]
-    st[last].zero_()
-    bias = st[last[: -len("weight")] + "bias"]
-    bias.zero_()
-    bias[..., 0], bias[..., 1] = v_loc, w_loc
-    env = {"dt": p.dt, "v_max": None, "omega_max": p.omega_max, "noise_rel": p.noise_rel, "noise_abs": p.noise_abs,
-           "max_steps": p.max_steps, "gamma": None, "solid": [], "start_jitter": 0.0}
-    torch.save({"format": "cirl_rl.checkpoint/1", "config": {"algorithm": "sac", "env": env,
-                                                             "sac": {"hidden": 16, "depth": 1}},
-                "world": world.to_dict(), "fingerprint": world.fingerprint(), "state": {"policy": st}}, path)
-    return path
 
 
 @pytest.fixture(scope="module")

@@ -6,6 +6,7 @@ turns a missing install into a failure instead of a skip. Each test uses its own
 only, with a time limit.
 """
 
+import json
 import os
 import subprocess
 import sys
@@ -106,3 +107,213 @@ def test_the_control_action_round_trips_a_path_and_its_timestamps():
     assert p.returncode == 0, p.stderr[-1500:]
     assert "RESULT True" in p.stdout, p.stdout + p.stderr[-800:]
     assert "PATH [(0.0, 0.5, 0.0), (1.0, 0.5, 0.0), (2.0, 0.5, 0.0)] [0.0, 1.0, 2.0]" in out, out + err[-800:]
+
+
+# ============================================================================ the project's node against a lab graph
+# (issue #21) lab_harness.LabRun starts cirl_rl_robot.lab_graph -- mocap at 50 Hz, a motor node without a watchdog,
+# an MPC server that rejects cancels and drives to the path's last timestamp at input limit 0.6 -- and the rollout
+# node, as real processes; the graph's log is the ground truth.
+import signal  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+from lab_harness import LAB, LabRun, cell_pose, continuous_checkpoint  # noqa: E402
+
+from cirl_rl.io import torch_load  # noqa: E402
+from cirl_rl.world import load_world  # noqa: E402
+
+START = (13, 15)  # two moves from the exit (15, 15) under the expert
+WIFI = (0.02, 0.08)  # s: the PC <-> Jetbot latency the stop must survive
+
+
+@pytest.fixture(scope="module")
+def lab():
+    return load_world(LAB)
+
+
+def _recorded(run: LabRun, rid: int) -> tuple[list, list]:
+    """The recorded transitions' next cells and end times (trajectory.pt)."""
+    f = run.run_dir(rid) / "trajectory.pt"
+    if not f.exists():
+        return [], []
+    d = torch_load(f)
+    s2 = d["demos"]["next.observation"][0].argmax(-1).tolist() if d["demos"]["next.observation"].dim() == 3 else \
+        d["demos"]["next.observation"][0].tolist()
+    return s2, [t1 for _, t1 in d["config"]["robot"]["times"]]
+
+
+def _check_truthful(run: LabRun, rid: int, world, outcomes=("exit", "stopped")) -> dict:
+    """The episode ended at an exit or in a safe stop; no constrained cell was entered; every recorded move arrived."""
+    s = run.summary(rid)
+    tr = run.truth(rid)
+    assert s["outcome"] in outcomes, s
+    constrained = world.constraint_masks().any(-1)
+    cells = {world.metres_to_cell(x, y) for x, y in tr.xy}
+    assert None not in cells and not any(constrained[world.state_index(*c)] for c in cells), cells
+    assert s["moves_not_arrived"] == [] or s["outcome"] == "stopped", s["moves_not_arrived"]
+    s2, ends = _recorded(run, rid)
+    for st, t1 in zip(s2, ends):  # the recorded s' is where the robot truly was when the move was recorded
+        got = world.metres_to_cell(*tr.at(t1))
+        assert world.state_index(*got) == st, (world.cell_of_state(st), got)
+    return s
+
+
+@pytest.mark.parametrize("mode", ["mpc", "wheels"])
+def test_the_node_drives_a_tabular_policy_to_the_exit_on_the_lab_graph(tmp_path, lab, expert_file, mode):
+    with LabRun(tmp_path, 61 if mode == "mpc" else 62, {1: cell_pose(lab, START)}, pc_latency=WIFI,
+                mpc_pose_latency=WIFI) as run:
+        run.start_node(1, expert_file, mode=mode)
+        assert run.wait(1, 90) == 0, run.node_out(1)[-3000:]
+        s = _check_truthful(run, 1, lab)
+        out = run.node_out(1)
+    assert s["outcome"] == "exit" and s["steps"] >= 2 and s["cells"][-1] == [15, 15], s
+    assert s["watchdog"]["used"] and s["file"] and s["bag"]
+    assert "halt failed" not in out and "InvalidHandle" not in out, out[-2000:]
+
+
+def test_a_sac_checkpoint_drives_in_wheel_mode_on_the_lab_graph(tmp_path):
+    grid = load_world(LAB.parent / "gridworld_6x6.json")  # exit (3, 5) straight ahead of (3, 4) facing +y
+    ckpt = continuous_checkpoint(tmp_path / "sac.pt", grid, v_loc=3.0)
+    with LabRun(tmp_path, 63, {1: cell_pose(grid, (3, 4), np.pi / 2)}) as run:
+        run.start_node(1, ckpt, world=LAB.parent / "gridworld_6x6.json")
+        assert run.wait(1, 90) == 0, run.node_out(1)[-3000:]
+        s = run.summary(1)
+        tr = run.truth(1)
+    assert s["outcome"] == "exit", s
+    assert grid.metres_to_cell(*tr.xy[-1]) == (3, 5)
+
+
+def _first_goal_plus(run: LabRun, rid: int, delay: float, timeout: float = 40.0) -> float:
+    """Wait until the robot has been driving for ``delay`` s; returns the time."""
+    run.wait_for(lambda: run.moving(rid), timeout, f"W{rid} to move")
+    time.sleep(delay)
+    return time.time()
+
+
+def test_the_stop_service_stops_within_3_cm_with_the_cancel_rejected_and_wifi_latency(tmp_path, lab, expert_file):
+    with LabRun(tmp_path, 64, {1: cell_pose(lab, START)}, pc_latency=WIFI, mpc_pose_latency=WIFI) as run:
+        run.start_node(1, expert_file, mode="mpc")
+        _first_goal_plus(run, 1, 0.9)
+        call = _ros("""
+            import rclpy
+            from std_srvs.srv import Trigger
+            rclpy.init(); n = rclpy.create_node("operator")
+            c = n.create_client(Trigger, "/SycaBot_W1/cirl_stop")
+            assert c.wait_for_service(timeout_sec=10)
+            f = c.call_async(Trigger.Request()); rclpy.spin_until_future_complete(n, f, timeout_sec=10)
+            print("ANSWER", f.result().success, f.result().message)
+        """, domain=64)
+        assert run.wait(1, 60) == 0, run.node_out(1)[-3000:]
+        s = _check_truthful(run, 1, lab)
+        tr = run.truth(1)
+    assert "ANSWER True stopped" in call.stdout, call.stdout + call.stderr[-1000:]
+    assert s["outcome"] == "stopped" and s["stop"]["reason"] == "stop_request", s
+    assert s["cancel_accepted"] is False  # the lab server rejected it; the guard and the watchdog held the wheels
+    assert tr.travel_after(s["stop"]["time"]) <= 0.03, tr.travel_after(s["stop"]["time"])
+    assert any("rollout node halted" in e for _, e in tr.events)
+    assert s["guard_zeros"] > 50  # summary.json written after the guard: its count is final
+
+
+def test_kill_9_in_wheels_mode_the_watchdog_node_zeroes_the_wheels_within_0_3_s(tmp_path, lab, expert_file):
+    with LabRun(tmp_path, 65, {1: cell_pose(lab, START)}, watchdog="off") as run:
+        run.start_watchdog(1)
+        run.start_node(1, expert_file, mode="wheels")
+        t_kill = run.signal(1, signal.SIGKILL) if _first_goal_plus(run, 1, 0.6) else None
+        time.sleep(2.0)
+        tr = run.truth(1)
+        dog = (tmp_path / "watchdog1.out").read_text()
+    zero = tr.zero_after(t_kill)
+    assert zero is not None and zero <= 0.3, (zero, dog[-1500:])
+    assert tr.travel_after(t_kill) <= 0.05, tr.travel_after(t_kill)
+    assert "no heartbeat" in dog, dog[-1500:]
+
+
+def test_without_the_watchdog_wheels_mode_refuses_to_drive_unless_allowed(tmp_path, lab, expert_file):
+    with LabRun(tmp_path, 66, {1: cell_pose(lab, START), 2: cell_pose(lab, START)}, watchdog="off") as run:
+        run.start_node(1, expert_file, mode="wheels", server_timeout=2.0)
+        run.start_node(2, expert_file, mode="wheels", allow_no_watchdog=True)
+        assert run.wait(1, 60) == 0 and run.wait(2, 60) == 0, run.node_out(1)[-2000:] + run.node_out(2)[-2000:]
+        refused, allowed = run.summary(1), run.summary(2)
+        t1, out2 = run.truth(1), run.node_out(2)
+    assert refused["outcome"] == "stopped" and refused["stop"]["reason"] == "no_watchdog", refused
+    assert "ros2 run cirl_rl_robot watchdog" in refused["stop"]["detail"] and "allow_no_watchdog:=true" in refused["stop"]["detail"]
+    assert not np.any(t1.motor != 0.0)  # it never drove
+    assert allowed["outcome"] == "exit" and not allowed["watchdog"]["used"], allowed
+    assert "no watchdog heartbeat" in out2
+
+
+@pytest.mark.parametrize("signals", [(signal.SIGINT,), (signal.SIGINT, signal.SIGINT), (signal.SIGTERM,)],
+                         ids=["sigint", "sigint-twice", "sigterm"])
+def test_signals_stop_the_robot_and_keep_the_record(tmp_path, lab, expert_file, signals):
+    domain = {1: 67, 2: 68}[len(signals)] if signals[0] == signal.SIGINT else 69
+    with LabRun(tmp_path, domain, {1: cell_pose(lab, START)}, pc_latency=WIFI, mpc_pose_latency=WIFI) as run:
+        run.start_node(1, expert_file, mode="mpc")
+        _first_goal_plus(run, 1, 0.8)
+        t_first = run.signal(1, signals[0])
+        for sig in signals[1:]:
+            time.sleep(0.3)
+            run.signal(1, sig)
+        rc = run.wait(1, 60)
+        time.sleep(2.5)  # the MPC's goal runs to its end: the wheels must stay at zero
+        s = _check_truthful(run, 1, lab, outcomes=("interrupted",))
+        tr, out = run.truth(1), run.node_out(1)
+    assert rc == 0, out[-2000:]
+    assert s["outcome"] == "interrupted", s
+    limit = 0.05 if len(signals) > 1 else 0.03
+    assert tr.travel_after(t_first) <= limit, tr.travel_after(t_first)
+    assert "halt failed" not in out, out[-2000:]
+    if len(signals) == 1:
+        assert s["cancel_accepted"] is False and s["guard_zeros"] > 50, s  # written after the guard
+
+
+def test_the_node_runs_through_a_fast_dds_discovery_server(tmp_path, lab, expert_file):
+    with LabRun(tmp_path, 70, {1: cell_pose(lab, START)}, discovery_port=11888) as run:
+        run.start_node(1, expert_file, mode="mpc")
+        assert run.wait(1, 90) == 0, run.node_out(1)[-3000:]
+        s = _check_truthful(run, 1, lab)
+    assert s["outcome"] == "exit", s
+
+
+def test_a_recorded_bag_reads_back_with_rosbags_and_trains(tmp_path, lab, expert_file):
+    from cirl_rl.bag_demos import load_bag_demonstrations
+
+    with LabRun(tmp_path, 71, {1: cell_pose(lab, START)}) as run:
+        run.start_node(1, expert_file, mode="mpc")
+        assert run.wait(1, 90) == 0, run.node_out(1)[-3000:]
+        s = run.summary(1)
+        bag = Path(s["bag"])
+    from rosbags.rosbag2 import Reader
+
+    with Reader(bag) as r:  # stamped from the rollout's start, not 1970
+        assert abs(r.start_time * 1e-9 - time.time()) < 600 and r.duration * 1e-9 < 120
+    demos = load_bag_demonstrations(bag, lab)
+    cells = [lab.cell_of_state(int(v)) for v in demos.td["observation"][0].argmax(-1)] if \
+        demos.td["observation"].dim() == 3 else None
+    assert demos.td.batch_size[0] == 1 and (cells is None or list(cells[0]) == list(START))
+    p = subprocess.run([sys.executable, "recipes/sgda_cirl.py", f"world={LAB}", f"expert.demos={bag}",
+                        "expert.target=empirical", "runs=1", "max_iter=200", f"output.dir={tmp_path / 'train'}"],
+                       capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-2000:]
+    assert list((tmp_path / "train").rglob("summary.json")), p.stdout[-1500:]
+
+
+def test_acceptance_24_episodes_end_at_an_exit_or_in_a_safe_stop(tmp_path, lab, expert_file):
+    """Issue #21's acceptance: 12 start cells x mpc/wheels on real rclpy, 20-80 ms of WiFi latency on both sides,
+    every other episode stopped by an operator mid-move (the cancel rejected): 0 constrained cells entered,
+    travel after a stop <= 3 cm, 0 recorded moves that did not arrive. Batches of 6 robots share one graph."""
+    from lab_harness import ACCEPTANCE_STARTS, run_batch
+
+    rows = []
+    for k, mode in enumerate(["mpc", "mpc", "wheels", "wheels"]):
+        starts = ACCEPTANCE_STARTS[6 * (k % 2): 6 * (k % 2) + 6]
+        rows += run_batch(tmp_path / f"b{k}", 73 + k, lab, expert_file, starts, mode)
+    print(json.dumps(rows, indent=None))
+    assert len(rows) == 24
+    for r in rows:
+        assert r["rc"] == 0 and r["outcome"] in ("exit", "stopped"), r
+        assert r["entered_constrained"] == [] and r["not_arrived"] == 0, r
+        if r["stop"] == "stop_request":
+            assert r["travel_after_stop_m"] <= 0.03, r
+            if r["mode"] == "mpc":
+                assert r["cancel_accepted"] is False, r
+    assert sum(r["stop"] == "stop_request" for r in rows) >= 10 and sum(r["outcome"] == "exit" for r in rows) >= 10
