@@ -86,7 +86,7 @@ class LabRobot:
         self._moved_at: float | None = None
         self.dog = None
         if args.watchdog == "inproc":
-            self.dog = WheelWatchdog(lambda m: self.local(m, "watchdog"), WatchdogConfig(),
+            self.dog = WheelWatchdog(lambda r, l: self.local(Motor(r, l), "watchdog"), WatchdogConfig(),
                                      log=lambda s: self.log({"id": rid, "event": f"watchdog: {s}"}))
             self.beat_pub = node.create_publisher(String, t.watchdog, 10)
             node.create_subscription(String, t.heartbeat, lambda m: self._wifi("heartbeat", m.data), 10)

@@ -134,7 +134,7 @@ def _build_node_class():
     from .markers import fill_marker, world_markers
     from .policy import PolicyWatcher, load_robot_policy
     from .topics import STOP_ALL, robot_topics
-    from .watchdog import heartbeat_text
+    from .watchdog import heartbeat_text, parse_heartbeat
 
     class RolloutNode(Node):
         def __init__(self):
@@ -214,11 +214,13 @@ def _build_node_class():
             self.watchdog_seen: float | None = None
             self.allow_no_watchdog = bool(P["allow_no_watchdog"])
             self.watchdog_timeout = float(P["watchdog_timeout"])
+            self._watchdog_armed = False
             self.use_watchdog = False  # decided at start: wheel commands on cirl_wheels (relayed) or on cmd_vel
             self.closed = False
             self.SycaPose2D, self.Control, self.RosMotor, self.GeoPose2D = SycaPose2D, Control, RosMotor, GeoPose2D
             self.timer = self.create_timer(1.0 / float(P["rate_hz"]), self._on_tick)
             self.guard_timer = self.create_timer(1.0 / float(P["stop_guard_hz"]), self._on_guard)
+            self.guard_timer.cancel()  # runs once a stop is enforced (_beat resets it): 100 Hz of idle callbacks cost
             self.rid, self.server_timeout = rid, float(P["server_timeout"])
             self.marker_pub = None
             if P["markers"]:
@@ -262,11 +264,25 @@ def _build_node_class():
             return response
 
         def _on_watchdog(self, msg) -> None:
-            self.watchdog_seen = self._now()
+            now = self._now()
+            self.watchdog_seen = now
+            hb = parse_heartbeat(msg.data)
+            # armed for this session, then not driving it: the watchdog went to its guard (it heard no heartbeat in
+            # time, or saw our halt) and no longer relays -- the episode cannot go on honestly
+            if hb is None:
+                return
+            if hb == ("drive", self.session):
+                self._watchdog_armed = True
+            elif self._watchdog_armed and not self.agent.done and self.agent.halt_started is None:
+                self.agent.trip(StopReason.WATCHDOG_LOST, f"the watchdog on {self.topics.watchdog} stopped serving "
+                                f"this node (it reports {msg.data!r}): it missed our heartbeat for longer than its "
+                                f"timeout and holds the wheels at zero", now)
 
         def _beat(self) -> None:
             """The heartbeat the watchdog listens to: ``drive`` while the episode runs, ``halt`` once stopped."""
             state = "halt" if (self.agent.done or self.agent.halt_started is not None) else "drive"
+            if self.agent.halting(self._now()) and self.guard_timer.is_canceled():
+                self.guard_timer.reset()
             try:
                 self.heartbeat_pub.publish(self.String(data=heartbeat_text(state, self.session)))
             except Exception:  # the context is going; the watchdog's timeout takes over

@@ -23,21 +23,18 @@ motor topic:
 
 Nothing here imports rclpy: ``watchdog_node.py`` wraps it for ROS 2, the lab-graph tests and the unit
 tests drive it directly with their own clocks.
+
+It runs on the Jetbot, whose ROS 2 Foxy has Python 3.6: this module, ``watchdog_node.py`` and ``topics.py``
+use nothing newer (no dataclasses, no ``from __future__ import annotations``; ``test_robot_watchdog.py``
+parses them as Python 3.6). A command is anything with ``right`` and ``left`` (``sycabot_interfaces/Motor``,
+``messages.Motor``); ``send(right, left)`` publishes.
 """
-
-from __future__ import annotations
-
-from collections.abc import Callable
-from dataclasses import dataclass
-
-from .messages import Motor
 
 __all__ = ["WatchdogConfig", "WheelWatchdog", "heartbeat_text", "parse_heartbeat"]
 
 STATES = ("idle", "drive", "guard")
 
 
-@dataclass(frozen=True)
 class WatchdogConfig:
     """Attributes:
         timeout: seconds without a PC heartbeat before the wheels are zeroed (the target is 0.3 s from
@@ -47,26 +44,26 @@ class WatchdogConfig:
         heartbeat_hz: rate of the watchdog's own heartbeat.
     """
 
-    timeout: float = 0.2
-    guard_hz: float = 100.0
-    hold: float = 1.0
-    heartbeat_hz: float = 10.0
-
-    def __post_init__(self):
+    def __init__(self, timeout=0.25, guard_hz=100.0, hold=1.0, heartbeat_hz=10.0):
+        self.timeout, self.guard_hz, self.hold, self.heartbeat_hz = timeout, guard_hz, hold, heartbeat_hz
         for name in ("timeout", "guard_hz", "hold", "heartbeat_hz"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v > 0):
-                raise ValueError(f"WatchdogConfig: {name} must be > 0, got {v!r}")
+                raise ValueError("WatchdogConfig: {} must be > 0, got {!r}".format(name, v))
         if self.timeout + 1.0 / self.guard_hz > 0.3:
-            raise ValueError(f"WatchdogConfig: timeout {self.timeout:g} s + one guard period "
-                             f"{1.0 / self.guard_hz:g} s exceeds 0.3 s; lower timeout or raise guard_hz")
+            raise ValueError("WatchdogConfig: timeout {:g} s + one guard period {:g} s exceeds 0.3 s; lower timeout "
+                             "or raise guard_hz".format(self.timeout, 1.0 / self.guard_hz))
 
 
-def heartbeat_text(state: str, session: str) -> str:
-    return f"{state} {session}"
+def heartbeat_text(state, session):
+    return "{} {}".format(state, session)
 
 
-def parse_heartbeat(text: str) -> tuple[str, str] | None:
+def _is_zero(motor):
+    return float(motor.right) == 0.0 and float(motor.left) == 0.0
+
+
+def parse_heartbeat(text):
     """``"drive 1234"`` -> ``("drive", "1234")``; None for anything else."""
     parts = str(text).split()
     if len(parts) != 2 or parts[0] not in ("drive", "halt", *STATES):
@@ -83,21 +80,21 @@ class WheelWatchdog:
         log: ``log(text)`` for state changes.
     """
 
-    def __init__(self, send: Callable[[Motor], None], config: WatchdogConfig = WatchdogConfig(),
-                 log: Callable[[str], None] = lambda text: None):
-        self.send, self.config, self.log = send, config, log
+    def __init__(self, send, config=None, log=None):
+        self.send, self.config = send, config or WatchdogConfig()
+        self.log = log or (lambda text: None)
         self.state = "idle"
-        self.session: str | None = None
-        self.latched: set[str] = set()
+        self.session = None  # the armed rollout node's session
+        self.latched = set()  # sessions never relayed again
         self.last_beat = -float("inf")
-        self.guard_since: float | None = None
+        self.guard_since = None  # when the guard began
         self.last_override = -float("inf")
         self._next_zero = -float("inf")
         self.relayed = self.zeros = self.overrides = 0
-        self.reasons: list[tuple[float, str]] = []
+        self.reasons = []  # (time, why) of each guard
 
     # ------------------------------------------------------------------ inputs
-    def on_heartbeat(self, text: str, now: float) -> None:
+    def on_heartbeat(self, text, now):
         hb = parse_heartbeat(text)
         if hb is None:
             return
@@ -106,7 +103,7 @@ class WheelWatchdog:
             return  # a session that went silent or halted is never relayed again
         if state == "halt":
             if self.state == "drive" and session == self.session:
-                self._guard(f"the rollout node halted (session {session})", now)
+                self._guard("the rollout node halted (session {})".format(session), now)
             return
         if state != "drive":
             return
@@ -114,28 +111,28 @@ class WheelWatchdog:
             return  # the guard of the previous session finishes first
         if self.state == "idle" or session != self.session:
             self.session = session
-            self.log(f"armed by session {session}")
+            self.log("armed by session {}".format(session))
         self.state = "drive"
         self.last_beat = float(now)
 
-    def on_pc_wheels(self, motor: Motor, now: float) -> None:
+    def on_pc_wheels(self, motor, now):
         """A wheel command of the PC (``cirl_wheels``): relayed while driving, dropped otherwise."""
         if self.state == "drive" and now - self.last_beat <= self.config.timeout:
-            self.send(motor)
+            self.send(float(motor.right), float(motor.left))
             self.relayed += 1
 
-    def on_motor_observed(self, motor: Motor, now: float) -> None:
+    def on_motor_observed(self, motor, now):
         """A command seen on the motor topic (the MPC's, the PC's, ours): while guarding, a non-zero one is
         answered with ``Motor(0, 0)`` at once."""
-        if self.state == "guard" and not motor.is_zero:
+        if self.state == "guard" and not _is_zero(motor):
             self.overrides += 1
             self.last_override = float(now)
             self._zero(now)
 
-    def tick(self, now: float) -> None:
+    def tick(self, now):
         """Call at ``guard_hz``: the silence check, the guard's zeros, the guard's end."""
         if self.state == "drive" and now - self.last_beat > self.config.timeout:
-            self._guard(f"no heartbeat for {now - self.last_beat:.3f} s (timeout {self.config.timeout:g} s)", now)
+            self._guard("no heartbeat for {:.3f} s (timeout {:g} s)".format(now - self.last_beat, self.config.timeout), now)
         if self.state != "guard":
             return
         if now >= self._next_zero:
@@ -143,23 +140,23 @@ class WheelWatchdog:
         quiet_since = max(self.guard_since, self.last_override)
         if now - quiet_since >= self.config.hold:
             self.state = "idle"
-            self.log(f"guard released after {now - self.guard_since:.2f} s "
-                     f"({self.overrides} commands answered)")
+            self.log("guard released after {:.2f} s ({} commands answered)".format(now - self.guard_since,
+                                                                                   self.overrides))
 
     # ------------------------------------------------------------------ internals
-    def _zero(self, now: float) -> None:
-        self.send(Motor())
+    def _zero(self, now):
+        self.send(0.0, 0.0)
         self.zeros += 1
         self._next_zero = now + 1.0 / self.config.guard_hz
 
-    def _guard(self, why: str, now: float) -> None:
+    def _guard(self, why, now):
         self.state = "guard"
         self.guard_since = float(now)
         if self.session is not None:
             self.latched.add(self.session)
         self.reasons.append((float(now), why))
-        self.log(f"guard: {why}; the wheels are held at zero")
+        self.log("guard: {}; the wheels are held at zero".format(why))
         self._zero(now)
 
-    def heartbeat(self) -> str:
+    def heartbeat(self):
         return heartbeat_text(self.state, self.session or "-")

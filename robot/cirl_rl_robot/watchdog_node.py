@@ -5,23 +5,20 @@
 Topics (robot ``W{id}``): subscribes ``/SycaBot_W{id}/cirl_heartbeat`` (``std_msgs/String``),
 ``/SycaBot_W{id}/cirl_wheels`` and ``/SycaBot_W{id}/cmd_vel`` (``sycabot_interfaces/Motor``); publishes
 ``/SycaBot_W{id}/cmd_vel`` and its heartbeat ``/SycaBot_W{id}/cirl_watchdog`` (``std_msgs/String``).
-Importing this module imports rclpy; the logic is in ``watchdog.py``.
+Importing this module imports rclpy; the logic is in ``watchdog.py``. Python 3.6 (the Jetbot's Foxy).
 """
-
-from __future__ import annotations
 
 import rclpy
 from rclpy.node import Node
 from std_msgs.msg import String
 from sycabot_interfaces.msg import Motor as RosMotor
 
-from .messages import Motor
 from .topics import robot_topics
 from .watchdog import WatchdogConfig, WheelWatchdog
 
 __all__ = ["WatchdogNode", "main"]
 
-PARAMETERS = {"robot_id": 1, "timeout": 0.2, "guard_hz": 100.0, "hold": 1.0, "heartbeat_hz": 10.0}
+PARAMETERS = {"robot_id": 1, "timeout": 0.25, "guard_hz": 100.0, "hold": 1.0, "heartbeat_hz": 10.0}
 
 
 class WatchdogNode(Node):
@@ -39,24 +36,21 @@ class WatchdogNode(Node):
         self.beat_pub = self.create_publisher(String, t.watchdog, 10)
         self.dog = WheelWatchdog(self._send, cfg, log=self.get_logger().info)
         self.create_subscription(String, t.heartbeat, lambda m: self.dog.on_heartbeat(m.data, self._now()), 10)
-        self.create_subscription(RosMotor, t.wheels, lambda m: self.dog.on_pc_wheels(_motor(m), self._now()), 10)
-        self.create_subscription(RosMotor, t.cmd_vel, lambda m: self.dog.on_motor_observed(_motor(m), self._now()), 50)
+        self.create_subscription(RosMotor, t.wheels, lambda m: self.dog.on_pc_wheels(m, self._now()), 10)
+        self.create_subscription(RosMotor, t.cmd_vel, lambda m: self.dog.on_motor_observed(m, self._now()), 50)
         self.create_timer(1.0 / cfg.guard_hz, lambda: self.dog.tick(self._now()))
         self.create_timer(1.0 / cfg.heartbeat_hz, lambda: self.beat_pub.publish(String(data=self.dog.heartbeat())))
-        self.get_logger().info(f"watchdog on {t.cmd_vel}: zero after {cfg.timeout:g} s of silence from {t.heartbeat}")
+        self.get_logger().info("watchdog on {}: zero after {:g} s of silence from {}".format(t.cmd_vel, cfg.timeout,
+                                                                                              t.heartbeat))
 
-    def _now(self) -> float:
+    def _now(self):
         return self.get_clock().now().nanoseconds * 1e-9
 
-    def _send(self, motor: Motor) -> None:
-        self.motor_pub.publish(RosMotor(right=float(motor.right), left=float(motor.left)))
+    def _send(self, right, left):
+        self.motor_pub.publish(RosMotor(right=float(right), left=float(left)))
 
 
-def _motor(msg) -> Motor:
-    return Motor(float(msg.right), float(msg.left))
-
-
-def main(args=None) -> int:
+def main(args=None):
     """Entry point of ``ros2 run cirl_rl_robot watchdog``."""
     rclpy.init(args=args)
     node = WatchdogNode()
