@@ -281,8 +281,12 @@ def _build_node_class():
         def _beat(self) -> None:
             """The heartbeat the watchdog listens to: ``drive`` while the episode runs, ``halt`` once stopped."""
             state = "halt" if (self.agent.done or self.agent.halt_started is not None) else "drive"
-            if self.agent.halting(self._now()) and self.guard_timer.is_canceled():
+            now = self._now()
+            if self.agent.halting(now) and self.guard_timer.is_canceled():
                 self.guard_timer.reset()
+            fut = getattr(self, "finished_future", None)
+            if fut is not None and not fut.done() and self.agent.finished(now):
+                fut.set_result(True)
             try:
                 self.heartbeat_pub.publish(self.String(data=heartbeat_text(state, self.session)))
             except Exception:  # the context is going; the watchdog's timeout takes over
@@ -489,6 +493,9 @@ def main(args=None) -> int:
     from .shutdown import ShutdownHalt
 
     rclpy, RolloutNode = _build_node_class()
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.task import Future
+
     try:  # Humble and later: keep rclpy's SIGINT handler from shutting the context down first
         from rclpy.signals import SignalHandlerOptions
 
@@ -503,12 +510,16 @@ def main(args=None) -> int:
         halt = ShutdownHalt(node.halt_now, log=node.get_logger().warn)
         halt.install()
         rclpy.get_default_context().on_shutdown(halt.on_context_shutdown)
-        # spin until the episode is over *and* the stop guard has let go (the MPC may still publish)
-        while rclpy.ok() and not node.agent.finished(node._now()):
-            rclpy.spin_once(node, timeout_sec=0.01)
+        # spin until the episode is over *and* the stop guard has let go (the MPC may still publish): one executor,
+        # one future that _beat completes (rclpy.spin_once per loop rebuilt the wait set and a timer every 10 ms,
+        # which on a loaded PC starved the heartbeat)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        node.finished_future = Future()
+        executor.spin_until_future_complete(node.finished_future)
         for _ in range(5):  # let the last zero-wheel command and cancel go out
-            rclpy.spin_once(node, timeout_sec=0.02)
-    except KeyboardInterrupt:  # a second Ctrl-C: the halt went out with the first one and again now
+            executor.spin_once(timeout_sec=0.02)
+    except (KeyboardInterrupt, ExternalShutdownException):  # a second Ctrl-C: the halt went out with the first one
         pass
     except Exception as e:  # bad parameters, unreadable checkpoint: one sentence, not a traceback
         print(f"cirl_rollout: {type(e).__name__}: {e}")
