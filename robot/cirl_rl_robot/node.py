@@ -215,6 +215,7 @@ def _build_node_class():
             self.allow_no_watchdog = bool(P["allow_no_watchdog"])
             self.watchdog_timeout = float(P["watchdog_timeout"])
             self._watchdog_armed = False
+            self._ready_at: float | None = None
             self.use_watchdog = False  # decided at start: wheel commands on cirl_wheels (relayed) or on cmd_vel
             self.closed = False
             self.SycaPose2D, self.Control, self.RosMotor, self.GeoPose2D = SycaPose2D, Control, RosMotor, GeoPose2D
@@ -319,7 +320,13 @@ def _build_node_class():
                                         f"or pass allow_no_watchdog:=true", now)
                         self._finish()
                     return
-                if self.agent.config.mode != "mpc" or self.continuous or self.action.server_is_ready():
+                ready = self.agent.config.mode != "mpc" or self.continuous or self.action.server_is_ready()
+                if ready and self._ready_at is None:
+                    self._ready_at = now
+                # mpc mode: give the watchdog's heartbeat (10 Hz) a second to arrive before starting without it
+                if ready and not self._watchdog_fresh(now) and now - self._ready_at < self.watchdog_timeout:
+                    return
+                if ready:
                     self.use_watchdog = self._watchdog_fresh(now)
                     if not self.use_watchdog:
                         self.get_logger().warn(
@@ -328,7 +335,7 @@ def _build_node_class():
                                if self._wheel_mode() else "the MPC runs its goal to the end"))
                     self.agent.start(now)  # the start-up timeout for the first pose counts from here
                 elif now - self._created > self.server_timeout:
-                    self.agent.trip(StopReason.NO_SERVER, f"MPC action server /SycaBot_W{self.rid}/MPC_start_control "
+                    self.agent.trip(StopReason.NO_SERVER, f"MPC action server {self.topics.action} "
                                     f"not found within server_timeout {self.server_timeout:g} s; start the lab's "
                                     f"MPC (and check ROS_DISCOVERY_SERVER / RMW_IMPLEMENTATION)", now)
                 else:
