@@ -200,7 +200,7 @@ class ContinuousRecorder:
     def __init__(self, world: World, params: Any, path: str | Path | None = None, meta: dict | None = None):
         from cirl_rl.envs.unicycle import resolved_gamma
 
-        from .recorder import remove_leftovers
+        from .recorder import SaveQueue, remove_leftovers
 
         self.world, self.params = world, params
         self.path = None if path is None else Path(path)
@@ -212,6 +212,7 @@ class ContinuousRecorder:
         self.trace: list[list[float]] = []
         self.saves = 0
         self.save_errors: list[str] = []
+        self.writes = SaveQueue()
         g = resolved_gamma(world, params)
         self._tail = g / (1.0 - g)
         self._exit = world.exit_mask()
@@ -303,15 +304,20 @@ class ContinuousRecorder:
             return None
         from cirl_rl.continuous.expert import save_continuous_demonstrations
 
-        try:
-            out = save_continuous_demonstrations(self.path, self.to_tensordict(), self.world, self.params,
-                                                 meta=dict(self.meta, n_steps=len(self.steps), trace=self.trace,
-                                                           source="robot"))
-        except Exception as e:  # a full disk must not crash the robot mid-run; the previous file stays
-            self.save_errors.append(f"{type(e).__name__}: {e}")
-            return None
-        self.saves += 1
-        return out
+        td = self.to_tensordict()  # the snapshot, now; the writing may run in the background (SaveQueue)
+        meta = dict(self.meta, n_steps=len(self.steps), trace=list(self.trace), source="robot")
+        done: list[Path] = []
+
+        def write() -> None:
+            try:
+                done.append(save_continuous_demonstrations(self.path, td, self.world, self.params, meta=meta))
+            except Exception as e:  # a full disk must not crash the robot mid-run; the previous file stays
+                self.save_errors.append(f"{type(e).__name__}: {e}")
+                return
+            self.saves += 1
+
+        self.writes.run(write)
+        return done[0] if done else None
 
 
 def _policy_fn(policy, deterministic: bool):

@@ -13,6 +13,11 @@ Robot ``W{id}`` (parameter ``robot_id``):
   mode ``wheels``: publishes ``/SycaBot_W{id}/cmd_vel`` (``sycabot_interfaces/Motor``) from the
   built-in tracking controller, and its reference on ``/SycaBot_W{id}/visualisation``
   (``geometry_msgs/Pose2D``);
+* talks to the Jetbot-side watchdog (``watchdog.py``): publishes ``drive <session>`` / ``halt <session>`` on
+  ``/SycaBot_W{id}/cirl_heartbeat`` at ``heartbeat_hz``, listens to ``/SycaBot_W{id}/cirl_watchdog``; in
+  ``wheels`` mode it refuses to drive without the watchdog's heartbeat (``allow_no_watchdog:=true``
+  overrides, with a warning) and sends its wheel commands on ``/SycaBot_W{id}/cirl_wheels`` for the
+  watchdog to relay; it stops (``watchdog_lost``) when the watchdog no longer serves its session;
 * stops on the service ``/SycaBot_W{id}/cirl_stop`` (``std_srvs/Trigger``) and on the topics
   ``/SycaBot_W{id}/cirl_stop_request`` and ``/cirl_stop_all`` (``std_msgs/String``, the reason);
 * after a stop in mode ``mpc``, holds the wheels: ``Motor(0, 0)`` at ``stop_guard_hz`` and in
@@ -26,7 +31,8 @@ Robot ``W{id}`` (parameter ``robot_id``):
   ``/SycaBot_W{id}/cirl_markers`` (transient local, ``markers.py``);
 * publishes the projector image on ``/SycaBot_W{id}/cirl_display`` (``sensor_msgs/Image``,
   transient local) and/or shows it full-screen, and redraws it when the checkpoint changes;
-* writes ``<out_dir>/W{id}_<time>/trajectory.pt`` after every step and ``summary.json`` at the end;
+* writes ``<out_dir>/W{id}_<time>/trajectory.pt`` after every step (none without a step) and
+  ``summary.json`` once the stop guard has ended (its counts are final);
 * a continuous checkpoint (``recipes/sac_cirl.py``) runs :class:`~cirl_rl_robot.continuous.ContinuousAgent`
   instead, in wheel mode whatever ``mode`` says: the same 10 Hz timer ticks it, the actor's
   ``(v, omega)`` goes to ``cmd_vel`` through ``wheels_from_twist``, the MPC server is not used, the
@@ -192,6 +198,7 @@ def _build_node_class():
                 self.agent = RolloutAgent(  # t_start None: the start-up timeout counts once the server is found
                     self.world, probs, self, cfg, t_start=None, rng=np.random.default_rng(int(P["seed"])),
                     out_path=self.out_dir / "trajectory.pt", bag=self.bag, meta=meta)
+            self.agent.recorder.writes.start_background()  # the executor never waits on the disk (recorder.SaveQueue)
             self._goal_seq = 0
             self._goal_handle = None
 
@@ -475,6 +482,7 @@ def _build_node_class():
             """``summary.json``, once the stop guard has ended (or the node is going): its counts are final."""
             from cirl_rl.io import atomic_write_json
 
+            self.agent.recorder.writes.flush()  # the trajectory file is complete before the summary names it
             s = self.agent.summary()
             s["bag"] = None if self.bag is None else str(self.bag.path)
             s["watchdog"] = {"used": self.use_watchdog, "seen": self.watchdog_seen is not None,

@@ -46,6 +46,7 @@ leaves a valid, truncated trajectory with everything recorded up to then.
 from __future__ import annotations
 
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -57,7 +58,7 @@ from cirl_rl.bag_demos import episode_tensordict, exit_tails
 from cirl_rl.demos import save_demonstrations
 from cirl_rl.world import World
 
-__all__ = ["TrajectoryRecorder", "Transition", "exit_tails", "remove_leftovers", "transitions_to_tensordict"]
+__all__ = ["SaveQueue", "TrajectoryRecorder", "Transition", "exit_tails", "remove_leftovers", "transitions_to_tensordict"]
 
 
 @dataclass(frozen=True)
@@ -104,6 +105,35 @@ def remove_leftovers(path: str | Path) -> list[str]:
     return gone
 
 
+class SaveQueue:
+    """Runs each save at once, or, after :meth:`start_background`, one at a time in a worker thread.
+
+    The rclpy node saves in the background: a save (``torch.save`` and ``fsync``) held its executor for
+    more than the watchdog's 0.25 s, so the heartbeat went silent and the Jetbot's watchdog stopped the
+    robot. The snapshot is taken by the caller; only the writing moves. :meth:`flush` waits for them all.
+    """
+
+    def __init__(self):
+        self._pool: ThreadPoolExecutor | None = None
+        self._pending: list[Future] = []
+
+    def start_background(self) -> None:
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cirl-save")
+
+    def run(self, fn) -> None:
+        if self._pool is None:
+            fn()
+            return
+        self._pending = [f for f in self._pending if not f.done()]
+        self._pending.append(self._pool.submit(fn))
+
+    def flush(self, timeout: float = 60.0) -> None:
+        for f in self._pending:
+            f.result(timeout=timeout)
+        self._pending.clear()
+
+
 class TrajectoryRecorder:
     """Collects the transitions of one robot episode and saves them atomically.
 
@@ -127,6 +157,7 @@ class TrajectoryRecorder:
         self._n_pose = 0
         self.saves = 0
         self.save_errors: list[str] = []
+        self.writes = SaveQueue()
 
     # ------------------------------------------------------------------ recording
     @property
@@ -160,7 +191,7 @@ class TrajectoryRecorder:
         return transitions_to_tensordict(self.world, self.steps, truncated=self.truncated)
 
     def config(self) -> dict[str, Any]:
-        meta = dict(self.meta, n_steps=len(self.steps), trace=self.trace,
+        meta = dict(self.meta, n_steps=len(self.steps), trace=list(self.trace),
                     times=[[st.t_start, st.t_end] for st in self.steps])
         return {"source": "robot", "gamma": self.world.gamma, "robot": meta}
 
@@ -170,13 +201,19 @@ class TrajectoryRecorder:
         path = self.path if path is None else Path(path)
         if path is None or not self.steps:  # no step: nothing a loader could read (a [1, 0] file); no file
             return None
-        try:
-            out = save_demonstrations(path, self.to_tensordict(), self.world, config=self.config())
-        except Exception as e:  # a full disk must not crash the robot mid-move; the previous file stays
-            self.save_errors.append(f"{type(e).__name__}: {e}")
-            return None
-        self.saves += 1
-        return out
+        td, cfg = self.to_tensordict(), self.config()  # the snapshot, now; the writing may run in the background
+        done: list[Path] = []
+
+        def write() -> None:
+            try:
+                done.append(save_demonstrations(path, td, self.world, config=cfg))
+            except Exception as e:  # a full disk must not crash the robot mid-move; the previous file stays
+                self.save_errors.append(f"{type(e).__name__}: {e}")
+                return
+            self.saves += 1
+
+        self.writes.run(write)
+        return done[0] if done else None
 
     def states(self) -> np.ndarray:
         """``[T + 1]`` the visited states ``s_0, ..., s_T``."""

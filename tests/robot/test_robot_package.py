@@ -79,6 +79,6 @@ def test_the_node_wires_the_halt_the_guard_the_bag_and_the_markers():
     src = (PKG / "cirl_rl_robot" / "node.py").read_text()
     for needle in ("signal_handler_options=SignalHandlerOptions.NO", "on_shutdown(halt.on_context_shutdown)",
                    "ShutdownHalt(node.halt_now", 'T.cmd_vel, self._on_motor', "self.agent.guard(",
-                   "not node.agent.finished(", "RolloutBag(", "MarkerArray", "world_markers(", "t_start=None",
+                   "self.agent.finished(now)", "RolloutBag(", "parse_heartbeat(", "StopReason.NO_WATCHDOG", "MarkerArray", "world_markers(", "t_start=None",
                    "self.agent.start(now)", "StopReason.NO_SERVER"):
         assert needle in src, needle
