@@ -222,6 +222,8 @@ def _build_node_class():
             self.allow_no_watchdog = bool(P["allow_no_watchdog"])
             self.watchdog_timeout = float(P["watchdog_timeout"])
             self._watchdog_armed = False
+            self._last_beat: float | None = None
+            self.max_beat_gap = 0.0
             self._ready_at: float | None = None
             self.use_watchdog = False  # decided at start: wheel commands on cirl_wheels (relayed) or on cmd_vel
             self.closed = False
@@ -290,6 +292,9 @@ def _build_node_class():
             """The heartbeat the watchdog listens to: ``drive`` while the episode runs, ``halt`` once stopped."""
             state = "halt" if (self.agent.done or self.agent.halt_started is not None) else "drive"
             now = self._now()
+            if self._last_beat is not None:  # the executor's liveness, as the watchdog sees it
+                self.max_beat_gap = max(self.max_beat_gap, now - self._last_beat)
+            self._last_beat = now
             if self.agent.halting(now) and self.guard_timer.is_canceled():
                 self.guard_timer.reset()
             fut = getattr(self, "finished_future", None)
@@ -486,7 +491,8 @@ def _build_node_class():
             s = self.agent.summary()
             s["bag"] = None if self.bag is None else str(self.bag.path)
             s["watchdog"] = {"used": self.use_watchdog, "seen": self.watchdog_seen is not None,
-                             "allowed_without": self.allow_no_watchdog}
+                             "allowed_without": self.allow_no_watchdog,
+                             "max_heartbeat_gap_s": round(self.max_beat_gap, 4)}
             atomic_write_json(self.out_dir / "summary.json", s)
 
         def shutdown(self, why: str) -> None:
