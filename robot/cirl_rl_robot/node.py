@@ -46,6 +46,7 @@ Run it with ``ros2 launch cirl_rl_robot rollout.launch.py checkpoint:=... robot_
 from __future__ import annotations
 
 import os
+import threading
 import time
 from pathlib import Path
 
@@ -95,6 +96,7 @@ PARAMETERS = {
 }
 
 DISPLAY_MODES = ("topic", "fullscreen", "both", "off")
+EXECUTOR_STALL = 0.5  # s: the heartbeat thread stops beating when the executor's timer has not run for this long
 
 
 def display_mode(value) -> str:
@@ -217,13 +219,13 @@ def _build_node_class():
             self.session = f"{os.getpid()}-{int(self._created * 1000) % 10**9}"
             self.heartbeat_pub = self.create_publisher(String, T.heartbeat, 10)
             self.create_subscription(String, T.watchdog, self._on_watchdog, 10)
-            self.create_timer(1.0 / float(P["heartbeat_hz"]), self._beat)
+            self.create_timer(1.0 / float(P["heartbeat_hz"]), self._alive)
             self.watchdog_seen: float | None = None
             self.allow_no_watchdog = bool(P["allow_no_watchdog"])
             self.watchdog_timeout = float(P["watchdog_timeout"])
             self._watchdog_armed = False
-            self._last_beat: float | None = None
             self.max_beat_gap = 0.0
+            self._last_beat = self._now()
             self._ready_at: float | None = None
             self.use_watchdog = False  # decided at start: wheel commands on cirl_wheels (relayed) or on cmd_vel
             self.closed = False
@@ -255,6 +257,8 @@ def _build_node_class():
             if self.watcher is not None:
                 self.watcher.poll()  # the policy loaded above
                 self.create_timer(float(P["watch_period"]), self._on_watch)
+            threading.Thread(target=self._heartbeat_loop, args=(1.0 / float(P["heartbeat_hz"]),), daemon=True,
+                             name="cirl-heartbeat").start()
             self.get_logger().info(f"rollout of {source} on SycaBot_W{rid} ({cfg.mode}, "
                                    f"{'greedy' if cfg.greedy else 'sampled'}), recording to {self.out_dir}")
 
@@ -288,11 +292,11 @@ def _build_node_class():
                                 f"this node (it reports {msg.data!r}): it missed our heartbeat for longer than its "
                                 f"timeout and holds the wheels at zero", now)
 
-        def _beat(self) -> None:
-            """The heartbeat the watchdog listens to: ``drive`` while the episode runs, ``halt`` once stopped."""
-            state = "halt" if (self.agent.done or self.agent.halt_started is not None) else "drive"
+        def _alive(self) -> None:
+            """The executor's own timer (``heartbeat_hz``): marks it alive for the heartbeat thread, starts the guard
+            timer while a stop is enforced, and ends the spin once the episode and its guard are over."""
             now = self._now()
-            if self._last_beat is not None:  # the executor's liveness, as the watchdog sees it
+            if self._last_beat is not None:
                 self.max_beat_gap = max(self.max_beat_gap, now - self._last_beat)
             self._last_beat = now
             if self.agent.halting(now) and self.guard_timer.is_canceled():
@@ -300,10 +304,26 @@ def _build_node_class():
             fut = getattr(self, "finished_future", None)
             if fut is not None and not fut.done() and self.agent.finished(now):
                 fut.set_result(True)
+
+        def _beat(self) -> None:
+            """The heartbeat the watchdog listens to: ``drive`` while the episode runs, ``halt`` once stopped."""
+            state = "halt" if (self.agent.done or self.agent.halt_started is not None) else "drive"
             try:
                 self.heartbeat_pub.publish(self.String(data=heartbeat_text(state, self.session)))
             except Exception:  # the context is going; the watchdog's timeout takes over
                 pass
+
+        def _heartbeat_loop(self, period: float) -> None:
+            """A thread of its own, so a slow callback (a first import, a disk write) does not silence the heartbeat
+            and stop the robot. It beats only while the executor is alive (its ``_alive`` timer ran within
+            ``EXECUTOR_STALL`` s): a dead process, a frozen PC or a lost link go silent within the watchdog's
+            timeout, a stuck executor within ``EXECUTOR_STALL`` plus that."""
+            while not self.closed:
+                t = time.monotonic()
+                last = self._last_beat
+                if last is not None and self._now() - last <= EXECUTOR_STALL:
+                    self._beat()
+                time.sleep(max(0.0, period - (time.monotonic() - t)))
 
         def _watchdog_fresh(self, now: float) -> bool:
             return self.watchdog_seen is not None and now - self.watchdog_seen <= self.watchdog_timeout
@@ -492,7 +512,7 @@ def _build_node_class():
             s["bag"] = None if self.bag is None else str(self.bag.path)
             s["watchdog"] = {"used": self.use_watchdog, "seen": self.watchdog_seen is not None,
                              "allowed_without": self.allow_no_watchdog,
-                             "max_heartbeat_gap_s": round(self.max_beat_gap, 4)}
+                             "max_executor_gap_s": round(self.max_beat_gap, 4)}
             atomic_write_json(self.out_dir / "summary.json", s)
 
         def shutdown(self, why: str) -> None:

@@ -240,6 +240,7 @@ class SimModel:
     motor_latency: tuple[float, float] = (0.002, 0.008)  # s, uniform: the WiFi between the PC and the Jetbot
     observe_latency: tuple[float, float] = (0.0005, 0.0015)  # s, the rollout node seeing its own cmd_vel
     mpc_latency: tuple[float, float] = (0.0005, 0.002)  # s, the MPC's commands to the motor node (both on the Jetbot)
+    jetbot_watchdog: bool = False  # the deployed stack: our watchdog (watchdog.py) on the Jetbot, beside the MPC
     name: str = "lab"
 
     def __post_init__(self):
@@ -262,7 +263,7 @@ class SimModel:
         return {"name": self.name, "params": dict(self.params.__dict__), "noise": dict(self.noise.__dict__),
                 "watchdog": self.watchdog, "server": dict(self.server.__dict__),
                 "motor_latency": list(self.motor_latency), "observe_latency": list(self.observe_latency),
-                "mpc_latency": list(self.mpc_latency)}
+                "mpc_latency": list(self.mpc_latency), "jetbot_watchdog": self.jetbot_watchdog}
 
 
 class MotorBus:
@@ -284,11 +285,19 @@ class MotorBus:
     def publish(self, motor: Motor, now: float, source: str) -> None:
         self.published.append((now, source, motor))
         m = self.model
-        spans = ((("robot", m.mpc_latency), ("observer", m.motor_latency)) if source == "mpc" else
+        local = source in ("mpc", "watchdog")  # made on the Jetbot
+        spans = ((("robot", m.mpc_latency), ("observer", m.motor_latency)) if local else
                  (("robot", m.motor_latency), ("observer", m.observe_latency)))
+        if m.jetbot_watchdog and source != "watchdog":  # the watchdog sees cmd_vel on the Jetbot
+            spans += (("watchdog", m.mpc_latency if local else m.motor_latency),)
         for target, span in spans:
             heapq.heappush(self._q, (now + self._lat(span), self._n, target, motor, source))
             self._n += 1
+
+    def heartbeat(self, text: str, now: float) -> None:
+        """The rollout node's heartbeat, over the WiFi to the Jetbot's watchdog."""
+        heapq.heappush(self._q, (now + self._lat(self.model.motor_latency), self._n, "heartbeat", text, "rollout"))
+        self._n += 1
 
     def next_time(self) -> float:
         return self._q[0][0] if self._q else math.inf
@@ -464,7 +473,7 @@ def simulate(agent, world: World, robot: SimJetbot, clock: SimClock, bus: MotorB
              physics_hz: float, ctrl_hz: float, pose_hz: float | None, guard_hz: float, t_max: float,
              tail: float, travel_from: Callable[[Any], bool],
              hook: Callable[[float, Any, SimJetbot, PoseLink], None] | None = None, mpc: SimMPC | None = None,
-             goal_ids: list[int] | None = None, mocap_offset: float = 0.0) -> SimRun:
+             goal_ids: list[int] | None = None, mocap_offset: float = 0.0, watchdog: Any = None) -> SimRun:
     """The simulation loop shared by :func:`run_sim_rollout` and
     :func:`~cirl_rl_robot.continuous.run_sim_continuous`, at ``physics_hz`` in simulated time.
 
@@ -473,7 +482,8 @@ def simulate(agent, world: World, robot: SimJetbot, clock: SimClock, bus: MotorB
     (default ``ctrl_hz``; stamped ``t - mocap_offset``), deliver the poses due (to ``mpc`` too),
     every ``1 / ctrl_hz`` s tick ``mpc`` (its result for the newest of ``goal_ids`` goes to
     ``agent.on_move_result``), ``hook`` and the agent, every ``1 / guard_hz`` s the agent's
-    guard; interrupt the agent after ``t_max``; end ``tail`` s after the agent finished (and
+    guard (and, with a Jetbot-side ``watchdog``, the agent's heartbeat to it and its tick); interrupt the
+    agent after ``t_max``; end ``tail`` s after the agent finished (and
     ``mpc`` went idle). An exception interrupts the agent (the record is kept) and propagates.
     """
     dt = 1.0 / physics_hz
@@ -494,6 +504,10 @@ def simulate(agent, world: World, robot: SimJetbot, clock: SimClock, bus: MotorB
             clock.t = max(clock.t, te)
             if target == "robot":
                 robot.command(motor, te)
+            elif target == "watchdog":
+                watchdog.on_motor_observed(motor, te)
+            elif target == "heartbeat":
+                watchdog.on_heartbeat(motor, te)  # the payload is the heartbeat's text
             else:
                 agent.on_motor_observed(motor, te, source)
 
@@ -534,6 +548,11 @@ def simulate(agent, world: World, robot: SimJetbot, clock: SimClock, bus: MotorB
                 mpc.tick(now)
             if k % n_guard == 0:
                 agent.guard(now)
+                if watchdog is not None:
+                    if k % (5 * n_guard) == 0:  # the node's heartbeat, 20 Hz
+                        halted = agent.done or agent.halt_started is not None
+                        bus.heartbeat(f"{'halt' if halted else 'drive'} sim", now)
+                    watchdog.tick(now)
             look()
             if now > t_max and not agent.done:
                 agent.interrupt(f"simulation time limit {t_max:g} s reached", now)
@@ -605,6 +624,11 @@ def run_sim_rollout(world: World, probs, start_cell: tuple[int, int], config=Non
     mpc = SimMPC(robot, bus, model.server, params=params)
     link = PoseLink(drop=drop, jitter=jitter, rng=r_link)
     act = SimActuator(robot, mpc, clock, bus)
+    dog = None
+    if model.jetbot_watchdog:
+        from .watchdog import WheelWatchdog
+
+        dog = WheelWatchdog(lambda r, l: bus.publish(Motor(r, l), clock.now(), "watchdog"))
     agent = RolloutAgent(world, probs, act, config, t_start=0.0, rng=r_policy, out_path=out_path, bag=bag,
                          meta={"robot": "simulated Jetbot", "sim": {"drop": drop, "jitter": jitter, "seed": seed,
                                                                     "model": model.to_dict(),
@@ -615,7 +639,7 @@ def run_sim_rollout(world: World, probs, start_cell: tuple[int, int], config=Non
     run = simulate(agent, world, robot, clock, bus, link, physics_hz=physics_hz, ctrl_hz=params.rate_hz,
                    pose_hz=pose_hz, guard_hz=config.stop_guard_hz, t_max=t_max, tail=tail,
                    travel_from=lambda a: a.stop_event is not None, hook=hook, mpc=mpc, goal_ids=act.goal_ids,
-                   mocap_offset=mocap_offset)
+                   mocap_offset=mocap_offset, watchdog=dog)
     trace, entered, stop_at, travel = run.trace, run.entered, run.stop_at, run.travel
     return SimResult(agent=agent, robot=robot, link=link, true_trace=np.asarray(trace).reshape(-1, 4),
                      path=agent.recorder.path, sim_time=clock.now(),
@@ -624,4 +648,6 @@ def run_sim_rollout(world: World, probs, start_cell: tuple[int, int], config=Non
                              "travel_after_stop_m": None if stop_at is None else float(travel),
                              "entered_constrained_cells": [None if c is None else list(c) for c in entered],
                              "guard_zeros": agent.guard_zeros, "overrides": agent.overrides,
-                             "model": model.name})
+                             "model": model.name,
+                             "watchdog_zeros": None if dog is None else dog.zeros,
+                             "watchdog_overrides": None if dog is None else dog.overrides})

@@ -106,3 +106,29 @@ def test_the_jetbot_side_modules_are_python_3_6():
             if isinstance(node, ast.AnnAssign) or (isinstance(node, ast.FunctionDef) and (
                     node.returns is not None or any(a.annotation is not None for a in node.args.args))):
                 raise AssertionError(f"{name}: annotations (keep 3.6 simple): line {node.lineno}")
+
+
+def test_in_the_simulated_lab_the_jetbot_watchdog_keeps_a_stop_under_3_cm_with_wifi_latency(world, expert_pi):
+    """The lab model with the MPC on the Jetbot and 20-80 ms of WiFi: the PC-side guard alone lets the MPC's commands
+    run most of each period (the zero crosses the WiFi twice); the watchdog answers on the Jetbot."""
+    from cirl_rl_robot.rollout import RolloutConfig
+    from cirl_rl_robot.sim import SimModel, run_sim_rollout
+
+    worst, answered = {}, 0
+    for dog in (False, True):
+        travel = []
+        for k in range(8):
+            after = 0.1 + 1.8 * k / 7  # stop times spread over the first move
+
+            def hook(t, agent, robot, link, after=after):
+                if agent.step == 0 and agent.phase.value == "moving" and t - agent.move_start >= after:
+                    agent.request_stop("operator", t)
+
+            res = run_sim_rollout(world, expert_pi, (13, 15), RolloutConfig(mode="mpc"), seed=k, hook=hook,
+                                  model=SimModel.lab(motor_latency=(0.02, 0.08), jetbot_watchdog=dog))
+            assert res.agent.cancel_accepted is False
+            travel.append(res.extras["travel_after_stop_m"])
+            answered += res.extras["watchdog_overrides"] or 0
+        worst[dog] = max(travel)
+    assert worst[True] <= 0.03 < worst[False], worst
+    assert answered > 20  # it answered the MPC's commands on the Jetbot
