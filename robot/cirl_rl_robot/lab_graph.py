@@ -84,6 +84,8 @@ class LabRobot:
         self.stop_after: float | None = None  # the operator (--stop-after)
         self.stop_pub = None
         self._moved_at: float | None = None
+        self._n_mocap = 0
+        self.gap_after: float | None = None  # --mocap-gap
         self.dog = None
         if args.watchdog == "inproc":
             self.dog = WheelWatchdog(lambda r, l: self.local(Motor(r, l), "watchdog"), WatchdogConfig(),
@@ -144,20 +146,24 @@ class LabRobot:
     def mocap(self, now: float) -> None:
         with self.lock:
             x, y, yaw, mot = self.robot.x, self.robot.y, self.robot.yaw, self.robot.motor
+        if self._moved_at is None and not mot.is_zero:
+            self._moved_at = now
+        lost = (self.gap_after is not None and self._moved_at is not None
+                and 0.0 <= now - self._moved_at - self.gap_after < 2.0)
         msg = RosPoseStamped()
         msg.header.stamp.sec, msg.header.stamp.nanosec = int(now), int((now % 1.0) * 1e9)
         msg.header.frame_id = "world"
         msg.pose.position.x, msg.pose.position.y = float(x), float(y)
         msg.pose.orientation.z, msg.pose.orientation.w = math.sin(yaw / 2.0), math.cos(yaw / 2.0)
-        self.pose_pub.publish(msg)
+        if not lost:
+            self.pose_pub.publish(msg)
         self.log({"id": self.rid, "x": x, "y": y, "yaw": yaw, "r": mot.right, "l": mot.left})
-        if self._moved_at is None and not mot.is_zero:
-            self._moved_at = now
         if self.stop_pub is not None and self._moved_at is not None and now - self._moved_at >= self.stop_after:
             self.stop_pub.publish(String(data="operator (lab graph --stop-after)"))
             self.log({"id": self.rid, "event": "operator stop sent"})
             self.stop_pub = None
-        if self.dog is not None:
+        self._n_mocap += 1
+        if self.dog is not None and self._n_mocap % 5 == 0:  # the watchdog's heartbeat at 10 Hz, as watchdog_node's
             self.beat_pub.publish(String(data=self.dog.heartbeat()))
 
     def _late_pose(self, now: float) -> tuple[float, float, float, float]:
@@ -232,6 +238,8 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=600.0, help="s before the graph exits")
     ap.add_argument("--stop-after", action="append", default=[], metavar="ID:S",
                     help="an operator: a stop request to W{ID} S seconds after its wheels first turn (repeat)")
+    ap.add_argument("--mocap-gap", action="append", default=[], metavar="ID:S",
+                    help="the mocap loses W{ID} S seconds after its wheels first turn, for 2 s (repeat)")
     args = ap.parse_args(argv)
     rng = np.random.default_rng(args.seed)
     out = open(args.log, "a", buffering=1) if args.log else None
@@ -250,6 +258,9 @@ def main(argv=None) -> int:
         r = next(r for r in robots if r.rid == int(rid))
         r.stop_after = float(after)
         r.stop_pub = node.create_publisher(String, r.topics.stop_request, 10)
+    for spec in args.mocap_gap:
+        rid, after = spec.split(":")
+        next(r for r in robots if r.rid == int(rid)).gap_after = float(after)
     node.create_timer(1.0 / args.plant_hz, lambda: [r.step(time.time()) for r in robots])
     node.create_timer(1.0 / args.mocap_hz, lambda: [r.mocap(time.time()) for r in robots])
     ex = SingleThreadedExecutor()

@@ -193,13 +193,19 @@ def _first_goal_plus(run: LabRun, rid: int, delay: float, timeout: float = 40.0)
 def test_the_stop_service_stops_within_3_cm_with_the_cancel_rejected_and_wifi_latency(tmp_path, lab, expert_file):
     with LabRun(tmp_path, 64, {1: cell_pose(lab, START)}, pc_latency=WIFI, mpc_pose_latency=WIFI) as run:
         run.start_node(1, expert_file, mode="mpc")
-        _first_goal_plus(run, 1, 0.9)
+        # the operator: 0.8 s after the wheels first turn (in the middle of the first move), the stop service
         call = _ros("""
-            import rclpy
+            import time, rclpy
             from std_srvs.srv import Trigger
+            from sycabot_interfaces.msg import Motor
             rclpy.init(); n = rclpy.create_node("operator")
+            moved = []
+            n.create_subscription(Motor, "/SycaBot_W1/cmd_vel",
+                                  lambda m: moved.append(time.time()) if (m.right or m.left) and not moved else None, 50)
             c = n.create_client(Trigger, "/SycaBot_W1/cirl_stop")
-            assert c.wait_for_service(timeout_sec=10)
+            assert c.wait_for_service(timeout_sec=30)
+            while not moved or time.time() - moved[0] < 0.8:
+                rclpy.spin_once(n, timeout_sec=0.01)
             f = c.call_async(Trigger.Request()); rclpy.spin_until_future_complete(n, f, timeout_sec=10)
             print("ANSWER", f.result().success, f.result().message)
         """, domain=64)
@@ -209,9 +215,25 @@ def test_the_stop_service_stops_within_3_cm_with_the_cancel_rejected_and_wifi_la
     assert "ANSWER True stopped" in call.stdout, call.stdout + call.stderr[-1000:]
     assert s["outcome"] == "stopped" and s["stop"]["reason"] == "stop_request", s
     assert s["cancel_accepted"] is False  # the lab server rejected it; the guard and the watchdog held the wheels
+    print(f"FIGURE stop service (mpc, cancel rejected, WiFi 20-80 ms): travel {tr.travel_after(s['stop']['time']):.4f} m")
     assert tr.travel_after(s["stop"]["time"]) <= 0.03, tr.travel_after(s["stop"]["time"])
     assert any("rollout node halted" in e for _, e in tr.events)
     assert s["guard_zeros"] > 50  # summary.json written after the guard: its count is final
+
+
+def test_a_safety_stop_on_lost_mocap_holds_with_the_cancel_rejected(tmp_path, lab, expert_file):
+    """The mocap loses the robot in the middle of a move: the node stops on the stale pose (a safety stop, not an
+    operator's), the MPC rejects the cancel and drives on, the guard and the watchdog hold the wheels."""
+    with LabRun(tmp_path, 80, {1: cell_pose(lab, START)}, pc_latency=WIFI, mpc_pose_latency=WIFI,
+                graph_args=("--mocap-gap", "1:0.6")) as run:
+        run.start_node(1, expert_file, mode="mpc")
+        assert run.wait(1, 60) == 0, run.node_out(1)[-3000:]
+        s = _check_truthful(run, 1, lab)
+        tr = run.truth(1)
+    assert s["outcome"] == "stopped" and s["stop"]["reason"] == "stale_pose", s
+    assert s["cancel_accepted"] is False, s
+    print(f"FIGURE stale-pose safety stop (mpc, cancel rejected): travel {tr.travel_after(s['stop']['time']):.4f} m")
+    assert tr.travel_after(s["stop"]["time"]) <= 0.03, tr.travel_after(s["stop"]["time"])
 
 
 def test_kill_9_in_wheels_mode_the_watchdog_node_zeroes_the_wheels_within_0_3_s(tmp_path, lab, expert_file):
@@ -223,6 +245,7 @@ def test_kill_9_in_wheels_mode_the_watchdog_node_zeroes_the_wheels_within_0_3_s(
         tr = run.truth(1)
         dog = (tmp_path / "watchdog1.out").read_text()
     zero = tr.zero_after(t_kill)
+    print(f"FIGURE kill -9 (wheels, watchdog node): wheels zero after {zero} s, travel {tr.travel_after(t_kill):.4f} m")
     assert zero is not None and zero <= 0.3, (zero, dog[-1500:])
     assert tr.travel_after(t_kill) <= 0.05, tr.travel_after(t_kill)
     assert "no heartbeat" in dog, dog[-1500:]
@@ -260,6 +283,7 @@ def test_signals_stop_the_robot_and_keep_the_record(tmp_path, lab, expert_file, 
     assert rc == 0, out[-2000:]
     assert s["outcome"] == "interrupted", s
     limit = 0.05 if len(signals) > 1 else 0.03
+    print(f"FIGURE {'+'.join(signal.Signals(x).name for x in signals)}: travel after the first {tr.travel_after(t_first):.4f} m")
     assert tr.travel_after(t_first) <= limit, tr.travel_after(t_first)
     assert "halt failed" not in out, out[-2000:]
     if len(signals) == 1:
@@ -300,12 +324,12 @@ def test_a_recorded_bag_reads_back_with_rosbags_and_trains(tmp_path, lab, expert
 def test_acceptance_24_episodes_end_at_an_exit_or_in_a_safe_stop(tmp_path, lab, expert_file):
     """Issue #21's acceptance: 12 start cells x mpc/wheels on real rclpy, 20-80 ms of WiFi latency on both sides,
     every other episode stopped by an operator mid-move (the cancel rejected): 0 constrained cells entered,
-    travel after a stop <= 3 cm, 0 recorded moves that did not arrive. Batches of 6 robots share one graph."""
+    travel after a stop <= 3 cm, 0 recorded moves that did not arrive. Batches of 4 robots share one graph."""
     from lab_harness import ACCEPTANCE_STARTS, run_batch
 
     rows = []
-    for k, mode in enumerate(["mpc", "mpc", "wheels", "wheels"]):
-        starts = ACCEPTANCE_STARTS[6 * (k % 2): 6 * (k % 2) + 6]
+    for k, mode in enumerate(["mpc"] * 3 + ["wheels"] * 3):  # 4 robots a graph: 2 cores for 5 processes
+        starts = ACCEPTANCE_STARTS[4 * (k % 3): 4 * (k % 3) + 4]
         rows += run_batch(tmp_path / f"b{k}", 73 + k, lab, expert_file, starts, mode)
     print(json.dumps(rows, indent=None))
     assert len(rows) == 24
