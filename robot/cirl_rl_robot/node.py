@@ -121,8 +121,8 @@ def _build_node_class():
     import rclpy
     from geometry_msgs.msg import Pose2D as GeoPose2D
     from geometry_msgs.msg import PoseStamped as RosPoseStamped
-    from rclpy.action import ActionClient
     from rcl_interfaces.msg import ParameterDescriptor
+    from rclpy.action import ActionClient
     from rclpy.node import Node
     from rclpy.qos import DurabilityPolicy, QoSProfile, qos_profile_sensor_data
     from sensor_msgs.msg import Image
@@ -237,7 +237,7 @@ def _build_node_class():
             self.marker_pub = None
             if P["markers"]:
                 latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-                self.marker_pub = self.create_publisher(MarkerArray, f"{ns}/cirl_markers", latched)
+                self.marker_pub = self.create_publisher(MarkerArray, T.markers, latched)
                 self.Marker, self.MarkerArray = Marker, MarkerArray
                 self._publish_markers(probs)
 
@@ -246,7 +246,7 @@ def _build_node_class():
             self._fig = None
             if self.display_mode != "off":
                 latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-                self.image_pub = self.create_publisher(Image, f"{ns}/cirl_display", latched)
+                self.image_pub = self.create_publisher(Image, T.display, latched)
                 self.Image = Image
                 self.display = ProjectorDisplay(self.world, title=f"SycaBot W{rid}: {Path(source).name}",
                                                 height_px=int(P["display_height"]))

@@ -172,8 +172,7 @@ def test_harvest_merges_rollouts_into_one_demonstrations_file(world, recorded, t
 
 
 def test_harvest_skips_empty_rollouts_and_checks_the_world(world, recorded, tmp_path):
-    from cirl_rl.demos import save_demonstrations
-    from cirl_rl.demos import DemoWorldMismatchError
+    from cirl_rl.demos import DemoWorldMismatchError, save_demonstrations
     from cirl_rl.world import load_world
 
     empty = tmp_path / "empty.pt"

@@ -15,7 +15,6 @@ from cirl_rl_robot.safety import SafetyConfig, SafetyMonitor, SafetyState, StopR
 from cirl_rl_robot.sim import run_sim_rollout
 
 from cirl_rl.demos import load_demonstrations
-from cirl_rl.io import torch_load
 
 FREE = (7, 8)     # a free cell of the lab maze
 WALL = (3, 3)     # a wall (constrained) cell

@@ -14,7 +14,6 @@ from cirl_rl_robot.rollout import RolloutAgent, RolloutConfig
 from cirl_rl_robot.shutdown import ShutdownHalt
 
 from cirl_rl.demos import load_demonstrations
-from cirl_rl.io import torch_load
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -302,7 +302,7 @@ def test_a_recorded_bag_reads_back_with_rosbags_and_trains(tmp_path, lab, expert
     from cirl_rl.bag_demos import load_bag_demonstrations
 
     with LabRun(tmp_path, 71, {1: cell_pose(lab, START)}) as run:
-        run.start_node(1, expert_file, mode="mpc")
+        run.start_node(1, expert_file, mode="mpc", markers=True, display="topic")  # the RViz markers, the projector
         assert run.wait(1, 90) == 0, run.node_out(1)[-3000:]
         s = run.summary(1)
         bag = Path(s["bag"])
