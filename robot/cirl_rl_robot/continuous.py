@@ -63,6 +63,7 @@ from .agent import SupervisedAgent
 from .controller import RobotParams, twist_from_wheels, wheels_from_twist
 from .geometry import pose_to_cell, wrap_angle
 from .messages import Motor, Pose2D
+from .recorder import QueuedSaves, SaveQueue, remove_leftovers
 from .safety import SafetyConfig, SafetyState, StopEvent, StopReason
 
 __all__ = ["ContinuousAgent", "ContinuousConfig", "ContinuousPhase", "ContinuousRecorder", "arc_points",
@@ -186,7 +187,7 @@ class _Step:
     next_time: float | None = None
 
 
-class ContinuousRecorder:
+class ContinuousRecorder(QueuedSaves):
     """One continuous episode's transitions as a ``[1, T]`` TensorDict (module docstring), saved atomically.
 
     Args:
@@ -200,8 +201,6 @@ class ContinuousRecorder:
     def __init__(self, world: World, params: Any, path: str | Path | None = None, meta: dict | None = None):
         from cirl_rl.envs.unicycle import resolved_gamma
 
-        from .recorder import SaveQueue, remove_leftovers
-
         self.world, self.params = world, params
         self.path = None if path is None else Path(path)
         if self.path is not None:
@@ -210,8 +209,6 @@ class ContinuousRecorder:
                                      **(meta or {})}
         self.steps: list[_Step] = []
         self.trace: list[list[float]] = []
-        self.saves = 0
-        self.save_errors: list[str] = []
         self.writes = SaveQueue()
         g = resolved_gamma(world, params)
         self._tail = g / (1.0 - g)
@@ -306,18 +303,8 @@ class ContinuousRecorder:
 
         td = self.to_tensordict()  # the snapshot, now; the writing may run in the background (SaveQueue)
         meta = dict(self.meta, n_steps=len(self.steps), trace=list(self.trace), source="robot")
-        done: list[Path] = []
-
-        def write() -> None:
-            try:
-                done.append(save_continuous_demonstrations(self.path, td, self.world, self.params, meta=meta))
-            except Exception as e:  # a full disk must not crash the robot mid-run; the previous file stays
-                self.save_errors.append(f"{type(e).__name__}: {e}")
-                return
-            self.saves += 1
-
-        self.writes.run(write)
-        return done[0] if done else None
+        return self.writes.submit(lambda: save_continuous_demonstrations(self.path, td, self.world, self.params,
+                                                                         meta=meta))
 
 
 def _policy_fn(policy, deterministic: bool):

@@ -58,7 +58,7 @@ from cirl_rl.bag_demos import episode_tensordict, exit_tails
 from cirl_rl.demos import save_demonstrations
 from cirl_rl.world import World
 
-__all__ = ["SaveQueue", "TrajectoryRecorder", "Transition", "exit_tails", "remove_leftovers", "transitions_to_tensordict"]
+__all__ = ["QueuedSaves", "SaveQueue", "TrajectoryRecorder", "Transition", "exit_tails", "remove_leftovers", "transitions_to_tensordict"]
 
 
 @dataclass(frozen=True)
@@ -116,6 +116,8 @@ class SaveQueue:
     def __init__(self):
         self._pool: ThreadPoolExecutor | None = None
         self._pending: list[Future] = []
+        self.saves = 0
+        self.errors: list[str] = []
 
     def start_background(self) -> None:
         if self._pool is None:
@@ -128,13 +130,44 @@ class SaveQueue:
         self._pending = [f for f in self._pending if not f.done()]
         self._pending.append(self._pool.submit(fn))
 
+    def submit(self, write) -> Path | None:
+        """Run ``write()`` (returns the path written) as :meth:`run` does, counting it in ``saves`` or, when it
+        raises, in ``errors`` (a full disk must not crash the robot mid-move: the previous file stays). Returns
+        the path when the write ran at once."""
+        done: list[Path] = []
+
+        def job() -> None:
+            try:
+                done.append(write())
+            except Exception as e:
+                self.errors.append(f"{type(e).__name__}: {e}")
+                return
+            self.saves += 1
+
+        self.run(job)
+        return done[0] if done else None
+
     def flush(self, timeout: float = 60.0) -> None:
         for f in self._pending:
             f.result(timeout=timeout)
         self._pending.clear()
 
 
-class TrajectoryRecorder:
+class QueuedSaves:
+    """``saves`` and ``save_errors`` of a recorder that writes through ``self.writes`` (a :class:`SaveQueue`)."""
+
+    writes: SaveQueue
+
+    @property
+    def saves(self) -> int:
+        return self.writes.saves
+
+    @property
+    def save_errors(self) -> list[str]:
+        return self.writes.errors
+
+
+class TrajectoryRecorder(QueuedSaves):
     """Collects the transitions of one robot episode and saves them atomically.
 
     Args:
@@ -155,8 +188,6 @@ class TrajectoryRecorder:
         self.trace: list[list[float]] = []
         self.trace_every = max(1, int(trace_every))
         self._n_pose = 0
-        self.saves = 0
-        self.save_errors: list[str] = []
         self.writes = SaveQueue()
 
     # ------------------------------------------------------------------ recording
@@ -202,18 +233,7 @@ class TrajectoryRecorder:
         if path is None or not self.steps:  # no step: nothing a loader could read (a [1, 0] file); no file
             return None
         td, cfg = self.to_tensordict(), self.config()  # the snapshot, now; the writing may run in the background
-        done: list[Path] = []
-
-        def write() -> None:
-            try:
-                done.append(save_demonstrations(path, td, self.world, config=cfg))
-            except Exception as e:  # a full disk must not crash the robot mid-move; the previous file stays
-                self.save_errors.append(f"{type(e).__name__}: {e}")
-                return
-            self.saves += 1
-
-        self.writes.run(write)
-        return done[0] if done else None
+        return self.writes.submit(lambda: save_demonstrations(path, td, self.world, config=cfg))
 
     def states(self) -> np.ndarray:
         """``[T + 1]`` the visited states ``s_0, ..., s_T``."""
