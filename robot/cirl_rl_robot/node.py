@@ -287,7 +287,10 @@ def _build_node_class():
                 return
             if hb == ("drive", self.session):
                 self._watchdog_armed = True
-            elif self._watchdog_armed and not self.agent.done and self.agent.halt_started is None:
+                return
+            # it knows this session and does not drive it (latched), or another session took it over
+            lost = hb[1] == self.session or self._watchdog_armed
+            if lost and not self.agent.done and self.agent.halt_started is None:
                 self.agent.trip(StopReason.WATCHDOG_LOST, f"the watchdog on {self.topics.watchdog} stopped serving "
                                 f"this node (it reports {msg.data!r}): it missed our heartbeat for longer than its "
                                 f"timeout and holds the wheels at zero", now)

@@ -219,8 +219,10 @@ def run_batch(tmp: Path, domain: int, world, checkpoint: Path, starts, mode: str
     graph_args = tuple(a for s in stops for a in ("--stop-after", s))
     rows = []
     with LabRun(tmp, domain, robots, pc_latency=wifi, mpc_pose_latency=wifi, graph_args=graph_args) as run:
-        for rid in robots:
+        for rid in robots:  # one at a time: 4 nodes importing torch at once starve a 2-core machine's timers
             run.start_node(rid, checkpoint, mode=mode)
+            run.wait_for(lambda: "rollout of" in run.node_out(rid) or run.nodes[rid].poll() is not None, 60,
+                         f"W{rid}'s node to start")
         for rid in robots:
             run.wait(rid, 120)
         constrained = world.constraint_masks().any(-1)

@@ -175,11 +175,12 @@ def test_a_sac_checkpoint_drives_in_wheel_mode_on_the_lab_graph(tmp_path):
     grid = load_world(LAB.parent / "gridworld_6x6.json")  # exit (3, 5) straight ahead of (3, 4) facing +y
     ckpt = continuous_checkpoint(tmp_path / "sac.pt", grid, v_loc=3.0)
     with LabRun(tmp_path, 63, {1: cell_pose(grid, (3, 4), np.pi / 2)}) as run:
-        run.start_node(1, ckpt, world=LAB.parent / "gridworld_6x6.json")
+        run.start_node(1, ckpt, world=LAB.parent / "gridworld_6x6.json", mode="mpc")  # a SAC actor drives the wheels
         assert run.wait(1, 90) == 0, run.node_out(1)[-3000:]
         s = run.summary(1)
-        tr = run.truth(1)
-    assert s["outcome"] == "exit", s
+        tr, out = run.truth(1), run.node_out(1)
+    assert s["outcome"] == "exit" and s["watchdog"]["used"], s
+    assert "continuous checkpoint: wheel mode" in out, out[-2000:]
     assert grid.metres_to_cell(*tr.xy[-1]) == (3, 5)
 
 
