@@ -62,13 +62,13 @@ def made(tmp_path_factory):
             "hooks.tensorboard=false", "output.figures=false", "hooks.eval_every=1", "expert.cloned_transitions=2000"]
     main([f"output.dir={tmp / 'g6'}", *fast[1:], "runs=4"])           # the commands name runs up to 3
     main(["world=envs/lab_maze.json", f"output.dir={tmp / 'lab'}", *fast])
-    spec = importlib.util.spec_from_file_location("docs_robot_continuous",
-                                                  ROOT / "tests" / "robot" / "test_robot_continuous.py")
+    spec = importlib.util.spec_from_file_location("docs_lab_harness", ROOT / "tests" / "robot" / "lab_harness.py")
     mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # its dataclasses look their module up
     spec.loader.exec_module(mod)
     from cirl_rl.world import load_world
 
-    sac = mod._continuous_checkpoint(tmp / "sac.pt", load_world(ROOT / "envs" / "gridworld_6x6.json"))
+    sac = mod.continuous_checkpoint(tmp / "sac.pt", load_world(ROOT / "envs" / "gridworld_6x6.json"))
     npz, _ = export_reward(tmp / "g6" / "checkpoint.pt", tmp / "export", "reward")
     return {"g6": tmp / "g6" / "checkpoint.pt", "lab": tmp / "lab" / "checkpoint.pt", "sac": sac, "npz": npz,
             "demos": ROOT / "tests" / "data" / "demos_6x6.pt", "tmp": tmp}

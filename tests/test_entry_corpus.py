@@ -43,12 +43,12 @@ def _write_world(tmp: Path, name: str = "w.json", **change) -> Path:
 
 
 def _sac_checkpoint(path: Path, world) -> Path:
-    """A file in the layout recipes/sac_cirl.py writes (tests/robot/test_robot_continuous.py's constant actor)."""
-    spec = importlib.util.spec_from_file_location("corpus_robot_continuous",
-                                                  ROOT / "tests" / "robot" / "test_robot_continuous.py")
+    """A file in the layout recipes/sac_cirl.py writes (tests/robot/lab_harness.py's constant actor)."""
+    spec = importlib.util.spec_from_file_location("corpus_lab_harness", ROOT / "tests" / "robot" / "lab_harness.py")
     mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # its dataclasses look their module up
     spec.loader.exec_module(mod)
-    return mod._continuous_checkpoint(path, world)
+    return mod.continuous_checkpoint(path, world)
 
 
 @pytest.fixture(scope="module")
