@@ -18,7 +18,8 @@ process plays, for each robot ``W{id}``:
   Jetbot, its PC inputs (heartbeat, wheels) delayed by ``pc_latency``, its output local.
 
 It logs the true trajectory as JSON lines (``--log``): ``{"t", "id", "x", "y", "yaw", "r", "l"}`` at
-``mocap_hz`` plus ``{"t", "id", "event"}`` lines (goal accepted, goal done, cancel asked). The robot-layer
+``mocap_hz`` plus ``{"t", "id", "event"}`` lines (goal accepted, goal done, the watchdog's state, and
+``wheels zero`` / ``wheels on`` with the exact time ``at`` the motor node applied the command). The robot-layer
 tests start it as a real process beside the rollout node (``tests/robot/test_ros_real.py``); it is also a
 dry run for the lab: ``python -m cirl_rl_robot.lab_graph --robot 1:0.1,-2.5,1.57``.
 """
@@ -115,11 +116,18 @@ class LabRobot:
         now = time.time()
         with self.lock:
             self.robot.advance_to(now)
-            self.robot.command(motor, now)
+            self._apply(motor, now)
             self.echo[(motor.right, motor.left)] += 1
         self.motor_pub.publish(RosMotor(right=float(motor.right), left=float(motor.left)))
         if self.dog is not None and source != "watchdog":
             self.dog.on_motor_observed(motor, now)
+
+    def _apply(self, motor: Motor, now: float) -> None:
+        """The motor node applies a command; the moments the wheels stop or start are logged exactly."""
+        was_zero = self.robot.motor.is_zero
+        self.robot.command(motor, now)
+        if was_zero != motor.is_zero:
+            self.log({"id": self.rid, "event": "wheels zero" if motor.is_zero else "wheels on", "at": now})
 
     def step(self, now: float) -> None:
         """The plant timer: deliver what the WiFi has delivered, integrate, tick the watchdog."""
@@ -128,7 +136,7 @@ class LabRobot:
                 _, _, what, payload = heapq.heappop(self.pending)
                 if what == "cmd_vel":
                     self.robot.advance_to(now)
-                    self.robot.command(payload, now)
+                    self._apply(payload, now)
                     if self.dog is not None:
                         self.dog.on_motor_observed(payload, now)
                 elif what == "heartbeat" and self.dog is not None:

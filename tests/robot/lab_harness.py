@@ -33,6 +33,7 @@ class Truth:
     xy: np.ndarray
     motor: np.ndarray
     events: list[tuple[float, str]] = field(default_factory=list)
+    switches: list[tuple[float, str]] = field(default_factory=list)  # (exact time, "wheels zero" | "wheels on")
 
     def at(self, t: float) -> np.ndarray:
         return self.xy[min(len(self.t) - 1, int(np.searchsorted(self.t, t)))]
@@ -44,7 +45,20 @@ class Truth:
         return float(np.max(np.hypot(*(after - p).T))) if len(after) else 0.0
 
     def zero_after(self, t: float) -> float | None:
-        """Seconds from ``t`` until the wheels read zero and stay there; None if they never do."""
+        """Seconds from ``t`` until the motor node applied a zero and the wheels stayed stopped (the graph's exact
+        ``wheels zero`` / ``wheels on`` events); None if they never stop."""
+        changes = [(at, e) for at, e in self.switches if at >= t]
+        if changes:
+            if changes[-1][1] != "wheels zero":
+                return None
+            return float(changes[-1][0] - t)
+        before = [e for at, e in self.switches if at < t]
+        if before and before[-1] == "wheels zero":
+            return 0.0
+        return self._zero_after_rows(t)
+
+    def _zero_after_rows(self, t: float) -> float | None:
+        """From the 50 Hz rows (a log without switch events)."""
         idx = np.flatnonzero(self.t >= t)
         moving = np.flatnonzero(np.any(self.motor[idx] != 0.0, axis=1))
         if len(idx) == 0 or (len(moving) and moving[-1] == len(idx) - 1):
@@ -126,7 +140,8 @@ class LabRun:
         poses = [r for r in mine if "x" in r]
         return Truth(np.array([r["t"] for r in poses]), np.array([[r["x"], r["y"]] for r in poses]),
                      np.array([[r["r"], r["l"]] for r in poses]),
-                     [(r["t"], r["event"]) for r in mine if "event" in r])
+                     [(r["t"], r["event"]) for r in mine if "event" in r],
+                     [(r["at"], r["event"]) for r in mine if "at" in r])
 
     def wait_for(self, cond, timeout: float, what: str) -> None:
         t0 = time.time()
