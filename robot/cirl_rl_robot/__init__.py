@@ -3,7 +3,9 @@
 Pure-Python core (never imports rclpy): ``messages``, ``geometry``, ``safety``, ``controller``,
 ``recorder``, ``rollout``, ``sim``, ``harvest``, ``display``, ``policy``; the raw-DDS transport
 ``dds`` (needs the ``cyclonedds`` package); the rclpy node ``node`` (needs ROS 2 Jazzy and
-``sycabot_interfaces``). See ``docs/robot.md``.
+``sycabot_interfaces``); the Jetbot-side watchdog ``watchdog`` / ``watchdog_node`` and the names in
+``topics`` (Python 3.6, for the Jetbot's Foxy); ``lab_graph``, a lab graph on real ROS 2 for tests and dry
+runs. See ``docs/robot.md``.
 """
 
 __version__ = "0.1.0"
