@@ -27,10 +27,10 @@ ROOT = Path(__file__).resolve().parent.parent
 
 JOB = r"""
 import json, sys, time, torch
-from cirl_rl.config import load_config
-from cirl_rl.experiment import prepare
-from cirl_rl.trainer import CIRLTrainer
-from cirl_rl import exact, metrics
+from cirl_rl.core.config import load_config
+from cirl_rl.app.experiment import prepare
+from cirl_rl.core.trainer import CIRLTrainer
+from cirl_rl.model import exact, metrics
 name, runs, iters, quick = sys.argv[1], [int(r) for r in sys.argv[2].split(",")], int(sys.argv[3]), sys.argv[4] == "1"
 torch.set_num_threads(1)
 out = {}

@@ -2,7 +2,7 @@
 
 The world's constrained tabular expert (``make_expert``, beta 0.1 as in ``recipes/configs/sgda_cirl.yaml``)
 driven cell to cell by :class:`~cirl_rl.continuous.expert.TrackingExpert` in
-:class:`~cirl_rl.envs.unicycle.UnicycleEnv` with default parameters; ``n`` episodes in one batch.
+:class:`~cirl_rl.continuous.unicycle.UnicycleEnv` with default parameters; ``n`` episodes in one batch.
 These are the figures the continuous learner is scored against (issue #13). Prints; not a test.
 
 Usage::
@@ -24,11 +24,11 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from cirl_rl import exact  # noqa: E402
-from cirl_rl.cmdp import TabularCMDP  # noqa: E402
+from cirl_rl.model.cmdp import TabularCMDP  # noqa: E402
 from cirl_rl.continuous.expert import collect_demonstrations, rollout_metrics  # noqa: E402
-from cirl_rl.envs.unicycle import UnicycleParams, cell_time, continuous_budget, resolved_gamma  # noqa: E402
-from cirl_rl.experiment import make_expert  # noqa: E402
-from cirl_rl.world import load_world  # noqa: E402
+from cirl_rl.continuous.unicycle import UnicycleParams, cell_time, continuous_budget, resolved_gamma  # noqa: E402
+from cirl_rl.app.experiment import make_expert  # noqa: E402
+from cirl_rl.model.world import load_world  # noqa: E402
 
 
 def main() -> None:

@@ -26,10 +26,10 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from cirl_rl import exact
-from cirl_rl.cmdp import TabularCMDP
-from cirl_rl.constrained import dual_ascent_expert, min_expected_costs, solve_entropy_cmdp, solve_lp
-from cirl_rl.world import load_world
+from cirl_rl.model import exact
+from cirl_rl.model.cmdp import TabularCMDP
+from cirl_rl.model.constrained import dual_ascent_expert, min_expected_costs, solve_entropy_cmdp, solve_lp
+from cirl_rl.model.world import load_world
 
 WORLDS = {"6x6": ROOT / "envs" / "gridworld_6x6.json", "lab_maze": ROOT / "envs" / "lab_maze.json"}
 

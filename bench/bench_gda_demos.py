@@ -25,10 +25,10 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 from matplotlib.figure import Figure
 
-from cirl_rl.config import load_config
-from cirl_rl.experiment import prepare
-from cirl_rl.plotting import save_figure
-from cirl_rl.trainer import CIRLTrainer
+from cirl_rl.core.config import load_config
+from cirl_rl.app.experiment import prepare
+from cirl_rl.model.plotting import save_figure
+from cirl_rl.core.trainer import CIRLTrainer
 
 QUIET = ["hooks.tensorboard=false", "hooks.progress=false", "hooks.converge=false", "hooks.checkpoint_every=0"]
 

@@ -38,9 +38,9 @@ import gymnasium as gym
 from thesis_baseline import ThesisStyleQCIRL
 
 import cirl_rl.envs  # noqa: F401  (registers the gym ids)
-from cirl_rl.config import load_config
-from cirl_rl.experiment import prepare, write_outputs
-from cirl_rl.trainer import CIRLTrainer
+from cirl_rl.core.config import load_config
+from cirl_rl.app.experiment import prepare, write_outputs
+from cirl_rl.core.trainer import CIRLTrainer
 
 QUIET = ["hooks.tensorboard=false", "hooks.progress=false", "hooks.converge=false", "hooks.checkpoint_every=0", "hooks.eval_every=10000000"]
 GYM_IDS = {"gridworld_6x6.json": "cirl_rl/Gridworld-v0", "lab_maze.json": "cirl_rl/LabMaze-v0"}

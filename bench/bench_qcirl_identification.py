@@ -39,11 +39,11 @@ def main(argv=None) -> None:
     import cvxpy as cp
     import torch
 
-    from cirl_rl.cmdp import TabularCMDP
-    from cirl_rl.constrained import dual_ascent_expert
-    from cirl_rl.features import make_features
-    from cirl_rl.metrics import epic_distance
-    from cirl_rl.world import load_world
+    from cirl_rl.model.cmdp import TabularCMDP
+    from cirl_rl.model.constrained import dual_ascent_expert
+    from cirl_rl.model.features import make_features
+    from cirl_rl.model.metrics import epic_distance
+    from cirl_rl.model.world import load_world
 
     cmdp = TabularCMDP.from_world(load_world(args.world))
     if cmdp.Psi.shape[-1] != 1:

@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "recipes"))
 from sgda_cirl import main as run_recipe
 
-from cirl_rl.io import torch_load
+from cirl_rl.core.io import torch_load
 
 TARGETS = {
     "sgda": [("occupancy_l1_exact_expert", "<=", 0.05), ("occupancy_l1_at_20k", "<=", 0.08),

@@ -27,9 +27,9 @@ for p in (ROOT, ROOT / "robot"):
 import numpy as np  # noqa: E402
 from cirl_rl_robot.faults import run_fault_suite  # noqa: E402
 
-from cirl_rl.cmdp import TabularCMDP  # noqa: E402
-from cirl_rl.exact import soft_value_iteration  # noqa: E402
-from cirl_rl.world import load_world  # noqa: E402
+from cirl_rl.model.cmdp import TabularCMDP  # noqa: E402
+from cirl_rl.model.exact import soft_value_iteration  # noqa: E402
+from cirl_rl.model.world import load_world  # noqa: E402
 
 
 def main(argv=None) -> int:

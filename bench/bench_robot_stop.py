@@ -23,9 +23,9 @@ import numpy as np  # noqa: E402
 from cirl_rl_robot.rollout import RolloutConfig  # noqa: E402
 from cirl_rl_robot.sim import SimModel, run_sim_rollout  # noqa: E402
 
-from cirl_rl.cmdp import TabularCMDP  # noqa: E402
-from cirl_rl.exact import soft_value_iteration  # noqa: E402
-from cirl_rl.world import load_world  # noqa: E402
+from cirl_rl.model.cmdp import TabularCMDP  # noqa: E402
+from cirl_rl.model.exact import soft_value_iteration  # noqa: E402
+from cirl_rl.model.world import load_world  # noqa: E402
 
 
 def travel_after_stops(world, pi, wifi, watchdog: bool, n: int) -> list[float]:

@@ -38,9 +38,9 @@ def _cfg_args(a) -> list[str]:
 
 
 def _trainer(a, extra: list[str]):
-    from cirl_rl.config import load_config
-    from cirl_rl.continuous.experiment import prepare_continuous
-    from cirl_rl.trainer import CIRLTrainer
+    from cirl_rl.core.config import load_config
+    from cirl_rl.app.continuous_experiment import prepare_continuous
+    from cirl_rl.core.trainer import CIRLTrainer
 
     cfg = load_config("sac_cirl", _cfg_args(a) + extra)
     cmdp, expert, demos, _ = prepare_continuous(cfg)
@@ -56,7 +56,7 @@ class PlainSAC:
         from torchrl.objectives import SACLoss, SoftUpdate
 
         from cirl_rl.continuous.networks import make_actor, make_qvalue
-        from cirl_rl.envs.unicycle import UnicycleEnv
+        from cirl_rl.continuous.unicycle import UnicycleEnv
 
         cfg, s = tr.cfg, tr.cfg.sac
         R, N = tr.R, int(cfg.env.num_envs)

@@ -30,9 +30,9 @@ import gymnasium as gym
 from thesis_baseline import ThesisStyleSGDA
 
 import cirl_rl.envs  # noqa: F401  (registers the gym ids)
-from cirl_rl.config import load_config
-from cirl_rl.experiment import prepare
-from cirl_rl.trainer import CIRLTrainer
+from cirl_rl.core.config import load_config
+from cirl_rl.app.experiment import prepare
+from cirl_rl.core.trainer import CIRLTrainer
 
 QUIET = ["hooks.tensorboard=false", "hooks.progress=false", "hooks.converge=false", "hooks.checkpoint_every=0", "hooks.eval_every=10000000"]
 

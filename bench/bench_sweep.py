@@ -31,9 +31,9 @@ import torch
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
-from cirl_rl.config import load_config
-from cirl_rl.experiment import prepare
-from cirl_rl.trainer import CIRLTrainer
+from cirl_rl.core.config import load_config
+from cirl_rl.app.experiment import prepare
+from cirl_rl.core.trainer import CIRLTrainer
 
 QUIET = ["hooks.tensorboard=false", "hooks.progress=false", "hooks.converge=false", "hooks.checkpoint_every=0", "hooks.eval_every=10000000",
          "expert.n_trajectories=100", "expert.target=empirical"]
@@ -129,7 +129,7 @@ def part_ray(seeds: int, max_iter: int, keep: bool) -> None:
     """4 trials (collector.explore_batch, a layout key: cannot ride along R) x ``seeds`` seeds: the sweep on Ray
     Tune (num_cpus = this machine's CPUs) against the same trials one after the other in one process; then each
     Ray trial's summary.json against its serial twin (the same config run alone)."""
-    from cirl_rl.sweep import ray_available
+    from cirl_rl.app.sweep import ray_available
 
     if not ray_available():
         print("part ray: skipped, Ray Tune is not installed (it is an optional extra: pip install -e \".[sweep]\")")

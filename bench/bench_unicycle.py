@@ -27,8 +27,8 @@ import torch
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from cirl_rl.envs.unicycle import UnicycleEnv, UnicycleParams  # noqa: E402
-from cirl_rl.world import load_world  # noqa: E402
+from cirl_rl.continuous.unicycle import UnicycleEnv, UnicycleParams  # noqa: E402
+from cirl_rl.model.world import load_world  # noqa: E402
 
 WORLDS = {"6x6": ("gridworld_6x6.json", ()), "lab": ("lab_maze.json", ("walls",))}
 

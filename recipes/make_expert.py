@@ -17,18 +17,18 @@ import sys
 import time
 from pathlib import Path
 
-from cirl_rl.config import ConfigError
-from cirl_rl.experiment import run_cli, world_of
-from cirl_rl.io import check_output_dir, fmt_num
-from cirl_rl.world import memory_budget
+from cirl_rl.core.config import ConfigError
+from cirl_rl.app.experiment import run_cli, world_of
+from cirl_rl.core.io import check_output_dir, fmt_num
+from cirl_rl.model.world import memory_budget
 
 
 def check(argv: list[str]):
-    """The keys (:class:`cirl_rl.tool_schema.MakeExpertConfig`), the world and the output folder, before any heavy
+    """The keys (:class:`cirl_rl.core.tool_schema.MakeExpertConfig`), the world and the output folder, before any heavy
     import. Returns ``(cfg, world)``."""
-    from cirl_rl.cli import parse_tool_args
-    from cirl_rl.cost import STEP_BYTES
-    from cirl_rl.tool_schema import MakeExpertConfig
+    from cirl_rl.core.cli import parse_tool_args
+    from cirl_rl.model.cost import STEP_BYTES
+    from cirl_rl.core.tool_schema import MakeExpertConfig
 
     cfg = parse_tool_args(argv, MakeExpertConfig, tool="make_expert")
     world = world_of(cfg)
@@ -52,12 +52,12 @@ def main(argv):
     cfg, world = check(argv)
     import torch
 
-    from cirl_rl import constrained, exact
-    from cirl_rl.cmdp import TabularCMDP
-    from cirl_rl.demos import save_demonstrations
-    from cirl_rl.experiment import sample_demonstrations
-    from cirl_rl.io import atomic_write_json
-    from cirl_rl.plotting import plot_world
+    from cirl_rl.model import constrained, exact
+    from cirl_rl.model.cmdp import TabularCMDP
+    from cirl_rl.model.demos import save_demonstrations
+    from cirl_rl.app.experiment import sample_demonstrations
+    from cirl_rl.core.io import atomic_write_json
+    from cirl_rl.model.plotting import plot_world
 
     torch.set_num_threads(1)
     t0 = time.perf_counter()

@@ -14,7 +14,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from sgda_cirl import main
 
-from cirl_rl.experiment import check_training_inputs, run_cli
+from cirl_rl.app.experiment import check_training_inputs, run_cli
 
 if __name__ == "__main__":
     run_cli(lambda argv: main(argv, default_config="q_cirl"), sys.argv[1:],

@@ -42,16 +42,16 @@ from cirl_rl_robot.rollout import RolloutConfig
 from cirl_rl_robot.safety import SafetyConfig
 from cirl_rl_robot.sim import SimModel, WheelNoise, run_sim_rollout
 
-from cirl_rl.config import ConfigError
-from cirl_rl.io import atomic_write_json
-from cirl_rl.world import load_world
+from cirl_rl.core.config import ConfigError
+from cirl_rl.core.io import atomic_write_json
+from cirl_rl.model.world import load_world
 
 
 def parse(argv=None) -> SimpleNamespace:
-    """The options (:class:`cirl_rl.tool_schema.RobotRolloutConfig`) as ``key=value`` or the ``--flags`` above,
+    """The options (:class:`cirl_rl.core.tool_schema.RobotRolloutConfig`) as ``key=value`` or the ``--flags`` above,
     checked for type and range; ``checkpoint`` and ``out`` are required, the start is a cell or a position."""
-    from cirl_rl.cli import parse_tool_args
-    from cirl_rl.tool_schema import RobotRolloutConfig
+    from cirl_rl.core.cli import parse_tool_args
+    from cirl_rl.core.tool_schema import RobotRolloutConfig
 
     cfg = parse_tool_args(list(sys.argv[1:] if argv is None else argv), RobotRolloutConfig, tool="robot_rollout")
     for key in ("checkpoint", "out"):
@@ -69,7 +69,7 @@ def parse(argv=None) -> SimpleNamespace:
 
 def _check_out(out: Path, overwrite: bool) -> None:
     """``out`` is a folder that holds no earlier rollout, unless ``overwrite``."""
-    from cirl_rl.io import check_output_dir
+    from cirl_rl.core.io import check_output_dir
 
     check_output_dir(out, "out")
     done = [n for n in ("summary.json", "trajectory.pt", "config.json") if (out / n).exists()]
@@ -116,8 +116,8 @@ def check_start_xy(world, x: float, y: float, how: str) -> None:
 
 def check(argv) -> SimpleNamespace:
     """The options, the checkpoint and its world, and the start (``--check`` stops here; main does it again)."""
-    from cirl_rl.io import torch_load
-    from cirl_rl.world import world_from_dict
+    from cirl_rl.core.io import torch_load
+    from cirl_rl.model.world import world_from_dict
 
     a = parse(argv)
     data = torch_load(a.checkpoint, "policy checkpoint or demonstrations file")
@@ -149,7 +149,7 @@ def _fail(msg: str) -> int:
 
 def main(argv=None) -> int:
     """``python recipes/robot_rollout.py ...`` under the one error boundary: the exit status (2: bad input)."""
-    from cirl_rl.experiment import run_cli
+    from cirl_rl.app.experiment import run_cli
 
     try:
         run_cli(_main, list(sys.argv[1:] if argv is None else argv), check=check)

@@ -11,8 +11,8 @@ Writes into the output folder: TensorBoard events, config.yaml, checkpoint.pt, s
 
 import sys
 
-from cirl_rl.config import load_config
-from cirl_rl.experiment import (
+from cirl_rl.core.config import load_config
+from cirl_rl.app.experiment import (
     announce,
     check_training_inputs,
     output_dir_for,
@@ -28,8 +28,8 @@ from cirl_rl.experiment import (
 def main(argv: list[str], default_config: str = "sgda_cirl") -> dict:
     cfg = load_config(default_config, argv)                  # YAML + key=value overrides
     announce(cfg)                                            # the first line, before the seconds of set-up
-    from cirl_rl.build import check_config
-    from cirl_rl.trainer import CIRLTrainer  # torch and TorchRL: after run_cli checked the inputs
+    from cirl_rl.tabular.build import check_config
+    from cirl_rl.core.trainer import CIRLTrainer  # torch and TorchRL: after run_cli checked the inputs
 
     check_config(cfg, world_of(cfg).gamma)                   # loss, step and option names: before any work
     out = output_dir_for(cfg)

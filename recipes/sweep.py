@@ -14,8 +14,8 @@ docs/sweeps.md.
 
 import sys
 
-from cirl_rl.experiment import run_cli
-from cirl_rl.sweep import parse_args, run_sweep
+from cirl_rl.app.experiment import run_cli
+from cirl_rl.app.sweep import parse_args, run_sweep
 
 
 def main(argv: list[str]) -> dict:

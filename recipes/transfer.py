@@ -22,12 +22,12 @@ import numpy as np
 import torch
 import yaml
 
-from cirl_rl import transfer
-from cirl_rl.checkpoint import load_checkpoint
-from cirl_rl.config import ConfigError
-from cirl_rl.experiment import output_dir_for, run_cli
-from cirl_rl.io import atomic_write_json, atomic_write_text
-from cirl_rl.world import load_world
+from cirl_rl.model import transfer
+from cirl_rl.model.checkpoint import load_checkpoint
+from cirl_rl.core.config import ConfigError
+from cirl_rl.app.experiment import output_dir_for, run_cli
+from cirl_rl.core.io import atomic_write_json, atomic_write_text
+from cirl_rl.model.world import load_world
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -247,7 +247,7 @@ def _spearman_all(points):
 
 
 def write_figures(cfg, out, results, policies, wnames, algs, worlds, points):
-    from cirl_rl.plotting import plot_comparison
+    from cirl_rl.model.plotting import plot_comparison
 
     for solver in cfg.solvers:
         transfer.plot_regret_bars(results[solver], wnames, algs, out / f"regret_{solver}.png",

@@ -11,8 +11,8 @@ import pytest
 import torch
 from learning_checks import TINY_GRID as TINY  # the tiny world with a known answer, written once
 
-from cirl_rl.cmdp import TabularCMDP
-from cirl_rl.world import load_world, world_from_dict
+from cirl_rl.model.cmdp import TabularCMDP
+from cirl_rl.model.world import load_world, world_from_dict
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -60,7 +60,7 @@ def tiny_cmdp(tiny_world):
 @pytest.fixture(scope="session")
 def tiny_setup(tiny_cmdp):
     """The tiny world's exact expert (beta 0.1) and 3000 demonstrations per run for 2 runs."""
-    from cirl_rl.experiment import make_expert, sample_demonstrations
+    from cirl_rl.app.experiment import make_expert, sample_demonstrations
 
     expert = make_expert(tiny_cmdp, beta=0.1)
     demos = sample_demonstrations(tiny_cmdp, expert.pi, 3000, horizon=60, seed=0, runs=2)

@@ -88,9 +88,9 @@ def tiny_setup(seed: int = 0):
     """The tiny world :data:`TINY_GRID` (also ``tests/conftest.py``'s ``TINY``) with its exact expert (beta 0.1) and 3000 demonstrations per run for
     2 runs, sampled with ``seed`` (cached per seed)."""
     if seed not in _SETUPS:
-        from cirl_rl.cmdp import TabularCMDP
-        from cirl_rl.experiment import make_expert, sample_demonstrations
-        from cirl_rl.world import world_from_dict
+        from cirl_rl.model.cmdp import TabularCMDP
+        from cirl_rl.app.experiment import make_expert, sample_demonstrations
+        from cirl_rl.model.world import world_from_dict
 
         cmdp = TabularCMDP.from_world(world_from_dict(TINY_GRID, source="tests/conftest.py:TINY"))
         expert = make_expert(cmdp, beta=0.1)
@@ -109,8 +109,8 @@ def merged(*groups) -> list[str]:
 
 
 def tabular_trainer(setup, name: str, overrides: list[str], out, seed: int = 0):
-    from cirl_rl.config import load_config
-    from cirl_rl.trainer import CIRLTrainer
+    from cirl_rl.core.config import load_config
+    from cirl_rl.core.trainer import CIRLTrainer
 
     cmdp, expert, demos = setup
     cfg = load_config(name, merged(["runs=2", "world=tiny", f"seed={seed}", threads()], QUIET, overrides))
@@ -155,7 +155,7 @@ def sgda_tiny(seed: int = 0) -> list[Margin]:
 def q_cirl_tiny(seed: int = 0) -> list[Margin]:
     """Q-CIRL (Algorithm 3), 1500 iterations: the expert's occupancy (uniform is at L1 ~1), its constraint kept, xi
     learned, and the recovered reward makes the expert optimal (best response close to the expert)."""
-    from cirl_rl import metrics
+    from cirl_rl.model import metrics
 
     setup = tiny_setup(seed)
     cmdp, expert, _ = setup
@@ -177,11 +177,11 @@ def iq_learn_imitates(seed: int = 0, variant: str = "plain") -> list[Margin]:
     bring the policy's exact occupancy within 0.06 (L1) of the expert's (the uniform start is ~0.7 away)."""
     from tensordict import TensorDict
 
-    from cirl_rl import exact
-    from cirl_rl.collectors import TabularCollector
-    from cirl_rl.estimation import first_episode_mask
-    from cirl_rl.modules import TabularSoftQ
-    from cirl_rl.objectives import IQLearnLoss
+    from cirl_rl.model import exact
+    from cirl_rl.tabular.collectors import TabularCollector
+    from cirl_rl.model.estimation import first_episode_mask
+    from cirl_rl.model.modules import TabularSoftQ
+    from cirl_rl.tabular.objectives import IQLearnLoss
 
     cmdp = tiny_setup(0)[0]
     S, A, g, beta = cmdp.n_states, cmdp.n_actions, cmdp.gamma, 0.1
@@ -225,9 +225,9 @@ SAC_ITERATIONS, SAC_EVAL_EVERY = 2500, 250
 
 
 def sac_trainer(world: Path, out: Path, *extra: str, seed: int = 0):
-    from cirl_rl.config import load_config
-    from cirl_rl.continuous.experiment import prepare_continuous
-    from cirl_rl.trainer import CIRLTrainer
+    from cirl_rl.core.config import load_config
+    from cirl_rl.app.continuous_experiment import prepare_continuous
+    from cirl_rl.core.trainer import CIRLTrainer
 
     cfg = load_config("sac_cirl", merged([f"world={world}", *SAC_ARGS, f"output.dir={out}", f"seed={seed}",
                                           f"expert.seed={1000 + seed}", threads()], extra))
@@ -281,9 +281,9 @@ CHECKS: dict[str, Callable[[int], list[Margin]]] = {
 
 # ------------------------------------------------------------------------------------------ slow tier (6x6 world)
 def _run6(name: str, overrides: list[str], seed: int):
-    from cirl_rl.config import load_config
-    from cirl_rl.experiment import prepare
-    from cirl_rl.trainer import CIRLTrainer
+    from cirl_rl.core.config import load_config
+    from cirl_rl.app.experiment import prepare
+    from cirl_rl.core.trainer import CIRLTrainer
 
     cfg = load_config(name, merged(QUIET, [f"seed={seed}", f"expert.seed={1000 + seed}", threads()], overrides))
     cmdp, expert, demos, _ = prepare(cfg)
@@ -294,7 +294,7 @@ def _run6(name: str, overrides: list[str], seed: int):
 def sgda_default_20k(seed: int = 0) -> list[Margin]:
     """The SGDA-CIRL default at 20k iterations (measured: occupancy L1 0.013, reward distance 0.10): the mean over
     runs within the thresholds, and the expert (nearly) soft-optimal for the learned ``r_w - Psi xi``."""
-    from cirl_rl.experiment import _best_response_l1
+    from cirl_rl.app.experiment import _best_response_l1
 
     tr = _run6("sgda_cirl", ["max_iter=20000", "hooks.eval_every=1000"], seed)
     h = tr.history
@@ -307,7 +307,7 @@ def sgda_default_20k(seed: int = 0) -> list[Margin]:
 def sgda_stale_critic_20k(seed: int = 0) -> list[Margin]:
     """The same run with ``collector.explore_batch=0``: the soft-optimal policy of its learned reward is far from
     the expert (the stale critic, ``docs/equations.md``)."""
-    from cirl_rl.experiment import _best_response_l1
+    from cirl_rl.app.experiment import _best_response_l1
 
     tr = _run6("sgda_cirl", ["max_iter=20000", "hooks.eval_every=1000", "collector.explore_batch=0"], seed)
     return [above("mean best_response_l1", [float(_best_response_l1(tr).mean())], 0.10)]
@@ -350,7 +350,7 @@ def ppo_transfer(seed: int = 0) -> list[Margin]:
     import sb3_retrain
     from test_sb3_retrain import _fake_checkpoint, _reward
 
-    from cirl_rl.world import load_world
+    from cirl_rl.model.world import load_world
 
     world = load_world(ROOT / "envs" / "gridworld_6x6.json")
     r = torch.as_tensor(np.stack([np.repeat(_reward(world, seed)[:, None], 4, 1)]))

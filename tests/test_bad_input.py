@@ -1,7 +1,7 @@
 """The bad-input corpus (issue #11, part 1): every input problem ends in exit status 2 and one line on
 stderr that names the file or config key and the field, within 10 s, with no traceback and nothing written.
 
-Cases run in-process through :func:`cirl_rl.experiment.run_cli` with the recipe's own ``main`` and pre-check
+Cases run in-process through :func:`cirl_rl.app.experiment.run_cli` with the recipe's own ``main`` and pre-check
 (as ``python recipes/<recipe>.py ...`` does); a few run as real subprocesses to prove the end-to-end exit
 status and that config and world errors answer before torch is imported.
 """
@@ -37,7 +37,7 @@ LEAD = pytest.mark.xfail(reason="config schema (lead)", strict=False)
 def _has_schema() -> bool:
     import importlib.util
 
-    return importlib.util.find_spec("cirl_rl.schema") is not None
+    return importlib.util.find_spec("cirl_rl.core.schema") is not None
 BINARY = b"PK\x03\x04\x00\x00binary"
 LATIN1 = json.dumps(WORLD).encode() + b" \xe9\xff"
 BLANK = b"  \n "
@@ -86,11 +86,11 @@ def made(tmp_path_factory):
     """Real files to corrupt: demonstrations of WORLD and a 2-iteration checkpoint trained on it."""
     from sgda_cirl import main
 
-    from cirl_rl.cmdp import TabularCMDP
-    from cirl_rl.constrained import dual_ascent_expert
-    from cirl_rl.demos import save_demonstrations
-    from cirl_rl.experiment import sample_demonstrations
-    from cirl_rl.world import world_from_dict
+    from cirl_rl.model.cmdp import TabularCMDP
+    from cirl_rl.model.constrained import dual_ascent_expert
+    from cirl_rl.model.demos import save_demonstrations
+    from cirl_rl.app.experiment import sample_demonstrations
+    from cirl_rl.model.world import world_from_dict
 
     tmp = tmp_path_factory.mktemp("made")
     world = world_from_dict(WORLD, source="WORLD")
@@ -111,7 +111,7 @@ def _demos_payload(made, **change):
 
 def _run(recipe: str, argv: list[str], capfd) -> tuple[int, str, float]:
     """``python recipes/<recipe>.py *argv`` in-process: (exit status, stderr, seconds)."""
-    from cirl_rl.experiment import check_training_inputs, run_cli
+    from cirl_rl.app.experiment import check_training_inputs, run_cli
 
     if recipe == "make_expert":
         from make_expert import main
@@ -322,7 +322,7 @@ CASES = [
     ("gda-world-nan", "gda_cirl", lambda t, m: [f"world={_world(t, noise=float('nan'))}"], r"field 'noise'"),
 ]
 
-#: config-key cases that the typed schema (cirl_rl.schema) answers; xfail while it is absent
+#: config-key cases that the typed schema (cirl_rl.core.schema) answers; xfail while it is absent
 LEAD_CASES: set[str] = set() if _has_schema() else {"config-runs-zero", "config-runs-negative", "config-eta-q-inf", "config-eta-q-nan",
               "config-max-iter-fraction", "config-max-iter-negative", "config-beta-zero", "config-empty-variant",
               "config-wrong-type", "config-batch-size-zero", "config-expert-beta-nan", "config-n-trajectories-zero",
@@ -411,8 +411,8 @@ def test_a_corrupt_demonstrations_file_exits_2_end_to_end(tmp_path):
 
 
 def test_light_modules_do_not_import_torch_or_cvxpy():
-    code = ("import sys; import cirl_rl.world, cirl_rl.config, cirl_rl.io, cirl_rl.experiment, cirl_rl.cache; "
-            "print('torch' in sys.modules); import cirl_rl.constrained; print('cvxpy' in sys.modules)")
+    code = ("import sys; import cirl_rl.model.world, cirl_rl.core.config, cirl_rl.core.io, cirl_rl.app.experiment, cirl_rl.core.cache; "
+            "print('torch' in sys.modules); import cirl_rl.model.constrained; print('cvxpy' in sys.modules)")
     p = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stderr
     assert p.stdout.split() == ["False", "False"]

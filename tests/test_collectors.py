@@ -9,9 +9,9 @@ from scipy import stats
 from test_envs import check_guide_layout, exit_tail
 from torchrl.collectors import Collector
 
-from cirl_rl.collectors import TabularCollector, alias_table
+from cirl_rl.tabular.collectors import TabularCollector, alias_table
 from cirl_rl.envs import TabularEnv
-from cirl_rl.policy import TabularPolicy
+from cirl_rl.tabular.policy import TabularPolicy
 
 
 def random_policy(R, S, A, seed=0, **kw):
@@ -33,7 +33,7 @@ def torchrl_batches(cmdp, pol, batch, T, n_batches, max_steps, positions=False, 
 # ----------------------------------------------------------------------------- layout
 @pytest.mark.parametrize("case", ["runs", "shared", "positions+logprob", "lab"])
 def test_same_layout_as_collector(case, cmdp6, lab_world):
-    from cirl_rl.cmdp import TabularCMDP
+    from cirl_rl.model.cmdp import TabularCMDP
 
     m = TabularCMDP.from_world(lab_world) if case == "lab" else cmdp6
     S, A = m.n_states, m.n_actions
@@ -103,7 +103,7 @@ def test_state_law_matches_exact_and_collector(cmdp6, monkeypatch, cdf_layout):
     """(s, step_count) after 11 steps (3 batches of 4, auto-reset, truncation at 6) vs the exact chain,
     for Collector over TabularEnv and for TabularCollector (both cdf layouts); and the pooled state-visitation
     of the ~18k transitions per run of each agree within their (per-env, clustered) standard errors."""
-    import cirl_rl.collectors as col
+    import cirl_rl.tabular.collectors as col
 
     monkeypatch.setattr(col, "_SPLIT_LAYOUT_BYTES", 0 if cdf_layout == "split" else 1 << 40)
     m, R, N, T, ms = cmdp6, 2, 1500, 4, 6
@@ -131,7 +131,7 @@ def test_state_law_matches_exact_and_collector(cmdp6, monkeypatch, cdf_layout):
 
 def test_discounted_return_and_cost_match_exact(cmdp6):
     """First-episode discounted reward (with the exit tail) and cost average to the exact CMDP values."""
-    from cirl_rl.exact import expected_costs, occupancy
+    from cirl_rl.model.exact import expected_costs, occupancy
 
     m = cmdp6
     pol = random_policy([], m.n_states, m.n_actions, seed=4)
@@ -193,8 +193,8 @@ def test_carry_over_semantics(cmdp6):
 
 def test_traj_ids_and_counts_match_collector_rule_on_same_dones(cmdp6):
     """A deterministic policy on a noise-free chain gives Collector and TabularCollector the same dones."""
-    from cirl_rl.cmdp import TabularCMDP
-    from cirl_rl.world import world_from_dict
+    from cirl_rl.model.cmdp import TabularCMDP
+    from cirl_rl.model.world import world_from_dict
 
     w = world_from_dict({**cmdp6.world.to_dict(), "noise": 0.0, "nu0": [[0, 0]]})
     m = TabularCMDP.from_world(w)
@@ -261,7 +261,7 @@ def test_start_states_follow_a_non_uniform_nu0(cmdp6):
 
 
 def test_state_dict_resume_and_make_torchrl_collector(cmdp6):
-    from cirl_rl.collectors import make_torchrl_collector
+    from cirl_rl.tabular.collectors import make_torchrl_collector
 
     pol = random_policy([2], cmdp6.n_states, cmdp6.n_actions)
     a = TabularCollector(cmdp6, pol, [2, 10], frames_per_batch=6, max_steps=9, seed=1)
@@ -351,7 +351,7 @@ def truncated_occupancy(cmdp, pi, T):
 
 def random_cmdp(S=7, A=3, seed=0):
     """A random sparse CMDP: 1-3 successors per row (A * M = 9 outcomes, not a power of two), state 0 an exit."""
-    from cirl_rl.cmdp import TabularCMDP
+    from cirl_rl.model.cmdp import TabularCMDP
 
     rng = np.random.default_rng(seed)
     P = np.zeros((S, A, S))
@@ -366,7 +366,7 @@ def random_cmdp(S=7, A=3, seed=0):
 
 
 def test_simulated_alias_rows_are_exact():
-    from cirl_rl.collectors import _alias_rows
+    from cirl_rl.tabular.collectors import _alias_rows
 
     rng = np.random.default_rng(0)
     p = rng.random((50, 16)) * (rng.random((50, 16)) < 0.6)
@@ -382,7 +382,7 @@ def test_simulated_alias_rows_are_exact():
 
 @pytest.mark.parametrize("case", ["6x6", "random", "zeros"])
 def test_simulated_occupancy_converges_to_the_exact_truncated_occupancy(case, cmdp6):
-    from cirl_rl.collectors import simulated_occupancy
+    from cirl_rl.tabular.collectors import simulated_occupancy
 
     m, T = (cmdp6, 12) if case == "6x6" else (random_cmdp(), 6)    # T short: truncation matters
     pi = torch.softmax(torch.randn(2, m.n_states, m.n_actions, generator=torch.Generator().manual_seed(1)), -1)
@@ -405,7 +405,7 @@ def test_simulated_occupancy_converges_to_the_exact_truncated_occupancy(case, cm
 
 
 def test_simulated_occupancy_seeded_and_runs_independent(tiny_cmdp):
-    from cirl_rl.collectors import simulated_occupancy
+    from cirl_rl.tabular.collectors import simulated_occupancy
 
     pi = torch.full((3, tiny_cmdp.n_states, tiny_cmdp.n_actions), 0.25, dtype=torch.float64)
     a = simulated_occupancy(tiny_cmdp, pi, 20000, 30, seed=5, n_envs=500, cache=False)
@@ -426,9 +426,9 @@ def test_simulated_occupancy_seeded_and_runs_independent(tiny_cmdp):
 def test_simulated_occupancy_on_a_hard_to_reach_exit():
     """The corridor of tests/test_input_bugs.py, short enough that some episodes reach the exit within
     max_steps and most do not: both the truncated mass and the exit tails are right."""
-    from cirl_rl.cmdp import TabularCMDP
-    from cirl_rl.collectors import simulated_occupancy
-    from cirl_rl.world import world_from_dict
+    from cirl_rl.model.cmdp import TabularCMDP
+    from cirl_rl.tabular.collectors import simulated_occupancy
+    from cirl_rl.model.world import world_from_dict
 
     n = 12
     w = world_from_dict({"gridsize": 1, "dimensions": [0, n - 1], "offset": [0, (n - 1) / 2], "noise": 0.05,
@@ -446,8 +446,8 @@ def test_simulated_occupancy_on_a_hard_to_reach_exit():
 
 
 def test_simulated_occupancy_without_truncation(tiny_cmdp):
-    from cirl_rl import exact
-    from cirl_rl.collectors import simulated_occupancy
+    from cirl_rl.model import exact
+    from cirl_rl.tabular.collectors import simulated_occupancy
 
     pi = torch.full((1, tiny_cmdp.n_states, tiny_cmdp.n_actions), 0.25, dtype=torch.float64)
     est = simulated_occupancy(tiny_cmdp, pi, 400_000, None, seed=0, cache=False)
@@ -463,8 +463,8 @@ def test_both_cdf_layouts_draw_the_same_batches(cmdp6, monkeypatch, explore):
     """Small tables gather columns of the joint cdf, large ones draw the action then the successor
     (collectors._SPLIT_LAYOUT_BYTES): the same comparisons of the same numbers, so the same draws, bit for bit,
     with and without exploring envs and with a policy that rules actions out (in the middle and at the end)."""
-    import cirl_rl.collectors as col
-    from cirl_rl.policy import TabularPolicy
+    import cirl_rl.tabular.collectors as col
+    from cirl_rl.tabular.policy import TabularPolicy
 
     lp = torch.log_softmax(torch.randn(2, 36, 4, generator=torch.Generator().manual_seed(0), dtype=torch.float64), -1)
     lp[0, 3, 1] = -float("inf")  # an impossible action in the middle
@@ -485,7 +485,7 @@ def test_both_cdf_layouts_draw_the_same_batches(cmdp6, monkeypatch, explore):
 def test_one_step_joint_law_of_action_and_successor(cmdp6, monkeypatch, cdf_layout):
     """The drawn (a, s') given s follows pi(a|s) P(s'|s, a) exactly (chi-square per run and visited state), in
     both cdf layouts, with actions ruled out in the middle and at the end of a row and a tiny-probability one."""
-    import cirl_rl.collectors as col
+    import cirl_rl.tabular.collectors as col
 
     monkeypatch.setattr(col, "_SPLIT_LAYOUT_BYTES", 0 if cdf_layout == "split" else 1 << 40)
     m, R, N = cmdp6, 2, 6000

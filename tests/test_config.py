@@ -1,6 +1,6 @@
 import pytest
 
-from cirl_rl.config import ConfigError, load_config
+from cirl_rl.core.config import ConfigError, load_config
 
 
 def test_defaults_and_overrides():
@@ -58,7 +58,7 @@ def test_a_config_file_without_base_is_checked_against_the_recipe_default(tmp_pa
 
 
 def test_recipes_report_bad_input_without_a_traceback(capsys):
-    from cirl_rl.experiment import run_cli
+    from cirl_rl.app.experiment import run_cli
 
     with pytest.raises(SystemExit) as e:
         run_cli(lambda argv: load_config("sgda_cirl", argv), ["optim.eta_qq=1"])

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import torch
 
-from cirl_rl import exact
-from cirl_rl.cmdp import TabularCMDP
-from cirl_rl.constrained import (
+from cirl_rl.model import exact
+from cirl_rl.model.cmdp import TabularCMDP
+from cirl_rl.model.constrained import (
     ConstraintInfeasibleError,
     _dual_hessian,
     _lagrangian,
@@ -20,7 +20,7 @@ from cirl_rl.constrained import (
     solve_entropy_cmdp,
     solve_lp,
 )
-from cirl_rl.world import load_world
+from cirl_rl.model.world import load_world
 
 ROOT = Path(__file__).resolve().parents[1]
 GAMMA, BETA = 0.9, 0.1

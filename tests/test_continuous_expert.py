@@ -19,15 +19,15 @@ from cirl_rl.continuous.expert import (
     rollout_metrics,
     save_continuous_demonstrations,
 )
-from cirl_rl.demos import DemoWorldMismatchError, load_demonstrations, save_demonstrations
+from cirl_rl.model.demos import DemoWorldMismatchError, load_demonstrations, save_demonstrations
 from cirl_rl.envs import unicycle
-from cirl_rl.io import InputError
+from cirl_rl.core.io import InputError
 
 
 @pytest.fixture(scope="module")
 def expert6(cmdp6):
-    from cirl_rl import exact
-    from cirl_rl.experiment import make_expert
+    from cirl_rl.model import exact
+    from cirl_rl.app.experiment import make_expert
 
     e = make_expert(cmdp6, 0.1)
     return e.pi, float(exact.expected_costs(e.mu, cmdp6.Psi, cmdp6.gamma)[0])
@@ -145,7 +145,7 @@ def test_tabular_demos_refused_with_the_right_loader(tmp_path, world6):
                     batch_size=[1, 2])
     path = save_demonstrations(tmp_path / "tab.pt", td, world6)
     assert load_demonstrations(path, world6).td.batch_size == (1, 2)  # the tabular loader still reads its own
-    with pytest.raises(InputError, match=r"tab\.pt.*tabular.*cirl_rl\.demos\.load_demonstrations"):
+    with pytest.raises(InputError, match=r"tab\.pt.*tabular.*cirl_rl\.model\.demos\.load_demonstrations"):
         load_continuous_demonstrations(path, world6)
 
 
@@ -207,9 +207,9 @@ def test_feature_expectation_by_hand_with_the_exit_tail():
 
 def test_expert_in_the_lab_maze_does_not_drive_into_walls(lab_world):
     """With solid walls, moves whose leg touches a wall are dropped, so the robot never pushes against one."""
-    from cirl_rl.cmdp import TabularCMDP
+    from cirl_rl.model.cmdp import TabularCMDP
     from cirl_rl.continuous.expert import wall_blocked_moves
-    from cirl_rl.experiment import make_expert
+    from cirl_rl.app.experiment import make_expert
 
     params = unicycle.UnicycleParams(solid=("walls",))
     pi = make_expert(TabularCMDP.from_world(lab_world), 0.1).pi

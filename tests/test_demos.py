@@ -1,10 +1,10 @@
 import pytest
 import torch
 
-from cirl_rl import exact
-from cirl_rl.demos import DemoWorldMismatchError, load_demonstrations, save_demonstrations
-from cirl_rl.experiment import sample_demonstrations
-from cirl_rl.world import world_from_dict
+from cirl_rl.model import exact
+from cirl_rl.model.demos import DemoWorldMismatchError, load_demonstrations, save_demonstrations
+from cirl_rl.app.experiment import sample_demonstrations
+from cirl_rl.model.world import world_from_dict
 
 
 def test_round_trip_and_world_check(cmdp6, world6, tmp_path):

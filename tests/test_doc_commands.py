@@ -55,7 +55,7 @@ def made(tmp_path_factory):
     maze, a SAC-CIRL checkpoint, demonstrations, an exported reward table."""
     from sgda_cirl import main
 
-    from cirl_rl.export import export_reward
+    from cirl_rl.model.export import export_reward
 
     tmp = tmp_path_factory.mktemp("docs")
     fast = ["runs=1", "max_iter=2", "expert.n_trajectories=20", "expert.horizon=20", "hooks.progress=false",
@@ -66,7 +66,7 @@ def made(tmp_path_factory):
     mod = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = mod  # its dataclasses look their module up
     spec.loader.exec_module(mod)
-    from cirl_rl.world import load_world
+    from cirl_rl.model.world import load_world
 
     sac = mod.continuous_checkpoint(tmp / "sac.pt", load_world(ROOT / "envs" / "gridworld_6x6.json"))
     npz, _ = export_reward(tmp / "g6" / "checkpoint.pt", tmp / "export", "reward")
@@ -103,13 +103,13 @@ def _substitute(argv: list[str], made, tmp: Path) -> list[str]:
 
 
 def _run_check(entry: str, argv: list[str], capfd) -> tuple[int, str]:
-    from cirl_rl.experiment import check_training_inputs, run_cli
+    from cirl_rl.app.experiment import check_training_inputs, run_cli
 
     capfd.readouterr()
     code = 0
     try:
         if entry == "-m cirl_rl.export":
-            from cirl_rl.export import main
+            from cirl_rl.model.export import main
             main(argv + ["--check"])
         else:
             name = Path(entry).stem
@@ -169,10 +169,10 @@ def _demos(made) -> Path:
     if not p.exists():
         import torch
 
-        from cirl_rl.cmdp import TabularCMDP
-        from cirl_rl.demos import save_demonstrations
-        from cirl_rl.experiment import sample_demonstrations
-        from cirl_rl.world import load_world
+        from cirl_rl.model.cmdp import TabularCMDP
+        from cirl_rl.model.demos import save_demonstrations
+        from cirl_rl.app.experiment import sample_demonstrations
+        from cirl_rl.model.world import load_world
 
         world = load_world(ROOT / "envs" / "lab_maze.json")
         cmdp = TabularCMDP.from_world(world)
@@ -235,13 +235,13 @@ def test_a_documented_command_runs_at_small_sizes(command, where, made, tmp_path
 
 def _run(entry: str, argv: list[str], capfd) -> tuple[int, str]:
     """The entry point in-process, as its ``__main__`` runs it."""
-    from cirl_rl.experiment import check_training_inputs, run_cli
+    from cirl_rl.app.experiment import check_training_inputs, run_cli
 
     capfd.readouterr()
     code = 0
     try:
         if entry == "-m cirl_rl.export":
-            from cirl_rl.export import main
+            from cirl_rl.model.export import main
             main(argv)
         else:
             name = Path(entry).stem

@@ -57,11 +57,11 @@ def files(tmp_path_factory):
     garbage, a file where a folder is wanted, a finished rollout folder."""
     from sgda_cirl import main
 
-    from cirl_rl.cmdp import TabularCMDP
-    from cirl_rl.constrained import dual_ascent_expert
-    from cirl_rl.demos import save_demonstrations
-    from cirl_rl.experiment import sample_demonstrations
-    from cirl_rl.world import load_world
+    from cirl_rl.model.cmdp import TabularCMDP
+    from cirl_rl.model.constrained import dual_ascent_expert
+    from cirl_rl.model.demos import save_demonstrations
+    from cirl_rl.app.experiment import sample_demonstrations
+    from cirl_rl.model.world import load_world
 
     tmp = tmp_path_factory.mktemp("corpus")
     world = load_world(ROOT / "envs" / "gridworld_6x6.json")
@@ -76,7 +76,7 @@ def files(tmp_path_factory):
     good = tmp / "good.npz"
     np.savez(good, reward=np.zeros((1, 36, 4)))
     (tmp / "truncated.npz").write_bytes(good.read_bytes()[:40])
-    from cirl_rl.export import export_reward
+    from cirl_rl.model.export import export_reward
 
     export_reward(tmp / "run" / "checkpoint.pt", tmp / "export", "reward")
     done = tmp / "rollout"
@@ -90,7 +90,7 @@ def files(tmp_path_factory):
 
 def _run(entry: str, argv: list[str], capfd) -> tuple[int, str, float]:
     """One entry point in-process, under its own boundary: (exit status, stderr, seconds)."""
-    from cirl_rl.experiment import check_training_inputs, run_cli
+    from cirl_rl.app.experiment import check_training_inputs, run_cli
 
     capfd.readouterr()
     t0 = time.perf_counter()
@@ -99,7 +99,7 @@ def _run(entry: str, argv: list[str], capfd) -> tuple[int, str, float]:
         if entry == "robot_rollout":
             code = _load("robot_rollout").main(argv)
         elif entry == "export":
-            from cirl_rl.export import main
+            from cirl_rl.model.export import main
             main(argv)
         elif entry == "sweep":
             mod = _load("sweep")
@@ -376,7 +376,7 @@ def test_every_entry_point_exits_2_with_one_line(entry, build, pattern, files, t
 def test_an_unexpected_exception_is_one_line_with_exit_1_and_debug_shows_it(capfd):
     """After the input checks, a bug is reported in one line (the exception named, a pointer to --debug), exit 1;
     --debug lets the traceback through."""
-    from cirl_rl.experiment import run_cli
+    from cirl_rl.app.experiment import run_cli
 
     def buggy(argv):
         raise KeyError("a bug")
@@ -393,7 +393,7 @@ def test_an_unexpected_exception_is_one_line_with_exit_1_and_debug_shows_it(capf
 def test_a_file_not_found_keeps_its_own_words(capfd):
     """OSError(msg) (FileNotFoundError raised with a message, Ray's ConnectionError) is reported with its message,
     not as 'a file: FileNotFoundError'."""
-    from cirl_rl.experiment import run_cli
+    from cirl_rl.app.experiment import run_cli
 
     def missing(argv):
         raise FileNotFoundError("no reward checkpoint under outputs/; train one with recipes/sgda_cirl.py")

@@ -14,9 +14,9 @@ from torchrl.collectors import Collector
 from torchrl.envs.utils import check_env_specs
 
 from cirl_rl.envs import GridworldEnv, TabularEnv
-from cirl_rl.envs.gym_env import WORLDS_DIR
-from cirl_rl.exact import occupancy
-from cirl_rl.policy import TabularPolicy
+from cirl_rl.tabular.gym_env import WORLDS_DIR
+from cirl_rl.model.exact import occupancy
+from cirl_rl.tabular.policy import TabularPolicy
 
 # the TensorDict keys of shared/GUIDE.md, with per-env trailing shapes and dtypes
 GUIDE_KEYS = {
@@ -58,7 +58,7 @@ def test_check_env_specs(cmdp6, batch, positions):
 
 
 def test_bad_arguments(cmdp6, tiny_cmdp):
-    from cirl_rl.cmdp import TabularCMDP
+    from cirl_rl.model.cmdp import TabularCMDP
 
     with pytest.raises(ValueError, match="max_steps"):
         TabularEnv(cmdp6, max_steps=0)

@@ -5,9 +5,9 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from cirl_rl import exact
-from cirl_rl.estimation import empirical_occupancy, empirical_state_occupancy
-from cirl_rl.experiment import sample_demonstrations
+from cirl_rl.model import exact
+from cirl_rl.model.estimation import empirical_occupancy, empirical_state_occupancy
+from cirl_rl.app.experiment import sample_demonstrations
 
 
 def _exact_soft(cmdp, beta=0.1):
@@ -73,7 +73,7 @@ def test_runs_dimension(cmdp6):
 
 # ----------------------------------------------------------------------------- the cloned dual target
 def test_cloned_policy_counts_valid_steps_and_is_uniform_where_unvisited():
-    from cirl_rl.estimation import cloned_policy
+    from cirl_rl.model.estimation import cloned_policy
 
     td = TensorDict({
         "observation": torch.tensor([[0, 0, 0, 1]]), "action": torch.tensor([[1, 1, 0, 0]]),
@@ -84,7 +84,7 @@ def test_cloned_policy_counts_valid_steps_and_is_uniform_where_unvisited():
 
 
 def test_simulated_occupancy_is_consistent(cmdp6):
-    from cirl_rl.collectors import simulated_occupancy
+    from cirl_rl.tabular.collectors import simulated_occupancy
 
     pi, mu = _exact_soft(cmdp6)
     est = simulated_occupancy(cmdp6, pi.expand(2, -1, -1), n_transitions=400_000, max_steps=100, seed=3, n_envs=500)
@@ -97,7 +97,7 @@ def test_simulated_occupancy_is_consistent(cmdp6):
 def test_cloned_target_is_closer_to_the_expert_than_eq_2_9(cmdp6):
     """The cloned target keeps the action information and drops the start and transition noise:
     with 1000 demonstrations per run it is nearer the exact expert occupancy than eq. (2.9)."""
-    from cirl_rl.estimation import cloned_policy
+    from cirl_rl.model.estimation import cloned_policy
 
     pi, mu = _exact_soft(cmdp6)
     demos = sample_demonstrations(cmdp6, pi, 1000, horizon=100, seed=5, runs=6)
@@ -110,7 +110,7 @@ def test_cloned_target_is_closer_to_the_expert_than_eq_2_9(cmdp6):
 @pytest.mark.parametrize("masked", [False, True])
 def test_numpy_hot_path_equals_the_torch_estimator(cmdp6, masked):
     """``step_bound`` selects the numpy path the trainer uses; it must equal the general one."""
-    from cirl_rl.collectors import TabularCollector
+    from cirl_rl.tabular.collectors import TabularCollector
 
     pi, _ = _exact_soft(cmdp6, beta=1.0)
     col = TabularCollector(cmdp6, pi.expand(3, -1, -1).clone(), batch_size=[3, 30], frames_per_batch=10,

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import torch
 
-from cirl_rl import exact
-from cirl_rl.cmdp import CMDPError, TabularCMDP
-from cirl_rl.world import load_world
+from cirl_rl.model import exact
+from cirl_rl.model.cmdp import CMDPError, TabularCMDP
+from cirl_rl.model.world import load_world
 
 ROOT = Path(__file__).resolve().parents[1]
 DT = torch.float64

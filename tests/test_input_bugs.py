@@ -13,10 +13,12 @@ import numpy as np
 import pytest
 import torch
 
-from cirl_rl import cache, constrained, exact
-from cirl_rl.cmdp import TabularCMDP
-from cirl_rl.collectors import simulated_occupancy
-from cirl_rl.world import WorldError, load_world, world_from_dict
+from cirl_rl.core import cache
+
+from cirl_rl.model import constrained, exact
+from cirl_rl.model.cmdp import TabularCMDP
+from cirl_rl.tabular.collectors import simulated_occupancy
+from cirl_rl.model.world import WorldError, load_world, world_from_dict
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -191,8 +193,8 @@ def test_the_cache_can_be_switched_off_or_unwritable(tmp_path, monkeypatch):
 
 
 def test_prepare_reuses_the_lp_the_expert_and_the_demonstrations(cache_dir, monkeypatch, tiny_world, tmp_path):
-    from cirl_rl import experiment
-    from cirl_rl.config import load_config
+    from cirl_rl.app import experiment
+    from cirl_rl.core.config import load_config
 
     wfile = tmp_path / "tiny.json"
     wfile.write_text(json.dumps(tiny_world.to_dict()))
@@ -263,7 +265,7 @@ def test_a_world_with_one_action_has_a_stochastic_law():
 
 
 def test_simulated_occupancy_is_cached_per_policy_and_seed(cache_dir, monkeypatch, tiny_cmdp):
-    import cirl_rl.collectors as collectors
+    import cirl_rl.tabular.collectors as collectors
 
     pi = torch.full((2, tiny_cmdp.n_states, tiny_cmdp.n_actions), 0.25, dtype=torch.float64)
     a = simulated_occupancy(tiny_cmdp, pi, 20000, 40, seed=3, n_envs=200)

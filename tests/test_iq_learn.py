@@ -9,11 +9,11 @@ import torch
 from learning_checks import IQ_VARIANTS, assert_margins, iq_learn_imitates
 from tensordict import TensorDict
 
-from cirl_rl import exact
-from cirl_rl.collectors import TabularCollector
-from cirl_rl.estimation import first_episode_mask
-from cirl_rl.modules import TabularCostQ, TabularSoftQ
-from cirl_rl.objectives import ConstraintQLoss, IQLearnLoss, recovered_reward
+from cirl_rl.model import exact
+from cirl_rl.tabular.collectors import TabularCollector
+from cirl_rl.model.estimation import first_episode_mask
+from cirl_rl.model.modules import TabularCostQ, TabularSoftQ
+from cirl_rl.tabular.objectives import ConstraintQLoss, IQLearnLoss, recovered_reward
 
 # ---------------------------------------------------------------- a two-state MDP, by hand
 # state 0: ordinary; state 1: absorbing exit. A = 2, gamma = 1/2, beta = 1/2, pi uniform.

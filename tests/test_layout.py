@@ -46,7 +46,7 @@ def _cycles(graph):
 
 def test_no_circular_imports():
     graph = _module_graph()
-    assert "cirl_rl.trainer" in graph and "cirl_rl.hooks" in graph["cirl_rl.trainer"]  # the graph is real
+    assert "cirl_rl.core.trainer" in graph and "cirl_rl.core.hooks" in graph["cirl_rl.core.trainer"]  # the graph is real
     assert _cycles(graph) == []
 
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from cirl_rl import exact, metrics
+from cirl_rl.model import exact, metrics
 
 
 def test_reward_distance_is_up_to_a_constant():
@@ -36,7 +36,7 @@ def test_occupancy_metrics_and_violation(cmdp6):
 def test_best_response_l1_is_zero_for_the_expert_and_not_for_a_wrong_reward(cmdp6):
     """The expert's own Lagrangian reward r_E - Psi xi_E has the expert as its soft-optimal policy;
     a reward that ignores the constraint (xi = 0) does not."""
-    from cirl_rl.experiment import make_expert
+    from cirl_rl.app.experiment import make_expert
 
     ex = make_expert(cmdp6, beta=0.1)
     shaped = cmdp6.r - torch.einsum("sak,k->sa", cmdp6.Psi.double(), ex.xi.double())
@@ -81,7 +81,7 @@ def _epic_by_hand(r1, r2, P, g):
 
 
 def test_epic_equals_its_definition_and_ignores_shaping_and_scale(tiny_cmdp):
-    from cirl_rl.metrics import epic_distance
+    from cirl_rl.model.metrics import epic_distance
 
     cm, g = tiny_cmdp, tiny_cmdp.gamma
     gen = torch.Generator().manual_seed(0)
@@ -107,7 +107,7 @@ def test_epic_equals_its_definition_and_ignores_shaping_and_scale(tiny_cmdp):
 
 
 def test_time_to_accuracy_counts_an_undefined_value_as_not_reached():
-    from cirl_rl.hooks import time_to_accuracy
+    from cirl_rl.core.hooks import time_to_accuracy
 
     v = np.array([[np.nan, np.nan], [0.01, np.nan], [0.02, 0.01]])
     t = time_to_accuracy(v, np.array([0, 10, 20]), 0.05)

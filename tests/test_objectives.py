@@ -3,11 +3,11 @@
 import torch
 from tensordict import TensorDict
 
-from cirl_rl import exact
-from cirl_rl.modules import LinearReward, TabularSoftQ
-from cirl_rl.objectives import NPGStep, SoftQLoss
-from cirl_rl.objectives.dual import ConstraintDualStep, RewardDualStep
-from cirl_rl.projections import project
+from cirl_rl.model import exact
+from cirl_rl.model.modules import LinearReward, TabularSoftQ
+from cirl_rl.tabular.objectives import NPGStep, SoftQLoss
+from cirl_rl.core.dual import ConstraintDualStep, RewardDualStep
+from cirl_rl.core.projections import project
 
 
 def test_npg_with_full_step_is_soft_policy_iteration(cmdp6):
@@ -205,7 +205,7 @@ def test_shaped_reward_and_projection_registry():
 
 @pytest.mark.parametrize("features", ["states", "states_unconstrained", "state_actions"])
 def test_linear_reward_numpy_ops_equal_the_module(cmdp6, features):
-    from cirl_rl.features import make_features
+    from cirl_rl.model.features import make_features
 
     rw = LinearReward(make_features(features, cmdp6), runs=3, dtype=torch.float64)
     rw.w.data.normal_(generator=torch.Generator().manual_seed(0))
@@ -220,7 +220,7 @@ def test_linear_reward_numpy_ops_equal_the_module(cmdp6, features):
 def test_exact_soft_q_evaluation_is_the_linear_solve(cmdp6):
     """Algorithm 1's Q step (ExactSoftQEvaluation, with or without the trainer's factored system) sets
     Q to the soft Q^pi of eq. (2.12)-(2.13) for the current reward, per run."""
-    from cirl_rl.objectives import ExactSoftQEvaluation
+    from cirl_rl.tabular.objectives import ExactSoftQEvaluation
 
     g, beta, R = cmdp6.gamma, 0.1, 2
     q = TabularSoftQ(R, 36, 4, dtype=torch.float64)
@@ -240,7 +240,7 @@ def test_exact_soft_q_evaluation_is_the_linear_solve(cmdp6):
 
 # ------------------------------------------------------------------------------------------ PID dual steps
 def test_pid_steps_with_zero_gains_are_the_plain_steps():
-    from cirl_rl.objectives.dual import PIDConstraintStep, PIDRewardStep
+    from cirl_rl.core.dual import PIDConstraintStep, PIDRewardStep
 
     g = torch.Generator().manual_seed(0)
     w_a, w_b = torch.zeros(2, 5, dtype=torch.float64), torch.zeros(2, 5, dtype=torch.float64)
@@ -262,7 +262,7 @@ def test_pid_steps_with_zero_gains_are_the_plain_steps():
 def test_pid_constraint_step_does_not_wind_up():
     """A cost over the budget for 50 steps, then under it: the integral-only xi keeps what it wound up; with the
     proportional term carrying part of the answer, xi falls back as soon as the cost does (Stooke et al. 2020)."""
-    from cirl_rl.objectives.dual import PIDConstraintStep
+    from cirl_rl.core.dual import PIDConstraintStep
 
     budget = torch.tensor([0.1])
     plain, pid = torch.zeros(1, 1), torch.zeros(1, 1)
@@ -284,7 +284,7 @@ def test_pid_constraint_step_does_not_wind_up():
 
 
 def test_pid_reward_step_answers_the_error_at_once_and_resumes():
-    from cirl_rl.objectives.dual import PIDRewardStep
+    from cirl_rl.core.dual import PIDRewardStep
 
     w = torch.zeros(1, 2)
     step = PIDRewardStep(0.1, projection="none", kp=1.0)

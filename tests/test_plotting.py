@@ -11,9 +11,9 @@ import pytest
 import torch
 from matplotlib.figure import Figure
 
-from cirl_rl.cmdp import TabularCMDP
-from cirl_rl.plotting import plot_comparison, plot_curves, plot_trajectory, plot_world, reduce_reward, save_figure
-from cirl_rl.world import load_world, world_from_dict
+from cirl_rl.model.cmdp import TabularCMDP
+from cirl_rl.model.plotting import plot_comparison, plot_curves, plot_trajectory, plot_world, reduce_reward, save_figure
+from cirl_rl.model.world import load_world, world_from_dict
 
 ROOT = Path(__file__).resolve().parents[1]
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

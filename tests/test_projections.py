@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from cirl_rl.projections import PROJECTIONS, ProjectionError, project
+from cirl_rl.core.projections import PROJECTIONS, ProjectionError, project
 
 BALLS = {"l1_ball": 1, "l2_ball": 2, "linf_ball": "inf"}
 
@@ -54,7 +54,7 @@ def test_float_radius_numpy_path_matches_cvxpy(kind, dtype):
 @pytest.mark.parametrize("kind", sorted(PROJECTIONS))
 def test_project_numpy_matches_cvxpy(kind):
     """project_numpy (the dual steps' hot path, numpy in and out) projects every kind correctly."""
-    from cirl_rl.projections import project_numpy
+    from cirl_rl.core.projections import project_numpy
 
     x = 2.0 * np.random.default_rng(5).standard_normal((5, 8)).astype(np.float32)
     y = project_numpy(x.copy(), kind, 1.1)

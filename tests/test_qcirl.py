@@ -8,7 +8,7 @@ from learning_checks import assert_margins, q_cirl_tiny
 from tensordict import TensorDict
 from test_trainer import _trainer
 
-from cirl_rl.config import ConfigError
+from cirl_rl.core.config import ConfigError
 
 
 def test_q_cirl_learns_tiny_world():
@@ -18,9 +18,9 @@ def test_q_cirl_learns_tiny_world():
 
 
 def test_loss_q_swaps_between_soft_td_and_iq_learn(tiny_setup, tmp_path):
-    from cirl_rl.critics import TDCritic
-    from cirl_rl.objectives import IQLearnLoss, SoftQLoss
-    from cirl_rl.qcirl import QCIRLCritic
+    from cirl_rl.tabular.critics import TDCritic
+    from cirl_rl.tabular.objectives import IQLearnLoss, SoftQLoss
+    from cirl_rl.tabular.qcirl import QCIRLCritic
 
     sg = _trainer(tiny_setup, "sgda_cirl", ["max_iter=1"], tmp_path)
     assert isinstance(sg.critic, TDCritic) and isinstance(sg.critic.loss, SoftQLoss) and sg.reward is not None
@@ -49,8 +49,8 @@ def test_state_only_variant_reward_ignores_the_action(tiny_setup, tmp_path):
 def test_fixed_expert_expectations_equal_the_full_batch(tiny_setup):
     """IQLearnLoss.fix_expert merges identical transitions once: the same loss and gradient as feeding
     every demonstration each iteration."""
-    from cirl_rl.modules import TabularSoftQ
-    from cirl_rl.objectives import IQLearnLoss
+    from cirl_rl.model.modules import TabularSoftQ
+    from cirl_rl.tabular.objectives import IQLearnLoss
 
     cmdp, expert, demos = tiny_setup
     R, S, A = 2, cmdp.n_states, cmdp.n_actions
@@ -112,7 +112,7 @@ def test_a_third_learner_from_stock_torchrl_parts(tiny_setup, tmp_path):
     loop writes into the batch; the same trainer, dual steps and estimator learn the tiny world."""
     from torchrl.objectives import DQNLoss
 
-    from cirl_rl.stock_critic import StockLossCritic
+    from cirl_rl.tabular.stock_critic import StockLossCritic
 
     with pytest.raises(ConfigError, match="collector.write_reward"):
         _trainer(tiny_setup, "sgda_cirl", ["loss.q=dqn"], tmp_path)
@@ -138,7 +138,7 @@ def test_q_cirl_checkpoint_resumes_bit_identically(tiny_setup, tmp_path):
 
 
 def test_time_to_accuracy_is_the_first_evaluation_after_which_a_run_stays_below():
-    from cirl_rl.hooks import time_to_accuracy
+    from cirl_rl.core.hooks import time_to_accuracy
 
     steps = np.array([0, 10, 20, 30, 40])
     values = np.array([[1.0, 1.0, 1.0], [0.1, 0.1, 1.0], [0.3, 0.1, 1.0], [0.1, 0.1, 0.1], [0.1, 0.05, 0.5]])
@@ -175,7 +175,7 @@ def test_summary_reports_the_zero_reward_ceiling_and_time_to_accuracy(tmp_path):
 def test_time_to_accuracy_is_stated_in_the_space_of_the_distance(tiny_setup, tmp_path):
     """A state-only reward is scored as a state vector: its reward-distance target is the thesis's state-vector
     value (SGDA-CIRL's 0.4048), not Q-CIRL's (s, a) value 2.687 it would pass at once."""
-    from cirl_rl.experiment import summarise
+    from cirl_rl.app.experiment import summarise
 
     tr = _trainer(tiny_setup, "q_cirl", ["config=q_cirl_state_only", "max_iter=20", "hooks.eval_every=10"],
                   tmp_path).run()
@@ -199,7 +199,7 @@ def test_piece_errors_answer_before_the_lp_and_the_expert(config, argv, key, cap
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "recipes"))
     from sgda_cirl import main
 
-    from cirl_rl.experiment import run_cli
+    from cirl_rl.app.experiment import run_cli
 
     with pytest.raises(SystemExit) as e:
         run_cli(lambda a: main(a, default_config=config), argv)

@@ -12,13 +12,13 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from cirl_rl.collectors import TabularCollector
-from cirl_rl.config import load_config
-from cirl_rl.estimation import first_episode_mask
-from cirl_rl.experiment import make_expert, sample_demonstrations
-from cirl_rl.modules import TabularCostQ, TabularSoftQ
-from cirl_rl.objectives import ConstraintQLoss, IQLearnLoss
-from cirl_rl.trainer import CIRLTrainer
+from cirl_rl.tabular.collectors import TabularCollector
+from cirl_rl.core.config import load_config
+from cirl_rl.model.estimation import first_episode_mask
+from cirl_rl.app.experiment import make_expert, sample_demonstrations
+from cirl_rl.model.modules import TabularCostQ, TabularSoftQ
+from cirl_rl.tabular.objectives import ConstraintQLoss, IQLearnLoss
+from cirl_rl.core.trainer import CIRLTrainer
 
 LR = 0.7
 

@@ -52,7 +52,7 @@ def test_recipe_writes_every_output(config, tiny_file, tmp_path):
 def test_recipe_resumes_a_checkpoint_bit_identically(tiny_file, tmp_path):
     from sgda_cirl import main
 
-    from cirl_rl.config import ConfigError
+    from cirl_rl.core.config import ConfigError
 
     common = [f"world={tiny_file}", "runs=2", "hooks.eval_every=50", "expert.n_trajectories=200", "expert.horizon=40",
               "hooks.progress=false", "hooks.tensorboard=false", "output.figures=false"]
@@ -78,8 +78,8 @@ def test_recipe_resumes_a_checkpoint_bit_identically(tiny_file, tmp_path):
 def test_make_expert_recipe(tmp_path):
     from make_expert import main
 
-    from cirl_rl.demos import load_demonstrations
-    from cirl_rl.world import load_world
+    from cirl_rl.model.demos import load_demonstrations
+    from cirl_rl.model.world import load_world
 
     out = main(["n=50", "horizon=30", f"out={tmp_path / 'e'}"])
     d = load_demonstrations(out / "demos.pt", load_world(ROOT / "envs" / "gridworld_6x6.json"))

@@ -14,8 +14,8 @@ import torch
 from learning_checks import SAC_ARGS, TINY_ROOM, assert_margins, merged, sac_margins, sac_trainer, train_sac_tiny
 from tensordict import TensorDict
 
-from cirl_rl.config import ConfigError, load_config
-from cirl_rl.objectives.dual import ConstraintDualStep, NoDualStep, RewardDualStep
+from cirl_rl.core.config import ConfigError, load_config
+from cirl_rl.core.dual import ConstraintDualStep, NoDualStep, RewardDualStep
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -63,7 +63,7 @@ def test_checkpoint_actor_drives_the_same_as_the_trainer(trained):
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
     from cirl_rl.continuous.policy_io import is_continuous_checkpoint, load_continuous_policy
-    from cirl_rl.envs.unicycle import observation_from_pose
+    from cirl_rl.continuous.unicycle import observation_from_pose
 
     tr, _, out = trained
     ck = out / "checkpoint.pt"
@@ -94,12 +94,12 @@ def test_resume_restores_actor_critic_and_duals(trained, tiny_world, tmp_path):
 
 
 def test_relabel_is_the_lagrangian_reward_with_the_exit_tail():
-    from cirl_rl.cmdp import TabularCMDP
+    from cirl_rl.model.cmdp import TabularCMDP
     from cirl_rl.continuous.features import ContinuousReward, PositionFeatures
     from cirl_rl.continuous.sac import LagrangianRelabel
-    from cirl_rl.envs.unicycle import UnicycleGeometry, UnicycleParams
-    from cirl_rl.modules import ConstraintTerm
-    from cirl_rl.world import world_from_dict
+    from cirl_rl.continuous.unicycle import UnicycleGeometry, UnicycleParams
+    from cirl_rl.model.modules import ConstraintTerm
+    from cirl_rl.model.world import world_from_dict
 
     world = world_from_dict(TINY)
     cmdp = TabularCMDP.from_world(world)
@@ -123,12 +123,12 @@ def test_relabel_is_the_lagrangian_reward_with_the_exit_tail():
 
 
 def test_episode_estimator_is_the_discounted_average_with_the_exit_tail():
-    from cirl_rl.cmdp import TabularCMDP
+    from cirl_rl.model.cmdp import TabularCMDP
     from cirl_rl.continuous.estimator import EpisodeExpectations
     from cirl_rl.continuous.expert import discounted_feature_expectation
     from cirl_rl.continuous.features import PositionFeatures
-    from cirl_rl.envs.unicycle import UnicycleGeometry, UnicycleParams
-    from cirl_rl.world import world_from_dict
+    from cirl_rl.continuous.unicycle import UnicycleGeometry, UnicycleParams
+    from cirl_rl.model.world import world_from_dict
 
     world = world_from_dict(TINY)
     cmdp = TabularCMDP.from_world(world)
@@ -200,7 +200,7 @@ def test_plain_sac_uses_the_env_reward_and_no_dual_steps(tiny_world, tmp_path):
     ("dual.reward=pid dual.reward_kwargs.kp=-2", "dual.reward_kwargs.kp"),
 ])
 def test_config_errors_name_the_key(override, match):
-    from cirl_rl.build import check_config
+    from cirl_rl.tabular.build import check_config
 
     with pytest.raises(ConfigError, match=match):
         cfg = load_config("sac_cirl", override.split())
@@ -250,10 +250,10 @@ def test_macro_steps_group_the_demonstrations_like_action_repeat():
 
 
 def test_rbf_features_are_gaussian_bumps_at_the_cell_centres(tiny_world, tmp_path):
-    from cirl_rl.cmdp import TabularCMDP
+    from cirl_rl.model.cmdp import TabularCMDP
     from cirl_rl.continuous.features import PositionFeatures
-    from cirl_rl.envs.unicycle import UnicycleGeometry, UnicycleParams
-    from cirl_rl.world import world_from_dict
+    from cirl_rl.continuous.unicycle import UnicycleGeometry, UnicycleParams
+    from cirl_rl.model.world import world_from_dict
 
     world = world_from_dict(TINY)
     geo = UnicycleGeometry.from_world(world, UnicycleParams())

@@ -6,8 +6,8 @@ import math
 import pytest
 import yaml
 
-from cirl_rl.config import CONFIG_DIR, ConfigError, load_config
-from cirl_rl.schema import TrainConfig, defaults, validate
+from cirl_rl.core.config import CONFIG_DIR, ConfigError, load_config
+from cirl_rl.core.schema import TrainConfig, defaults, validate
 
 
 def test_schema_defaults_equal_the_documented_yaml():
@@ -85,6 +85,6 @@ def test_the_schema_is_one_dataclass_tree_with_no_torch():
     import subprocess
     import sys
 
-    code = "import sys, cirl_rl.schema, cirl_rl.config; assert 'torch' not in sys.modules"
+    code = "import sys, cirl_rl.core.schema, cirl_rl.core.config; assert 'torch' not in sys.modules"
     subprocess.run([sys.executable, "-c", code], check=True)
     assert math.isclose(TrainConfig().optim.eta_q, defaults()["optim"]["eta_q"])

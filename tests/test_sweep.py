@@ -14,11 +14,11 @@ import pytest
 import torch
 import yaml
 
-from cirl_rl.config import ConfigError, load_config
-from cirl_rl.experiment import make_expert, sample_demonstrations, summarise
-from cirl_rl.schema import PER_RUN_KEYS
-from cirl_rl.sweep import parse_args, plan, ray_available, run_sweep, settings
-from cirl_rl.trainer import CIRLTrainer
+from cirl_rl.core.config import ConfigError, load_config
+from cirl_rl.app.experiment import make_expert, sample_demonstrations, summarise
+from cirl_rl.core.schema import PER_RUN_KEYS
+from cirl_rl.app.sweep import parse_args, plan, ray_available, run_sweep, settings
+from cirl_rl.core.trainer import CIRLTrainer
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "recipes"))
@@ -98,14 +98,14 @@ def test_per_run_lists_are_checked():
     with pytest.raises(ConfigError, match="expects a number"):
         load_config("sgda_cirl", ["runs=4", "max_iter=[1,2]"])       # not a per-run key
     cfg = load_config("sgda_cirl", ["runs=6", "optim.eta_w=[0.1,0.2,0.3]"])
-    from cirl_rl.schema import per_run_values
+    from cirl_rl.core.schema import per_run_values
 
     assert per_run_values(cfg.optim.eta_w, 6).tolist() == [0.1, 0.1, 0.2, 0.2, 0.3, 0.3]
 
 
 @pytest.mark.parametrize("key", ["beta", "optim.eta_q"])
 def test_q_cirl_refuses_the_lists_it_cannot_hold(key):
-    from cirl_rl.build import check_config
+    from cirl_rl.tabular.build import check_config
 
     cfg = load_config("q_cirl_implicit", ["runs=2", f"{key}=[0.1,0.2]"])
     with pytest.raises(ConfigError, match=f"'{key}'.*not supported with loss.q=iq_learn"):
@@ -146,7 +146,7 @@ def test_random_search_is_log_uniform_for_step_sizes_and_reproducible():
 
 
 def test_the_sweep_refuses_trials_without_ray_and_says_how_to_install(monkeypatch, tmp_path):
-    import cirl_rl.sweep as sw
+    import cirl_rl.app.sweep as sw
 
     monkeypatch.setattr(sw, "ray_available", lambda: False)
     spec = parse_args(["grid.collector.batch_size=[10,20]", f"out={tmp_path / 's'}"])

@@ -8,12 +8,12 @@ from learning_checks import assert_margins, gda_tiny, merged, sgda_tiny
 from tensordict import TensorDict
 from torchrl.objectives import LossModule
 
-from cirl_rl import exact
-from cirl_rl.checkpoint import load_policy
-from cirl_rl.config import ConfigError, load_config
-from cirl_rl.experiment import sample_demonstrations
-from cirl_rl.io import torch_load
-from cirl_rl.trainer import CIRLTrainer
+from cirl_rl.model import exact
+from cirl_rl.model.checkpoint import load_policy
+from cirl_rl.core.config import ConfigError, load_config
+from cirl_rl.app.experiment import sample_demonstrations
+from cirl_rl.core.io import torch_load
+from cirl_rl.core.trainer import CIRLTrainer
 
 QUIET = ["hooks.tensorboard=false", "hooks.progress=false", "hooks.checkpoint_every=0", "hooks.converge=false"]
 
@@ -73,7 +73,7 @@ def test_checkpoint_round_trip_and_bit_identical_resume(tiny_setup, tmp_path, ki
 
 
 def test_policy_from_checkpoint_rolls_out(tiny_setup, tmp_path):
-    from cirl_rl.cmdp import TabularCMDP
+    from cirl_rl.model.cmdp import TabularCMDP
 
     tr = _trainer(tiny_setup, "gda_cirl", ["max_iter=1500", "hooks.eval_every=500"], tmp_path).run()
     lp = load_policy(tmp_path / "checkpoint.pt", run=1)
@@ -118,7 +118,7 @@ def test_early_stop_tolerance_stops_a_flat_run(tiny_setup, tmp_path):
     tr = _trainer(tiny_setup, "gda_cirl", ["max_iter=20000", "hooks.eval_every=100", "hooks.early_stop=true",
                                            "hooks.early_stop_patience=5", "hooks.early_stop_tol=1e-3",
                                            "hooks.early_stop_metric=occupancy_l1"], tmp_path)
-    from cirl_rl.hooks import EarlyStopHook
+    from cirl_rl.core.hooks import EarlyStopHook
 
     next(h for h in tr.hooks if isinstance(h, EarlyStopHook)).band = 0.0  # only the tolerance can stop it
     tr.run()
@@ -128,7 +128,7 @@ def test_early_stop_tolerance_stops_a_flat_run(tiny_setup, tmp_path):
 
 
 def test_load_checkpoint_gives_back_everything(tiny_setup, tmp_path):
-    from cirl_rl.checkpoint import load_checkpoint
+    from cirl_rl.model.checkpoint import load_checkpoint
 
     tr = _trainer(tiny_setup, "sgda_cirl", ["max_iter=200", "hooks.eval_every=100"], tmp_path).run()
     ck = load_checkpoint(tmp_path / "checkpoint.pt")
@@ -150,7 +150,7 @@ def test_load_checkpoint_gives_back_everything(tiny_setup, tmp_path):
 
 
 def test_swaps_from_config(tiny_setup, tmp_path):
-    from cirl_rl.objectives import ExactSoftQEvaluation, SoftQLoss
+    from cirl_rl.tabular.objectives import ExactSoftQEvaluation, SoftQLoss
     tr = _trainer(tiny_setup, "sgda_cirl", ["max_iter=50", "loss.q=exact"], tmp_path)
     assert isinstance(tr.critic.evaluation, ExactSoftQEvaluation)
     tr = _trainer(tiny_setup, "gda_cirl", ["max_iter=50", "loss.q=soft_td"], tmp_path)
@@ -193,7 +193,7 @@ class _PlainTDLoss(LossModule):
 
 
 def test_a_registered_q_loss_runs_from_the_config(tiny_setup, tmp_path, monkeypatch):
-    from cirl_rl import objectives
+    from cirl_rl.tabular import objectives
 
     monkeypatch.setitem(objectives.Q_STEPS, "plain_td", _PlainTDLoss)
     tr = _trainer(tiny_setup, "sgda_cirl", ["max_iter=30", "loss.q=plain_td", "hooks.eval_every=10", "hooks.log_every=10",
@@ -298,7 +298,7 @@ def test_average_power_rejects_negative(tiny_setup, tmp_path):
 
 
 def test_pm5_convergence_rule():
-    from cirl_rl.hooks import pm5_convergence
+    from cirl_rl.core.hooks import pm5_convergence
 
     steps = np.arange(0, 700, 100)
     vals = np.array([[1.0, 0.5], [0.5, 0.2], [0.2, 0.11], [0.104, 0.2], [0.1, 0.101], [0.1, 0.1], [0.1, 0.1]])
@@ -327,7 +327,7 @@ def test_early_stop_takes_any_recorded_metric_and_names_the_recorded_ones(tiny_s
 
 
 def test_torchrl_collector_swaps_in_from_the_config(tiny_setup, tmp_path):
-    from cirl_rl.collectors import TabularCollector
+    from cirl_rl.tabular.collectors import TabularCollector
 
     tr = _trainer(tiny_setup, "sgda_cirl", ["max_iter=60", "hooks.eval_every=30", "collector.kind=torchrl"], tmp_path)
     assert not isinstance(tr.collector, TabularCollector)
@@ -339,7 +339,7 @@ def test_torchrl_collector_swaps_in_from_the_config(tiny_setup, tmp_path):
 def test_expert_demonstrations_sit_in_a_replay_buffer(tiny_setup, tmp_path):
     from torchrl.data import TensorDictReplayBuffer
 
-    from cirl_rl.estimation import empirical_occupancy
+    from cirl_rl.model.estimation import empirical_occupancy
 
     tr = _trainer(tiny_setup, "sgda_cirl", ["max_iter=1"], tmp_path)
     demos = tiny_setup[2]
@@ -357,7 +357,7 @@ def test_expert_demonstrations_sit_in_a_replay_buffer(tiny_setup, tmp_path):
 
 
 def test_expert_target_from_the_config(tiny_setup, tmp_path):
-    from cirl_rl.estimation import cloned_policy, empirical_occupancy
+    from cirl_rl.model.estimation import cloned_policy, empirical_occupancy
 
     cmdp, _, demos = tiny_setup
     S, A = cmdp.n_states, cmdp.n_actions
@@ -396,7 +396,7 @@ def test_streams_whose_batches_hold_no_episode_start_do_not_break_the_estimate(t
 def test_exploring_trajectories_feed_the_q_step_only(tiny_setup, tmp_path):
     """collector.explore_batch adds exploring envs after the on-policy ones: the Q step sees the
     whole batch, the dual steps the occupancy of the on-policy envs alone."""
-    from cirl_rl.estimation import empirical_occupancy
+    from cirl_rl.model.estimation import empirical_occupancy
 
     tr = _trainer(tiny_setup, "sgda_cirl", ["collector.batch_size=6", "collector.explore_batch=3",
                                             "collector.explore_eps=0.5", "max_iter=1"], tmp_path)
@@ -429,8 +429,8 @@ def test_exploring_trajectories_feed_the_q_step_only(tiny_setup, tmp_path):
 def test_convergence_rule_stops_when_w_and_xi_settle(tiny_setup, tmp_path):
     """hooks.converge: every run's reported w and xi moved <= 1 % at each of the last 5 checks -> stop; the summary
     says where each run met the rule and why training stopped. The rule reads iterates only (no expert)."""
-    from cirl_rl.experiment import summarise
-    from cirl_rl.hooks import ConvergenceHook
+    from cirl_rl.app.experiment import summarise
+    from cirl_rl.core.hooks import ConvergenceHook
 
     on = ["hooks.converge=true", "hooks.converge_every=250", "max_iter=30000", "hooks.eval_every=250"]
     tr = _trainer(tiny_setup, "sgda_cirl", on, tmp_path).run()
@@ -444,7 +444,7 @@ def test_convergence_rule_stops_when_w_and_xi_settle(tiny_setup, tmp_path):
     w = [r[1] for r in hook.records]
     assert all(((b - a).abs().sum(-1) <= 0.01 * b.abs().sum(-1)).all() for a, b in zip(w[:-1], w[1:]))
     # the converged run's checkpoint holds tensors and plain values only: transfer, export and resume read it
-    from cirl_rl.checkpoint import load_checkpoint
+    from cirl_rl.model.checkpoint import load_checkpoint
 
     ck = tmp_path / "checkpoint.pt"
     assert ck.exists()
@@ -455,7 +455,7 @@ def test_convergence_rule_stops_when_w_and_xi_settle(tiny_setup, tmp_path):
 def test_convergence_rule_changes_nothing_until_it_stops(tiny_setup, tmp_path):
     """The rule consumes no random numbers and writes nothing: with it on but unable to stop (min_iter past the end),
     a run is bit-identical to one with it off; its state survives a checkpoint."""
-    from cirl_rl.hooks import ConvergenceHook
+    from cirl_rl.core.hooks import ConvergenceHook
 
     base = ["max_iter=1500", "hooks.eval_every=500"]
     off = _trainer(tiny_setup, "sgda_cirl", base, tmp_path / "off").run()

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import torch
 
-from cirl_rl import constrained, exact, transfer
-from cirl_rl.cmdp import TabularCMDP
-from cirl_rl.world import WorldError, load_world, world_from_dict
+from cirl_rl.model import constrained, exact, transfer
+from cirl_rl.model.cmdp import TabularCMDP
+from cirl_rl.model.world import WorldError, load_world, world_from_dict
 
 ROOT = Path(__file__).resolve().parent.parent
 TARGETS = sorted((ROOT / "envs" / "transfer").glob("*.json"))
@@ -196,7 +196,7 @@ def test_find_checkpoint_prefers_the_configs_own_sizes_to_a_smoke_run(tmp_path, 
     """A smoke run (runs=2 max_iter=500 on the command line) is taken only when nothing else of the config is
     there, and the choice says so; a run with the config's own runs, max_iter and seed wins, even if it stopped
     earlier (converged)."""
-    from cirl_rl.config import load_config
+    from cirl_rl.core.config import load_config
 
     r = _learned_like(TabularCMDP.from_world(source).r, runs=2)
     own = load_config("sgda_cirl_l1_nonneg").to_dict()

@@ -11,8 +11,8 @@ from tensordict import TensorDict
 from torchrl.envs.utils import check_env_specs
 
 import cirl_rl.envs  # noqa: F401  (registers the gymnasium ids)
-from cirl_rl.envs.gym_unicycle import UnicycleGymEnv
-from cirl_rl.envs.unicycle import (
+from cirl_rl.continuous.gym_unicycle import UnicycleGymEnv
+from cirl_rl.continuous.unicycle import (
     JETBOT_V_MAX,
     JETBOT_WHEEL_BASE,
     UnicycleEnv,
@@ -23,7 +23,7 @@ from cirl_rl.envs.unicycle import (
     observation_from_pose,
     resolved_gamma,
 )
-from cirl_rl.world import load_world
+from cirl_rl.model.world import load_world
 
 ROOT = Path(__file__).resolve().parent.parent
 W6 = load_world(ROOT / "envs" / "gridworld_6x6.json")
@@ -294,8 +294,8 @@ def test_action_repeat_is_k_physics_steps_with_discounted_sums():
     import torch
     from tensordict import TensorDict
 
-    from cirl_rl.envs.unicycle import UnicycleEnv, UnicycleParams
-    from cirl_rl.world import load_world
+    from cirl_rl.continuous.unicycle import UnicycleEnv, UnicycleParams
+    from cirl_rl.model.world import load_world
 
     world = load_world(ROOT / "envs" / "gridworld_6x6.json")
     k = 4

@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from cirl_rl.world import WorldError, load_world, rasterise_segment, world_from_dict
+from cirl_rl.model.world import WorldError, load_world, rasterise_segment, world_from_dict
 
 ROOT = __import__("pathlib").Path(__file__).resolve().parent.parent
 

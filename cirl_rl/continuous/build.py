@@ -1,4 +1,4 @@
-"""Building SAC-CIRL from the config: the same :class:`~cirl_rl.parts.Parts` the tabular learners fill.
+"""Building SAC-CIRL from the config: the same :class:`~cirl_rl.core.parts.Parts` the tabular learners fill.
 
 =================  ==========================================  ==============================================
 piece              SAC-CIRL                                     tabular SGDA-CIRL, for comparison
@@ -13,7 +13,7 @@ dual steps         ``objectives.dual`` (the same classes)       ``objectives.dua
 =================  ==========================================  ==============================================
 
 ``sac.reward: env`` swaps the relabelling for the env's reward and the dual steps for
-:class:`~cirl_rl.objectives.dual.NoDualStep`: plain SAC on the true reward, the baseline of the overhead bench.
+:class:`~cirl_rl.core.dual.NoDualStep`: plain SAC on the true reward, the baseline of the overhead bench.
 """
 
 from __future__ import annotations
@@ -22,16 +22,16 @@ from typing import Any
 
 import torch
 
-from ..averaging import IterateAverager
-from ..cmdp import TabularCMDP
-from ..config import Config, ConfigError
-from ..critics import check_dual_options, config_errors
-from ..envs.unicycle import UnicycleEnv, UnicycleParams
-from ..modules import ConstraintTerm
-from ..objectives.dual import DUAL_CONSTRAINT_STEPS, DUAL_REWARD_STEPS, NoDualStep
-from ..parts import Parts
-from ..schedule import StepSchedule
-from ..schema import list_valued, per_run_values
+from ..core.averaging import IterateAverager
+from ..model.cmdp import TabularCMDP
+from ..core.config import Config, ConfigError
+from ..tabular.critics import check_dual_options, config_errors
+from .unicycle import UnicycleEnv, UnicycleParams
+from ..model.modules import ConstraintTerm
+from ..core.dual import DUAL_CONSTRAINT_STEPS, DUAL_REWARD_STEPS, NoDualStep
+from ..core.parts import Parts
+from ..core.schedule import StepSchedule
+from ..core.schema import list_valued, per_run_values
 from . import evaluation as _evaluation  # noqa: F401  (registers the continuous_evaluation hook)
 from .estimator import EpisodeExpectations, NoExpectations
 from .expert import discounted_feature_expectation
@@ -43,7 +43,7 @@ __all__ = ["ContinuousDemos", "build_sac", "check_sac_config", "env_params"]
 
 
 def env_params(cfg: Config) -> UnicycleParams:
-    """The config's ``env`` section as :class:`~cirl_rl.envs.unicycle.UnicycleParams`."""
+    """The config's ``env`` section as :class:`~cirl_rl.continuous.unicycle.UnicycleParams`."""
     e = cfg.env
     kw: dict[str, Any] = dict(dt=float(e.dt), omega_max=float(e.omega_max), noise_rel=float(e.noise_rel),
                               noise_abs=float(e.noise_abs), max_steps=int(e.max_steps),

@@ -1,6 +1,6 @@
 """The policy's discounted feature and cost expectations from its own episodes: the continuous estimator.
 
-The dual steps (:mod:`cirl_rl.objectives.dual`) read ``phi_pi[R, D]`` and ``c_pi[R, K]``. A tabular learner
+The dual steps (:mod:`cirl_rl.core.dual`) read ``phi_pi[R, D]`` and ``c_pi[R, K]``. A tabular learner
 projects an occupancy table (eq. (2.18)); here every on-policy env accumulates, along its episode,
 
 ``Phi_ep = (1 - gamma) sum_t gamma^t phi(s_t)``  and  ``C_ep = (1 - gamma) sum_t gamma^t psi_t``,
@@ -24,7 +24,7 @@ from typing import Any
 
 import torch
 
-from ..estimators import Expectations
+from ..tabular.estimators import Expectations
 
 __all__ = ["EpisodeExpectations", "NoExpectations"]
 

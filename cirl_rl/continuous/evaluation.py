@@ -8,16 +8,16 @@ each time (common random numbers: the curves show the learner, not the draw), an
   largest over constraints of ``E[sum_t gamma^t c_t]``, seconds) and ``constraint_violation``
   (``max_k (cost_k - b_k)_+``), ``episode_length``;
 * ``reward_distance``: the learned state reward at the cell centres against ``r_E``, the tabular definition
-  (:func:`cirl_rl.metrics.reward_distance`, up to a constant); ``epic``: the shaping-invariant EPIC distance of
-  that table (:func:`cirl_rl.metrics.epic_distance`, the world's tabular model); ``w_norm``, ``xi``.
+  (:func:`cirl_rl.model.metrics.reward_distance`, up to a constant); ``epic``: the shaping-invariant EPIC distance of
+  that table (:func:`cirl_rl.model.metrics.epic_distance`, the world's tabular model); ``w_norm``, ``xi``.
 """
 
 from __future__ import annotations
 
 import torch
 
-from .. import metrics
-from ..hooks import HOOKS, EvaluationHook
+from ..model import metrics
+from ..core.hooks import HOOKS, EvaluationHook
 from .expert import evaluate_policy
 
 __all__ = ["CONTINUOUS_METRICS", "ContinuousEvaluationHook", "evaluate_continuous"]
@@ -54,7 +54,7 @@ def evaluate_continuous(trainer, episodes: int | None = None) -> dict[str, torch
 
 
 class ContinuousEvaluationHook(EvaluationHook):
-    """:class:`~cirl_rl.hooks.EvaluationHook` with :func:`evaluate_continuous` (``trainer.history``, ``last_eval``)."""
+    """:class:`~cirl_rl.core.hooks.EvaluationHook` with :func:`evaluate_continuous` (``trainer.history``, ``last_eval``)."""
 
     metrics = staticmethod(evaluate_continuous)
 

@@ -3,17 +3,17 @@
 This is how the lab's robots produce demonstrations: a tabular policy ``pi_E[S, A]`` picks the next
 cell, and a tracking controller drives the unicycle to that cell's centre
 (:class:`TrackingExpert`). The tabular expert is followed step by step; the env's actuation noise
-(:class:`~cirl_rl.envs.unicycle.UnicycleEnv`) plays the part of the tabular noise.
+(:class:`~cirl_rl.continuous.unicycle.UnicycleEnv`) plays the part of the tabular noise.
 
 The module also holds what scores a continuous policy, expert or learner alike:
 
 * :func:`collect_demonstrations` rolls ``n`` expert episodes in parallel (batch ``[n]``);
 * :func:`save_continuous_demonstrations` / :func:`load_continuous_demonstrations` write and read
-  them with the world fingerprint check of :mod:`cirl_rl.demos` and a check of the env parameters;
+  them with the world fingerprint check of :mod:`cirl_rl.model.demos` and a check of the env parameters;
 * :func:`rollout_metrics` and :func:`evaluate_policy`: success rate, true discounted return and
   cost, episode length;
 * :func:`discounted_feature_expectation` and :func:`discounted_cost_expectation`: the sampled
-  ``phi_pi[..., D]`` and ``c_pi[..., K]`` that the dual steps (:mod:`cirl_rl.objectives.dual`)
+  ``phi_pi[..., D]`` and ``c_pi[..., K]`` that the dual steps (:mod:`cirl_rl.core.dual`)
   consume, the continuous analogue of eq. (2.2) / (2.9).
 
 Rollout layout. Every function here reads TensorDicts ``[*B, M, T]``: ``M`` episodes of at most
@@ -24,10 +24,10 @@ False on the padding after it. TorchRL keys (``shared/GUIDE.md``): ``observation
 ``constraint_cost``, ``terminated``, ``truncated``, ``done`` under ``"next"``.
 
 Examples:
-    >>> from cirl_rl.cmdp import TabularCMDP
-    >>> from cirl_rl.experiment import make_expert
-    >>> from cirl_rl.envs.unicycle import UnicycleParams
-    >>> from cirl_rl.world import load_world
+    >>> from cirl_rl.model.cmdp import TabularCMDP
+    >>> from cirl_rl.app.experiment import make_expert
+    >>> from cirl_rl.continuous.unicycle import UnicycleParams
+    >>> from cirl_rl.model.world import load_world
     >>> world = load_world("envs/gridworld_6x6.json")
     >>> pi_E = make_expert(TabularCMDP.from_world(world), beta=0.1).pi
     >>> td = collect_demonstrations(world, pi_E, n_episodes=16, params=UnicycleParams(), seed=0)
@@ -48,10 +48,10 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from ..demos import CONTINUOUS_FORMAT, DemoWorldMismatchError, world_diff
-from ..demos import FORMAT as TABULAR_FORMAT
-from ..io import InputError, atomic_torch_save, fmt_num, torch_load
-from ..world import World, world_from_dict
+from ..model.demos import CONTINUOUS_FORMAT, DemoWorldMismatchError, world_diff
+from ..model.demos import FORMAT as TABULAR_FORMAT
+from ..core.io import InputError, atomic_torch_save, fmt_num, torch_load
+from ..model.world import World, world_from_dict
 
 __all__ = [
     "FORMAT", "DemoParamsMismatchError", "TrackingExpert", "TrackingGains", "collect_demonstrations",
@@ -160,12 +160,12 @@ def wall_blocked_moves(world: World, params: Any, succ: torch.Tensor, reach_tol:
     A leg runs from near the centre of ``s`` (within ``reach_tol * gridsize``) to the centre of
     ``succ[s, a]``; it is walled if the chord between the centres, or either of the two parallel
     chords offset sideways by ``reach_tol * gridsize``, touches a wall of ``params.solid``
-    (:meth:`~cirl_rl.envs.unicycle.UnicycleGeometry.blocked`). No solid walls: all False.
+    (:meth:`~cirl_rl.continuous.unicycle.UnicycleGeometry.blocked`). No solid walls: all False.
     """
     S, A = succ.shape
     if not tuple(getattr(params, "solid", ()) or ()):
         return torch.zeros(S, A, dtype=torch.bool)
-    from ..envs.unicycle import UnicycleGeometry
+    from .unicycle import UnicycleGeometry
 
     geo = UnicycleGeometry.from_world(world, params)
     c = torch.as_tensor(world.state_positions(), dtype=torch.float32)
@@ -213,7 +213,7 @@ class TrackingExpert(TensorDictModuleBase):
     Args:
         world: the world ``pi_E`` was solved in.
         pi_E: ``[S, A]`` tabular policy (rows on the simplex).
-        params: the env's :class:`~cirl_rl.envs.unicycle.UnicycleParams` (``dt``, ``v_max``,
+        params: the env's :class:`~cirl_rl.continuous.unicycle.UnicycleParams` (``dt``, ``v_max``,
             ``omega_max``).
         reach_tol: the target is reached within ``reach_tol * gridsize`` of its centre.
         gains: :class:`TrackingGains`.
@@ -379,7 +379,7 @@ def rollout(env: Any, policy: Callable[[TensorDictBase], TensorDictBase], max_st
 
 
 def _make_env(world: World, params: Any, batch: Sequence[int], device: str | torch.device, seed: int):
-    from ..envs.unicycle import UnicycleEnv
+    from .unicycle import UnicycleEnv
 
     return UnicycleEnv(world, params, batch_size=tuple(batch), device=device, seed=seed)
 
@@ -399,7 +399,7 @@ def collect_demonstrations(world: World, pi_E: torch.Tensor, n_episodes: int, pa
         world: the world (its geometry in metres).
         pi_E: ``[S, A]`` the world's tabular expert (e.g. ``make_expert(cmdp, beta).pi``).
         n_episodes: ``n``.
-        params: :class:`~cirl_rl.envs.unicycle.UnicycleParams`.
+        params: :class:`~cirl_rl.continuous.unicycle.UnicycleParams`.
         seed: seeds the env (starts, actuation noise) and the expert's action draws.
         max_steps: at most this many steps per row.
         device: where the env and the rollout live.
@@ -590,7 +590,7 @@ def load_continuous_demonstrations(path: str | Path, world: World, params: Any =
 
     Returns:
         ``(td, params, meta)``: the TensorDict ``[n, T]``, the file's
-        :class:`~cirl_rl.envs.unicycle.UnicycleParams` and its ``meta`` dict.
+        :class:`~cirl_rl.continuous.unicycle.UnicycleParams` and its ``meta`` dict.
 
     Raises:
         DemoWorldMismatchError: the file's world fingerprint differs from ``world``'s (the message
@@ -598,14 +598,14 @@ def load_continuous_demonstrations(path: str | Path, world: World, params: Any =
         DemoParamsMismatchError: the file's env parameters differ from ``params`` (names the fields).
         InputError: not a continuous demonstrations file (a tabular one says which loader to use).
     """
-    from ..envs.unicycle import UnicycleParams
+    from .unicycle import UnicycleParams
 
     path = Path(path)
     data = torch_load(path, "continuous demonstrations file")
     fmt = data.get("format") if isinstance(data, dict) else None
     if fmt == TABULAR_FORMAT:
         raise InputError(f"{path}: is a tabular demonstrations file ({TABULAR_FORMAT!r}, cell indices), not a "
-                         f"continuous one; load it with cirl_rl.demos.load_demonstrations, or record continuous "
+                         f"continuous one; load it with cirl_rl.model.demos.load_demonstrations, or record continuous "
                          f"ones with cirl_rl.continuous.expert.collect_demonstrations")
     if fmt != FORMAT:
         raise InputError(f"{path}: not a cirl-rl continuous demonstrations file (field 'format' should be "

@@ -2,23 +2,23 @@
 
 The reward class R of eq. (2.8), lifted from cells to the continuous room:
 
-* every state-only tabular class (``states``/``everywhere``, ``states_unconstrained``; :data:`cirl_rl.features.
+* every state-only tabular class (``states``/``everywhere``, ``states_unconstrained``; :data:`cirl_rl.model.features.
   FEATURES`) becomes ``phi(x, y) = F[cell(x, y)]`` with ``F[S, D]`` the tabular feature matrix: the reward is
   constant on each cell, so ``states_unconstrained`` keeps ``r = 0`` on the constrained cells (§4.1.5);
 * ``rbf``: Gaussian bumps at the cell centres ``c_j``, ``phi_j(x) = exp(-|x - c_j|^2 / (2 sigma^2))`` with
   ``sigma`` half a cell, a smooth reward (``D = S``).
 
 :meth:`PositionFeatures.table` evaluates the reward at the cell centres, ``[R, S]``: what the reward distance
-to ``r_E`` (the tabular definition, :func:`cirl_rl.metrics.reward_distance`) and the figures use.
+to ``r_E`` (the tabular definition, :func:`cirl_rl.model.metrics.reward_distance`) and the figures use.
 """
 
 from __future__ import annotations
 
 import torch
 
-from ..cmdp import TabularCMDP
-from ..config import ConfigError
-from ..features import FEATURES, is_state_only
+from ..model.cmdp import TabularCMDP
+from ..core.config import ConfigError
+from ..model.features import FEATURES, is_state_only
 
 __all__ = ["CONTINUOUS_FEATURES", "ContinuousReward", "PositionFeatures"]
 
@@ -32,7 +32,7 @@ class PositionFeatures:
     Args:
         name: a state-only tabular class or ``"rbf"``.
         cmdp: the world's tabular CMDP (its cells). geometry: the env's
-            :class:`~cirl_rl.envs.unicycle.UnicycleGeometry` (cell lookup, centres).
+            :class:`~cirl_rl.continuous.unicycle.UnicycleGeometry` (cell lookup, centres).
     """
 
     def __init__(self, name: str, cmdp: TabularCMDP, geometry, dtype: torch.dtype = torch.float32):
@@ -79,7 +79,7 @@ class PositionFeatures:
 class ContinuousReward(torch.nn.Module):
     """The learned reward ``r_w(s) = w^T phi(s)``, ``w[R, D]`` (the dual variable of eq. (2.21)).
 
-    Called like :class:`cirl_rl.modules.LinearReward`, ``reward(w) -> [R, S, A]``, it gives the reward at the
+    Called like :class:`cirl_rl.model.modules.LinearReward`, ``reward(w) -> [R, S, A]``, it gives the reward at the
     cell centres for every action (the tabular view the trainer reports and the metrics score).
     """
 

@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..io import InputError, torch_load
-from ..world import World, world_from_dict
+from ..core.io import InputError, torch_load
+from ..model.world import World, world_from_dict
 
 __all__ = ["ContinuousPolicy", "is_continuous_checkpoint", "load_continuous_policy"]
 
@@ -29,7 +29,7 @@ class ContinuousPolicy:
 
     actor: torch.nn.Module
     world: World
-    params: object           # cirl_rl.envs.unicycle.UnicycleParams
+    params: object           # cirl_rl.continuous.unicycle.UnicycleParams
     run: int
     source: str
 
@@ -38,7 +38,7 @@ class ContinuousPolicy:
         from tensordict import TensorDict
         from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-        from ..envs.unicycle import observation_from_pose
+        from .unicycle import observation_from_pose
 
         p = torch.as_tensor(np.asarray(pose, dtype=np.float32))
         lead = p.shape[:-1]
@@ -65,10 +65,10 @@ def is_continuous_checkpoint(path: str | Path) -> bool:
 def load_continuous_policy(path: str | Path, world: World | None = None, run: int = 0) -> ContinuousPolicy:
     """Run ``run``'s actor of the SAC-CIRL checkpoint at ``path``.
 
-    Raises :class:`~cirl_rl.io.InputError` naming the file and the fix when it is not a continuous checkpoint,
+    Raises :class:`~cirl_rl.core.io.InputError` naming the file and the fix when it is not a continuous checkpoint,
     when ``run`` is out of range, or when ``world`` is not the world it was trained in (by fingerprint).
     """
-    from ..envs.unicycle import UnicycleParams
+    from .unicycle import UnicycleParams
     from .build import env_params
     from .networks import make_actor, select_run
 
@@ -81,7 +81,7 @@ def load_continuous_policy(path: str | Path, world: World | None = None, run: in
     cfg = data.get("config") or {}
     if cfg.get("algorithm") != "sac":
         raise InputError(f"{path}: a tabular checkpoint (algorithm {cfg.get('algorithm')!r}), not a continuous one; "
-                         "load it with cirl_rl.checkpoint.load_policy")
+                         "load it with cirl_rl.model.checkpoint.load_policy")
     st = data.get("state", {}).get("policy")
     if not isinstance(st, dict) or not st:
         raise InputError(f"{path}: field 'state.policy' (the actor's weights) is missing; the file is not a "
@@ -93,7 +93,7 @@ def load_continuous_policy(path: str | Path, world: World | None = None, run: in
     if world is not None and world.fingerprint() != data.get("fingerprint", trained_in.fingerprint()):
         raise InputError(f"{path}: trained in world {trained_in.source!r}, not in {world.source!r} (fingerprints "
                          "differ); pass the world file it was trained in")
-    from ..config import Config
+    from ..core.config import Config
 
     params: UnicycleParams = env_params(Config.wrap(cfg))
     sac = cfg["sac"]

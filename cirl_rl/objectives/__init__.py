@@ -1,12 +1,4 @@
-"""Loss modules and policy steps. Registries map config names to classes (``loss.q``, ``loss.policy``)."""
+"""Old import path of :mod:`cirl_rl.tabular.objectives` and :mod:`cirl_rl.core.dual` (kept for one release)."""
 
-from .constraint_q import ConstraintQLoss
-from .iq_learn import IQLearnLoss, recovered_reward
-from .model_based import ExactSoftQEvaluation
-from .npg import POLICY_STEPS, NPGStep, make_policy_step
-from .soft_q import SoftQLoss
-
-Q_STEPS = {"soft_td": SoftQLoss, "exact": ExactSoftQEvaluation}
-
-__all__ = ["POLICY_STEPS", "Q_STEPS", "ConstraintQLoss", "ExactSoftQEvaluation", "IQLearnLoss", "NPGStep", "SoftQLoss",
-           "make_policy_step", "recovered_reward"]
+from cirl_rl.tabular.objectives import *  # noqa: F403
+from cirl_rl.tabular.objectives import __all__  # noqa: F401

@@ -1,0 +1,166 @@
+"""What ``recipes/sac_cirl.py`` does around the trainer: the tabular expert, its continuous demonstrations and
+their scores, ``summary.json`` and the figures (the continuous counterpart of :mod:`cirl_rl.app.experiment`)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from ..core.config import Config
+from .experiment import _cached_expert, _stats, convergence_summary, world_of
+from ..core.io import InputError, atomic_write_json, atomic_write_text
+from ..continuous.build import env_params
+from ..continuous.expert import collect_demonstrations, load_continuous_demonstrations, rollout_metrics
+
+__all__ = ["expert_scores", "prepare_continuous", "print_continuous_summary", "summarise_continuous",
+           "write_continuous_figures",
+           "write_continuous_outputs"]
+
+
+def expert_scores(demos, gamma: float, budget: torch.Tensor) -> dict[str, Any]:
+    """The expert's success rate, true discounted return and cost over its demonstrations (what the learner is
+    scored against)."""
+    m = rollout_metrics(demos, gamma)
+    cost = m["discounted_cost"].to(torch.float64)
+    return {"success_rate": float(m["success_rate"]), "discounted_return": float(m["discounted_return"]),
+            "discounted_cost": [float(x) for x in cost.reshape(-1)], "budget": [float(x) for x in budget.reshape(-1)],
+            "episode_length": float(m["episode_length"]), "episodes": int(demos.shape[0])}
+
+
+def prepare_continuous(cfg: Config):
+    """World -> CMDP -> LP check -> tabular expert -> continuous demonstrations (tracking expert) and their scores.
+
+    ``expert.demos`` names a continuous demonstrations file (checked against the world and the env params);
+    otherwise ``expert.n_trajectories`` episodes of the tracking expert are rolled (seed ``expert.seed``).
+    """
+    import dataclasses
+
+    from ..model.cmdp import TabularCMDP
+    from ..continuous.unicycle import UnicycleEnv
+
+    world = world_of(cfg)
+    learner = env_params(cfg)
+    # the demonstrations are 10 Hz, as the robots': one physics step a row, the same episode length in seconds
+    params = dataclasses.replace(learner, action_repeat=1, max_steps=learner.max_steps * learner.action_repeat)
+    torch.set_num_threads(int(cfg.get("threads", 1) or 1))
+    cmdp = TabularCMDP.from_world(world)
+    lp_value, expert = _cached_expert(cfg, cmdp, world)
+    if cfg.expert.demos:
+        try:
+            demos, _, _ = load_continuous_demonstrations(cfg.expert.demos, world, params)
+        except InputError as e:
+            raise type(e)(f"config key 'expert.demos': {e}") from None
+        source = str(cfg.expert.demos)
+    else:
+        demos = collect_demonstrations(world, expert.pi, int(cfg.expert.n_trajectories), params,
+                                       seed=int(cfg.expert.seed))
+        source = f"tracking expert: {int(cfg.expert.n_trajectories)} episodes, seed {int(cfg.expert.seed)}"
+    probe = UnicycleEnv(world, params)                                 # scored per physics step
+    scores = expert_scores(demos, float(probe.gamma), probe.budget)
+    print(f"{world.source}: continuous {world.shape[0]}x{world.shape[1]} m/{world.gridsize} cells, dt {params.dt} s, "
+          f"gamma {probe.gamma:.4f}/step; LP check feasible ({lp_value:.4f}); expert ({source}): success "
+          f"{scores['success_rate']:.3f}, return {scores['discounted_return']:.3f}, cost "
+          f"{[round(c, 4) for c in scores['discounted_cost']]} vs b {[round(b, 4) for b in scores['budget']]}",
+          flush=True)
+    return cmdp, expert, demos, {"lp_value": lp_value, "demos": source, "expert": scores}
+
+
+def summarise_continuous(trainer, info: dict[str, Any]) -> dict[str, Any]:
+    """Final metrics per run with mean ± std, the expert's, and the ratios the targets are stated in."""
+    from ..model import metrics
+
+    h = trainer.history
+    final = {k: np.asarray(h[k][-1], dtype=np.float64) for k in h if k != "iteration"}
+    ex = info["expert"]
+    per_run = {k: _stats(v) for k, v in final.items()}
+    zero = metrics.reward_distance(metrics.state_reward(torch.zeros_like(trainer.expert.r)),
+                                   metrics.state_reward(trainer.expert.r))
+    ratios = {
+        "success_vs_expert": _stats(final["success_rate"] / max(ex["success_rate"], 1e-12)),
+        "return_vs_expert": _stats(final["discounted_return"] / ex["discounted_return"]),
+        "cost_vs_budget": _stats(final["discounted_cost"] / max(max(ex["budget"], default=0.0), 1e-12)),
+    }
+    frames = trainer.iterations_run * int(trainer.cfg.env.num_envs) * int(trainer.cfg.sac.frames_per_batch)
+    return {
+        "algorithm": trainer.name, "config": trainer.cfg.get("config_name"), "runs": trainer.R,
+        "iterations": trainer.iteration, "stop_reason": trainer.stop_reason,
+        "frames_per_run": trainer.iteration * int(trainer.cfg.env.num_envs) * int(trainer.cfg.sac.frames_per_batch),
+        "wall_s": trainer.elapsed, "ms_per_iteration": 1e3 * trainer.time_per_iteration,
+        "us_per_frame": 1e6 * trainer.elapsed / max(frames * trainer.R, 1),
+        "final": per_run, "expert": ex, "vs_expert": ratios,
+        "reward_distance_zero_reward": float(zero), "lp_value": info.get("lp_value"), "demos": info.get("demos"),
+        "reward_features": trainer.cfg.reward.features,
+        **convergence_summary(trainer),
+    }
+
+
+def write_continuous_figures(trainer, out: Path, episodes: int = 6) -> None:
+    """``reward_map.png`` (the learned reward at the cell centres beside ``r_E``), ``trajectories.png`` (the actor's
+    deterministic paths over the maze, run 0) and ``training_curves.png``."""
+    import matplotlib.pyplot as plt
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from ..model.plotting import plot_comparison, plot_curves, plot_trajectory, plot_world, save_figure
+    from ..continuous.expert import _make_env, rollout
+
+    world, h = trainer.cmdp.world, trainer.history
+    r = trainer.output_reward().to(torch.float64)
+    dist = np.asarray(h["reward_distance"][-1])
+    best = int(np.argmin(dist))
+    plot_comparison(world, [{"reward": trainer.expert.r, "title": "expert (true reward r_E)"},
+                            {"reward": r[best], "title": f"{trainer.name} run {best}: r_w at the cell centres "
+                                                          f"(distance {dist[best]:.2f})"}],
+                    share_scale=False, path=out / "reward_map.png")
+    env = _make_env(world, trainer.parts.extras["params"], (trainer.R, episodes), "cpu", int(trainer.cfg.seed) + 4242)
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        td = rollout(env, trainer.policy, int(trainer.parts.extras["params"].max_steps))
+    fig = plot_world(world, reward=r[0], title=f"{trainer.name} run 0: {episodes} deterministic episodes")
+    ax = fig.axes[0]
+    for m in range(episodes):
+        mask = td["mask"][0, m]
+        xy = td["pose"][0, m][mask][:, :2]
+        end = td["next", "pose"][0, m][mask][-1:, :2]
+        plot_trajectory(ax, world, torch.cat([xy, end]).numpy(), colour=f"C{m % 10}")
+    save_figure(fig, out / "trajectories.png")
+    plt.close(fig)
+    steps = np.asarray(h["iteration"])
+    curves = {k: np.stack(h[k]).T for k in ("success_rate", "discounted_return", "discounted_cost",
+                                             "reward_distance", "epic", "w_norm", "xi") if k in h}
+    ex = trainer.parts.extras.get("expert_scores") or {}
+    ref = {k: ex[k] for k in ("success_rate", "discounted_return") if k in ex}
+    if ex.get("budget"):
+        ref["discounted_cost"] = max(ex["budget"])
+    plot_curves(curves, steps=steps, path=out / "training_curves.png", reference=ref,
+                title=f"{trainer.name}: mean ± std over {trainer.R} runs")
+
+
+def write_continuous_outputs(trainer, out: Path, info: dict[str, Any]) -> dict[str, Any]:
+    """``summary.json``, ``config.yaml`` and (``output.figures``) the figures; returns the summary."""
+    import yaml
+
+    out.mkdir(parents=True, exist_ok=True)
+    summary = summarise_continuous(trainer, info)
+    atomic_write_json(out / "summary.json", summary)
+    atomic_write_text(out / "config.yaml", yaml.safe_dump(trainer.cfg.to_dict(), sort_keys=False))
+    if trainer.cfg.output.figures:
+        trainer.parts.extras["expert_scores"] = info["expert"]
+        write_continuous_figures(trainer, out)
+    return summary
+
+
+def print_continuous_summary(summary: dict[str, Any], out: Path) -> None:
+    """The targets' figures, one line each."""
+    f, v = summary["final"], summary["vs_expert"]
+    print(f"{summary['algorithm']} ({summary['runs']} runs, {summary['iterations']} iterations, "
+          f"{summary['frames_per_run']} frames per run, {summary['wall_s']:.0f} s):")
+    for k, label in (("success_rate", "success rate"), ("discounted_return", "discounted return"),
+                     ("discounted_cost", "discounted cost"), ("reward_distance", "reward distance"),
+                     ("epic", "EPIC distance")):
+        if k in f:
+            print(f"  {label:18s} {f[k]['mean']:.4g} ± {f[k]['std']:.2g}")
+    print(f"  vs expert: success {v['success_vs_expert']['mean']:.3f}, return {v['return_vs_expert']['mean']:.3f}; "
+          f"cost / b {v['cost_vs_budget']['mean']:.3f}; zero-reward distance {summary['reward_distance_zero_reward']:.3f}")
+    print(f"outputs in {out}")

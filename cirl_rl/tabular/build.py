@@ -1,0 +1,247 @@
+"""Building a learner from the config: every piece of the loop, picked by name, with all validation.
+
+:func:`check_config` answers every config error that does not need the world (names of losses,
+steps, features, projections; keys that contradict each other) before any heavy work;
+:func:`build` then constructs the pieces for one CMDP and its demonstrations. The trainer
+(:mod:`cirl_rl.core.trainer`) only iterates over what this returns.
+
+The pieces, each one object with its own numpy or torch path:
+
+=================  =====================================  ==========================================
+piece              config                                  built here as
+=================  =====================================  ==========================================
+critic             ``loss.q`` (+ ``loss.constraint_q``)    :data:`CRITICS` or a TD loss of ``Q_STEPS``
+policy update      ``loss.policy``                         ``objectives.POLICY_STEPS``
+estimator          ``occupancy``                           ``estimators.ESTIMATORS``
+dual steps         ``dual.reward``, ``dual.constraint``    ``objectives.dual`` registries
+averager           ``average*``                            :class:`~cirl_rl.core.averaging.IterateAverager`
+collector          ``collector.*``                         tabular or TorchRL ``Collector``
+=================  =====================================  ==========================================
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import torch
+
+from . import qcirl as _qcirl  # noqa: F401  (registers loss.q=iq_learn, iq_reward_head in CRITICS)
+from . import stock_critic as _stock_critic  # noqa: F401  (registers loss.q=dqn)
+from ..core.averaging import IterateAverager
+from ..model.cmdp import TabularCMDP
+from .collectors import collector_state, load_collector_state
+from ..core.config import Config, ConfigError
+from .critics import CRITICS, BuildContext, check_dual_options, check_options, config_errors
+from ..model.estimation import empirical_occupancy
+from .estimators import ExactOccupancy, PolicySystemCache, SampledOccupancy, _Projections
+from .expert_data import ExpertBuffer, expert_target
+from ..model.features import FEATURES, make_features
+from ..model.modules import ConstraintTerm, LinearReward, RewardRelabel
+from .objectives import POLICY_STEPS, Q_STEPS, make_policy_step
+from ..core.dual import DUAL_CONSTRAINT_STEPS, DUAL_REWARD_STEPS, NoDualStep
+from ..core.parts import Parts, TablePolicyUpdate
+from .policy import TabularPolicy
+from ..core.schedule import StepSchedule
+from ..core.schema import list_valued, per_run_values
+
+__all__ = ["Parts", "build", "check_config", "config_errors"]  # Parts: re-exported from cirl_rl.core.parts
+
+
+def _known(key: str, name: str, registry) -> None:
+    if name not in registry:
+        raise ConfigError(f"config key '{key}': unknown {name!r}; choose one of {sorted(registry)}")
+
+
+def check_config(cfg: Config, gamma: float | None = None) -> None:
+    """Every config error that does not need the data (the schema checked types and ranges); with the
+    world's ``gamma``, also the steps whose valid range depends on it."""
+    if cfg.algorithm == "sac":
+        from ..continuous.build import check_sac_config
+
+        return check_sac_config(cfg)
+    _known("loss.q", cfg.loss.q, set(CRITICS) | set(Q_STEPS))
+    _known("loss.policy", cfg.loss.policy, POLICY_STEPS)
+    _known("reward.features", cfg.reward.features, FEATURES)
+    _known("dual.reward", cfg.dual.reward, DUAL_REWARD_STEPS)
+    _known("dual.constraint", cfg.dual.constraint, DUAL_CONSTRAINT_STEPS)
+    _known("loss.constraint_q", cfg.loss.constraint_q, ("none", "td"))
+    check_dual_options(cfg)
+    if cfg.loss.policy == "soft_policy_iteration" and cfg.optim.schedule != "constant" and "eta_pi" in cfg.optim.decay:
+        raise ConfigError("config key 'optim.decay' names eta_pi, but loss.policy=soft_policy_iteration has "
+                          "no step size (eta = (1-gamma)/beta); drop eta_pi from optim.decay or use loss.policy=npg")
+    _check_per_run(cfg)
+    R = int(cfg.runs)
+    c = cfg.collector
+    if c.explore_batch and not np.any(np.asarray(c.explore_eps) > 0) and cfg.loss.q != "exact":
+        raise ConfigError("config key 'collector.explore_eps' is 0 but 'collector.explore_batch' is "
+                          f"{c.explore_batch}: set explore_eps in (0, 1] or explore_batch=0")
+    with config_errors("projection.kind", {"radius": "projection.radius"}):
+        DUAL_REWARD_STEPS[cfg.dual.reward](1.0, projection=cfg.projection.kind,
+                                           radius=per_run_values(cfg.projection.radius, R)) \
+            if cfg.dual.reward != "none" else None
+    if gamma is not None:
+        with config_errors("loss.policy", {"eta_pi": "optim.eta_pi"}):
+            make_policy_step(cfg.loss.policy, per_run_values(cfg.optim.eta_pi, R), per_run_values(cfg.beta, R),
+                             float(gamma))
+    if cfg.loss.q in CRITICS:
+        CRITICS[cfg.loss.q].check(cfg)
+    if (cfg.loss.q == "soft_td" or cfg.loss.q not in CRITICS) and cfg.loss.q_kwargs:  # a TD loss's options
+        check_options("loss.q_kwargs", Q_STEPS[cfg.loss.q], cfg.loss.q_kwargs, skip=4)
+
+
+#: per-run keys each critic can take as lists (the others answer a ConfigError naming the key)
+_PER_RUN_UNSUPPORTED = {
+    "iq_learn": ("optim.eta_q", "beta", "optim.schedule_t0"),
+    "exact": ("beta",),
+}
+
+
+def _check_per_run(cfg: Config) -> None:
+    """Lists for the per-run keys (``schema.PER_RUN_KEYS``) where the learner holds them as ``[R]`` arrays."""
+    lists = list_valued(cfg)
+    if not lists:
+        return
+    q = cfg.loss.q
+    for key in _PER_RUN_UNSUPPORTED.get(q, ()):
+        if key in lists and not (key == "optim.schedule_t0" and not {"eta_q", "eta_qc"} & set(cfg.optim.decay)):
+            raise ConfigError(f"config key '{key}': one value per run is not supported with loss.q={q}; give one "
+                              f"number (a sweep runs the values as separate trials: recipes/sweep.py)")
+    if "optim.eta_pi" in lists and cfg.loss.policy == "soft_policy_iteration":
+        raise ConfigError("config key 'optim.eta_pi': loss.policy=soft_policy_iteration has no step size "
+                          "(eta = (1-gamma)/beta); give one number or use loss.policy=npg")
+
+
+def _dtype(name: str) -> torch.dtype:
+    return {"float32": torch.float32, "float64": torch.float64}[name]
+
+
+def build(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
+    """The pieces of one learner for ``cmdp`` and its demonstrations ``[R, N, T]`` or ``[N, T]`` (continuous
+    ones for ``algorithm: sac``, whose pieces :func:`cirl_rl.continuous.build.build_sac` makes)."""
+    if cfg.algorithm == "sac":
+        from ..continuous.build import build_sac
+
+        return build_sac(cfg, cmdp, demos)
+    check_config(cfg, cmdp.gamma)
+    R, S, A = int(cfg.runs), cmdp.n_states, cmdp.n_actions
+    dt = _dtype(cfg.dtype)
+    beta, gamma = per_run_values(cfg.beta, R), cmdp.gamma
+    spec = CRITICS.get(cfg.loss.q, CRITICS["soft_td"])
+
+    # modules -----------------------------------------------------------------------------------------
+    reward = None
+    if spec.learns_w:
+        with config_errors("reward.features"):
+            reward = LinearReward(make_features(cfg.reward.features, cmdp), R, dtype=dt)
+    constraint = ConstraintTerm(cmdp.Psi, R, dtype=dt)
+    critic_samples = cfg.loss.q != "exact"
+    explore = int(cfg.collector.explore_batch) if critic_samples else 0
+    # the policy's own generator for its action draws (TorchRL's Collector samples through it), seeded
+    # from the config: a run does not depend on torch's global RNG, and a checkpoint resumes it
+    action_rng = torch.Generator().manual_seed(int(cfg.seed) + 7727)
+    policy = TabularPolicy.uniform(R, S, A, dtype=dt,
+                                   explore_eps=per_run_values(cfg.collector.explore_eps, R) if explore else 0.0,
+                                   explore_envs=explore, generator=action_rng)
+
+    # the expert side -------------------------------------------------------------------------------
+    with config_errors("runs"):
+        expert = ExpertBuffer(demos, R, batch=int(cfg.expert.batch), seed=int(cfg.seed))
+    sampled = cfg.occupancy == "sampled"
+    expert_mu_hat = empirical_occupancy(expert.demos, S, A, gamma)                                   # [R, S, A]
+    target_mu = expert_target(cfg.expert.target, expert.demos, cmdp, sampled=sampled,
+                              max_steps=int(cfg.collector.max_steps),
+                              cloned_transitions=int(cfg.expert.cloned_transitions), seed=int(cfg.seed) + 104729)
+    phi_E = reward.feature_expectation(target_mu.to(dt)) if reward is not None else None               # [R, D]
+
+    # the Lagrangian reward r = Phi w - Psi xi (eq. (2.3)), numpy on the parameters' memory on CPU
+    on_cpu = constraint.Psi.device.type == "cpu"
+    PsiT = constraint.Psi.reshape(S * A, -1).T.contiguous().numpy() if on_cpu else None
+    table_np, expectation_np = reward.numpy_ops() if (reward is not None and on_cpu) else (None, None)
+
+    def shaped_reward() -> torch.Tensor:
+        """The Lagrangian reward of eq. (2.3), ``r = Phi w - Psi xi``, ``[R, S, A]``."""
+        if torch.is_grad_enabled() or not on_cpu or reward is None:
+            base = reward() if reward is not None else torch.zeros(R, S, A, dtype=dt)
+            return base - constraint()
+        r = table_np(reward.w.detach().numpy())
+        r -= constraint.xi.detach().numpy() @ PsiT
+        return torch.from_numpy(r).view(R, S, A)
+
+    systems = PolicySystemCache(cmdp.P.to(dt), gamma)
+    ctx = BuildContext(cfg, cmdp, R, dt, policy, reward, constraint, systems, shaped_reward, expert)
+    with config_errors("loss.q_kwargs"):
+        critic = spec.build(ctx) if cfg.loss.q in CRITICS else CRITICS["soft_td"].build(ctx, Q_STEPS[cfg.loss.q])
+
+    # policy update, estimator, dual steps, schedule, averaging ----------------------------------------
+    with config_errors("loss.policy", {"eta_pi": "optim.eta_pi"}):
+        policy_step = make_policy_step(cfg.loss.policy, per_run_values(cfg.optim.eta_pi, R), beta, gamma)
+    proj = _Projections(reward.feature_expectation if reward is not None else None, expectation_np, constraint.Psi)
+    if sampled:  # eq. (2.18) on the on-policy envs
+        estimator = SampledOccupancy(proj, S, A, gamma, int(cfg.collector.max_steps), explore_batch=explore, dtype=dt)
+    else:        # eq. (2.2) through the model
+        estimator = ExactOccupancy(proj, systems, cmdp.nu0.to(dt))
+    reward_step = NoDualStep() if reward is None or cfg.dual.reward == "none" else DUAL_REWARD_STEPS[cfg.dual.reward](
+        per_run_values(cfg.optim.eta_w, R), projection=cfg.projection.kind,
+        radius=per_run_values(cfg.projection.radius, R),
+        weight_decay=float(cfg.optim.weight_decay_w), **_reward_step_options(cfg, reward, target_mu, dt))
+    with config_errors("dual.constraint"):
+        constraint_step = DUAL_CONSTRAINT_STEPS[cfg.dual.constraint](per_run_values(cfg.optim.eta_xi, R),
+                                                                     **dict(cfg.dual.constraint_kwargs))
+    schedule = StepSchedule.from_config(cfg.optim, R)
+    # floats, or [R] float64 arrays for the keys given one value per run (the schedule scales either)
+    base_eta = {k: per_run_values(cfg.optim[k], R) for k in ("eta_w", "eta_xi", "eta_pi", "eta_q", "eta_qc")}
+    owners: dict[str, Callable[[float], None]] = {"eta_w": reward_step.set_eta, "eta_xi": constraint_step.set_eta}
+    if hasattr(policy_step, "set_eta"):
+        owners["eta_pi"] = policy_step.set_eta
+    for name in critic.etas:
+        owners[name] = lambda v, n=name: critic.set_eta(n, v)
+    sources = {"policy": (lambda: policy.log_probs, True)}
+    if reward is not None:
+        sources["w"] = (lambda: reward.w, False)
+    sources.update(getattr(critic, "averaged", {}))
+    averager = IterateAverager(sources, cfg.average, cfg.average_follows_schedule, cfg.average_power, schedule)
+
+    needs_samples = sampled or critic.needs_samples
+    collector = _collector(cfg, cmdp, policy, R, explore) if needs_samples else None
+    relabel = RewardRelabel(shaped_reward, gamma) if cfg.collector.write_reward else None
+    return Parts(reward=reward, constraint=constraint, policy=policy, critic=critic, policy_step=policy_step,
+                 policy_update=TablePolicyUpdate(policy_step),
+                 estimator=estimator, reward_step=reward_step, constraint_step=constraint_step, averager=averager,
+                 schedule=schedule, base_eta=base_eta, eta_owners=owners, collector=collector, expert=expert,
+                 expert_mu_hat=expert_mu_hat, expert_target_mu=target_mu, phi_E=phi_E, budget=cmdp.budget.to(dt),
+                 relabel=relabel, save_collector=collector_state, load_collector=load_collector_state, extras={"action_rng": action_rng, "shaped_reward": shaped_reward})
+
+
+def _collector(cfg: Config, cmdp: TabularCMDP, policy: TabularPolicy, R: int, explore: int):
+    c = cfg.collector
+    frames = int(c.max_steps) if c.frames_per_batch is None else int(c.frames_per_batch)  # steps per env per batch
+    batch = [R, int(c.batch_size) + explore]
+    if c.kind == "tabular":
+        from .collectors import TabularCollector
+
+        return TabularCollector(cmdp, policy, batch_size=batch, frames_per_batch=frames, max_steps=int(c.max_steps),
+                                seed=int(cfg.seed), minimal=bool(c.minimal))
+    from .collectors import make_torchrl_collector
+
+    return make_torchrl_collector(cmdp, policy, batch_size=batch, frames_per_batch=frames,
+                                  max_steps=int(c.max_steps), seed=int(cfg.seed))
+
+
+def _reward_step_options(cfg: Config, reward: LinearReward, target_mu: torch.Tensor, dt) -> dict[str, Any]:
+    """``dual.reward_kwargs``, plus what a step asks for by name: ``second_moment`` (``M = Phi^T diag(mu_E) Phi``,
+    ``[R, D]`` for one-hot features, else ``[R, D, D]``; the chi2 reward step of :class:`~cirl_rl.core.dual.
+    IQRewardStep`)."""
+    import inspect
+
+    cls = DUAL_REWARD_STEPS[cfg.dual.reward]
+    opts = dict(cfg.dual.reward_kwargs)
+    if "second_moment" in inspect.signature(cls).parameters:
+        Phi, mu = reward.Phi.to(torch.float64), target_mu.to(torch.float64)
+        if reward._state_onehot:
+            M = reward.feature_expectation(mu)                         # diag: sum_a mu(s, a) Phi(s, a, s)^2
+        else:
+            M = torch.einsum("sad,sae,rsa->rde", Phi, Phi, mu)
+        opts["second_moment"] = M.to(dt)
+    return opts
