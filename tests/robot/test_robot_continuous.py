@@ -219,5 +219,5 @@ def test_node_parameters_give_a_wheel_mode_config():
     cfg = continuous_config_from_parameters(dict(PARAMETERS, max_pose_age=0.3))
     assert cfg.mode == "wheels" and cfg.max_steps == PARAMETERS["max_steps"] and cfg.max_time is None
     assert cfg.safety.max_pose_age == 0.3 and cfg.params.rate_hz == PARAMETERS["rate_hz"]
-    src = (ROOT / "robot" / "cirl_rl_robot" / "node.py").read_text()
+    src = (ROOT / "robot" / "cirl_rl_robot" / "node_logic.py").read_text()
     assert "is_continuous_checkpoint" in src and "ContinuousAgent(" in src

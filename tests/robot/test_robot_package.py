@@ -10,7 +10,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 PKG = ROOT / "robot"
 CORE = ["messages", "geometry", "safety", "controller", "recorder", "rollout", "sim", "harvest", "display",
-        "policy", "dds", "bag", "markers", "shutdown", "watchdog", "topics", "agent", "continuous", "faults"]
+        "policy", "dds", "bag", "markers", "shutdown", "watchdog", "topics", "agent", "continuous", "faults",
+        "node", "node_config", "node_logic"]
+NODE_MODULES = ("node.py", "node_config.py", "node_logic.py", "ros_node.py")  # the rollout node, entry point first
 
 
 def test_package_xml_is_an_ament_python_package_with_the_ros_dependencies():
@@ -32,9 +34,9 @@ def test_setup_py_declares_the_node_entry_point_and_installs_the_launch_file():
 
 
 def test_launch_file_and_node_compile_and_agree_on_parameters(tmp_path):
-    for f in (PKG / "launch" / "rollout.launch.py", PKG / "cirl_rl_robot" / "node.py"):
+    for f in [PKG / "launch" / "rollout.launch.py"] + [PKG / "cirl_rl_robot" / n for n in NODE_MODULES]:
         py_compile.compile(str(f), cfile=str(tmp_path / (f.name + "c")), doraise=True)
-    node_tree = ast.parse((PKG / "cirl_rl_robot" / "node.py").read_text())
+    node_tree = ast.parse((PKG / "cirl_rl_robot" / "node_config.py").read_text())
     params = next(ast.literal_eval(n.value) for n in node_tree.body
                   if isinstance(n, ast.Assign) and getattr(n.targets[0], "id", "") == "PARAMETERS")
     launch_tree = ast.parse((PKG / "launch" / "rollout.launch.py").read_text())
@@ -75,10 +77,18 @@ def test_the_core_never_imports_rclpy():
 
 
 def test_the_node_wires_the_halt_the_guard_the_bag_and_the_markers():
-    """The rclpy node cannot run here; check that it connects the tested core pieces (static)."""
-    src = (PKG / "cirl_rl_robot" / "node.py").read_text()
+    """The rclpy side cannot run here; check that it connects the core (static; test_robot_node_logic.py drives
+    the core itself, test_ros_real.py the whole node)."""
+    ros = (PKG / "cirl_rl_robot" / "ros_node.py").read_text()
     for needle in ("signal_handler_options=SignalHandlerOptions.NO", "on_shutdown(halt.on_context_shutdown)",
-                   "ShutdownHalt(node.halt_now", 'T.cmd_vel, self._on_motor', "self.agent.guard(",
-                   "self.agent.finished(now)", "RolloutBag(", "parse_heartbeat(", "StopReason.NO_WATCHDOG", "MarkerArray", "world_markers(", "t_start=None",
-                   "self.agent.start(now)", "StopReason.NO_SERVER"):
-        assert needle in src, needle
+                   "ShutdownHalt(node.halt_now", "T.cmd_vel, self._on_motor", "core.on_guard", "core.on_tick",
+                   "self.core.on_alive()", "fut.set_result(True)", "MarkerArray", "fill_marker(", "core.begin()",
+                   "self.guard_timer.reset()", "core.on_watchdog(", "STOP_ALL, self._on_stop_topic"):
+        assert needle in ros, needle
+    core = (PKG / "cirl_rl_robot" / "node_logic.py").read_text()
+    for needle in ("self.agent.guard(", "self.agent.finished(now)", "RolloutBag(", "parse_heartbeat(",
+                   "world_markers(", "t_start=None", "self.agent.start(now)"):
+        assert needle in core, needle
+    # the entry point stays importable without ROS and hands over to the rclpy module
+    src = (PKG / "cirl_rl_robot" / "node.py").read_text()
+    assert "from .ros_node import main as ros_main" in src and 'if __name__ == "__main__":' in src
