@@ -43,7 +43,11 @@ with batch ``[1, T]``, one transition per tick, in the :class:`~cirl_rl.envs.uni
 has sits under ``"robot"``: ``time`` / ``next_time`` (tick times, s), ``wheels [2]`` (the ``Motor`` sent),
 ``policy_pose [3]`` (the extrapolated pose the actor saw) and ``pose_age [1]``; ``td.exclude("robot")``
 is the env's layout. ``meta`` holds the status, outcome, stop event, events and the dense pose trace.
+
+The recorder is ``continuous_recorder.py``, the simulated run (:func:`run_sim_continuous`)
+``continuous_sim.py``; this module holds the config and the agent and re-exports those names.
 """
+
 
 from __future__ import annotations
 
@@ -54,16 +58,15 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
-from tensordict import TensorDict
 
 from cirl_rl.world import World
 
 from .agent import SupervisedAgent
+from .continuous_recorder import ContinuousRecorder, _Step
+from .continuous_sim import run_sim_continuous
 from .controller import RobotParams, twist_from_wheels, wheels_from_twist
 from .geometry import pose_to_cell, wrap_angle
 from .messages import Motor, Pose2D
-from .recorder import QueuedSaves, SaveQueue, remove_leftovers
 from .safety import SafetyConfig, SafetyState, StopEvent, StopReason
 
 __all__ = ["ContinuousAgent", "ContinuousConfig", "ContinuousPhase", "ContinuousRecorder", "arc_points",
@@ -174,137 +177,6 @@ def arc_points(x: float, y: float, th: float, v: float, w: float, horizon: float
         out.append((px + sgn * margin * math.cos(pth), py + sgn * margin * math.sin(pth), pth))
     return out
 
-
-@dataclass(frozen=True)
-class _Step:
-    pose: tuple[float, float, float]
-    policy_pose: tuple[float, float, float]
-    action: tuple[float, float]
-    wheels: tuple[float, float]
-    time: float
-    pose_age: float
-    next_pose: tuple[float, float, float] | None = None
-    next_time: float | None = None
-
-
-class ContinuousRecorder(QueuedSaves):
-    """One continuous episode's transitions as a ``[1, T]`` TensorDict (module docstring), saved atomically.
-
-    Args:
-        world: the world (cells, exits, constraints).
-        params: the env's :class:`~cirl_rl.envs.unicycle.UnicycleParams` (``dt``, the discount); the file
-            records them, so ``load_continuous_demonstrations(path, world, params)`` checks them.
-        path: the file; None: memory only.
-        meta: JSON-able metadata (``meta`` of the file).
-    """
-
-    def __init__(self, world: World, params: Any, path: str | Path | None = None, meta: dict | None = None):
-        from cirl_rl.envs.unicycle import resolved_gamma
-
-        self.world, self.params = world, params
-        self.path = None if path is None else Path(path)
-        if self.path is not None:
-            remove_leftovers(self.path)
-        self.meta: dict[str, Any] = {"status": "in_progress", "outcome": None, "truncated": True, "stop": None,
-                                     **(meta or {})}
-        self.steps: list[_Step] = []
-        self.trace: list[list[float]] = []
-        self.writes = SaveQueue()
-        g = resolved_gamma(world, params)
-        self._tail = g / (1.0 - g)
-        self._exit = world.exit_mask()
-        self._exit_reward = np.zeros(world.n_states)
-        for c, r in zip(world.exits, world.exit_rewards):
-            self._exit_reward[world.state_index(*c)] = float(r)
-        K = len(world.constraint_ids)
-        self._region = (world.constraint_masks().astype(np.float64) if K else np.zeros((world.n_states, 0)))
-
-    @property
-    def finished(self) -> bool:
-        return self.meta["status"] == "finished"
-
-    @property
-    def truncated(self) -> bool:
-        return bool(self.meta["truncated"])
-
-    def add_pose(self, t: float, x: float, y: float, yaw: float) -> None:
-        self.trace.append([float(t), float(x), float(y), float(yaw)])
-
-    def record(self, step: _Step, save: bool = True) -> None:
-        self.steps.append(step)
-        if save:
-            self.save()
-
-    def finish(self, outcome: str, stop: dict | None = None, **extra: Any) -> None:
-        terminated = bool(self.steps) and self._is_exit(self.steps[-1].next_pose)
-        self.meta.update(status="finished", outcome=outcome, stop=stop, truncated=not terminated, **extra)
-        self.save()
-
-    def _cell(self, pose) -> int:
-        c = self.world.metres_to_cell(pose[0], pose[1])
-        return -1 if c is None else self.world.state_index(*c)
-
-    def _is_exit(self, pose) -> bool:
-        s = -1 if pose is None else self._cell(pose)
-        return s >= 0 and bool(self._exit[s])
-
-    def to_tensordict(self) -> TensorDict:
-        from cirl_rl.envs.unicycle import observation_from_pose
-
-        T, K, dt = len(self.steps), self._region.shape[1], float(self.params.dt)
-        f32 = torch.float32
-
-        def t(rows, dtype=f32, width=None):
-            a = torch.tensor(rows, dtype=dtype)
-            return a.reshape(1, T, *(() if width is None else (width,)))
-
-        pose = t([s.pose for s in self.steps], width=3)
-        pose1 = t([s.next_pose for s in self.steps], width=3)
-        s0 = np.array([self._cell(s.pose) for s in self.steps], dtype=np.int64)
-        s1 = np.array([self._cell(s.next_pose) for s in self.steps], dtype=np.int64)
-        reg0 = self._region[np.clip(s0, 0, None)] * (s0 >= 0)[:, None] if T else np.zeros((0, K))
-        reg1 = self._region[np.clip(s1, 0, None)] * (s1 >= 0)[:, None] if T else np.zeros((0, K))
-        ex0 = np.array([s >= 0 and self._exit[s] for s in s0], dtype=bool)
-        ex1 = np.array([s >= 0 and self._exit[s] for s in s1], dtype=bool)
-        entered = ex1 & ~ex0
-        cost = dt * reg0 + (entered * self._tail * dt)[:, None] * reg1
-        reward = np.where(entered, self._tail * self._exit_reward[np.clip(s1, 0, None)], 0.0)
-        prev_cost = np.concatenate([np.zeros((1, K)), cost[:-1]], 0) if T else np.zeros((0, K))
-        term = torch.tensor(ex1, dtype=torch.bool).reshape(1, T, 1)
-        trunc = torch.zeros(1, T, 1, dtype=torch.bool)
-        if T and self.truncated and not bool(ex1[-1]):
-            trunc[0, -1, 0] = True
-        steps = torch.arange(T, dtype=torch.int64).reshape(1, T, 1)
-        false = torch.zeros(1, T, 1, dtype=torch.bool)
-        td = TensorDict({
-            "observation": observation_from_pose(pose), "pose": pose,
-            "cell": torch.tensor(s0).reshape(1, T), "step_count": steps,
-            "action": t([s.action for s in self.steps], width=2),
-            "constraint_cost": torch.tensor(prev_cost, dtype=f32).reshape(1, T, K),
-            "done": false, "terminated": false.clone(), "truncated": false.clone(),
-            "mask": torch.ones(1, T, dtype=torch.bool),
-            "next": {"observation": observation_from_pose(pose1), "pose": pose1,
-                     "cell": torch.tensor(s1).reshape(1, T), "step_count": steps + 1,
-                     "constraint_cost": torch.tensor(cost, dtype=f32).reshape(1, T, K),
-                     "reward": torch.tensor(reward, dtype=f32).reshape(1, T, 1),
-                     "terminated": term, "truncated": trunc, "done": term | trunc},
-            "robot": {"time": t([s.time for s in self.steps], torch.float64, 1),
-                      "next_time": t([s.next_time for s in self.steps], torch.float64, 1),
-                      "wheels": t([s.wheels for s in self.steps], width=2),
-                      "policy_pose": t([s.policy_pose for s in self.steps], width=3),
-                      "pose_age": t([s.pose_age for s in self.steps], width=1)},
-        }, batch_size=[1, T])
-        return td
-
-    def save(self) -> Path | None:
-        if self.path is None or not self.steps:  # no step: no file (a [1, 0] file cannot be loaded)
-            return None
-        from cirl_rl.continuous.expert import save_continuous_demonstrations
-
-        td = self.to_tensordict()  # the snapshot, now; the writing may run in the background (SaveQueue)
-        meta = dict(self.meta, n_steps=len(self.steps), trace=list(self.trace), source="robot")
-        return self.writes.submit(lambda: save_continuous_demonstrations(self.path, td, self.world, self.params,
-                                                                         meta=meta))
 
 
 def _policy_fn(policy, deterministic: bool):
@@ -492,80 +364,3 @@ class ContinuousAgent(SupervisedAgent):
                 "save_errors": rec.save_errors, "file": None if rec.path is None or not rec.saves else str(rec.path),
                 "guard_zeros": self.guard_zeros, "overrides": self.overrides,
                 "clock_offset": self.safety.clock_offset}
-
-
-# --------------------------------------------------------------------------- the simulator
-class _WheelActuator:
-    """The actuator port of wheel mode on the simulated Motor topic (no action server)."""
-
-    def __init__(self, bus, clock):
-        self.bus, self.clock = bus, clock
-        self.wheel_commands = 0
-        self.references: list[Pose2D] = []
-        self.sent: list[tuple[float, Motor]] = []
-
-    def send_goal(self, goal) -> None:  # pragma: no cover - wheel mode sends no goals
-        raise RuntimeError("continuous policies run in wheel mode; no MPC goals")
-
-    def cancel_goal(self) -> None:
-        return None
-
-    def send_wheels(self, motor: Motor) -> None:
-        self.wheel_commands += 1
-        self.sent.append((self.clock.now(), motor))
-        self.bus.publish(motor, self.clock.now(), "rollout")
-
-    def publish_reference(self, ref: Pose2D) -> None:
-        self.references.append(ref)
-
-
-def run_sim_continuous(world: World, policy, start: tuple[float, float], config: ContinuousConfig | None = None, *,
-                       yaw: float = 0.0, model=None, params: RobotParams | None = None, noise=None,
-                       drop: float = 0.0, jitter: float = 0.0, seed: int = 0, out_path: str | Path | None = None,
-                       meta: dict | None = None, max_sim_time: float | None = None, physics_hz: float = 100.0,
-                       pose_hz: float | None = None, bag: Any = None, hook=None, tail: float = 1.0,
-                       env_params: Any = None):
-    """Roll a continuous policy out on the simulated Jetbot in wheel mode, in simulated time.
-
-    The simulation is :func:`~cirl_rl_robot.sim.run_sim_rollout`'s loop, :func:`~cirl_rl_robot.sim.simulate`
-    (the lab's wheels, noise, Motor latency, the lossy pose link; no MPC server: wheel mode does not use it).
-    ``start`` is ``(x, y)`` in metres.
-    Returns a :class:`~cirl_rl_robot.sim.SimResult` whose ``extras`` hold ``travel_after_stop_m``,
-    ``entered_constrained_cells`` (cells of the true path that are constrained or off the map) and
-    ``wheels_after_end`` (the last wheel command the simulated robot ran).
-    """
-    from .sim import MotorBus, PoseLink, SimClock, SimJetbot, SimModel, SimResult, simulate
-
-    config = config or ContinuousConfig()
-    model = model or SimModel.lab()
-    params = params or model.params
-    noise = noise or model.noise
-    ss = np.random.SeedSequence(seed)
-    r_robot, r_link, _r_policy, r_bus = (np.random.default_rng(s) for s in ss.spawn(4))
-    clock = SimClock(0.0)
-    robot = SimJetbot(float(start[0]), float(start[1]), yaw, params=params, noise=noise, rng=r_robot,
-                      watchdog=model.watchdog)
-    bus = MotorBus(model, r_bus)
-    link = PoseLink(drop=drop, jitter=jitter, rng=r_link)
-    act = _WheelActuator(bus, clock)
-    agent = ContinuousAgent(world, policy, act, config, t_start=0.0, params=env_params, out_path=out_path, bag=bag,
-                            meta={"robot": "simulated Jetbot",
-                                  "sim": {"drop": drop, "jitter": jitter, "seed": seed, "model": model.to_dict(),
-                                          "start": [float(start[0]), float(start[1])], "yaw": float(yaw)},
-                                  **(meta or {})})
-    t_max = max_sim_time if max_sim_time is not None else (
-        config.safety.startup_timeout + (config.max_steps + 10) / config.params.rate_hz
-        + (config.max_time or 0.0))
-    run = simulate(agent, world, robot, clock, bus, link, physics_hz=physics_hz, ctrl_hz=config.params.rate_hz,
-                   pose_hz=pose_hz, guard_hz=config.stop_guard_hz, t_max=t_max, tail=tail,
-                   travel_from=lambda a: a.done, hook=hook)
-    trace, entered, travel = run.trace, run.entered, run.travel
-    stopped = agent.stop_event is not None
-    return SimResult(agent=agent, robot=robot, link=link, true_trace=np.asarray(trace).reshape(-1, 4),
-                     path=agent.recorder.path, sim_time=clock.now(),
-                     extras={"wheel_commands": act.wheel_commands, "references": len(act.references),
-                             "travel_after_stop_m": float(travel) if stopped else None,
-                             "travel_after_end_m": float(travel),
-                             "entered_constrained_cells": [None if c is None else list(c) for c in entered],
-                             "wheels_after_end": [robot.motor.right, robot.motor.left],
-                             "guard_zeros": agent.guard_zeros, "overrides": agent.overrides, "model": model.name})

@@ -7,11 +7,14 @@ import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[2]
 PKG = ROOT / "robot"
 CORE = ["messages", "geometry", "safety", "controller", "recorder", "rollout", "sim", "harvest", "display",
         "policy", "dds", "bag", "markers", "shutdown", "watchdog", "topics", "agent", "continuous", "faults",
-        "node", "node_config", "node_logic"]
+        "node", "node_config", "node_logic", "sim_robot", "sim_lab", "continuous_recorder", "continuous_sim",
+        "dds_types", "dds_links"]
 NODE_MODULES = ("node.py", "node_config.py", "node_logic.py", "ros_node.py")  # the rollout node, entry point first
 
 
@@ -92,3 +95,43 @@ def test_the_node_wires_the_halt_the_guard_the_bag_and_the_markers():
     # the entry point stays importable without ROS and hands over to the rclpy module
     src = (PKG / "cirl_rl_robot" / "node.py").read_text()
     assert "from .ros_node import main as ros_main" in src and 'if __name__ == "__main__":' in src
+
+
+def test_the_robot_modules_and_functions_stay_small():
+    """Issue #19: no module of the package over 500 lines and no function over 80 (split along the seams)."""
+    for f in sorted((PKG / "cirl_rl_robot").glob("*.py")):
+        src = f.read_text()
+        assert len(src.splitlines()) <= 500, f"{f.name}: {len(src.splitlines())} lines"
+        for node in ast.walk(ast.parse(src)):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                start = min([node.lineno] + [d.lineno for d in node.decorator_list])
+                assert node.end_lineno - start + 1 <= 80, f"{f.name}: {node.name} is {node.end_lineno - start + 1} lines"
+
+
+@pytest.mark.parametrize("old,parts", [("sim", ("sim_robot", "sim_lab")),
+                                       ("continuous", ("continuous_recorder", "continuous_sim")),
+                                       ("node", ("node_config",)), ("dds", ("dds_types", "dds_links"))])
+def test_the_split_modules_keep_their_old_names(old, parts):
+    """The modules split along their seams still export every public name they had, as the same objects."""
+    import importlib
+
+    if old == "dds":
+        pytest.importorskip("cyclonedds", reason="the cyclonedds package is not installed")
+    mod = importlib.import_module(f"cirl_rl_robot.{old}")
+    before = {"sim": {"MotorBus", "PoseLink", "ServerModel", "SimActuator", "SimClock", "SimJetbot", "SimMPC",
+                      "SimModel", "SimResult", "SimRun", "WheelNoise", "run_sim_rollout", "simulate"},
+              "continuous": {"ContinuousAgent", "ContinuousConfig", "ContinuousPhase", "ContinuousRecorder",
+                             "arc_points", "continuous_config_from_parameters", "run_sim_continuous"},
+              "node": {"PARAMETERS", "main", "display_mode", "DISPLAY_MODES", "EXECUTOR_STALL"},
+              "dds": {"DdsRolloutLink", "DdsSimRobotLink", "Header_", "Image_", "MiddlewareUnavailable", "Motor_",
+                      "Point_", "Pose2D_", "PoseStamped_", "Pose_", "Quaternion_", "RobotTopics", "String_",
+                      "SycabotPose2D_", "Time_", "default_qos", "from_dds", "loopback_config", "main",
+                      "open_participant", "ros_topic", "sensor_data_qos", "to_dds", "image_sample", "run_rollout",
+                      "run_sim_robot"}}[old]
+    assert before <= set(dir(mod)), before - set(dir(mod))
+    assert set(mod.__all__) <= set(dir(mod))
+    for part in parts:
+        sub = importlib.import_module(f"cirl_rl_robot.{part}")
+        for name in sub.__all__:
+            if name in before:
+                assert getattr(mod, name) is getattr(sub, name), (old, part, name)
