@@ -43,9 +43,9 @@ def bag_topics(robot_id: int) -> dict[str, tuple[str, str]]:
     t = robot_topics(robot_id)
     return {"pose": (t.pose, "geometry_msgs/msg/PoseStamped"),
             "motor": (t.cmd_vel, "sycabot_interfaces/msg/Motor"),
-            "goal": (f"/cirl_W{robot_id}/goal", "sycabot_interfaces/action/Control_Goal"),
-            "events": (f"/cirl_W{robot_id}/events", "std_msgs/msg/String"),
-            "meta": (f"/cirl_W{robot_id}/meta", "std_msgs/msg/String")}
+            "goal": (t.bag_goal, "sycabot_interfaces/action/Control_Goal"),
+            "events": (t.bag_events, "std_msgs/msg/String"),
+            "meta": (t.bag_meta, "std_msgs/msg/String")}
 
 
 def _typestore():

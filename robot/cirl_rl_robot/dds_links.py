@@ -5,8 +5,6 @@ side (an :class:`~cirl_rl_robot.rollout.Actuator` in wheel mode), :class:`DdsSim
 Jetbot's. The types are ``dds_types.py``; the processes ``dds.py``. Needs the ``cyclonedds`` package.
 """
 
-from dataclasses import dataclass
-
 from cyclonedds.core import Policy, Qos
 from cyclonedds.domain import Domain, DomainParticipant
 from cyclonedds.pub import DataWriter
@@ -16,6 +14,7 @@ from cyclonedds.util import duration
 
 from . import messages as m
 from .dds_types import Motor_, Pose2D_, PoseStamped_, String_, from_dds, to_dds
+from .topics import RobotTopics as _RobotTopics
 
 __all__ = ["DdsRolloutLink", "DdsSimRobotLink", "MiddlewareUnavailable", "RobotTopics", "default_qos",
            "loopback_config", "open_participant", "ros_topic", "sensor_data_qos"]
@@ -29,35 +28,20 @@ def ros_topic(name: str) -> str:
     return "rt" + name
 
 
-@dataclass(frozen=True)
-class RobotTopics:
-    """The ROS 2 names of robot ``W{robot_id}``'s topics (``.dds(...)`` gives the DDS names)."""
+class RobotTopics(_RobotTopics):
+    """The ROS 2 names of robot ``W{robot_id}``'s topics (``topics.py``'s), with the raw-DDS links' own
+    spellings ``visualisation`` and ``mpc_action``; ``.dds(...)`` gives the DDS names."""
 
-    robot_id: int = 1
-
-    @property
-    def pose(self) -> str:
-        return f"/mocap_node/SycaBot_W{self.robot_id}/pose"
-
-    @property
-    def cmd_vel(self) -> str:
-        return f"/SycaBot_W{self.robot_id}/cmd_vel"
+    def __init__(self, robot_id: int = 1):
+        super().__init__(robot_id)
 
     @property
     def visualisation(self) -> str:
-        return f"/SycaBot_W{self.robot_id}/visualisation"
+        return self.reference
 
     @property
     def mpc_action(self) -> str:
-        return f"/SycaBot_W{self.robot_id}/MPC_start_control"
-
-    @property
-    def stop_request(self) -> str:
-        return f"/SycaBot_W{self.robot_id}/cirl_stop_request"
-
-    @property
-    def display(self) -> str:
-        return f"/SycaBot_W{self.robot_id}/cirl_display"
+        return self.action
 
     @staticmethod
     def dds(name: str) -> str:

@@ -50,7 +50,7 @@ from sycabot_interfaces.msg import Motor as RosMotor
 from .controller import LAB_MPC_INPUT_LIMIT, RobotParams, TrackingController
 from .messages import ControlGoal, Motor, Pose2D
 from .sim import SimJetbot, WheelNoise
-from .topics import robot_topics
+from .topics import LAB_GRAPH_NODE, robot_topics
 from .watchdog import WatchdogConfig, WheelWatchdog
 
 __all__ = ["LabRobot", "main"]
@@ -259,7 +259,7 @@ def main(argv=None) -> int:
                 out.write(json.dumps({"t": time.time(), **rec}) + "\n")
 
     rclpy.init()
-    node = Node("lab_graph")
+    node = Node(LAB_GRAPH_NODE)
     robots = [LabRobot(node, rid, pose, args, rng, log) for rid, pose in args.robot]
     for spec in args.stop_after:
         rid, after = spec.split(":")

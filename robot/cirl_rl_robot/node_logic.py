@@ -183,14 +183,14 @@ class PolicyNodeCore:
         if self.display_mode != "off":
             from .display import ProjectorDisplay
 
-            self.display = ProjectorDisplay(self.world, title=f"SycaBot W{self.rid}: {Path(self.source).name}",
+            self.display = ProjectorDisplay(self.world, title=f"{self.topics.name.replace('_', ' ')}: {Path(self.source).name}",
                                             height_px=int(self.P["display_height"]))
             self._show(self.probs)
         if heartbeat_thread:
             threading.Thread(target=self.heartbeat_loop, args=(1.0 / float(self.P["heartbeat_hz"]),), daemon=True,
                              name="cirl-heartbeat").start()
         cfg = self.agent.config
-        self.port.log_info(f"rollout of {self.source} on SycaBot_W{self.rid} ({cfg.mode}, "
+        self.port.log_info(f"rollout of {self.source} on {self.topics.name} ({cfg.mode}, "
                            f"{'greedy' if cfg.greedy else 'sampled'}), recording to {self.out_dir}")
 
     # ---------------------------------------------------------- clock and inputs

@@ -31,7 +31,7 @@ from .messages import Motor
 from .node_config import PARAMETERS, display_mode
 from .node_logic import PolicyNodeCore, pose_from_ros
 from .shutdown import ShutdownHalt
-from .topics import STOP_ALL, robot_topics
+from .topics import ROLLOUT_NODE, STOP_ALL, robot_topics
 
 __all__ = ["RclpyPort", "RolloutNode", "main"]
 
@@ -141,7 +141,7 @@ class RolloutNode(Node):
     :class:`~cirl_rl_robot.node_logic.PolicyNodeCore`, and the subscriptions and timers that feed it."""
 
     def __init__(self):
-        super().__init__("cirl_rollout")
+        super().__init__(ROLLOUT_NODE)
         for name, default in PARAMETERS.items():  # display:=off arrives as a boolean: typed on read
             self.declare_parameter(name, default, ParameterDescriptor(dynamic_typing=name == "display"))
         P = {name: self.get_parameter(name).value for name in PARAMETERS}
@@ -217,7 +217,7 @@ def main(args=None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):  # a second Ctrl-C: the halt went out with the first one
         pass
     except Exception as e:  # bad parameters, unreadable checkpoint: one sentence, not a traceback
-        print(f"cirl_rollout: {type(e).__name__}: {e}")
+        print(f"{ROLLOUT_NODE}: {type(e).__name__}: {e}")
         code = 1
     finally:
         if halt is not None:

@@ -13,7 +13,7 @@ from rclpy.node import Node
 from std_msgs.msg import String
 from sycabot_interfaces.msg import Motor as RosMotor
 
-from .topics import robot_topics
+from .topics import WATCHDOG_NODE, robot_topics
 from .watchdog import WatchdogConfig, WheelWatchdog
 
 __all__ = ["WatchdogNode", "main"]
@@ -25,7 +25,7 @@ class WatchdogNode(Node):
     """:class:`~cirl_rl_robot.watchdog.WheelWatchdog` on rclpy topics and timers."""
 
     def __init__(self):
-        super().__init__("cirl_watchdog")
+        super().__init__(WATCHDOG_NODE)
         for name, default in PARAMETERS.items():
             self.declare_parameter(name, default)
         P = {name: self.get_parameter(name).value for name in PARAMETERS}

@@ -38,6 +38,11 @@ def test_types_and_topics_are_named_the_ros2_way():
     assert rdds.RobotTopics.dds(t.cmd_vel) == "rt/SycaBot_W1/cmd_vel"
     assert rdds.RobotTopics.dds(t.visualisation) == "rt/SycaBot_W1/visualisation"
     assert t.mpc_action == "/SycaBot_W1/MPC_start_control"
+    from cirl_rl_robot.topics import RobotTopics, robot_topics
+
+    assert isinstance(t, RobotTopics) and t == robot_topics(1) and rdds.RobotTopics() == t  # topics.py's names
+    assert (t.pose, t.cmd_vel, t.stop_request, t.display) == (robot_topics(1).pose, robot_topics(1).cmd_vel,
+                                                              robot_topics(1).stop_request, robot_topics(1).display)
     with pytest.raises(ValueError):
         rdds.ros_topic("relative/name")
 

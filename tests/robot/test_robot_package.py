@@ -2,6 +2,7 @@
 
 import ast
 import py_compile
+import re
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
@@ -135,3 +136,38 @@ def test_the_split_modules_keep_their_old_names(old, parts):
         for name in sub.__all__:
             if name in before:
                 assert getattr(mod, name) is getattr(sub, name), (old, part, name)
+
+
+ROS_NAME = re.compile(r"/SycaBot|SycaBot_|/mocap_node|/cirl_|cirl_W|MPC_start_control|/cmd_vel|/visualisation|"
+                      r"^(cirl_rollout|cirl_watchdog|lab_graph)$")
+
+
+def _code_strings(tree):
+    """The string constants of a module that are not docstrings (f-string parts included)."""
+    docs = {id(n.body[0].value) for n in ast.walk(tree)
+            if isinstance(n, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef))
+            and n.body and isinstance(n.body[0], ast.Expr) and isinstance(n.body[0].value, ast.Constant)}
+    return [(n.lineno, n.value) for n in ast.walk(tree)
+            if isinstance(n, ast.Constant) and isinstance(n.value, str) and id(n) not in docs]
+
+
+def test_topic_service_action_and_node_names_are_spelled_only_in_topics_py():
+    """Issue #19: a rename is one edit in topics.py; the other modules read the names from it."""
+    found = []
+    for f in sorted((PKG / "cirl_rl_robot").glob("*.py")):
+        if f.name == "topics.py":
+            continue
+        found += [f"{f.name}:{line}: {text!r}" for line, text in _code_strings(ast.parse(f.read_text()))
+                  if ROS_NAME.search(text)]
+    assert not found, found
+    # and the check sees them where they are
+    names = [t for _, t in _code_strings(ast.parse((PKG / "cirl_rl_robot" / "topics.py").read_text()))
+             if ROS_NAME.search(t)]
+    assert "/cirl_stop_all" in names and "cirl_rollout" in names and "/mocap_node/" in names
+    from cirl_rl_robot.topics import robot_topics
+
+    t = robot_topics(3)
+    assert (t.pose, t.cmd_vel, t.action, t.reference) == ("/mocap_node/SycaBot_W3/pose", "/SycaBot_W3/cmd_vel",
+                                                           "/SycaBot_W3/MPC_start_control", "/SycaBot_W3/visualisation")
+    assert (t.bag_goal, t.bag_events, t.bag_meta) == ("/cirl_W3/goal", "/cirl_W3/events", "/cirl_W3/meta")
+    assert t == robot_topics(3) and hash(t) == hash(robot_topics(3)) and t != robot_topics(1)
