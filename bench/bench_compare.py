@@ -27,10 +27,13 @@ ROOT = Path(__file__).resolve().parent.parent
 
 JOB = r"""
 import json, sys, time, torch
-from cirl_rl.core.config import load_config
-from cirl_rl.app.experiment import prepare
-from cirl_rl.core.trainer import CIRLTrainer
-from cirl_rl.model import exact, metrics
+from cirl_rl.config import load_config          # the old paths: both layouts have them (shims since 0.2)
+from cirl_rl.experiment import prepare
+from cirl_rl import exact, metrics
+try:
+    from cirl_rl.app.registry import make_trainer    # the layered package
+except ImportError:
+    from cirl_rl.trainer import CIRLTrainer as make_trainer   # a checkout before it
 name, runs, iters, quick = sys.argv[1], [int(r) for r in sys.argv[2].split(",")], int(sys.argv[3]), sys.argv[4] == "1"
 torch.set_num_threads(1)
 out = {}
@@ -39,7 +42,7 @@ for R in runs:
     cfg = load_config(name, [f"runs={R}", "hooks.tensorboard=false", "hooks.progress=false",
                              "hooks.checkpoint_every=0", "output.figures=false"] + extra)
     cmdp, expert, demos, _ = prepare(cfg)
-    tr = CIRLTrainer(cfg, cmdp, expert, demos, "/tmp/bench_compare_out")
+    tr = make_trainer(cfg, cmdp, expert, demos, "/tmp/bench_compare_out")
     n = max(20, iters * 10 // R)
     for _ in range(max(20, n // 10)):
         tr.step()

@@ -24,10 +24,10 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from cirl_rl import exact  # noqa: E402
-from cirl_rl.model.cmdp import TabularCMDP  # noqa: E402
+from cirl_rl.app.experiment import make_expert  # noqa: E402
 from cirl_rl.continuous.expert import collect_demonstrations, rollout_metrics  # noqa: E402
 from cirl_rl.continuous.unicycle import UnicycleParams, cell_time, continuous_budget, resolved_gamma  # noqa: E402
-from cirl_rl.app.experiment import make_expert  # noqa: E402
+from cirl_rl.model.cmdp import TabularCMDP  # noqa: E402
 from cirl_rl.model.world import load_world  # noqa: E402
 
 

@@ -23,10 +23,10 @@ from pathlib import Path
 import torch
 
 from cirl_rl.model.cmdp import TabularCMDP
+from cirl_rl.model.world import load_world
 from cirl_rl.tabular.collectors import TabularCollector
 from cirl_rl.tabular.env import TabularEnv
 from cirl_rl.tabular.policy import TabularPolicy
-from cirl_rl.model.world import load_world
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -25,10 +25,10 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 from matplotlib.figure import Figure
 
-from cirl_rl.core.config import load_config
 from cirl_rl.app.experiment import prepare
+from cirl_rl.app.registry import make_trainer
+from cirl_rl.core.config import load_config
 from cirl_rl.model.plotting import save_figure
-from cirl_rl.core.trainer import CIRLTrainer
 
 QUIET = ["hooks.tensorboard=false", "hooks.progress=false", "hooks.converge=false", "hooks.checkpoint_every=0"]
 
@@ -37,7 +37,7 @@ def curve(n_demos: int, iters: int, runs: int, extra: list[str]) -> tuple[np.nda
     cfg = load_config("gda_cirl", QUIET + [f"expert.n_trajectories={n_demos}", f"max_iter={iters}",
                                            f"runs={runs}", "hooks.eval_every=1000"] + extra)
     cmdp, expert, demos, _ = prepare(cfg)
-    tr = CIRLTrainer(cfg, cmdp, expert, demos, "/tmp/cirl_bench_gda_demos").run()
+    tr = make_trainer(cfg, cmdp, expert, demos, "/tmp/cirl_bench_gda_demos").run()
     h = tr.history
     return np.asarray(h["iteration"]), np.stack(h["reward_distance"]), np.stack(h["occupancy_l1"])
 

@@ -38,9 +38,9 @@ import gymnasium as gym
 from thesis_baseline import ThesisStyleQCIRL
 
 import cirl_rl.envs  # noqa: F401  (registers the gym ids)
-from cirl_rl.core.config import load_config
 from cirl_rl.app.experiment import prepare, write_outputs
-from cirl_rl.core.trainer import CIRLTrainer
+from cirl_rl.app.registry import make_trainer as build_trainer
+from cirl_rl.core.config import load_config
 
 QUIET = ["hooks.tensorboard=false", "hooks.progress=false", "hooks.converge=false", "hooks.checkpoint_every=0", "hooks.eval_every=10000000"]
 GYM_IDS = {"gridworld_6x6.json": "cirl_rl/Gridworld-v0", "lab_maze.json": "cirl_rl/LabMaze-v0"}
@@ -61,13 +61,13 @@ def time_loop(step, iters: int, cpu: list | None = None) -> float:
 def make_trainer(world, runs, extra=(), out=None):
     cfg = load_config("q_cirl_implicit", [f"world={world}", f"runs={runs}"] + list(extra))
     cmdp, expert, demos, info = prepare(cfg)
-    return CIRLTrainer(cfg, cmdp, expert, demos, out or tempfile.mkdtemp(prefix="cirl_bench_q_")), cmdp, cfg, info
+    return build_trainer(cfg, cmdp, expert, demos, out or tempfile.mkdtemp(prefix="cirl_bench_q_")), cmdp, cfg, info
 
 
 def make_trainer_sgda(world, runs):
     cfg = load_config("sgda_cirl", [f"world={world}", f"runs={runs}"] + QUIET)
     cmdp, expert, demos, _ = prepare(cfg)
-    return CIRLTrainer(cfg, cmdp, expert, demos, tempfile.mkdtemp(prefix="cirl_bench_q_"))
+    return build_trainer(cfg, cmdp, expert, demos, tempfile.mkdtemp(prefix="cirl_bench_q_"))
 
 
 def expert_trajectories(tr) -> list[np.ndarray]:

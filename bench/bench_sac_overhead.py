@@ -38,13 +38,13 @@ def _cfg_args(a) -> list[str]:
 
 
 def _trainer(a, extra: list[str]):
-    from cirl_rl.core.config import load_config
     from cirl_rl.app.continuous_experiment import prepare_continuous
-    from cirl_rl.core.trainer import CIRLTrainer
+    from cirl_rl.app.registry import make_trainer
+    from cirl_rl.core.config import load_config
 
     cfg = load_config("sac_cirl", _cfg_args(a) + extra)
     cmdp, expert, demos, _ = prepare_continuous(cfg)
-    return CIRLTrainer(cfg, cmdp, expert, demos, "/tmp/bench_sac_overhead")
+    return make_trainer(cfg, cmdp, expert, demos, "/tmp/bench_sac_overhead")
 
 
 class PlainSAC:
@@ -60,7 +60,7 @@ class PlainSAC:
 
         cfg, s = tr.cfg, tr.cfg.sac
         R, N = tr.R, int(cfg.env.num_envs)
-        env = UnicycleEnv(tr.cmdp.world, tr.parts.extras["params"], batch_size=(R, N), seed=int(cfg.seed))
+        env = UnicycleEnv(tr.cmdp.world, tr.parts.state.params, batch_size=(R, N), seed=int(cfg.seed))
         low, high = env.action_spec.space.low[0, 0], env.action_spec.space.high[0, 0]
         self.actor = make_actor(R, 4, low, high, int(s.hidden), int(s.depth))
         q = make_qvalue(R, 4, 2, int(s.hidden), int(s.depth))

@@ -30,9 +30,9 @@ import gymnasium as gym
 from thesis_baseline import ThesisStyleSGDA
 
 import cirl_rl.envs  # noqa: F401  (registers the gym ids)
-from cirl_rl.core.config import load_config
 from cirl_rl.app.experiment import prepare
-from cirl_rl.core.trainer import CIRLTrainer
+from cirl_rl.app.registry import make_trainer as build_trainer
+from cirl_rl.core.config import load_config
 
 QUIET = ["hooks.tensorboard=false", "hooks.progress=false", "hooks.converge=false", "hooks.checkpoint_every=0", "hooks.eval_every=10000000"]
 
@@ -47,7 +47,7 @@ def time_loop(step, iters: int) -> float:
 def make_trainer(name, world, runs, extra=()):
     cfg = load_config(name, [f"world={world}", f"runs={runs}", "expert.n_trajectories=1000"] + QUIET + list(extra))
     cmdp, expert, demos, _ = prepare(cfg)
-    return CIRLTrainer(cfg, cmdp, expert, demos, "/tmp/cirl_bench"), cmdp, cfg
+    return build_trainer(cfg, cmdp, expert, demos, "/tmp/cirl_bench"), cmdp, cfg
 
 
 def make_baseline(tr, cmdp, cfg, gym_env=True):

@@ -35,8 +35,8 @@ def old_simulated_occupancy(cmdp, pi, n_transitions: int, max_steps, seed: int, 
     steps (at least 200) the renewal ratio over the next ``n_transitions`` transitions per run."""
     import torch
 
-    from cirl_rl.tabular.collectors import TabularCollector
     from cirl_rl.model.estimation import empirical_occupancy
+    from cirl_rl.tabular.collectors import TabularCollector
 
     R = list(pi.shape[:-2])
     n_envs, frames = max(1, min(int(n_envs), int(n_transitions))), int(frames)
@@ -78,9 +78,9 @@ def truncated_occupancy(cmdp, pi, T: int):
 
 def default_target_inputs():
     """The default job's CMDP, its cloned expert policy ``[10, S, A]`` and the settings ``expert_target`` uses."""
+    from cirl_rl.app.experiment import prepare
     from cirl_rl.core.config import load_config
     from cirl_rl.model.estimation import cloned_policy
-    from cirl_rl.app.experiment import prepare
 
     cfg = load_config("sgda_cirl", [])
     cmdp, _, demos, _ = prepare(cfg)
@@ -117,8 +117,8 @@ def _child(which: str) -> None:
     t_imp = time.perf_counter()
     import importlib.util
 
-    import cirl_rl.tabular.collectors as collectors
     import cirl_rl.core.trainer as trainer_mod
+    import cirl_rl.tabular.collectors as collectors
 
     spec = importlib.util.spec_from_file_location("sgda_recipe", ROOT / "recipes" / "sgda_cirl.py")
     recipe = importlib.util.module_from_spec(spec)

@@ -31,9 +31,9 @@ import torch
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
-from cirl_rl.core.config import load_config
 from cirl_rl.app.experiment import prepare
-from cirl_rl.core.trainer import CIRLTrainer
+from cirl_rl.app.registry import make_trainer as build_trainer
+from cirl_rl.core.config import load_config
 
 QUIET = ["hooks.tensorboard=false", "hooks.progress=false", "hooks.converge=false", "hooks.checkpoint_every=0", "hooks.eval_every=10000000",
          "expert.n_trajectories=100", "expert.target=empirical"]
@@ -42,7 +42,7 @@ QUIET = ["hooks.tensorboard=false", "hooks.progress=false", "hooks.converge=fals
 def make_trainer(runs: int, extra=()):
     cfg = load_config("sgda_cirl", [f"runs={runs}"] + QUIET + list(extra))
     cmdp, expert, demos, _ = prepare(cfg)
-    return CIRLTrainer(cfg, cmdp, expert, demos, tempfile.mkdtemp(prefix="cirl_bench_"))
+    return build_trainer(cfg, cmdp, expert, demos, tempfile.mkdtemp(prefix="cirl_bench_"))
 
 
 def per_iteration(tr, iters: int) -> float:

@@ -17,8 +17,8 @@ import sys
 import time
 from pathlib import Path
 
-from cirl_rl.core.config import ConfigError
 from cirl_rl.app.experiment import run_cli, world_of
+from cirl_rl.core.config import ConfigError
 from cirl_rl.core.io import check_output_dir, fmt_num
 from cirl_rl.model.world import memory_budget
 
@@ -27,8 +27,8 @@ def check(argv: list[str]):
     """The keys (:class:`cirl_rl.core.tool_schema.MakeExpertConfig`), the world and the output folder, before any heavy
     import. Returns ``(cfg, world)``."""
     from cirl_rl.core.cli import parse_tool_args
-    from cirl_rl.model.cost import STEP_BYTES
     from cirl_rl.core.tool_schema import MakeExpertConfig
+    from cirl_rl.model.cost import STEP_BYTES
 
     cfg = parse_tool_args(argv, MakeExpertConfig, tool="make_expert")
     world = world_of(cfg)
@@ -52,11 +52,11 @@ def main(argv):
     cfg, world = check(argv)
     import torch
 
+    from cirl_rl.app.experiment import sample_demonstrations
+    from cirl_rl.core.io import atomic_write_json
     from cirl_rl.model import constrained, exact
     from cirl_rl.model.cmdp import TabularCMDP
     from cirl_rl.model.demos import save_demonstrations
-    from cirl_rl.app.experiment import sample_demonstrations
-    from cirl_rl.core.io import atomic_write_json
     from cirl_rl.model.plotting import plot_world
 
     torch.set_num_threads(1)

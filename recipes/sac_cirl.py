@@ -13,21 +13,20 @@ Writes into the output folder: TensorBoard events, config.yaml, checkpoint.pt, s
 
 import sys
 
-from cirl_rl.core.config import load_config
 from cirl_rl.app.experiment import announce, check_training_inputs, output_dir_for, resume_from, run_cli, world_of
+from cirl_rl.core.config import load_config
 
 
 def main(argv: list[str], default_config: str = "sac_cirl") -> dict:
     cfg = load_config(default_config, argv)                  # YAML + key=value overrides
     announce(cfg)                                            # the first line, before the seconds of set-up
-    from cirl_rl.tabular.build import check_config
     from cirl_rl.app.continuous_experiment import prepare_continuous, print_continuous_summary, write_continuous_outputs
-    from cirl_rl.core.trainer import CIRLTrainer
+    from cirl_rl.app.registry import check_config, make_trainer
 
     check_config(cfg, world_of(cfg).gamma)                   # feature class, dual steps, env params
     out = output_dir_for(cfg)
     cmdp, expert, demos, info = prepare_continuous(cfg)      # world, LP check, tabular expert, tracked demos
-    trainer = CIRLTrainer(cfg, cmdp, expert, demos, out)     # env, actor, critics, SACLoss, dual steps, hooks
+    trainer = make_trainer(cfg, cmdp, expert, demos, out)     # env, actor, critics, SACLoss, dual steps, hooks
     if cfg.get("resume"):
         resume_from(trainer, cfg.resume)
     trainer.run()

@@ -24,14 +24,14 @@ import torch
 import yaml
 
 import cirl_rl.envs  # noqa: F401  (registers the gymnasium ids)
+from cirl_rl.app.experiment import output_dir_for, run_cli
+from cirl_rl.core.config import ConfigError
+from cirl_rl.core.io import atomic_write_json, atomic_write_text
 from cirl_rl.model import transfer
 from cirl_rl.model.checkpoint import load_checkpoint
-from cirl_rl.core.config import ConfigError
-from cirl_rl.tabular.reward_wrapper import LagrangeCallback, LearnedRewardWrapper, sb3_policy_table
-from cirl_rl.app.experiment import output_dir_for, run_cli
 from cirl_rl.model.export import export_reward, load_reward_table
-from cirl_rl.core.io import atomic_write_json, atomic_write_text
 from cirl_rl.model.world import load_world
+from cirl_rl.tabular.reward_wrapper import LagrangeCallback, LearnedRewardWrapper, sb3_policy_table
 
 ROOT = Path(__file__).resolve().parent.parent
 

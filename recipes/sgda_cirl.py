@@ -11,7 +11,6 @@ Writes into the output folder: TensorBoard events, config.yaml, checkpoint.pt, s
 
 import sys
 
-from cirl_rl.core.config import load_config
 from cirl_rl.app.experiment import (
     announce,
     check_training_inputs,
@@ -23,18 +22,21 @@ from cirl_rl.app.experiment import (
     world_of,
     write_outputs,
 )
+from cirl_rl.core.config import load_config
 
 
 def main(argv: list[str], default_config: str = "sgda_cirl") -> dict:
     cfg = load_config(default_config, argv)                  # YAML + key=value overrides
     announce(cfg)                                            # the first line, before the seconds of set-up
-    from cirl_rl.tabular.build import check_config
-    from cirl_rl.core.trainer import CIRLTrainer  # torch and TorchRL: after run_cli checked the inputs
+    from cirl_rl.app.registry import (
+        check_config,
+        make_trainer,  # torch and TorchRL: after run_cli checked the inputs
+    )
 
     check_config(cfg, world_of(cfg).gamma)                   # loss, step and option names: before any work
     out = output_dir_for(cfg)
     cmdp, expert, demos, info = prepare(cfg)                 # world, LP sanity check, expert, demonstrations
-    trainer = CIRLTrainer(cfg, cmdp, expert, demos, out)     # modules, losses, dual steps, hooks
+    trainer = make_trainer(cfg, cmdp, expert, demos, out)     # modules, losses, dual steps, hooks
     if cfg.get("resume"):
         resume_from(trainer, cfg.resume)                     # continue a checkpoint bit-identically
     trainer.run()                                            # Algorithm 2 until max_iter or early stop

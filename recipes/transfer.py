@@ -22,11 +22,11 @@ import numpy as np
 import torch
 import yaml
 
+from cirl_rl.app.experiment import output_dir_for, run_cli
+from cirl_rl.core.config import ConfigError
+from cirl_rl.core.io import atomic_write_json, atomic_write_text
 from cirl_rl.model import transfer
 from cirl_rl.model.checkpoint import load_checkpoint
-from cirl_rl.core.config import ConfigError
-from cirl_rl.app.experiment import output_dir_for, run_cli
-from cirl_rl.core.io import atomic_write_json, atomic_write_text
 from cirl_rl.model.world import load_world
 
 ROOT = Path(__file__).resolve().parent.parent

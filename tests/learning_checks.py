@@ -88,8 +88,8 @@ def tiny_setup(seed: int = 0):
     """The tiny world :data:`TINY_GRID` (also ``tests/conftest.py``'s ``TINY``) with its exact expert (beta 0.1) and 3000 demonstrations per run for
     2 runs, sampled with ``seed`` (cached per seed)."""
     if seed not in _SETUPS:
-        from cirl_rl.model.cmdp import TabularCMDP
         from cirl_rl.app.experiment import make_expert, sample_demonstrations
+        from cirl_rl.model.cmdp import TabularCMDP
         from cirl_rl.model.world import world_from_dict
 
         cmdp = TabularCMDP.from_world(world_from_dict(TINY_GRID, source="tests/conftest.py:TINY"))
@@ -109,12 +109,12 @@ def merged(*groups) -> list[str]:
 
 
 def tabular_trainer(setup, name: str, overrides: list[str], out, seed: int = 0):
+    from cirl_rl.app.registry import make_trainer
     from cirl_rl.core.config import load_config
-    from cirl_rl.core.trainer import CIRLTrainer
 
     cmdp, expert, demos = setup
     cfg = load_config(name, merged(["runs=2", "world=tiny", f"seed={seed}", threads()], QUIET, overrides))
-    return CIRLTrainer(cfg, cmdp, expert, demos, out)
+    return make_trainer(cfg, cmdp, expert, demos, out)
 
 
 def _constraint_and_reward(tr) -> list[Margin]:
@@ -178,9 +178,9 @@ def iq_learn_imitates(seed: int = 0, variant: str = "plain") -> list[Margin]:
     from tensordict import TensorDict
 
     from cirl_rl.model import exact
-    from cirl_rl.tabular.collectors import TabularCollector
     from cirl_rl.model.estimation import first_episode_mask
     from cirl_rl.model.modules import TabularSoftQ
+    from cirl_rl.tabular.collectors import TabularCollector
     from cirl_rl.tabular.objectives import IQLearnLoss
 
     cmdp = tiny_setup(0)[0]
@@ -225,14 +225,14 @@ SAC_ITERATIONS, SAC_EVAL_EVERY = 2500, 250
 
 
 def sac_trainer(world: Path, out: Path, *extra: str, seed: int = 0):
-    from cirl_rl.core.config import load_config
     from cirl_rl.app.continuous_experiment import prepare_continuous
-    from cirl_rl.core.trainer import CIRLTrainer
+    from cirl_rl.app.registry import make_trainer
+    from cirl_rl.core.config import load_config
 
     cfg = load_config("sac_cirl", merged([f"world={world}", *SAC_ARGS, f"output.dir={out}", f"seed={seed}",
                                           f"expert.seed={1000 + seed}", threads()], extra))
     cmdp, expert, demos, info = prepare_continuous(cfg)
-    return CIRLTrainer(cfg, cmdp, expert, demos, out), info
+    return make_trainer(cfg, cmdp, expert, demos, out), info
 
 
 def train_sac_tiny(seed: int, out: Path) -> tuple:
@@ -281,14 +281,14 @@ CHECKS: dict[str, Callable[[int], list[Margin]]] = {
 
 # ------------------------------------------------------------------------------------------ slow tier (6x6 world)
 def _run6(name: str, overrides: list[str], seed: int):
-    from cirl_rl.core.config import load_config
     from cirl_rl.app.experiment import prepare
-    from cirl_rl.core.trainer import CIRLTrainer
+    from cirl_rl.app.registry import make_trainer
+    from cirl_rl.core.config import load_config
 
     cfg = load_config(name, merged(QUIET, [f"seed={seed}", f"expert.seed={1000 + seed}", threads()], overrides))
     cmdp, expert, demos, _ = prepare(cfg)
     with tempfile.TemporaryDirectory() as d:
-        return CIRLTrainer(cfg, cmdp, expert, demos, d).run()
+        return make_trainer(cfg, cmdp, expert, demos, d).run()
 
 
 def sgda_default_20k(seed: int = 0) -> list[Margin]:

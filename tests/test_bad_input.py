@@ -86,10 +86,10 @@ def made(tmp_path_factory):
     """Real files to corrupt: demonstrations of WORLD and a 2-iteration checkpoint trained on it."""
     from sgda_cirl import main
 
+    from cirl_rl.app.experiment import sample_demonstrations
     from cirl_rl.model.cmdp import TabularCMDP
     from cirl_rl.model.constrained import dual_ascent_expert
     from cirl_rl.model.demos import save_demonstrations
-    from cirl_rl.app.experiment import sample_demonstrations
     from cirl_rl.model.world import world_from_dict
 
     tmp = tmp_path_factory.mktemp("made")

@@ -9,8 +9,8 @@ from scipy import stats
 from test_envs import check_guide_layout, exit_tail
 from torchrl.collectors import Collector
 
-from cirl_rl.tabular.collectors import TabularCollector, alias_table
 from cirl_rl.envs import TabularEnv
+from cirl_rl.tabular.collectors import TabularCollector, alias_table
 from cirl_rl.tabular.policy import TabularPolicy
 
 
@@ -427,8 +427,8 @@ def test_simulated_occupancy_on_a_hard_to_reach_exit():
     """The corridor of tests/test_input_bugs.py, short enough that some episodes reach the exit within
     max_steps and most do not: both the truncated mass and the exit tails are right."""
     from cirl_rl.model.cmdp import TabularCMDP
-    from cirl_rl.tabular.collectors import simulated_occupancy
     from cirl_rl.model.world import world_from_dict
+    from cirl_rl.tabular.collectors import simulated_occupancy
 
     n = 12
     w = world_from_dict({"gridsize": 1, "dimensions": [0, n - 1], "offset": [0, (n - 1) / 2], "noise": 0.05,

@@ -19,15 +19,15 @@ from cirl_rl.continuous.expert import (
     rollout_metrics,
     save_continuous_demonstrations,
 )
-from cirl_rl.model.demos import DemoWorldMismatchError, load_demonstrations, save_demonstrations
-from cirl_rl.envs import unicycle
 from cirl_rl.core.io import InputError
+from cirl_rl.envs import unicycle
+from cirl_rl.model.demos import DemoWorldMismatchError, load_demonstrations, save_demonstrations
 
 
 @pytest.fixture(scope="module")
 def expert6(cmdp6):
-    from cirl_rl.model import exact
     from cirl_rl.app.experiment import make_expert
+    from cirl_rl.model import exact
 
     e = make_expert(cmdp6, 0.1)
     return e.pi, float(exact.expected_costs(e.mu, cmdp6.Psi, cmdp6.gamma)[0])
@@ -207,9 +207,9 @@ def test_feature_expectation_by_hand_with_the_exit_tail():
 
 def test_expert_in_the_lab_maze_does_not_drive_into_walls(lab_world):
     """With solid walls, moves whose leg touches a wall are dropped, so the robot never pushes against one."""
-    from cirl_rl.model.cmdp import TabularCMDP
-    from cirl_rl.continuous.expert import wall_blocked_moves
     from cirl_rl.app.experiment import make_expert
+    from cirl_rl.continuous.expert import wall_blocked_moves
+    from cirl_rl.model.cmdp import TabularCMDP
 
     params = unicycle.UnicycleParams(solid=("walls",))
     pi = make_expert(TabularCMDP.from_world(lab_world), 0.1).pi

@@ -1,9 +1,9 @@
 import pytest
 import torch
 
+from cirl_rl.app.experiment import sample_demonstrations
 from cirl_rl.model import exact
 from cirl_rl.model.demos import DemoWorldMismatchError, load_demonstrations, save_demonstrations
-from cirl_rl.app.experiment import sample_demonstrations
 from cirl_rl.model.world import world_from_dict
 
 

@@ -109,7 +109,7 @@ def _run_check(entry: str, argv: list[str], capfd) -> tuple[int, str]:
     code = 0
     try:
         if entry == "-m cirl_rl.export":
-            from cirl_rl.model.export import main
+            from cirl_rl.export import main
             main(argv + ["--check"])
         else:
             name = Path(entry).stem
@@ -169,9 +169,9 @@ def _demos(made) -> Path:
     if not p.exists():
         import torch
 
+        from cirl_rl.app.experiment import sample_demonstrations
         from cirl_rl.model.cmdp import TabularCMDP
         from cirl_rl.model.demos import save_demonstrations
-        from cirl_rl.app.experiment import sample_demonstrations
         from cirl_rl.model.world import load_world
 
         world = load_world(ROOT / "envs" / "lab_maze.json")
@@ -241,7 +241,7 @@ def _run(entry: str, argv: list[str], capfd) -> tuple[int, str]:
     code = 0
     try:
         if entry == "-m cirl_rl.export":
-            from cirl_rl.model.export import main
+            from cirl_rl.export import main
             main(argv)
         else:
             name = Path(entry).stem

@@ -57,10 +57,10 @@ def files(tmp_path_factory):
     garbage, a file where a folder is wanted, a finished rollout folder."""
     from sgda_cirl import main
 
+    from cirl_rl.app.experiment import sample_demonstrations
     from cirl_rl.model.cmdp import TabularCMDP
     from cirl_rl.model.constrained import dual_ascent_expert
     from cirl_rl.model.demos import save_demonstrations
-    from cirl_rl.app.experiment import sample_demonstrations
     from cirl_rl.model.world import load_world
 
     tmp = tmp_path_factory.mktemp("corpus")
@@ -99,7 +99,7 @@ def _run(entry: str, argv: list[str], capfd) -> tuple[int, str, float]:
         if entry == "robot_rollout":
             code = _load("robot_rollout").main(argv)
         elif entry == "export":
-            from cirl_rl.model.export import main
+            from cirl_rl.export import main
             main(argv)
         elif entry == "sweep":
             mod = _load("sweep")

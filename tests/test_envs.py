@@ -14,8 +14,8 @@ from torchrl.collectors import Collector
 from torchrl.envs.utils import check_env_specs
 
 from cirl_rl.envs import GridworldEnv, TabularEnv
-from cirl_rl.tabular.gym_env import WORLDS_DIR
 from cirl_rl.model.exact import occupancy
+from cirl_rl.tabular.gym_env import WORLDS_DIR
 from cirl_rl.tabular.policy import TabularPolicy
 
 # the TensorDict keys of shared/GUIDE.md, with per-env trailing shapes and dtypes

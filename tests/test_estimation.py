@@ -5,9 +5,9 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from cirl_rl.app.experiment import sample_demonstrations
 from cirl_rl.model import exact
 from cirl_rl.model.estimation import empirical_occupancy, empirical_state_occupancy
-from cirl_rl.app.experiment import sample_demonstrations
 
 
 def _exact_soft(cmdp, beta=0.1):

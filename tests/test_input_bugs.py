@@ -14,11 +14,10 @@ import pytest
 import torch
 
 from cirl_rl.core import cache
-
 from cirl_rl.model import constrained, exact
 from cirl_rl.model.cmdp import TabularCMDP
-from cirl_rl.tabular.collectors import simulated_occupancy
 from cirl_rl.model.world import WorldError, load_world, world_from_dict
+from cirl_rl.tabular.collectors import simulated_occupancy
 
 ROOT = Path(__file__).resolve().parent.parent
 

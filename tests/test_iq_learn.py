@@ -10,9 +10,9 @@ from learning_checks import IQ_VARIANTS, assert_margins, iq_learn_imitates
 from tensordict import TensorDict
 
 from cirl_rl.model import exact
-from cirl_rl.tabular.collectors import TabularCollector
 from cirl_rl.model.estimation import first_episode_mask
 from cirl_rl.model.modules import TabularCostQ, TabularSoftQ
+from cirl_rl.tabular.collectors import TabularCollector
 from cirl_rl.tabular.objectives import ConstraintQLoss, IQLearnLoss, recovered_reward
 
 # ---------------------------------------------------------------- a two-state MDP, by hand

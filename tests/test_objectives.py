@@ -3,11 +3,11 @@
 import torch
 from tensordict import TensorDict
 
+from cirl_rl.core.dual import ConstraintDualStep, RewardDualStep
+from cirl_rl.core.projections import project
 from cirl_rl.model import exact
 from cirl_rl.model.modules import LinearReward, TabularSoftQ
 from cirl_rl.tabular.objectives import NPGStep, SoftQLoss
-from cirl_rl.core.dual import ConstraintDualStep, RewardDualStep
-from cirl_rl.core.projections import project
 
 
 def test_npg_with_full_step_is_soft_policy_iteration(cmdp6):

@@ -80,7 +80,7 @@ def test_the_learned_reward_can_be_written_into_the_batch_for_a_stock_torchrl_lo
     tr = _trainer(tiny_setup, "sgda_cirl", ["max_iter=5", "collector.write_reward=true"], tmp_path)
     for _ in range(4):
         tr.step()
-    table = tr.parts.extras["shaped_reward"]().detach().clone()  # the reward the next step relabels with
+    table = tr.parts.state.shaped_reward().detach().clone()  # the reward the next step relabels with
     tr.step()
     batch = tr.last_batch
     s, a = batch["observation"], batch["action"]

@@ -12,13 +12,13 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from cirl_rl.tabular.collectors import TabularCollector
+from cirl_rl.app.experiment import make_expert, sample_demonstrations
+from cirl_rl.app.registry import make_trainer
 from cirl_rl.core.config import load_config
 from cirl_rl.model.estimation import first_episode_mask
-from cirl_rl.app.experiment import make_expert, sample_demonstrations
 from cirl_rl.model.modules import TabularCostQ, TabularSoftQ
+from cirl_rl.tabular.collectors import TabularCollector
 from cirl_rl.tabular.objectives import ConstraintQLoss, IQLearnLoss
-from cirl_rl.core.trainer import CIRLTrainer
 
 LR = 0.7
 
@@ -185,7 +185,7 @@ def q_trainer(tiny_cmdp, tmp_path_factory):
     expert = make_expert(tiny_cmdp, beta=0.1)
     demos = sample_demonstrations(tiny_cmdp, expert.pi, 300, horizon=40, seed=0, runs=2)
     cfg = load_config("q_cirl_implicit", ["runs=2", "world=tiny", "dtype=float64"] + QUIET)
-    return CIRLTrainer(cfg, tiny_cmdp, expert, demos, tmp_path_factory.mktemp("q"))
+    return make_trainer(cfg, tiny_cmdp, expert, demos, tmp_path_factory.mktemp("q"))
 
 
 def test_qcirl_update_and_policy_q_equal_the_reference(q_trainer):

@@ -94,10 +94,10 @@ def test_resume_restores_actor_critic_and_duals(trained, tiny_world, tmp_path):
 
 
 def test_relabel_is_the_lagrangian_reward_with_the_exit_tail():
-    from cirl_rl.model.cmdp import TabularCMDP
     from cirl_rl.continuous.features import ContinuousReward, PositionFeatures
     from cirl_rl.continuous.sac import LagrangianRelabel
     from cirl_rl.continuous.unicycle import UnicycleGeometry, UnicycleParams
+    from cirl_rl.model.cmdp import TabularCMDP
     from cirl_rl.model.modules import ConstraintTerm
     from cirl_rl.model.world import world_from_dict
 
@@ -123,11 +123,11 @@ def test_relabel_is_the_lagrangian_reward_with_the_exit_tail():
 
 
 def test_episode_estimator_is_the_discounted_average_with_the_exit_tail():
-    from cirl_rl.model.cmdp import TabularCMDP
     from cirl_rl.continuous.estimator import EpisodeExpectations
     from cirl_rl.continuous.expert import discounted_feature_expectation
     from cirl_rl.continuous.features import PositionFeatures
     from cirl_rl.continuous.unicycle import UnicycleGeometry, UnicycleParams
+    from cirl_rl.model.cmdp import TabularCMDP
     from cirl_rl.model.world import world_from_dict
 
     world = world_from_dict(TINY)
@@ -200,7 +200,7 @@ def test_plain_sac_uses_the_env_reward_and_no_dual_steps(tiny_world, tmp_path):
     ("dual.reward=pid dual.reward_kwargs.kp=-2", "dual.reward_kwargs.kp"),
 ])
 def test_config_errors_name_the_key(override, match):
-    from cirl_rl.tabular.build import check_config
+    from cirl_rl.app.registry import check_config
 
     with pytest.raises(ConfigError, match=match):
         cfg = load_config("sac_cirl", override.split())
@@ -250,9 +250,9 @@ def test_macro_steps_group_the_demonstrations_like_action_repeat():
 
 
 def test_rbf_features_are_gaussian_bumps_at_the_cell_centres(tiny_world, tmp_path):
-    from cirl_rl.model.cmdp import TabularCMDP
     from cirl_rl.continuous.features import PositionFeatures
     from cirl_rl.continuous.unicycle import UnicycleGeometry, UnicycleParams
+    from cirl_rl.model.cmdp import TabularCMDP
     from cirl_rl.model.world import world_from_dict
 
     world = world_from_dict(TINY)

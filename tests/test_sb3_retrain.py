@@ -11,9 +11,9 @@ import torch
 
 import cirl_rl.envs  # noqa: F401  (registers the ids)
 from cirl_rl.model.cmdp import TabularCMDP
-from cirl_rl.tabular.reward_wrapper import LagrangeCallback, LearnedRewardWrapper, dual_step, sb3_policy_table
 from cirl_rl.model.export import export_reward, load_reward_table
 from cirl_rl.model.world import load_world
+from cirl_rl.tabular.reward_wrapper import LagrangeCallback, LearnedRewardWrapper, dual_step, sb3_policy_table
 
 ROOT = Path(__file__).resolve().parent.parent
 MOVED = str(ROOT / "envs" / "transfer" / "gridworld_6x6_moved.json")
@@ -194,7 +194,7 @@ def test_ppo_learns_a_transferred_reward():
 
 
 def test_export_cli(tmp_path, capsys):
-    from cirl_rl.model.export import main
+    from cirl_rl.export import main
 
     world = load_world(ROOT / "envs" / "gridworld_6x6.json")
     ck = _fake_checkpoint(tmp_path / "ck" / "checkpoint.pt", world, torch.zeros(2, world.n_states, 4).double())

@@ -49,7 +49,6 @@ def test_unknown_key_is_named_with_its_near_miss(override, key):
     ("collector.explore_eps=1.5", "collector.explore_eps", "<= 1"),
     ("hooks.tensorboard=3", "hooks.tensorboard", "true/false"),
     ("projection.kind=l3_ball", "projection.kind", "unknown value"),
-    ("algorithm=sgdaa", "algorithm", "did you mean 'sgda'"),
     ("loss.q_kwargs=3", "loss.q_kwargs", "mapping"),
     ("world=", "world", "null is not allowed"),
     ("optim=3", "optim", "section"),
@@ -88,3 +87,12 @@ def test_the_schema_is_one_dataclass_tree_with_no_torch():
     code = "import sys, cirl_rl.core.schema, cirl_rl.core.config; assert 'torch' not in sys.modules"
     subprocess.run([sys.executable, "-c", code], check=True)
     assert math.isclose(TrainConfig().optim.eta_q, defaults()["optim"]["eta_q"])
+
+
+def test_an_unknown_learner_names_the_key_and_the_closest_name():
+    """The config loads any name (the registry is open); the recipes' checks ask the registry."""
+    from cirl_rl.app.registry import learner_of
+
+    cfg = load_config("sgda_cirl", ["algorithm=sgdaa"])
+    with pytest.raises(ConfigError, match=r"'algorithm'.*did you mean 'sgda'.*plugins"):
+        learner_of(cfg)

@@ -14,11 +14,11 @@ import pytest
 import torch
 import yaml
 
-from cirl_rl.core.config import ConfigError, load_config
 from cirl_rl.app.experiment import make_expert, sample_demonstrations, summarise
-from cirl_rl.core.schema import PER_RUN_KEYS
+from cirl_rl.app.registry import make_trainer
 from cirl_rl.app.sweep import parse_args, plan, ray_available, run_sweep, settings
-from cirl_rl.core.trainer import CIRLTrainer
+from cirl_rl.core.config import ConfigError, load_config
+from cirl_rl.core.schema import PER_RUN_KEYS
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "recipes"))
@@ -41,7 +41,7 @@ def setup4(tiny_cmdp):
 def _run(setup, overrides, tmp_path, name="sgda_cirl"):
     cmdp, expert, demos = setup
     cfg = load_config(name, ["runs=4", "world=tiny"] + QUIET + SHORT + overrides)
-    return CIRLTrainer(cfg, cmdp, expert, demos, tmp_path).run()
+    return make_trainer(cfg, cmdp, expert, demos, tmp_path).run()
 
 
 @pytest.fixture(scope="module")
@@ -105,7 +105,7 @@ def test_per_run_lists_are_checked():
 
 @pytest.mark.parametrize("key", ["beta", "optim.eta_q"])
 def test_q_cirl_refuses_the_lists_it_cannot_hold(key):
-    from cirl_rl.tabular.build import check_config
+    from cirl_rl.app.registry import check_config
 
     cfg = load_config("q_cirl_implicit", ["runs=2", f"{key}=[0.1,0.2]"])
     with pytest.raises(ConfigError, match=f"'{key}'.*not supported with loss.q=iq_learn"):

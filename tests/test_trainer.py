@@ -8,12 +8,12 @@ from learning_checks import assert_margins, gda_tiny, merged, sgda_tiny
 from tensordict import TensorDict
 from torchrl.objectives import LossModule
 
+from cirl_rl.app.experiment import sample_demonstrations
+from cirl_rl.app.registry import make_trainer
+from cirl_rl.core.config import ConfigError, load_config
+from cirl_rl.core.io import torch_load
 from cirl_rl.model import exact
 from cirl_rl.model.checkpoint import load_policy
-from cirl_rl.core.config import ConfigError, load_config
-from cirl_rl.app.experiment import sample_demonstrations
-from cirl_rl.core.io import torch_load
-from cirl_rl.core.trainer import CIRLTrainer
 
 QUIET = ["hooks.tensorboard=false", "hooks.progress=false", "hooks.checkpoint_every=0", "hooks.converge=false"]
 
@@ -21,7 +21,7 @@ QUIET = ["hooks.tensorboard=false", "hooks.progress=false", "hooks.checkpoint_ev
 def _trainer(setup, name, overrides, tmp_path):
     cmdp, expert, demos = setup
     cfg = load_config(name, merged(["runs=2", "world=tiny"], QUIET, overrides))
-    return CIRLTrainer(cfg, cmdp, expert, demos, tmp_path)
+    return make_trainer(cfg, cmdp, expert, demos, tmp_path)
 
 
 def _l1(tr):

@@ -9,11 +9,11 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..core.config import Config
-from .experiment import _cached_expert, _stats, convergence_summary, world_of
-from ..core.io import InputError, atomic_write_json, atomic_write_text
 from ..continuous.build import env_params
 from ..continuous.expert import collect_demonstrations, load_continuous_demonstrations, rollout_metrics
+from ..core.config import Config
+from ..core.io import InputError, atomic_write_json, atomic_write_text
+from .experiment import _cached_expert, _stats, convergence_summary, world_of
 
 __all__ = ["expert_scores", "prepare_continuous", "print_continuous_summary", "summarise_continuous",
            "write_continuous_figures",
@@ -38,8 +38,8 @@ def prepare_continuous(cfg: Config):
     """
     import dataclasses
 
-    from ..model.cmdp import TabularCMDP
     from ..continuous.unicycle import UnicycleEnv
+    from ..model.cmdp import TabularCMDP
 
     world = world_of(cfg)
     learner = env_params(cfg)
@@ -103,8 +103,8 @@ def write_continuous_figures(trainer, out: Path, episodes: int = 6) -> None:
     import matplotlib.pyplot as plt
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-    from ..model.plotting import plot_comparison, plot_curves, plot_trajectory, plot_world, save_figure
     from ..continuous.expert import _make_env, rollout
+    from ..model.plotting import plot_comparison, plot_curves, plot_trajectory, plot_world, save_figure
 
     world, h = trainer.cmdp.world, trainer.history
     r = trainer.output_reward().to(torch.float64)
@@ -114,9 +114,9 @@ def write_continuous_figures(trainer, out: Path, episodes: int = 6) -> None:
                             {"reward": r[best], "title": f"{trainer.name} run {best}: r_w at the cell centres "
                                                           f"(distance {dist[best]:.2f})"}],
                     share_scale=False, path=out / "reward_map.png")
-    env = _make_env(world, trainer.parts.extras["params"], (trainer.R, episodes), "cpu", int(trainer.cfg.seed) + 4242)
+    env = _make_env(world, trainer.parts.state.params, (trainer.R, episodes), "cpu", int(trainer.cfg.seed) + 4242)
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-        td = rollout(env, trainer.policy, int(trainer.parts.extras["params"].max_steps))
+        td = rollout(env, trainer.policy, int(trainer.parts.state.params.max_steps))
     fig = plot_world(world, reward=r[0], title=f"{trainer.name} run 0: {episodes} deterministic episodes")
     ax = fig.axes[0]
     for m in range(episodes):
@@ -129,7 +129,7 @@ def write_continuous_figures(trainer, out: Path, episodes: int = 6) -> None:
     steps = np.asarray(h["iteration"])
     curves = {k: np.stack(h[k]).T for k in ("success_rate", "discounted_return", "discounted_cost",
                                              "reward_distance", "epic", "w_norm", "xi") if k in h}
-    ex = trainer.parts.extras.get("expert_scores") or {}
+    ex = trainer.parts.state.expert_scores or {}
     ref = {k: ex[k] for k in ("success_rate", "discounted_return") if k in ex}
     if ex.get("budget"):
         ref["discounted_cost"] = max(ex["budget"])
@@ -146,7 +146,7 @@ def write_continuous_outputs(trainer, out: Path, info: dict[str, Any]) -> dict[s
     atomic_write_json(out / "summary.json", summary)
     atomic_write_text(out / "config.yaml", yaml.safe_dump(trainer.cfg.to_dict(), sort_keys=False))
     if trainer.cfg.output.figures:
-        trainer.parts.extras["expert_scores"] = info["expert"]
+        trainer.parts.state.expert_scores = info["expert"]
         write_continuous_figures(trainer, out)
     return summary
 

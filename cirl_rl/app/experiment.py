@@ -18,8 +18,8 @@ from ..model.world import World, WorldError, load_world
 if TYPE_CHECKING:
     from tensordict import TensorDict
 
-    from ..model.cmdp import TabularCMDP
     from ..core.trainer import CIRLTrainer, ExpertInfo
+    from ..model.cmdp import TabularCMDP
 
 
 class _Lazy:
@@ -203,25 +203,26 @@ def check_training_inputs(argv: list[str], default_config: str = "sgda_cirl") ->
     before any work starts and before anything is written. Raises the error main would raise.
     """
     from ..model.cost import check_cost
+    from .registry import learner_of
 
     cfg = load_config(default_config, argv)
     base = load_config(default_config, [])
-    if (cfg.algorithm == "sac") != (base.algorithm == "sac"):     # the learner family the recipe runs
+    lrn, recipe_lrn = learner_of(cfg), learner_of(base)
+    if lrn.family != recipe_lrn.family:                          # the learner family the recipe runs
         name = next((a.split("=", 1)[1] for a in argv if a.startswith("config=")), cfg.get("config_name"))
-        recipe = "recipes/sac_cirl.py" if cfg.algorithm == "sac" else "recipes/sgda_cirl.py (gda_cirl.py, q_cirl.py)"
         raise ConfigError(f"config '{name}' trains algorithm {cfg.algorithm!r}, which this recipe does not (it runs "
-                          f"{base.algorithm!r}); run it with {recipe}")
+                          f"{base.algorithm!r}); run it with {lrn.recipe}")
     world = world_of(cfg)
-    check_cost(cfg, world)                      # memory the sizes imply, before anything is allocated
+    check_cost(cfg, world, lrn.estimate_memory)  # memory the sizes imply, before anything is allocated
     input_file(cfg, "expert.demos", "demonstrations file")
     input_file(cfg, "resume", "training checkpoint")
     output_dir_for(cfg)
     if os.environ.get("CIRL_RL_CHECK") == "1":  # --check: the pieces' options and the files' contents too
-        from ..tabular.build import check_config
+        from .registry import check_config
 
         check_config(cfg, world.gamma)
         demos = input_file(cfg, "expert.demos", "demonstrations file")
-        if demos is not None and cfg.algorithm != "sac":
+        if demos is not None and lrn.family == "tabular":
             from ..model.demos import load_demonstrations
             try:
                 load_demonstrations(demos, world)
@@ -428,13 +429,15 @@ def check_resume_file(path: str | Path, world: World | None, cfg: dict | None = 
     if not isinstance(ck.get("state"), dict) or not isinstance(ck.get("config"), dict):
         raise ConfigError(f"config key 'resume': {path} is not a complete cirl-rl training checkpoint (no "
                           f"state/config); pass the checkpoint.pt a recipe wrote")
-    held = ck["config"].get("algorithm")
+    held = (ck.get("learner") or {}).get("algorithm") or ck["config"].get("algorithm")
     want = (cfg.get("algorithm") if cfg is not None else None)
     if held is not None and want is not None and held != want:   # the learner before the world
-        recipe = {"sac": "sac_cirl.py", "gda": "gda_cirl.py", "q": "q_cirl.py", "sgda": "sgda_cirl.py"}.get(held)
+        from .registry import LEARNERS
+
+        recipe = LEARNERS[held].recipe if held in LEARNERS else None
         raise ConfigError(f"config key 'resume': {path} holds a checkpoint of another learner (algorithm "
                           f"{held!r}, this config trains {want!r})"
-                          + (f"; resume it with recipes/{recipe}" if recipe else ""))
+                          + (f"; resume it with {recipe}" if recipe else ""))
     if ck.get("fingerprint") != fingerprint:
         raise ConfigError(f"config key 'resume': {path} was trained on another world: "
                           f"{_world_difference(ck, world, fingerprint)}; resume with its world= setting")
@@ -573,17 +576,24 @@ def _per_run_settings(cfg) -> dict[str, Any]:
     return {"settings_per_run": {k: per_run_values(get_dotted(cfg, k), R).tolist() for k in keys}}
 
 
+#: the thesis's final values (Table 4.2), by the learner's ``thesis`` key: the default time-to-accuracy targets
+THESIS_FINAL = {"gda": {"occupancy_l1": 0.144, "reward_distance": 0.427, "reward_distance_space": "state"},
+                "sgda": {"occupancy_l1": 0.112, "reward_distance": 0.4048, "reward_distance_space": "state"},
+                "q": {"occupancy_l1": 0.058, "reward_distance": 2.687, "reward_distance_space": "state_action"}}
+
+
 def _accuracy(trainer: CIRLTrainer, steps: np.ndarray) -> dict[str, Any]:
     """The zero-reward ceiling of the reward distance and the time-to-accuracy figures of ``summary.json``."""
+    from ..core.hooks import time_to_accuracy
     from ..model import metrics
-    from ..core.hooks import THESIS_FINAL, time_to_accuracy
+    from .registry import learner
 
     r_E = trainer.expert.r.double()
     zero = torch.zeros_like(r_E)
     st = trainer.reward_is_state_only
     ceiling = float(metrics.reward_distance(metrics.state_reward(zero), metrics.state_reward(r_E)) if st
                     else metrics.reward_distance(zero, r_E))
-    thesis = THESIS_FINAL.get(trainer.cfg.algorithm, THESIS_FINAL["sgda"])
+    thesis = THESIS_FINAL[learner(trainer.parts.learner).thesis or "sgda"]
     # the thesis's reward-distance threshold in the space this learner's distance is measured in: Q-CIRL's 2.687 is
     # over (s, a); a state-only reward is scored as a state vector, whose thesis threshold is SGDA-CIRL's
     space = "state" if st else "state_action"

@@ -278,7 +278,7 @@ def _along_keys(spec: SweepSpec, swept: list[str]) -> list[str]:
     along = [k for k in swept if k in PER_RUN_KEYS]
     if not along:
         return along
-    from ..tabular.build import check_config
+    from .registry import check_config
 
     while along:  # keys the learner refuses as lists (e.g. Q-CIRL's beta) become trial keys
         cfg = trial_config(spec, [_ov(k, [spec.grid.get(k, spec.random.get(k))[0]] * 2) for k in along] + ["runs=2"])
@@ -329,10 +329,10 @@ def train_trial(params: dict, report=None, checkpoint_dir: str | None = None) ->
     """Train one trial: ``params`` = ``{"id", "config", "out", "report_every", "metric"}``. ``report(metrics,
     checkpoint_path)`` is called every ``report_every`` iterations and at the end; ``checkpoint_dir``: a folder
     holding the ``checkpoint.pt`` to continue. Writes ``summary.json`` (and the recipe's other outputs) into ``out``."""
-    from .experiment import prepare, resume_from, write_outputs
     from ..core.hooks import Hook
     from ..core.schema import validate
-    from ..core.trainer import CIRLTrainer
+    from .experiment import prepare, resume_from, write_outputs
+    from .registry import make_trainer
 
     out = Path(params["out"])
     done = out / "summary.json"
@@ -363,7 +363,7 @@ def train_trial(params: dict, report=None, checkpoint_dir: str | None = None) ->
 
     cmdp, expert, demos, info = prepare(cfg)
     out.mkdir(parents=True, exist_ok=True)
-    trainer = CIRLTrainer(cfg, cmdp, expert, demos, out, hooks=[_Report()])
+    trainer = make_trainer(cfg, cmdp, expert, demos, out, hooks=[_Report()])
     if checkpoint_dir is not None and (Path(checkpoint_dir) / "checkpoint.pt").exists():
         resume_from(trainer, Path(checkpoint_dir) / "checkpoint.pt")
     trainer.run()

@@ -18,28 +18,30 @@ dual steps         ``objectives.dual`` (the same classes)       ``objectives.dua
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import torch
 
 from ..core.averaging import IterateAverager
-from ..model.cmdp import TabularCMDP
 from ..core.config import Config, ConfigError
-from ..tabular.critics import check_dual_options, config_errors
-from .unicycle import UnicycleEnv, UnicycleParams
-from ..model.modules import ConstraintTerm
-from ..core.dual import DUAL_CONSTRAINT_STEPS, DUAL_REWARD_STEPS, NoDualStep
-from ..core.parts import Parts
-from ..core.schedule import StepSchedule
+from ..core.contracts import LearnerState
+from ..core.dual import DUAL_CONSTRAINT_STEPS, DUAL_REWARD_STEPS
+from ..core.dual_wiring import wire_duals
+from ..core.options import check_dual_options, config_errors
+from ..core.parts import ModulePolicyState, Parts
 from ..core.schema import list_valued, per_run_values
-from . import evaluation as _evaluation  # noqa: F401  (registers the continuous_evaluation hook)
+from ..model.cmdp import TabularCMDP
+from ..model.modules import ConstraintTerm
 from .estimator import EpisodeExpectations, NoExpectations
+from .evaluation import ContinuousEvaluationHook
 from .expert import discounted_feature_expectation
 from .features import CONTINUOUS_FEATURES, ContinuousReward, PositionFeatures
 from .networks import make_actor, make_qvalue
 from .sac import ExpertTransitions, LagrangianRelabel, SACActorStep, SACCritic, TrueRewardRelabel
+from .unicycle import UnicycleEnv, UnicycleParams
 
-__all__ = ["ContinuousDemos", "build_sac", "check_sac_config", "env_params"]
+__all__ = ["ContinuousDemos", "SACState", "build_sac", "check_sac_config", "env_params"]
 
 
 def env_params(cfg: Config) -> UnicycleParams:
@@ -155,25 +157,28 @@ def build_sac(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
     warmup_steps = -(-int(s.init_random_frames) // N)                                    # per env
     estimator = NoExpectations(phi_E, budget) if plain else \
         EpisodeExpectations(features, gamma_dt, R, N, phi_E, budget, params.dt, int(s.window), warmup_steps, k)
-    if plain or cfg.dual.reward == "none":
-        reward_step = NoDualStep()
-    else:
-        reward_step = DUAL_REWARD_STEPS[cfg.dual.reward](per_run_values(cfg.optim.eta_w, R),
-                                                         projection=cfg.projection.kind,
-                                                         radius=per_run_values(cfg.projection.radius, R),
-                                                         weight_decay=float(cfg.optim.weight_decay_w),
-                                                         **dict(cfg.dual.reward_kwargs))
-    constraint_step = NoDualStep() if plain else DUAL_CONSTRAINT_STEPS[cfg.dual.constraint](
-        per_run_values(cfg.optim.eta_xi, R), **dict(cfg.dual.constraint_kwargs))
-    schedule = StepSchedule.from_config(cfg.optim, R)
-    base_eta = {k: per_run_values(cfg.optim[k], R) for k in ("eta_w", "eta_xi")}
-    owners = {"eta_w": reward_step.set_eta, "eta_xi": constraint_step.set_eta}
+    duals = wire_duals(cfg, R, plain=plain)
     averager = IterateAverager({"w": (lambda: reward.w, False)}, cfg.average, cfg.average_follows_schedule,
-                               cfg.average_power, schedule)
-    return Parts(reward=reward, constraint=constraint, policy=actor, critic=critic, policy_step=None,
-                 estimator=estimator, reward_step=reward_step, constraint_step=constraint_step, averager=averager,
-                 schedule=schedule, base_eta=base_eta, eta_owners=owners, collector=collector,
+                               cfg.average_power, duals.schedule)
+    return Parts(reward=reward, constraint=constraint, policy=actor, critic=critic, policy_update=SACActorStep(),
+                 policy_state=ModulePolicyState(), estimator=estimator, reward_step=duals.reward_step,
+                 constraint_step=duals.constraint_step, averager=averager, schedule=duals.schedule,
+                 base_eta=duals.base_eta, eta_owners=duals.owners, collector=collector,
                  expert=ContinuousDemos(demos), expert_mu_hat=None, expert_target_mu=None, phi_E=phi_E,
-                 budget=budget, policy_update=SACActorStep(), evaluation="continuous_evaluation", state_only=True,
-                 extras={"env": env, "params": params, "features": features, "loss": loss, "gamma": gamma,
-                         "budget_seconds": env.budget.to(torch.float32)})
+                 budget=budget, evaluation=ContinuousEvaluationHook, state_only=True,
+                 state=SACState(env=env, params=params, features=features, loss=loss, gamma=gamma,
+                                budget_seconds=env.budget.to(torch.float32)))
+
+
+@dataclass
+class SACState(LearnerState):
+    """SAC-CIRL's own state: the training env and its parameters, the reward features, TorchRL's ``SACLoss``, the
+    per-step discount, the budget in seconds, and the expert's scores once the experiment computed them."""
+
+    env: UnicycleEnv
+    params: UnicycleParams
+    features: PositionFeatures
+    loss: Any
+    gamma: float
+    budget_seconds: torch.Tensor
+    expert_scores: dict | None = None

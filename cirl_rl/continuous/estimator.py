@@ -24,7 +24,7 @@ from typing import Any
 
 import torch
 
-from ..tabular.estimators import Expectations
+from ..core.contracts import Expectations
 
 __all__ = ["EpisodeExpectations", "NoExpectations"]
 

@@ -16,25 +16,24 @@ from __future__ import annotations
 
 import torch
 
+from ..core.hooks import EvaluationHook
+from ..core.metric_names import CONTINUOUS_METRICS
 from ..model import metrics
-from ..core.hooks import HOOKS, EvaluationHook
 from .expert import evaluate_policy
 
 __all__ = ["CONTINUOUS_METRICS", "ContinuousEvaluationHook", "evaluate_continuous"]
 
-CONTINUOUS_METRICS = ("success_rate", "discounted_return", "discounted_cost", "constraint_violation",
-                      "episode_length", "reward_distance", "epic", "w_norm", "xi")
 
 _EVAL_SEED = 987_654
 
 
 def evaluate_continuous(trainer, episodes: int | None = None) -> dict[str, torch.Tensor]:
     """The metrics of the module docstring for the trainer's current actor and reward, each ``[R]`` float64."""
-    ex = trainer.parts.extras
+    ex = trainer.parts.state
     cfg = trainer.cfg
-    m = evaluate_policy(trainer.cmdp.world, trainer.policy, ex["params"],
+    m = evaluate_policy(trainer.cmdp.world, trainer.policy, ex.params,
                         int(episodes or cfg.env.eval_episodes), seed=int(cfg.seed) + _EVAL_SEED, batch=(trainer.R,))
-    budget = ex["budget_seconds"].to(torch.float64)
+    budget = ex.budget_seconds.to(torch.float64)
     cost = m["discounted_cost"].to(torch.float64)                                        # [R, K]
     r = trainer.output_reward().to(torch.float64)
     dist = metrics.reward_distance(metrics.state_reward(r), metrics.state_reward(trainer.expert.r))
@@ -56,7 +55,6 @@ def evaluate_continuous(trainer, episodes: int | None = None) -> dict[str, torch
 class ContinuousEvaluationHook(EvaluationHook):
     """:class:`~cirl_rl.core.hooks.EvaluationHook` with :func:`evaluate_continuous` (``trainer.history``, ``last_eval``)."""
 
+    metric_names = CONTINUOUS_METRICS
     metrics = staticmethod(evaluate_continuous)
 
-
-HOOKS["continuous_evaluation"] = ContinuousEvaluationHook

@@ -48,9 +48,9 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
+from ..core.io import InputError, atomic_torch_save, fmt_num, torch_load
 from ..model.demos import CONTINUOUS_FORMAT, DemoWorldMismatchError, world_diff
 from ..model.demos import FORMAT as TABULAR_FORMAT
-from ..core.io import InputError, atomic_torch_save, fmt_num, torch_load
 from ..model.world import World, world_from_dict
 
 __all__ = [

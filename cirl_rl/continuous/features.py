@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import torch
 
-from ..model.cmdp import TabularCMDP
 from ..core.config import ConfigError
+from ..model.cmdp import TabularCMDP
 from ..model.features import FEATURES, is_state_only
 
 __all__ = ["CONTINUOUS_FEATURES", "ContinuousReward", "PositionFeatures"]

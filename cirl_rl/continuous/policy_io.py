@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from ..core.io import InputError, torch_load
+from ..model.checkpoint import policy_kind
 from ..model.world import World, world_from_dict
 
 __all__ = ["ContinuousPolicy", "is_continuous_checkpoint", "load_continuous_policy"]
@@ -59,7 +60,7 @@ def is_continuous_checkpoint(path: str | Path) -> bool:
         data = torch_load(Path(path), "training checkpoint")
     except (InputError, OSError):
         return False
-    return isinstance(data, dict) and isinstance(data.get("config"), dict) and data["config"].get("algorithm") == "sac"
+    return isinstance(data, dict) and isinstance(data.get("config"), dict) and policy_kind(data) == "module"
 
 
 def load_continuous_policy(path: str | Path, world: World | None = None, run: int = 0) -> ContinuousPolicy:
@@ -68,9 +69,9 @@ def load_continuous_policy(path: str | Path, world: World | None = None, run: in
     Raises :class:`~cirl_rl.core.io.InputError` naming the file and the fix when it is not a continuous checkpoint,
     when ``run`` is out of range, or when ``world`` is not the world it was trained in (by fingerprint).
     """
-    from .unicycle import UnicycleParams
     from .build import env_params
     from .networks import make_actor, select_run
+    from .unicycle import UnicycleParams
 
     path = Path(path)
     data = torch_load(path, "training checkpoint")
@@ -79,7 +80,7 @@ def load_continuous_policy(path: str | Path, world: World | None = None, run: in
         raise InputError(f"{path}: not a cirl-rl training checkpoint (field 'format' is {fmt!r}); pass the "
                          "checkpoint.pt that recipes/sac_cirl.py wrote")
     cfg = data.get("config") or {}
-    if cfg.get("algorithm") != "sac":
+    if policy_kind(data) != "module":
         raise InputError(f"{path}: a tabular checkpoint (algorithm {cfg.get('algorithm')!r}), not a continuous one; "
                          "load it with cirl_rl.model.checkpoint.load_policy")
     st = data.get("state", {}).get("policy")

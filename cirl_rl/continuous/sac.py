@@ -18,7 +18,7 @@ from typing import Any
 import torch
 from tensordict import TensorDict
 
-from ..tabular.critics import Critic
+from ..core.contracts import Critic
 
 __all__ = ["ExpertTransitions", "LagrangianRelabel", "SACActorStep", "SACCritic", "TrueRewardRelabel"]
 

@@ -10,17 +10,16 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import torch
 
-from ..model import exact, metrics
 from .config import ConfigError
+from .contracts import TrainerView
 from .io import atomic_torch_save
-
-if TYPE_CHECKING:  # pragma: no cover
-    from .trainer import CIRLTrainer
+from .metric_names import METRICS
+from .schema import default
 
 __all__ = [
     "HOOKS",
@@ -32,7 +31,6 @@ __all__ = [
     "Hook",
     "ProgressBarHook",
     "TensorBoardHook",
-    "evaluate",
     "pm5_convergence",
     "time_to_accuracy",
 ]
@@ -42,11 +40,11 @@ __all__ = [
 class Hook:
     """Base hook. Override what you need; return True from :meth:`after_iteration` to stop training."""
 
-    def on_start(self, trainer: CIRLTrainer) -> None: ...
+    def on_start(self, trainer: TrainerView) -> None: ...
 
-    def after_iteration(self, trainer: CIRLTrainer, it: int, info: dict[str, Any]) -> bool | None: ...
+    def after_iteration(self, trainer: TrainerView, it: int, info: dict[str, Any]) -> bool | None: ...
 
-    def on_end(self, trainer: CIRLTrainer) -> None: ...
+    def on_end(self, trainer: TrainerView) -> None: ...
 
     def state_dict(self) -> dict[str, Any]:
         return {}
@@ -54,47 +52,22 @@ class Hook:
     def load_state_dict(self, state: dict[str, Any]) -> None: ...
 
 
-#: the keys :func:`evaluate` returns: what ``trainer.history`` holds and ``hooks.early_stop_metric`` may name
-METRICS = ("reward_gap", "occupancy_l1", "occupancy_l1_empirical", "reward_distance", "epic", "constraint_violation",
-           "w_norm", "xi")
-
-
-def evaluate(trainer: CIRLTrainer) -> dict[str, torch.Tensor]:
-    """Exact metrics of the reported iterate (§4.1.4), each ``[R]``: the only place the model is used
-    by a model-free algorithm (footnote 2 of §4.1.4). The reported iterate is the last one, or the
-    averaged one when the config's ``average`` is > 0 (:meth:`CIRLTrainer.output_policy`)."""
-    cmdp, ex = trainer.cmdp, trainer.expert
-    pi = trainer.output_policy().to(torch.float64)
-    mu = exact.occupancy(cmdp.P, cmdp.nu0, pi, cmdp.gamma)
-    r = trainer.output_reward().to(torch.float64)  # the learned reward, [R, S, A]
-    if trainer.reward_is_state_only:
-        dist = metrics.reward_distance(metrics.state_reward(r), metrics.state_reward(ex.r))
-    else:
-        dist = metrics.reward_distance(r, ex.r)
-    w = trainer.output_w()
-    return {
-        "reward_gap": metrics.reward_gap(mu, ex.mu, ex.r),
-        "occupancy_l1": metrics.occupancy_l1(mu, ex.mu),
-        "occupancy_l1_empirical": metrics.occupancy_l1(mu, trainer.expert_mu_hat),
-        "reward_distance": dist,
-        "epic": metrics.epic_distance(r, ex.r, cmdp.P, cmdp.gamma, sas=False),  # shaping-invariant (Gleave et al., 2021)
-        "constraint_violation": metrics.constraint_violation(mu, cmdp.Psi, cmdp.b, cmdp.gamma),
-        # ||w|| (||r|| over (s, a) for a learner without reward weights, Q-CIRL)
-        "w_norm": (w if w is not None else r.flatten(1)).to(torch.float64).norm(dim=-1),
-        "xi": trainer.constraint.xi.detach().to(torch.float64).sum(-1),
-    }
-
-
 class EvaluationHook(Hook):
-    """Exact metrics every ``every`` iterations (and at the end), kept in ``trainer.history``.
+    """A learner's metrics every ``every`` iterations (and at the start and end), kept in ``trainer.history``.
 
-    ``metrics(trainer) -> {name: [R]}`` is :func:`evaluate`; a learner scored otherwise overrides it
-    (:class:`cirl_rl.continuous.evaluation.ContinuousEvaluationHook`)."""
+    A learner's evaluation subclasses it: ``metrics(trainer) -> {name: [R]}`` and ``metric_names``, the names it
+    records (a subset of :data:`cirl_rl.core.metric_names.METRICS`). The tabular learners' is
+    :class:`cirl_rl.tabular.evaluation.TabularEvaluationHook`, SAC-CIRL's
+    :class:`cirl_rl.continuous.evaluation.ContinuousEvaluationHook`."""
 
-    metrics = staticmethod(evaluate)
+    metric_names: tuple[str, ...] = ()
 
-    def __init__(self, every: int = 500):
+    def __init__(self, every: int):
         self.every = int(every)
+
+    @staticmethod
+    def metrics(trainer: TrainerView) -> dict[str, torch.Tensor]:  # pragma: no cover - interface
+        raise NotImplementedError
 
     def on_start(self, trainer):
         if not trainer.history.get("iteration"):
@@ -121,7 +94,7 @@ class EvaluationHook(Hook):
 class TensorBoardHook(Hook):
     """Scalars for TensorBoard: ``losses/*``, ``metrics/*`` (mean over runs), ``charts/*``."""
 
-    def __init__(self, every: int = 500, logdir: str | Path | None = None):
+    def __init__(self, every: int = default("hooks.log_every"), logdir: str | Path | None = None):
         self.every, self.logdir = int(every), logdir
         self.writer = None
         self._t = None
@@ -171,7 +144,7 @@ class TensorBoardHook(Hook):
 class CheckpointHook(Hook):
     """Atomic checkpoint every ``every`` iterations and at the end (``checkpoint.pt``)."""
 
-    def __init__(self, every: int = 10_000, path: str | Path | None = None):
+    def __init__(self, every: int = default("hooks.checkpoint_every"), path: str | Path | None = None):
         self.every, self.path = int(every), path
 
     def _path(self, trainer) -> Path:
@@ -207,18 +180,22 @@ def pm5_convergence(values: np.ndarray, steps: np.ndarray, band: float = 0.05) -
 class EarlyStopHook(Hook):
     """Stop when ``metric`` has stayed within ``±band`` (relative) for ``patience`` evaluations in every
     run, or has changed by less than ``tol`` (absolute) over that window. Needs the evaluation hook; the metric
-    is any the learner's evaluation records (:data:`METRICS`, or a continuous learner's ``success_rate``...)."""
+    is any the learner's evaluation records (its evaluation hook's ``metric_names``, checked at the start)."""
 
-    def __init__(self, metric: str = "occupancy_l1", band: float = 0.05, patience: int = 20, tol: float = 0.0):
+    def __init__(self, metric: str = default("hooks.early_stop_metric"), band: float = 0.05,
+                 patience: int = default("hooks.early_stop_patience"), tol: float = default("hooks.early_stop_tol")):
         self.metric, self.band, self.patience, self.tol = metric, float(band), int(patience), float(tol)
+
+    def on_start(self, trainer):
+        names = trainer.parts.evaluation.metric_names
+        if self.metric not in names:
+            raise ConfigError(f"config key 'hooks.early_stop_metric': {trainer.name} does not record {self.metric!r}; "
+                              f"choose one of {sorted(names)}")
 
     def after_iteration(self, trainer, it, info):
         h = trainer.history
-        if h.get("iteration", [None])[-1] != it + 1:
+        if h.get("iteration", [None])[-1] != it + 1 or self.metric not in h:
             return None
-        if self.metric not in h:
-            raise ConfigError(f"config key 'hooks.early_stop_metric': {trainer.name} does not record {self.metric!r}; "
-                              f"choose one of {sorted(k for k in h if k != 'iteration')}")
         if len(h[self.metric]) < self.patience:
             return None
         win = np.stack(h[self.metric][-self.patience:])  # [W, R]
@@ -234,7 +211,7 @@ class EarlyStopHook(Hook):
 class ConvergenceHook(Hook):
     """Stop when every run has converged by what a user can see: the reported iterates, never the exact expert.
 
-    Every ``every`` iterations it reads, per run, the reported reward weights ``w`` (:meth:`CIRLTrainer.output_w`;
+    Every ``every`` iterations it reads, per run, the reported reward weights ``w`` (:meth:`TrainerView.output_w`;
     the reported policy table for a learner without reward weights, Q-CIRL) and the multipliers ``xi``. A run has
     converged at the first check where, over the last ``window`` checks, each moved by at most ``tol`` relative to
     its size, ``||x_k - x_(k-1)||_1 <= tol * max(||x_k||_1, floor)`` (``floor``: 1 for ``xi``, whose scale is the
@@ -244,7 +221,8 @@ class ConvergenceHook(Hook):
     (``hooks.converge: false``) a run is what it was before the rule existed, to the last digit.
     """
 
-    def __init__(self, every: int = 500, window: int = 5, tol: float = 0.01, min_iter: int = 0):
+    def __init__(self, every: int = default("hooks.converge_every"), window: int = default("hooks.converge_window"),
+                 tol: float = default("hooks.converge_tol"), min_iter: int = default("hooks.converge_min_iter")):
         self.every, self.window, self.tol, self.min_iter = int(every), int(window), float(tol), int(min_iter)
         self.records: list[tuple[int, torch.Tensor, torch.Tensor]] = []
         self.converged_at: np.ndarray | None = None
@@ -304,7 +282,7 @@ class ProgressBarHook(Hook):
              ("discounted_return", "return", "mean", "{:.3g}"), ("reward_distance", "r_dist", "mean", "{:.3f}"),
              ("constraint_violation", "viol", "max", "{:.1e}"))
 
-    def __init__(self, every: int = 500, disable: bool | None = None):
+    def __init__(self, every: int = default("hooks.log_every"), disable: bool | None = None):
         self.every, self.disable = int(every), disable
         self.bar = None
 
@@ -330,19 +308,12 @@ class ProgressBarHook(Hook):
 
 
 HOOKS = {
-    "evaluation": EvaluationHook,
     "tensorboard": TensorBoardHook,
     "checkpoint": CheckpointHook,
     "early_stop": EarlyStopHook,
     "converge": ConvergenceHook,
     "progress": ProgressBarHook,
 }
-
-
-#: the thesis's final values (Table 4.2) per algorithm: the default time-to-accuracy targets
-THESIS_FINAL = {"gda": {"occupancy_l1": 0.144, "reward_distance": 0.427, "reward_distance_space": "state"},
-                "sgda": {"occupancy_l1": 0.112, "reward_distance": 0.4048, "reward_distance_space": "state"},
-                "q": {"occupancy_l1": 0.058, "reward_distance": 2.687, "reward_distance_space": "state_action"}}
 
 
 def time_to_accuracy(values: np.ndarray, steps: np.ndarray, target: float) -> np.ndarray:

@@ -22,6 +22,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from .metric_names import METRICS
+
 __all__ = ["FREE_MAPPINGS", "PER_RUN_KEYS", "ConfigError", "TrainConfig", "defaults", "list_valued", "per_run_values",
            "validate"]
 
@@ -141,9 +143,8 @@ class Hooks:
     tensorboard: bool = _bool(True)
     progress: bool = _bool(True)
     early_stop: bool = _bool(False)
-    early_stop_metric: str = _str("occupancy_l1", choices=("reward_gap", "occupancy_l1", "occupancy_l1_empirical",
-                                                           "reward_distance", "epic", "constraint_violation", "w_norm", "xi",
-                                                           "success_rate", "discounted_return", "discounted_cost"))
+    early_stop_metric: str = _str("occupancy_l1", choices=METRICS,
+                                  doc="a metric the learner's evaluation records (core.metric_names)")
     early_stop_patience: int = _num(20, ge=2, integer=True)
     early_stop_tol: float = _num(0.0, ge=0)
     converge: bool = _bool(True, doc="stop when w and xi have stopped moving (hooks.ConvergenceHook)")
@@ -208,7 +209,9 @@ class TrainConfig:
     """The whole training config (``recipes/configs/sgda_cirl.yaml`` documents each key)."""
 
     config_name: str = _str("sgda_cirl")
-    algorithm: str = _str("sgda", choices=("sgda", "gda", "q", "sac"))
+    algorithm: str = _str("sgda", doc="the learner, by its registered name (cirl_rl.app.registry.LEARNERS)")
+    plugins: list = _strlist([], doc="modules or .py files imported before the config is checked; they register "
+                                     "learners, critics, steps (docs/extending.md)")
     world: str = _str("envs/gridworld_6x6.json")
     runs: int = _num(10, ge=1, integer=True)
     seed: int = _num(0, integer=True)
@@ -242,6 +245,15 @@ def _sections(cls) -> dict[str, type]:
 def defaults(cls=TrainConfig) -> dict[str, Any]:
     """The schema's defaults as a plain nested dict."""
     return dataclasses.asdict(cls())
+
+
+def default(key: str) -> Any:
+    """The schema's default of the dotted ``key`` (``"hooks.checkpoint_every"``): the one place each default is written;
+    classes the config builds take their defaults from here."""
+    return get_dotted(_DEFAULTS or _DEFAULTS.update(defaults()) or _DEFAULTS, key)
+
+
+_DEFAULTS: dict[str, Any] = {}
 
 
 def _free(cls=TrainConfig, prefix: str = "") -> set[str]:

@@ -34,17 +34,13 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..tabular.build import build
-from ..model.cmdp import TabularCMDP
 from .config import Config
-from ..model.features import is_state_only
+from .contracts import CHECKPOINT_FORMAT
 from .hooks import HOOKS, Hook
-from ..tabular.policy import TabularPolicy
+from .parts import Parts
 from .schema import per_run_values
 
 __all__ = ["CHECKPOINT_FORMAT", "CIRLTrainer", "ExpertInfo"]
-
-CHECKPOINT_FORMAT = "cirl_rl.checkpoint/1"
 
 
 @dataclass
@@ -60,29 +56,30 @@ class ExpertInfo:
 class CIRLTrainer:
     """Trains ``R`` independent runs of one CIRL learner as one set of tensors.
 
+    The trainer never builds anything: it receives the learner's :class:`~cirl_rl.core.parts.Parts`
+    (:func:`cirl_rl.app.registry.make_trainer` builds them from the config's ``algorithm`` and calls this).
+
     Args:
         cfg: the resolved config (``cirl_rl.core.schema``; ``recipes/configs/sgda_cirl.yaml``).
+        parts: the learner's pieces.
         cmdp: the CMDP (its ``P`` is used only by exact pieces and by evaluation).
         expert: the exact expert (for metrics).
-        demos: expert demonstrations, a TensorDict ``[R, N, T]`` (one set per run) or ``[N, T]``.
         output_dir: where hooks write.
         hooks: extra :class:`~cirl_rl.core.hooks.Hook` objects, after those the config names.
     """
 
-    def __init__(self, cfg: Config, cmdp: TabularCMDP, expert: ExpertInfo, demos, output_dir: str | Path,
+    def __init__(self, cfg: Config, parts: Parts, cmdp, expert: ExpertInfo, output_dir: str | Path,
                  hooks: list[Hook] | None = None):
         self.cfg, self.cmdp, self.expert = cfg, cmdp, expert
         self.output_dir = Path(output_dir)
-        self.name = {"q": "Q"}.get(cfg.algorithm, cfg.algorithm.upper()) + "-CIRL"
-        self.parts = p = build(cfg, cmdp, demos)
+        self.parts = p = parts
+        self.name = p.name
         self.R, self.max_iter = int(cfg.runs), int(cfg.max_iter)
         self.beta = per_run_values(cfg.beta, self.R)  # a float, or [R] when the config gives one beta per run
         self.reward, self.constraint, self.policy, self.critic = p.reward, p.constraint, p.policy, p.critic
         self.collector, self.expert_data = p.collector, p.expert
         self.expert_mu_hat = p.expert_mu_hat            # [R, S, A], eq. (2.9) on all demonstrations
-        self.reward_is_state_only = (p.state_only if p.state_only is not None else
-                                     is_state_only(cfg.reward.features) if p.reward is not None
-                                     else bool(getattr(p.critic, "state_only", False)))
+        self.reward_is_state_only = bool(p.state_only)
         self.iteration = 0
         self.history: dict[str, list] = {}
         self.last_eval = None
@@ -92,7 +89,7 @@ class CIRLTrainer:
 
     def _make_hooks(self) -> list[Hook]:
         h = self.cfg.hooks
-        hooks: list[Hook] = [HOOKS[self.parts.evaluation](every=h.eval_every)]
+        hooks: list[Hook] = [self.parts.evaluation(every=h.eval_every)]
         if h.early_stop:
             hooks.append(HOOKS["early_stop"](metric=h.early_stop_metric, patience=h.early_stop_patience,
                                              tol=h.early_stop_tol))
@@ -194,48 +191,19 @@ class CIRLTrainer:
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict[str, Any]:
-        p = self.parts
-        R = self.R
+        """The loop's own state (iteration, history, hooks, the reported reward) and the parts' (:meth:`Parts.state_dict`)."""
         st = {
             "iteration": self.iteration,
-            "critic": self.critic.state_dict(),
-            "w": self.reward.w.detach().clone() if self.reward is not None else torch.zeros(R, 0),
-            "xi": self.constraint.xi.detach().clone(),
             "reward": self.output_reward().clone(),
-            "averages": p.averager.state_dict(),
-            "w_avg": p.averager.avg["w"].clone() if "w" in p.averager.avg else torch.zeros(R, 0),
             "history": {k: (torch.as_tensor(np.stack(v)) if k != "iteration" else torch.as_tensor(v))
                         for k, v in self.history.items()},
             "hooks": {type(h).__name__: h.state_dict() for h in self.hooks},  # by class: hooks may differ on resume
-            "estimator": p.estimator.state_dict(),
-            "expert_buffer": self.expert_data.state_dict(),
-            "dual_steps": {k: step.state_dict() for k, step in (("reward", p.reward_step), ("constraint",
-                           p.constraint_step)) if hasattr(step, "state_dict")},   # a PID step's integral
         }
-        if isinstance(self.policy, TabularPolicy):  # the tabular result, as cirl_rl.model.checkpoint and the robot read it
-            st.update({"Q": self.critic.policy_q().clone(), "policy_log_probs": self.policy.log_probs.detach().clone(),
-                       "policy_avg_probs": p.averager.avg["policy"].clone()})
-        else:                                       # a neural policy: its module's state
-            st["policy"] = {k: v.detach().clone() for k, v in self.policy.state_dict().items()}
-        if self.collector is not None and p.save_collector is not None:
-            st["collector"] = p.save_collector(self.collector)
+        st.update(self.parts.state_dict())
         return st
 
     def load_state_dict(self, st: dict[str, Any]) -> None:
-        p = self.parts
-        with torch.no_grad():
-            self.critic.load_state_dict(st["critic"] if "critic" in st else {"Q": st["Q"]})
-            if "policy" in st:
-                self.policy.load_state_dict(st["policy"])
-            else:
-                self.policy.log_probs.copy_(st["policy_log_probs"])
-            if self.reward is not None:
-                self.reward.w.copy_(st["w"])
-            self.constraint.xi.copy_(st["xi"])
-        if "averages" in st:
-            p.averager.load_state_dict(st["averages"])
-        elif "policy_avg_probs" in st:
-            p.averager.load_state_dict({"policy": st["policy_avg_probs"], "w": st["w_avg"]})
+        self.parts.load_state_dict(st)
         self.iteration = int(st["iteration"])
         self.history = {k: (v.tolist() if k == "iteration" else [x.numpy() for x in v]) for k, v in st["history"].items()}
         hooks = st.get("hooks", {})
@@ -243,22 +211,13 @@ class CIRLTrainer:
             hs = hooks.get(type(h).__name__) if isinstance(hooks, dict) else (hooks[i] if i < len(hooks) else None)
             if hs is not None:
                 h.load_state_dict(hs)
-        if self.collector is not None and "collector" in st and p.load_collector is not None:
-            p.load_collector(self.collector, st["collector"])
-        est = st.get("estimator")
-        if est is None and "occupancy_starts" in st:  # checkpoints before the estimator object
-            est = {"starts": st["occupancy_starts"]}
-        p.estimator.load_state_dict(est or {})
-        self.expert_data.load_state_dict(st.get("expert_buffer", {}))
-        for k, step in (("reward", p.reward_step), ("constraint", p.constraint_step)):
-            if k in st.get("dual_steps", {}) and hasattr(step, "load_state_dict"):
-                step.load_state_dict(st["dual_steps"][k])
 
     def checkpoint(self) -> dict[str, Any]:
         """Everything to resume bit-identically and to use the result: state, config, world, expert."""
         world = self.cmdp.world
         return {
             "format": CHECKPOINT_FORMAT,
+            "learner": {"algorithm": self.parts.learner, "name": self.name, "policy": self.parts.policy_state.kind},
             "config": self.cfg.to_dict(),
             "world": world.to_dict() if world is not None else None,
             "fingerprint": self.cmdp.fingerprint(),

@@ -197,7 +197,7 @@ def load_bag_demonstrations(path: str | Path, world: World | None, topic: str | 
         ValueError: no world given, no or several pose topics, or no step in the bag.
         DemoWorldMismatchError: the bag's meta topic names another world fingerprint.
     """
-    from .demos import Demonstrations, DemoWorldMismatchError
+    from .demo_data import Demonstrations, DemoWorldMismatchError
 
     path = Path(path)
     if world is None:

@@ -71,12 +71,27 @@ def load_checkpoint(path: str | Path) -> LoadedCheckpoint:
 _STATE_KEYS = ("reward", "policy_log_probs", "Q", "w", "xi", "iteration", "history")
 
 
+def policy_kind(data: dict) -> str | None:
+    """What policy a training checkpoint holds: ``"table"`` (a tabular learner's ``policy_log_probs``) or
+    ``"module"`` (a network's weights, SAC-CIRL); ``None`` if it is not a checkpoint. The checkpoint says so in
+    ``learner.policy``; a checkpoint written before that field is read from its state's keys."""
+    if not isinstance(data, dict):
+        return None
+    kind = (data.get("learner") or {}).get("policy") if isinstance(data.get("learner"), dict) else None
+    if kind is not None:
+        return kind
+    st = data.get("state")
+    if not isinstance(st, dict):
+        return None
+    return "table" if "policy_log_probs" in st else "module" if isinstance(st.get("policy"), dict) else None
+
+
 def _from_data(data: dict, path: Path) -> LoadedCheckpoint:
     st, cfg = data.get("state"), data.get("config")
     if not isinstance(st, dict) or not isinstance(cfg, dict):
         raise InputError(f"{path}: field '{'state' if not isinstance(st, dict) else 'config'}': missing; "
                          f"the file is not a complete cirl-rl checkpoint: pass the checkpoint.pt a recipe wrote")
-    if cfg.get("algorithm") == "sac":   # the kind before the contents: a continuous learner's checkpoint
+    if policy_kind(data) == "module":   # the kind before the contents: a continuous learner's checkpoint
         raise InputError(f"{path}: a SAC-CIRL checkpoint (a continuous learner: a neural actor and a reward on "
                          f"position features), not a tabular one; this command takes a checkpoint of "
                          f"recipes/sgda_cirl.py, gda_cirl.py or q_cirl.py. A SAC-CIRL checkpoint drives the "

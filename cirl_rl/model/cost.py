@@ -59,7 +59,7 @@ TRANSITION_BYTES = 256
 NET_COPIES = 12
 
 
-def estimate_memory_sac(cfg: Any) -> dict[str, float]:
+def estimate_memory_sac(cfg: Any, world: World | None = None) -> dict[str, float]:
     """SAC-CIRL's large allocations: the replay buffers and the networks, by the key that sizes each."""
     R, sac = int(cfg["runs"]), cfg["sac"]
     hidden, depth = int(sac["hidden"]), int(sac["depth"])
@@ -113,11 +113,15 @@ _REMEDIES = {"expert": ("expert.n_trajectories", "expert.horizon"), "collector":
              "sac.batch_size": ("sac.batch_size",)}
 
 
-def check_cost(cfg: Any, world: World) -> dict[str, float]:
+def check_cost(cfg: Any, world: World, estimate_fn=None) -> dict[str, float]:
     """Refuse a run that cannot fit in memory, naming the key and the largest value that fits; returns the
-    estimate otherwise."""
-    sac = cfg.get("algorithm") == "sac"
-    estimate = estimate_memory_sac if sac else (lambda c: estimate_memory(c, world))
+    estimate otherwise. ``estimate_fn(cfg, world) -> {term: bytes}`` is the learner's estimate (its registry entry's
+    ``memory``; default: the tabular learners')."""
+    fn = estimate_fn or estimate_memory
+
+    def estimate(c):
+        return fn(c, world)
+
     terms, budget = estimate(cfg), float(memory_budget())
     if sum(terms.values()) <= budget:
         return terms

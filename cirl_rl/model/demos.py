@@ -16,7 +16,6 @@ file, both fingerprints and the fields that differ (the thesis left this check t
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +23,7 @@ import torch
 from tensordict import TensorDict
 
 from ..core.io import InputError, atomic_torch_save, torch_load
+from .demo_data import Demonstrations, DemoWorldMismatchError
 from .world import World, world_from_dict
 
 __all__ = ["DemoWorldMismatchError", "Demonstrations", "load_demonstrations", "save_demonstrations"]
@@ -31,25 +31,6 @@ __all__ = ["DemoWorldMismatchError", "Demonstrations", "load_demonstrations", "s
 FORMAT = "cirl_rl.demonstrations/1"
 #: the continuous demonstrations of :mod:`cirl_rl.continuous.expert` (refused here with a pointer to their loader)
 CONTINUOUS_FORMAT = "cirl_rl.continuous_demos/1"
-
-
-class DemoWorldMismatchError(InputError):
-    """Demonstrations recorded in one world were loaded against another."""
-
-
-@dataclass
-class Demonstrations:
-    """Loaded demonstrations. ``td`` is ``[N, T]`` in the TorchRL layout (``shared/GUIDE.md`` keys)."""
-
-    td: TensorDict
-    world: World
-    fingerprint: str
-    config: dict[str, Any] = field(default_factory=dict)
-    expert: dict[str, torch.Tensor] = field(default_factory=dict)
-
-    @property
-    def n_trajectories(self) -> int:
-        return int(self.td.batch_size[0])
 
 
 def save_demonstrations(path: str | Path, td: TensorDict, world: World, config: dict[str, Any] | None = None,

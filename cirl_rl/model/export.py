@@ -22,14 +22,13 @@ source world may hold 0 by design (state features without the constrained cells,
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ..core.io import atomic_write, atomic_write_json
 from .checkpoint import LoadedCheckpoint, load_checkpoint
-from ..core.io import atomic_write, atomic_write_json, check_output_dir
 
 __all__ = ["FORMAT", "export_reward", "load_reward_table", "reward_table"]
 
@@ -115,48 +114,3 @@ def load_reward_table(path: str | Path) -> dict[str, np.ndarray]:
         raise InputError(f"{path}: field 'reward' is missing; export it again with python -m cirl_rl.export")
     data["reward"] = np.asarray(data["reward"], dtype=np.float64)
     return data
-
-
-def _check(argv: list[str]) -> dict:
-    """The arguments, the output folder and the checkpoint's kind, before anything is written (``--check``)."""
-    from ..core.cli import parse_tool_args
-    from ..core.schema import ConfigError
-    from ..core.tool_schema import ExportConfig
-
-    a = parse_tool_args(argv, ExportConfig, tool="python -m cirl_rl.export", positional="checkpoint")
-    if a["checkpoint"] is None:
-        raise ConfigError("python -m cirl_rl.export: give the checkpoint: python -m cirl_rl.export "
-                          "<run>/checkpoint.pt [out=<folder>] [name=reward]")
-    if not a["name"].strip() or any(c in a["name"] for c in "/\\") or a["name"] in (".", ".."):
-        raise ConfigError(f"python -m cirl_rl.export: config key 'name' is a file stem, not a path; got "
-                          f"{a['name']!r}")
-    if a["out"] is not None:
-        check_output_dir(a["out"], "out")
-    load_checkpoint(a["checkpoint"])
-    folder = Path(a["out"]) if a["out"] is not None else Path(a["checkpoint"]).parent
-    held = [f"{a['name']}{ext}" for ext in (".npz", ".json") if (folder / f"{a['name']}{ext}").exists()]
-    if held and not a["overwrite"]:
-        raise ConfigError(f"python -m cirl_rl.export: {folder} already holds {', '.join(held)}; give another name= "
-                          f"or out=, or add overwrite=true to replace it")
-    return a
-
-
-def _main(argv: list[str]) -> tuple[Path, Path]:
-    a = _check(argv)
-    npz, js = export_reward(a["checkpoint"], a["out"], a["name"])
-    print(f"wrote {npz} and {js}")
-    return npz, js
-
-
-def main(argv: list[str] | None = None) -> tuple[Path, Path] | None:
-    """``python -m cirl_rl.export <checkpoint> [out=...] [name=...]`` (``--out``, ``--name`` as aliases), under the
-    one error boundary (:func:`cirl_rl.app.experiment.run_cli`): bad input exits 2 with one line."""
-    from ..app.experiment import run_cli
-
-    result: list = []
-    run_cli(lambda a: result.append(_main(a)), list(sys.argv[1:] if argv is None else argv), check=_check)
-    return result[0] if result else None
-
-
-if __name__ == "__main__":
-    main()

@@ -22,29 +22,33 @@ collector          ``collector.*``                         tabular or TorchRL ``
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import torch
 
+from ..core.averaging import IterateAverager
+from ..core.config import Config, ConfigError
+from ..core.contracts import LearnerState
+from ..core.dual import DUAL_CONSTRAINT_STEPS, DUAL_REWARD_STEPS
+from ..core.dual_wiring import wire_duals
+from ..core.options import check_dual_options, check_options, config_errors
+from ..core.parts import Parts
+from ..core.schema import list_valued, per_run_values
+from ..model.cmdp import TabularCMDP
+from ..model.estimation import empirical_occupancy
+from ..model.features import FEATURES, is_state_only, make_features
+from ..model.modules import ConstraintTerm, LinearReward, RewardRelabel
 from . import qcirl as _qcirl  # noqa: F401  (registers loss.q=iq_learn, iq_reward_head in CRITICS)
 from . import stock_critic as _stock_critic  # noqa: F401  (registers loss.q=dqn)
-from ..core.averaging import IterateAverager
-from ..model.cmdp import TabularCMDP
 from .collectors import collector_state, load_collector_state
-from ..core.config import Config, ConfigError
-from .critics import CRITICS, BuildContext, check_dual_options, check_options, config_errors
-from ..model.estimation import empirical_occupancy
+from .critics import CRITICS, BuildContext
 from .estimators import ExactOccupancy, PolicySystemCache, SampledOccupancy, _Projections
+from .evaluation import TabularEvaluationHook
 from .expert_data import ExpertBuffer, expert_target
-from ..model.features import FEATURES, make_features
-from ..model.modules import ConstraintTerm, LinearReward, RewardRelabel
 from .objectives import POLICY_STEPS, Q_STEPS, make_policy_step
-from ..core.dual import DUAL_CONSTRAINT_STEPS, DUAL_REWARD_STEPS, NoDualStep
-from ..core.parts import Parts, TablePolicyUpdate
-from .policy import TabularPolicy
-from ..core.schedule import StepSchedule
-from ..core.schema import list_valued, per_run_values
+from .policy import TablePolicyState, TablePolicyUpdate, TabularPolicy
 
 __all__ = ["Parts", "build", "check_config", "config_errors"]  # Parts: re-exported from cirl_rl.core.parts
 
@@ -57,10 +61,6 @@ def _known(key: str, name: str, registry) -> None:
 def check_config(cfg: Config, gamma: float | None = None) -> None:
     """Every config error that does not need the data (the schema checked types and ranges); with the
     world's ``gamma``, also the steps whose valid range depends on it."""
-    if cfg.algorithm == "sac":
-        from ..continuous.build import check_sac_config
-
-        return check_sac_config(cfg)
     _known("loss.q", cfg.loss.q, set(CRITICS) | set(Q_STEPS))
     _known("loss.policy", cfg.loss.policy, POLICY_STEPS)
     _known("reward.features", cfg.reward.features, FEATURES)
@@ -118,12 +118,8 @@ def _dtype(name: str) -> torch.dtype:
 
 
 def build(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
-    """The pieces of one learner for ``cmdp`` and its demonstrations ``[R, N, T]`` or ``[N, T]`` (continuous
-    ones for ``algorithm: sac``, whose pieces :func:`cirl_rl.continuous.build.build_sac` makes)."""
-    if cfg.algorithm == "sac":
-        from ..continuous.build import build_sac
-
-        return build_sac(cfg, cmdp, demos)
+    """The pieces of one tabular learner (GDA-, SGDA- or Q-CIRL, by ``loss.q``) for ``cmdp`` and its
+    demonstrations ``[R, N, T]`` or ``[N, T]``."""
     check_config(cfg, cmdp.gamma)
     R, S, A = int(cfg.runs), cmdp.n_states, cmdp.n_actions
     dt = _dtype(cfg.dtype)
@@ -182,17 +178,9 @@ def build(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
         estimator = SampledOccupancy(proj, S, A, gamma, int(cfg.collector.max_steps), explore_batch=explore, dtype=dt)
     else:        # eq. (2.2) through the model
         estimator = ExactOccupancy(proj, systems, cmdp.nu0.to(dt))
-    reward_step = NoDualStep() if reward is None or cfg.dual.reward == "none" else DUAL_REWARD_STEPS[cfg.dual.reward](
-        per_run_values(cfg.optim.eta_w, R), projection=cfg.projection.kind,
-        radius=per_run_values(cfg.projection.radius, R),
-        weight_decay=float(cfg.optim.weight_decay_w), **_reward_step_options(cfg, reward, target_mu, dt))
-    with config_errors("dual.constraint"):
-        constraint_step = DUAL_CONSTRAINT_STEPS[cfg.dual.constraint](per_run_values(cfg.optim.eta_xi, R),
-                                                                     **dict(cfg.dual.constraint_kwargs))
-    schedule = StepSchedule.from_config(cfg.optim, R)
-    # floats, or [R] float64 arrays for the keys given one value per run (the schedule scales either)
-    base_eta = {k: per_run_values(cfg.optim[k], R) for k in ("eta_w", "eta_xi", "eta_pi", "eta_q", "eta_qc")}
-    owners: dict[str, Callable[[float], None]] = {"eta_w": reward_step.set_eta, "eta_xi": constraint_step.set_eta}
+    duals = wire_duals(cfg, R, learns_w=reward is not None,
+                       reward_options=lambda: _reward_step_options(cfg, reward, target_mu, dt))
+    schedule, owners = duals.schedule, duals.owners
     if hasattr(policy_step, "set_eta"):
         owners["eta_pi"] = policy_step.set_eta
     for name in critic.etas:
@@ -206,12 +194,24 @@ def build(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
     needs_samples = sampled or critic.needs_samples
     collector = _collector(cfg, cmdp, policy, R, explore) if needs_samples else None
     relabel = RewardRelabel(shaped_reward, gamma) if cfg.collector.write_reward else None
-    return Parts(reward=reward, constraint=constraint, policy=policy, critic=critic, policy_step=policy_step,
-                 policy_update=TablePolicyUpdate(policy_step),
-                 estimator=estimator, reward_step=reward_step, constraint_step=constraint_step, averager=averager,
-                 schedule=schedule, base_eta=base_eta, eta_owners=owners, collector=collector, expert=expert,
-                 expert_mu_hat=expert_mu_hat, expert_target_mu=target_mu, phi_E=phi_E, budget=cmdp.budget.to(dt),
-                 relabel=relabel, save_collector=collector_state, load_collector=load_collector_state, extras={"action_rng": action_rng, "shaped_reward": shaped_reward})
+    state_only = is_state_only(cfg.reward.features) if reward is not None else bool(getattr(critic, "state_only", False))
+    return Parts(reward=reward, constraint=constraint, policy=policy, critic=critic,
+                 policy_update=TablePolicyUpdate(policy_step), policy_state=TablePolicyState(),
+                 estimator=estimator, reward_step=duals.reward_step, constraint_step=duals.constraint_step,
+                 averager=averager, schedule=schedule, base_eta=duals.base_eta, eta_owners=owners, collector=collector,
+                 expert=expert, expert_mu_hat=expert_mu_hat, expert_target_mu=target_mu, phi_E=phi_E,
+                 budget=cmdp.budget.to(dt), evaluation=TabularEvaluationHook, state_only=state_only, relabel=relabel,
+                 save_collector=collector_state, load_collector=load_collector_state,
+                 state=TabularState(action_rng=action_rng, shaped_reward=shaped_reward))
+
+
+@dataclass
+class TabularState(LearnerState):
+    """A tabular learner's own state: the policy's action generator and the Lagrangian reward ``r = Phi w - Psi xi``
+    (eq. (2.3)) that the critic and the relabelling read."""
+
+    action_rng: torch.Generator
+    shaped_reward: Callable[[], torch.Tensor]
 
 
 def _collector(cfg: Config, cmdp: TabularCMDP, policy: TabularPolicy, R: int, explore: int):

@@ -17,51 +17,24 @@ from __future__ import annotations
 
 import inspect
 from collections.abc import Callable
-from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import torch
 
+from ..core.config import Config
+from ..core.contracts import Critic
+from ..core.options import check_options, config_errors
+from ..core.schema import per_run_values
 from ..model.cmdp import TabularCMDP
-from ..core.config import Config, ConfigError
-from .estimators import PolicySystemCache
 from ..model.modules import ConstraintTerm, LinearReward, TabularSoftQ
+from .estimators import PolicySystemCache
 from .objectives import Q_STEPS
 from .policy import TabularPolicy
-from ..core.schema import per_run_values
 
 __all__ = ["CRITICS", "BuildContext", "Critic", "CriticSpec", "ExactCritic", "TDCritic", "TableCritic", "check_options",
            "config_errors", "make_qvalue"]
-
-
-class Critic:
-    """The critic contract (see the module docstring). ``needs_samples``: reads the policy batch;
-    ``needs_expert_batch``: reads expert transitions; ``needs_autograd``: its update backpropagates."""
-
-    needs_samples = True
-    needs_expert_batch = False
-    needs_autograd = False
-    etas: tuple[str, ...] = ()
-
-    def update(self, batch, expert) -> dict[str, Any]:  # pragma: no cover - interface
-        raise NotImplementedError
-
-    def policy_q(self) -> torch.Tensor:  # pragma: no cover - interface
-        raise NotImplementedError
-
-    def set_eta(self, name: str, value: float) -> None:
-        raise KeyError(name)
-
-    def diagnostics(self, batch, expert) -> dict[str, torch.Tensor]:
-        """Scalars of the losses on the latest batch, for TensorBoard (after the update)."""
-        return {}
-
-    def state_dict(self) -> dict[str, torch.Tensor]:
-        return {}
-
-    def load_state_dict(self, st: dict[str, torch.Tensor]) -> None: ...
 
 
 class TableCritic(Critic):
@@ -162,83 +135,6 @@ class ExactCritic(TableCritic):
 
 
 # ----------------------------------------------------------------------------- the registry
-@contextmanager
-def config_errors(key: str, by_word: dict[str, str] | None = None):
-    """Re-raise a ``ValueError`` of a piece the config builds as a :class:`ConfigError` naming ``key``
-    (or ``by_word[w]`` when the message mentions ``w``)."""
-    try:
-        yield
-    except ConfigError:
-        raise
-    except (ValueError, TypeError) as e:
-        msg = str(e)
-        key = next((k for w, k in (by_word or {}).items() if w in msg), key)
-        raise ConfigError(msg if msg.startswith(key) or f"'{key}'" in msg else f"config key '{key}': {msg}") from None
-
-
-def check_options(key: str, cls, kwargs: dict, skip: int = 0) -> None:
-    """The options of ``key`` must be keyword arguments of ``cls`` (past its first ``skip`` positionals)."""
-    import difflib
-
-    params = dict(list(inspect.signature(cls).parameters.items())[skip:])
-    if any(p.kind is p.VAR_KEYWORD for p in params.values()):
-        return
-    for k in kwargs:
-        if k not in params:
-            close = difflib.get_close_matches(k, list(params), n=1)
-            hint = f"; did you mean '{key}.{close[0]}'?" if close else ""
-            raise ConfigError(f"config key '{key}.{k}': {cls.__name__} has no option {k!r}{hint} "
-                              f"Options: {sorted(params)}")
-        _check_option_type(f"{key}.{k}", params[k], kwargs[k])
-
-
-def _check_option_type(key: str, param: inspect.Parameter, v) -> None:
-    """A piece's option has the type of its constructor's default (or annotation): true/false for a flag, a
-    finite number for a float, a whole number for an int, a name for a string. ``None`` where the default is."""
-    import math
-
-    ann = param.annotation if isinstance(param.annotation, str) else getattr(param.annotation, "__name__", "")
-    d = param.default
-    optional = d is None or "None" in ann
-    if v is None:
-        if optional:
-            return
-        raise ConfigError(f"config key '{key}' needs a value (null is not allowed here)")
-    kind = ("bool" if isinstance(d, bool) or ann.startswith("bool") else
-            "int" if (isinstance(d, int) and not isinstance(d, bool)) or ann.startswith("int") else
-            "float" if isinstance(d, float) or ann.startswith("float") else
-            "str" if isinstance(d, str) or ann.startswith("str") else None)
-    if kind == "bool" and not isinstance(v, bool):
-        raise ConfigError(f"config key '{key}' expects true/false, got {v!r}")
-    if kind in ("int", "float"):
-        if isinstance(v, (list, tuple)) and "list" not in ann and "Sequence" not in ann and "Tensor" not in ann:
-            raise ConfigError(f"config key '{key}' expects a number, got {v!r}")
-        if not isinstance(v, (list, tuple)):
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise ConfigError(f"config key '{key}' expects a number, got {v!r}")
-            if not math.isfinite(v):
-                raise ConfigError(f"config key '{key}' must be a finite number, got {v!r}")
-            if kind == "int" and not float(v).is_integer():
-                raise ConfigError(f"config key '{key}' expects a whole number, got {v!r}")
-    if kind == "str" and not isinstance(v, str):
-        raise ConfigError(f"config key '{key}' expects a name, got {v!r}")
-
-
-def check_dual_options(cfg) -> None:
-    """``dual.reward_kwargs`` and ``dual.constraint_kwargs`` name options their steps take ("did you mean"), with
-    values the steps accept: one ConfigError naming the key, before any data is built (every builder calls it)."""
-    from ..core.dual import DUAL_CONSTRAINT_STEPS, DUAL_REWARD_STEPS
-
-    d = cfg.dual
-    for key, reg, name, kw in (("dual.reward_kwargs", DUAL_REWARD_STEPS, d.reward, d.reward_kwargs),
-                               ("dual.constraint_kwargs", DUAL_CONSTRAINT_STEPS, d.constraint, d.constraint_kwargs)):
-        if not kw or name not in reg:
-            continue
-        check_options(key, reg[name], dict(kw), skip=1)
-        with config_errors(key):
-            reg[name](1.0, **dict(kw))
-
-
 @dataclass
 class BuildContext:
     """What a critic builder gets: the config, the CMDP, sizes, dtype and the pieces built before it."""

@@ -15,24 +15,15 @@ and costs (``docs/extending.md``); the dual steps do not change.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 import torch
 
+from ..core.contracts import Expectations
 from ..model import exact
 from ..model.estimation import empirical_occupancy
 
 __all__ = ["ESTIMATORS", "ExactOccupancy", "Expectations", "PolicySystemCache", "SampledOccupancy"]
-
-
-@dataclass
-class Expectations:
-    """Normalised discounted expectations of the current policy: ``phi[R, D]``, ``c[R, K]``, ``mu[R, S, A]``."""
-
-    phi: torch.Tensor | None
-    c: torch.Tensor
-    mu: torch.Tensor | None = None
 
 
 class _Projections:

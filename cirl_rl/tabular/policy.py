@@ -29,7 +29,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import InteractionType, TensorDictModuleBase
 from tensordict.nn.probabilistic import interaction_type
 
-__all__ = ["TabularPolicy"]
+__all__ = ["TablePolicyState", "TablePolicyUpdate", "TabularPolicy"]
 
 _GREEDY_TYPES = (InteractionType.MODE, InteractionType.DETERMINISTIC, InteractionType.MEAN,
                  InteractionType.MEDIAN)
@@ -226,3 +226,32 @@ class TabularPolicy(TensorDictModuleBase):
                 f"deterministic={self.deterministic}"
                 + (f", explore_eps={np.round(self.explore_eps, 6).tolist()}, explore_envs={self.explore_envs}"
                    if np.any(self.explore_eps) else ""))
+
+
+class TablePolicyUpdate:
+    """The tabular policy update: ``log pi <- step(log pi, critic.policy_q())``, NPG (eq. (2.10), (2.20)) or
+    soft policy iteration (eq. (2.5), (2.24)) on the critic's soft Q, in place. ``step`` is the policy step of
+    ``loss.policy`` (its ``set_eta`` is the schedule's entry point for ``eta_pi``)."""
+
+    def __init__(self, step):
+        self.step = step
+
+    def __call__(self, policy, critic) -> dict:
+        log_pi = policy.log_probs
+        log_pi.copy_(self.step(log_pi, critic.policy_q()))
+        return {}
+
+
+class TablePolicyState:
+    """A tabular policy in a checkpoint (``kind: "table"``): ``policy_log_probs[R, S, A]``, the critic's ``Q`` and
+    the averaged ``policy_avg_probs``, where :func:`cirl_rl.model.checkpoint.load_checkpoint` and the robot read them."""
+
+    kind = "table"
+
+    def save(self, policy, critic, averager) -> dict:
+        return {"Q": critic.policy_q().clone(), "policy_log_probs": policy.log_probs.detach().clone(),
+                "policy_avg_probs": averager.avg["policy"].clone()}
+
+    def load(self, policy, st: dict) -> None:
+        policy.log_probs.copy_(st["policy_log_probs"])
+

@@ -25,8 +25,8 @@ import torch
 from tensordict import TensorDict
 
 from ..core.config import Config, ConfigError
-from .critics import CRITICS, BuildContext, Critic, CriticSpec, check_options, config_errors, make_qvalue
 from ..model.modules import ConstraintTerm, TabularCostQ
+from .critics import CRITICS, BuildContext, Critic, CriticSpec, check_options, config_errors, make_qvalue
 from .objectives._discount import numpy_view
 from .objectives.constraint_q import ConstraintQLoss
 from .objectives.iq_learn import IQLearnLoss, recovered_reward

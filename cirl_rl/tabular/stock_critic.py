@@ -16,8 +16,8 @@ import torch
 from tensordict.nn import TensorDictModule
 
 from ..core.config import Config, ConfigError
-from .critics import CRITICS, BuildContext, CriticSpec, TableCritic, make_qvalue
 from ..model.modules import TabularSoftQ
+from .critics import CRITICS, BuildContext, CriticSpec, TableCritic, make_qvalue
 
 __all__ = ["StockLossCritic", "TableActionValues"]
 

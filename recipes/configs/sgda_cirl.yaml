@@ -4,6 +4,7 @@
 # A named variant replaces several keys at once: config=sgda_cirl_table_b1
 config_name: sgda_cirl
 algorithm: sgda              # sgda: model-free (Algorithm 2) | gda: model-based (Algorithm 1)
+plugins: []                  # modules or .py files that register learners and pieces (docs/extending.md)
 world: envs/gridworld_6x6.json
 runs: 10                     # independent runs trained together as one set of tensors
 seed: 0
