@@ -71,6 +71,11 @@ Speed: ``_step`` is ~40 small tensor ops on the flattened batch with every table
 completion) is skipped because ``_step`` already emits every key in its final shape and dtype
 (``check_env_specs`` pins that). ``bench/bench_unicycle.py`` measures it.
 
+Modules: the env here; its settings (:class:`UnicycleParams`, :func:`resolved_gamma`, :func:`cell_time`,
+:func:`continuous_budget`, the Jetbot constants) in :mod:`cirl_rl.continuous.unicycle_params`; the room's tables
+and the wall test (:class:`UnicycleGeometry`, ``WALL_MARGIN``) in :mod:`cirl_rl.continuous.unicycle_geometry`.
+All are importable from here.
+
 Examples:
     >>> from cirl_rl.model.world import load_world
     >>> from torchrl.envs.utils import check_env_specs
@@ -84,12 +89,9 @@ Examples:
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -97,146 +99,25 @@ from torchrl.data.tensor_specs import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs.common import EnvBase
 
 from ..model.world import World, load_world
+from .unicycle_geometry import WALL_MARGIN, UnicycleGeometry
+from .unicycle_params import (  # noqa: F401  (importable from here as before)
+    _JETBOT_SPEED_PER_INPUT,
+    JETBOT_V_MAX,
+    JETBOT_WHEEL_BASE,
+    UnicycleParams,
+    _fail,
+    _is_num,
+    cell_time,
+    continuous_budget,
+    resolved_gamma,
+)
 
 __all__ = [
     "JETBOT_V_MAX", "JETBOT_WHEEL_BASE", "WALL_MARGIN", "UnicycleEnv", "UnicycleGeometry", "UnicycleParams",
     "cell_time", "continuous_budget", "observation_from_pose", "resolved_gamma",
 ]
 
-#: Jetbot wheel base, metres (``robot/cirl_rl_robot/controller.py``, ``RobotParams.wheel_base``;
-#: ``shared/data/sycamore_lab_maze.json``, ``wheel_base_m``).
-JETBOT_WHEEL_BASE: float = 0.1016
-#: Rim speed (m/s) of a Jetbot wheel per unit normalised input: ``RobotParams().speed_per_input`` of
-#: ``robot/cirl_rl_robot/controller.py`` (pi * wheel diameter 0.060325 m * the lab's identified mean
-#: gain 6.452 rev/s), copied here so that the library does not import the robot package.
-_JETBOT_SPEED_PER_INPUT = 1.2228527037244066
-#: Jetbot top wheel speed, m/s: the wheel input limit 0.6 (``RobotParams.input_limit``, and
-#: ``wheel_input_limit`` in ``shared/data/sycamore_lab_maze.json``) times the rim speed per input.
-JETBOT_V_MAX: float = 0.6 * _JETBOT_SPEED_PER_INPUT
-
-#: conservative margin (metres) of the wall test: see the module docstring
-WALL_MARGIN: float = 1e-4
-
 _TWO_PI = 2.0 * math.pi
-
-
-def _fail(field: str, msg: str) -> ValueError:
-    return ValueError(f"UnicycleParams.{field}: {msg}")
-
-
-def _is_num(x: Any) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
-
-
-@dataclass(frozen=True)
-class UnicycleParams:
-    """Physics, noise and episode settings of :class:`UnicycleEnv` (validated on construction).
-
-    Attributes:
-        dt: seconds per step (the lab controller's 10 Hz).
-        v_max: bound on ``|v|`` and on each wheel's rim speed, m/s.
-        omega_max: bound on ``|omega|``, rad/s (below the wheel limit ``2 v_max / wheel_base``).
-        wheel_base: distance between the wheels, metres.
-        noise_rel: relative actuation noise: ``v' = v (1 + noise_rel e1) + noise_abs e2``.
-        noise_abs: absolute actuation noise (m/s for ``v``, rad/s for ``omega``).
-        max_steps: episodes are truncated when ``step_count`` reaches it.
-        gamma: per-step discount; None: ``world.gamma ** (dt * v_max / gridsize)``.
-        solid: constraint ids whose obstacle segments (``world.spec['obstacles'][id]``, metres)
-            are also walls that block motion.
-        start_jitter: the start position is the start cell's centre plus
-            ``uniform(-start_jitter, start_jitter) * gridsize`` per axis (``0 <= start_jitter < 0.5``,
-            so it stays inside the start cell).
-        action_repeat: ``k``: one env step holds the action for ``k`` physics steps of ``dt`` (the policy
-            decides every ``k dt`` seconds; the dynamics, walls and exits still step ``dt``). The step's
-            cost and reward are the discounted sums over its physics steps, ``sum_j gamma_dt^j c_j``, the
-            env's ``gamma`` is ``gamma_dt ** k`` per env step, and ``max_steps`` counts env steps. 1: off.
-    """
-
-    dt: float = 0.1
-    v_max: float = JETBOT_V_MAX
-    omega_max: float = 3.0
-    wheel_base: float = JETBOT_WHEEL_BASE
-    noise_rel: float = 0.05
-    noise_abs: float = 0.005
-    max_steps: int = 400
-    gamma: float | None = None
-    solid: tuple[str, ...] = ()
-    start_jitter: float = 0.0
-    action_repeat: int = 1
-
-    def __post_init__(self):
-        if isinstance(self.solid, (list, tuple)):
-            object.__setattr__(self, "solid", tuple(self.solid))
-        self.validate()
-
-    def validate(self) -> None:
-        """Raise a ValueError naming the first bad field and the fix."""
-        for f, unit in (("dt", "seconds, e.g. 0.1"), ("v_max", "m/s, e.g. 0.732"),
-                        ("omega_max", "rad/s, e.g. 3.0"), ("wheel_base", "metres, e.g. 0.1016")):
-            x = getattr(self, f)
-            if not _is_num(x) or x <= 0:
-                raise _fail(f, f"must be a positive finite number of {unit}; got {x!r}")
-        for f in ("noise_rel", "noise_abs"):
-            x = getattr(self, f)
-            if not _is_num(x) or x < 0:
-                raise _fail(f, f"must be a finite number >= 0 (0 turns this noise off); got {x!r}")
-        if isinstance(self.max_steps, bool) or not isinstance(self.max_steps, int) or self.max_steps < 1:
-            raise _fail("max_steps", f"must be a positive integer number of steps, e.g. 400; got {self.max_steps!r}")
-        if self.gamma is not None and (not _is_num(self.gamma) or not 0 < self.gamma < 1):
-            raise _fail("gamma", f"must be None (derived from the world) or a number in (0, 1); got {self.gamma!r}")
-        if not isinstance(self.solid, tuple) or not all(isinstance(s, str) for s in self.solid):
-            raise _fail("solid", f"must be a tuple of constraint ids (strings), e.g. ('walls',); got {self.solid!r}")
-        if isinstance(self.action_repeat, bool) or not isinstance(self.action_repeat, int) or self.action_repeat < 1:
-            raise _fail("action_repeat", f"must be a positive integer (physics steps per env step, 1: off); "
-                        f"got {self.action_repeat!r}")
-        if not _is_num(self.start_jitter) or not 0 <= self.start_jitter < 0.5:
-            raise _fail("start_jitter", f"must be a number in [0, 0.5) (a fraction of gridsize, so the start stays "
-                        f"in its cell); got {self.start_jitter!r}")
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-able dict (``solid`` as a list); :meth:`from_dict` reads it back."""
-        d = dataclasses.asdict(self)
-        d["solid"] = list(self.solid)
-        return d
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> UnicycleParams:
-        """Build from a dict of fields (missing ones take the defaults).
-
-        Raises:
-            ValueError: naming an unknown key, or the first bad field.
-        """
-        if not isinstance(d, dict):
-            raise ValueError(f"UnicycleParams.from_dict: expected a dict of fields, got {type(d).__name__}")
-        names = [f.name for f in dataclasses.fields(cls)]
-        for k in d:
-            if k not in names:
-                raise ValueError(f"UnicycleParams.from_dict: unknown key {k!r}; the fields are {names}")
-        return cls(**d)
-
-
-def resolved_gamma(world: World, params: UnicycleParams) -> float:
-    """Discount per physics step ``dt``: ``params.gamma``, or ``world.gamma ** (dt * v_max / gridsize)`` (the env's
-    own ``gamma``, per env step, is this to the power ``action_repeat``)."""
-    if params.gamma is not None:
-        return float(params.gamma)
-    return float(world.gamma ** (params.dt * params.v_max / world.gridsize))
-
-
-def cell_time(world: World, params: UnicycleParams) -> float:
-    """``tau = gridsize / v_max``: seconds to cross one cell at top speed."""
-    return float(world.gridsize / params.v_max)
-
-
-def continuous_budget(world: World, params: UnicycleParams) -> torch.Tensor:
-    """``[K]`` float64 thresholds ``b_k * tau`` in ``world.constraint_ids`` order.
-
-    ``world.b[k]`` bounds the expected discounted number of cell-steps spent in region ``k``;
-    one cell-step is ``tau`` (:func:`cell_time`) seconds at top speed, so the continuous bound on
-    ``E[sum_t gamma^t constraint_cost_t]`` (discounted seconds in the region) is ``b_k * tau``.
-    """
-    tau = cell_time(world, params)
-    return torch.tensor([world.b[k] * tau for k in world.constraint_ids], dtype=torch.float64)
 
 
 def observation_from_pose(pose: torch.Tensor) -> torch.Tensor:
@@ -244,133 +125,6 @@ def observation_from_pose(pose: torch.Tensor) -> torch.Tensor:
     pose = pose.to(torch.float32)
     th = pose[..., 2:3]
     return torch.cat([pose[..., :2], torch.cos(th), torch.sin(th)], dim=-1)
-
-
-class UnicycleGeometry:
-    """The precomputed tables of a world's room (all tensors on one device).
-
-    Attributes:
-        lo, hi: ``[2]`` float32 corners of the room (the grid's outer cell edges), metres.
-        segments: ``[W, 2, 2]`` float32 solid wall segments (``W`` may be 0).
-        region: ``[S, K]`` float32, 1 where cell ``s`` is in constraint ``k``.
-        exit_mask: ``[S]`` bool; exit_reward: ``[S]`` float32 (0 off the exits).
-        start_probs: ``[S]`` float64 ``world.nu0()``.
-        centres: ``[S, 2]`` float32 cell centres, metres.
-        shape: ``(nx, ny)``; gridsize: metres; origin: ``[2]`` float64 centre of cell ``(0, 0)``.
-    """
-
-    def __init__(self, *, lo, hi, segments, region, exit_mask, exit_reward, start_probs, centres,
-                 shape, gridsize, origin):
-        self.lo, self.hi, self.segments, self.region = lo, hi, segments, region
-        self.exit_mask, self.exit_reward, self.start_probs, self.centres = exit_mask, exit_reward, start_probs, centres
-        self.shape, self.gridsize, self.origin = shape, gridsize, origin
-        dev = lo.device
-        # wall test table (see blocked): for the features X = [p0 + p1, p1 - p0, cross, 1] of a chord,
-        # X @ wall_table = [a + b, b - a, c + d, c - d] for each wall, where a, b are the signed distances
-        # of p0, p1 to the wall's line and c, d those of the wall's ends to the chord's line (times |p1 - p0|)
-        seg = segments.to(torch.float64)
-        W = seg.shape[0]
-        d = seg[:, 1] - seg[:, 0]
-        length = d.norm(dim=-1, keepdim=True)
-        u = torch.where(length > 0, d / length.clamp_min(1e-300),
-                        torch.tensor([1.0, 0.0], dtype=torch.float64, device=dev))  # a point wall: any direction
-        n = torch.stack([-u[:, 1], u[:, 0]], dim=-1)  # [W, 2] unit normals
-        off = (n * seg[:, 0]).sum(-1)                 # [W]: distance of p to wall line = n . p - off
-
-        def rot(w):  # perp(m) . w = m . rot(w), perp(m) = (-m_y, m_x)
-            return torch.stack([w[:, 1], -w[:, 0]], dim=-1)
-
-        tab = torch.zeros(6, 4 * W, dtype=torch.float64, device=dev)
-        tab[0:2, :W] = n.T                                   # a + b = n . (p0 + p1) - 2 off
-        tab[5, :W] = -2.0 * off
-        tab[2:4, W:2 * W] = n.T                              # b - a = n . (p1 - p0)
-        tab[2:4, 2 * W:3 * W] = rot(seg[:, 0] + seg[:, 1]).T  # c + d = m . rot(w0 + w1) - 2 perp(m) . p0
-        tab[4, 2 * W:3 * W] = -2.0
-        tab[2:4, 3 * W:] = rot(seg[:, 0] - seg[:, 1]).T       # c - d = m . rot(w0 - w1)
-        self._wall_table = tab.T.to(torch.float32).contiguous()  # [4W, 6]
-        self._n_walls = W
-        self._work: torch.Tensor | None = None  # [4W, N] scratch of blocked (no per-step allocation)
-
-    @classmethod
-    def from_world(cls, world: World, params: UnicycleParams, device: torch.device | str = "cpu") -> UnicycleGeometry:
-        """Build the tables of ``world`` with the walls of ``params.solid``.
-
-        Raises:
-            ValueError: if a ``solid`` id names no constraint of the world.
-        """
-        ids = world.constraint_ids
-        obstacles = world.spec.get("obstacles", {})
-        segs = []
-        for sid in params.solid:
-            if sid not in obstacles:
-                raise _fail("solid", f"{sid!r} is not a constraint id of world {world.source}; its ids are "
-                            f"{list(ids)}")
-            segs.extend(obstacles[sid])
-        x0, x1, y0, y1 = world.bounds
-        f32 = dict(dtype=torch.float32, device=device)
-        masks = world.constraint_masks()
-        exit_mask = world.exit_mask()
-        exit_reward = torch.zeros(world.n_states, **f32)
-        for c, r in zip(world.exits, world.exit_rewards):
-            exit_reward[world.state_index(*c)] = float(r)
-        return cls(
-            lo=torch.tensor([x0, y0], **f32), hi=torch.tensor([x1, y1], **f32),
-            segments=torch.tensor(segs, **f32).reshape(-1, 2, 2),
-            region=torch.as_tensor(masks, **f32).reshape(world.n_states, len(ids)),
-            exit_mask=torch.as_tensor(exit_mask, device=device),
-            exit_reward=exit_reward,
-            start_probs=torch.as_tensor(world.nu0(), dtype=torch.float64, device=device),
-            centres=torch.as_tensor(world.state_positions(), **f32),
-            shape=tuple(world.shape), gridsize=float(world.gridsize),
-            origin=torch.tensor(world.origin, dtype=torch.float64, device=device),
-        )
-
-    @property
-    def device(self) -> torch.device:
-        return self.lo.device
-
-    def cell_index(self, xy: torch.Tensor) -> torch.Tensor:
-        """``[..., 2]`` metres -> ``[...]`` int64 state index of the cell holding each point.
-
-        Computed in float64 as :meth:`World.metres_to_cell` does (``floor((x - origin) / gridsize
-        + 0.5)``), then clamped into the grid.
-        """
-        ij = torch.floor((xy.to(torch.float64) - self.origin) / self.gridsize + 0.5).long()
-        i = ij[..., 0].clamp(0, self.shape[0] - 1)
-        j = ij[..., 1].clamp(0, self.shape[1] - 1)
-        return i * self.shape[1] + j
-
-    def blocked(self, p0: torch.Tensor, p1: torch.Tensor) -> torch.Tensor:
-        """``[N]`` bool: the chord ``p0 -> p1`` (``[N, 2]``) touches a wall or ends outside the room.
-
-        Two segments touch iff each one's end points are not strictly on one side of the other's
-        line; "strictly" means by more than ``WALL_MARGIN`` (``|a + b| <= |a - b| + 2 margin``
-        for the two signed distances ``a, b``).
-        """
-        out = ((p1 < self.lo) | (p1 > self.hi)).any(-1)
-        W = self._n_walls
-        if W == 0:
-            return out
-        m = WALL_MARGIN
-        p0, p1 = p0.to(self._wall_table.dtype), p1.to(self._wall_table.dtype)
-        mv = p1 - p0
-        cross = p1[:, 0:1] * p0[:, 1:2] - p0[:, 0:1] * p1[:, 1:2]  # perp(p1 - p0) . p0
-        x = torch.cat([p0 + p1, mv, cross, torch.ones_like(cross)], dim=-1)  # [N, 6]
-        # walls along dim 0, the batch contiguous along dim 1: the reduction over walls is then
-        # elementwise, and the scratch buffer is reused (reductions over a short last dim and
-        # fresh [N, 4W] temporaries cost more than the arithmetic)
-        N = x.shape[0]
-        y = self._work
-        if y is None or y.shape[1] != N or y.dtype != x.dtype:
-            y = self._work = torch.empty(4 * W, N, dtype=x.dtype, device=x.device)
-        torch.matmul(self._wall_table, x.T, out=y)
-        y.abs_()
-        y4 = y.view(4, W, N)  # |a + b|, |a - b|, |c + d|, |c - d|
-        tol = torch.linalg.vector_norm(mv, dim=-1).mul_(2 * m)
-        e1 = y4[0].sub_(y4[1]).sub_(2 * m)  # <= 0: p0, p1 not strictly on one side of the wall's line
-        e2 = y4[2].sub_(y4[3]).sub_(tol)    # <= 0: the wall's ends not strictly on one side of the chord's
-        hit = torch.maximum(e1, e2, out=e1).amin(0) <= 0
-        return out | hit
 
 
 class UnicycleEnv(EnvBase):

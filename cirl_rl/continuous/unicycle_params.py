@@ -1,0 +1,148 @@
+"""The settings of :class:`~cirl_rl.continuous.unicycle.UnicycleEnv`: the Jetbot's constants, the validated
+:class:`UnicycleParams` (physics, noise, episode), and what follows from them and a world: the per-step discount,
+the time to cross a cell and the continuous constraint thresholds ``b_k * tau`` (the tabular ``b`` of eq. (2.1)
+in seconds of discounted time).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+
+from ..model.world import World
+
+__all__ = ["JETBOT_V_MAX", "JETBOT_WHEEL_BASE", "UnicycleParams", "cell_time", "continuous_budget", "resolved_gamma"]
+
+#: Jetbot wheel base, metres (``robot/cirl_rl_robot/controller.py``, ``RobotParams.wheel_base``;
+#: ``shared/data/sycamore_lab_maze.json``, ``wheel_base_m``).
+JETBOT_WHEEL_BASE: float = 0.1016
+#: Rim speed (m/s) of a Jetbot wheel per unit normalised input: ``RobotParams().speed_per_input`` of
+#: ``robot/cirl_rl_robot/controller.py`` (pi * wheel diameter 0.060325 m * the lab's identified mean
+#: gain 6.452 rev/s), copied here so that the library does not import the robot package.
+_JETBOT_SPEED_PER_INPUT = 1.2228527037244066
+#: Jetbot top wheel speed, m/s: the wheel input limit 0.6 (``RobotParams.input_limit``, and
+#: ``wheel_input_limit`` in ``shared/data/sycamore_lab_maze.json``) times the rim speed per input.
+JETBOT_V_MAX: float = 0.6 * _JETBOT_SPEED_PER_INPUT
+
+
+def _fail(field: str, msg: str) -> ValueError:
+    return ValueError(f"UnicycleParams.{field}: {msg}")
+
+
+def _is_num(x: Any) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+@dataclass(frozen=True)
+class UnicycleParams:
+    """Physics, noise and episode settings of :class:`~cirl_rl.continuous.unicycle.UnicycleEnv` (validated on construction).
+
+    Attributes:
+        dt: seconds per step (the lab controller's 10 Hz).
+        v_max: bound on ``|v|`` and on each wheel's rim speed, m/s.
+        omega_max: bound on ``|omega|``, rad/s (below the wheel limit ``2 v_max / wheel_base``).
+        wheel_base: distance between the wheels, metres.
+        noise_rel: relative actuation noise: ``v' = v (1 + noise_rel e1) + noise_abs e2``.
+        noise_abs: absolute actuation noise (m/s for ``v``, rad/s for ``omega``).
+        max_steps: episodes are truncated when ``step_count`` reaches it.
+        gamma: per-step discount; None: ``world.gamma ** (dt * v_max / gridsize)``.
+        solid: constraint ids whose obstacle segments (``world.spec['obstacles'][id]``, metres)
+            are also walls that block motion.
+        start_jitter: the start position is the start cell's centre plus
+            ``uniform(-start_jitter, start_jitter) * gridsize`` per axis (``0 <= start_jitter < 0.5``,
+            so it stays inside the start cell).
+        action_repeat: ``k``: one env step holds the action for ``k`` physics steps of ``dt`` (the policy
+            decides every ``k dt`` seconds; the dynamics, walls and exits still step ``dt``). The step's
+            cost and reward are the discounted sums over its physics steps, ``sum_j gamma_dt^j c_j``, the
+            env's ``gamma`` is ``gamma_dt ** k`` per env step, and ``max_steps`` counts env steps. 1: off.
+    """
+
+    dt: float = 0.1
+    v_max: float = JETBOT_V_MAX
+    omega_max: float = 3.0
+    wheel_base: float = JETBOT_WHEEL_BASE
+    noise_rel: float = 0.05
+    noise_abs: float = 0.005
+    max_steps: int = 400
+    gamma: float | None = None
+    solid: tuple[str, ...] = ()
+    start_jitter: float = 0.0
+    action_repeat: int = 1
+
+    def __post_init__(self):
+        if isinstance(self.solid, (list, tuple)):
+            object.__setattr__(self, "solid", tuple(self.solid))
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise a ValueError naming the first bad field and the fix."""
+        for f, unit in (("dt", "seconds, e.g. 0.1"), ("v_max", "m/s, e.g. 0.732"),
+                        ("omega_max", "rad/s, e.g. 3.0"), ("wheel_base", "metres, e.g. 0.1016")):
+            x = getattr(self, f)
+            if not _is_num(x) or x <= 0:
+                raise _fail(f, f"must be a positive finite number of {unit}; got {x!r}")
+        for f in ("noise_rel", "noise_abs"):
+            x = getattr(self, f)
+            if not _is_num(x) or x < 0:
+                raise _fail(f, f"must be a finite number >= 0 (0 turns this noise off); got {x!r}")
+        if isinstance(self.max_steps, bool) or not isinstance(self.max_steps, int) or self.max_steps < 1:
+            raise _fail("max_steps", f"must be a positive integer number of steps, e.g. 400; got {self.max_steps!r}")
+        if self.gamma is not None and (not _is_num(self.gamma) or not 0 < self.gamma < 1):
+            raise _fail("gamma", f"must be None (derived from the world) or a number in (0, 1); got {self.gamma!r}")
+        if not isinstance(self.solid, tuple) or not all(isinstance(s, str) for s in self.solid):
+            raise _fail("solid", f"must be a tuple of constraint ids (strings), e.g. ('walls',); got {self.solid!r}")
+        if isinstance(self.action_repeat, bool) or not isinstance(self.action_repeat, int) or self.action_repeat < 1:
+            raise _fail("action_repeat", f"must be a positive integer (physics steps per env step, 1: off); "
+                        f"got {self.action_repeat!r}")
+        if not _is_num(self.start_jitter) or not 0 <= self.start_jitter < 0.5:
+            raise _fail("start_jitter", f"must be a number in [0, 0.5) (a fraction of gridsize, so the start stays "
+                        f"in its cell); got {self.start_jitter!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-able dict (``solid`` as a list); :meth:`from_dict` reads it back."""
+        d = dataclasses.asdict(self)
+        d["solid"] = list(self.solid)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> UnicycleParams:
+        """Build from a dict of fields (missing ones take the defaults).
+
+        Raises:
+            ValueError: naming an unknown key, or the first bad field.
+        """
+        if not isinstance(d, dict):
+            raise ValueError(f"UnicycleParams.from_dict: expected a dict of fields, got {type(d).__name__}")
+        names = [f.name for f in dataclasses.fields(cls)]
+        for k in d:
+            if k not in names:
+                raise ValueError(f"UnicycleParams.from_dict: unknown key {k!r}; the fields are {names}")
+        return cls(**d)
+
+
+def resolved_gamma(world: World, params: UnicycleParams) -> float:
+    """Discount per physics step ``dt``: ``params.gamma``, or ``world.gamma ** (dt * v_max / gridsize)`` (the env's
+    own ``gamma``, per env step, is this to the power ``action_repeat``)."""
+    if params.gamma is not None:
+        return float(params.gamma)
+    return float(world.gamma ** (params.dt * params.v_max / world.gridsize))
+
+
+def cell_time(world: World, params: UnicycleParams) -> float:
+    """``tau = gridsize / v_max``: seconds to cross one cell at top speed."""
+    return float(world.gridsize / params.v_max)
+
+
+def continuous_budget(world: World, params: UnicycleParams) -> torch.Tensor:
+    """``[K]`` float64 thresholds ``b_k * tau`` in ``world.constraint_ids`` order.
+
+    ``world.b[k]`` bounds the expected discounted number of cell-steps spent in region ``k``;
+    one cell-step is ``tau`` (:func:`cell_time`) seconds at top speed, so the continuous bound on
+    ``E[sum_t gamma^t constraint_cost_t]`` (discounted seconds in the region) is ``b_k * tau``.
+    """
+    tau = cell_time(world, params)
+    return torch.tensor([world.b[k] * tau for k in world.constraint_ids], dtype=torch.float64)
