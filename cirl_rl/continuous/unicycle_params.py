@@ -39,7 +39,8 @@ def _is_num(x: Any) -> bool:
 
 @dataclass(frozen=True)
 class UnicycleParams:
-    """Physics, noise and episode settings of :class:`~cirl_rl.continuous.unicycle.UnicycleEnv` (validated on construction).
+    """Physics, noise and episode settings of :class:`~cirl_rl.continuous.unicycle.UnicycleEnv` (validated on
+    construction).
 
     Attributes:
         dt: seconds per step (the lab controller's 10 Hz).
