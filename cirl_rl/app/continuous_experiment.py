@@ -13,7 +13,7 @@ from ..continuous.build import env_params
 from ..continuous.expert import collect_demonstrations, load_continuous_demonstrations, rollout_metrics
 from ..core.config import Config
 from ..core.io import InputError, atomic_write_json, atomic_write_text
-from .experiment import _cached_expert, _stats, convergence_summary, world_of
+from .experiment import _cached_expert, _stats, common_summary, convergence_summary, world_of
 
 __all__ = ["expert_scores", "prepare_continuous", "print_continuous_summary", "summarise_continuous",
            "write_continuous_figures",
@@ -85,8 +85,7 @@ def summarise_continuous(trainer, info: dict[str, Any]) -> dict[str, Any]:
     }
     frames = trainer.iterations_run * int(trainer.cfg.env.num_envs) * int(trainer.cfg.sac.frames_per_batch)
     return {
-        "algorithm": trainer.name, "config": trainer.cfg.get("config_name"), "runs": trainer.R,
-        "iterations": trainer.iteration, "stop_reason": trainer.stop_reason,
+        **common_summary(trainer), "config": trainer.cfg.get("config_name"),
         "frames_per_run": trainer.iteration * int(trainer.cfg.env.num_envs) * int(trainer.cfg.sac.frames_per_batch),
         "wall_s": trainer.elapsed, "ms_per_iteration": 1e3 * trainer.time_per_iteration,
         "us_per_frame": 1e6 * trainer.elapsed / max(frames * trainer.R, 1),

@@ -450,6 +450,10 @@ def check_resume_file(path: str | Path, world: World | None, cfg: dict | None = 
         return ck
     plain = cfg.to_dict() if isinstance(cfg, Config) else dict(cfg)
     old, new = _flat(ck["config"]), _flat(plain)
+    from ..core.schema import defaults
+
+    # a key added to the schema after the checkpoint was written holds its default there
+    old = {**{k: v for k, v in _flat(defaults()).items() if k not in old}, **old}
     diff = sorted(k for k in set(old) | set(new) if not k.startswith(_RESUME_FREE) and old.get(k) != new.get(k))
     if diff:
         shown = ", ".join(f"{k}: {old.get(k)!r} -> {new.get(k)!r}" for k in diff[:6])
@@ -499,6 +503,30 @@ def _stats(x: np.ndarray) -> dict[str, Any]:
     return {"per_run": x.tolist(), "mean": float(x.mean()), "std": float(x.std())}  # std over runs, ddof 0
 
 
+#: the keys every learner's ``summary.json`` has (``tests/test_learners.py`` holds each registered learner to them)
+SUMMARY_KEYS = ("algorithm", "learner", "config_name", "world", "runs", "iterations", "stop_reason",
+                "time_per_iteration_s", "metrics")
+
+
+def common_summary(trainer: CIRLTrainer) -> dict[str, Any]:
+    """The part of ``summary.json`` every learner writes (:data:`SUMMARY_KEYS`): who, on what, how long, why it
+    stopped, and ``metrics``: the final value of each metric its evaluation records, per run and as mean ± std."""
+    h = trainer.history
+    tpi = trainer.time_per_iteration
+    return {
+        "algorithm": trainer.name,
+        "learner": trainer.parts.learner,
+        "config_name": trainer.cfg.get("config_name"),
+        "world": str(trainer.cfg.world),
+        "runs": trainer.R,
+        "iterations": int(trainer.iteration),
+        "stop_reason": trainer.stop_reason,
+        "time_per_iteration_s": {"all_runs": tpi, "per_run": tpi / trainer.R},
+        "metrics": {k: _stats(np.asarray(h[k][-1], dtype=np.float64)) for k in trainer.parts.evaluation.metric_names
+                    if h.get(k)},
+    }
+
+
 def summarise(trainer: CIRLTrainer) -> dict[str, Any]:
     """``summary.json``: final metrics per run and as mean ± std (Table 4.2 / the issue's list)."""
     h = trainer.history
@@ -509,13 +537,8 @@ def summarise(trainer: CIRLTrainer) -> dict[str, Any]:
     st = trainer.reward_is_state_only
     tpi = trainer.time_per_iteration
     return {
-        "algorithm": trainer.name,
-        "config_name": trainer.cfg.get("config_name"),
-        "world": str(trainer.cfg.world),
-        "runs": trainer.R,
-        "iterations": int(trainer.iteration),
+        **common_summary(trainer),
         "reported_iterate": trainer.averaging_rule(),
-        "stop_reason": trainer.stop_reason,
         "reward_gap": _stats(final["reward_gap"]),
         "occupancy_l1_exact_expert": _stats(final["occupancy_l1"]),
         "occupancy_l1_empirical_expert": _stats(final["occupancy_l1_empirical"]),

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..core.config import Config, ConfigError
+from ..core.metric_names import CONTINUOUS_METRICS, TABULAR_METRICS
 
 __all__ = ["LEARNERS", "Learner", "build_parts", "check_config", "learner", "load_plugins", "make_trainer",
            "register_learner"]
@@ -54,6 +55,7 @@ class Learner:
         memory: ``(cfg, world) -> {term: bytes}``, the memory estimate ``--check`` refuses a run by.
         thesis: the key of its Table 4.2 targets in :data:`cirl_rl.app.experiment.THESIS_FINAL`, or ``None``.
         smoke: overrides that make its config a few-second run (the contract test, ``tests/test_learners.py``).
+        metrics: the names its evaluation records (``hooks.early_stop_metric`` is checked against them).
     """
 
     name: str
@@ -66,15 +68,25 @@ class Learner:
     memory: Callable | str = "cirl_rl.model.cost:estimate_memory"
     thesis: str | None = None
     smoke: list[str] = field(default_factory=list)
+    metrics: tuple[str, ...] = TABULAR_METRICS
 
     def build_parts(self, cfg: Config, cmdp, demos):
+        self.check_hooks(cfg)
         parts = _resolve(self.build)(cfg, cmdp, demos)
         parts.learner, parts.name = self.name, self.display or self.name
         return parts
 
     def check_config(self, cfg: Config, gamma: float | None = None) -> None:
+        self.check_hooks(cfg)
         if self.check is not None:
             _resolve(self.check)(cfg, gamma)
+
+    def check_hooks(self, cfg: Config) -> None:
+        """An early-stop metric this learner's evaluation records."""
+        h = cfg.hooks
+        if h.early_stop and h.early_stop_metric not in self.metrics:
+            raise ConfigError(f"config key 'hooks.early_stop_metric': {self.display} does not record "
+                              f"{h.early_stop_metric!r}; choose one of {sorted(self.metrics)}")
 
     def estimate_memory(self, cfg: Config, world) -> dict[str, float]:
         return _resolve(self.memory)(cfg, world)
@@ -86,22 +98,24 @@ LEARNERS: dict[str, Learner] = {}
 def register_learner(name: str, build: Callable | str, *, check: Callable | str | None = None, display: str = "",
                      family: str = "tabular", recipe: str | None = None, config: str | None = None,
                      memory: Callable | str | None = None, thesis: str | None = None,
-                     smoke: list[str] | None = None, replace: bool = False) -> Learner:
+                     smoke: list[str] | None = None, metrics: tuple[str, ...] | None = None,
+                     replace: bool = False) -> Learner:
     """Register a learner under ``name`` (the config's ``algorithm``); returns its entry.
 
-    ``family`` is ``"tabular"`` or ``"continuous"``; the recipe, config and memory estimate default to the
-    family's. A second registration of a name raises unless ``replace=True``.
+    ``family`` is ``"tabular"`` or ``"continuous"``; the config check, recipe, config and memory estimate default to
+    the family's. A second registration of a name raises unless ``replace=True``.
     """
     if family not in ("tabular", "continuous"):
         raise ValueError(f"register_learner({name!r}): family {family!r}; choose 'tabular' or 'continuous'")
     if name in LEARNERS and not replace:
         raise ValueError(f"register_learner({name!r}): a learner of that name is registered; pass replace=True")
     tab = family == "tabular"
+    check = check if check is not None else (_tabular_check if tab else _sac_check)
     entry = Learner(name, build, check, display or name, family,
                     recipe or ("recipes/sgda_cirl.py" if tab else "recipes/sac_cirl.py"),
                     config or ("sgda_cirl" if tab else "sac_cirl"),
                     memory or ("cirl_rl.model.cost:estimate_memory" if tab else "cirl_rl.model.cost:estimate_memory_sac"),
-                    thesis, list(smoke or []))
+                    thesis, list(smoke or []), tuple(metrics or (TABULAR_METRICS if tab else CONTINUOUS_METRICS)))
     LEARNERS[name] = entry
     return entry
 
@@ -165,8 +179,7 @@ def learner_of(cfg: Config) -> Learner:
 def check_config(cfg: Config, gamma: float | None = None) -> None:
     """Every config error of the config's learner that needs no data (with the world's ``gamma``, also the
     steps whose valid range depends on it), and an early-stop metric the learner's evaluation records."""
-    lrn = learner_of(cfg)
-    lrn.check_config(cfg, gamma)
+    learner_of(cfg).check_config(cfg, gamma)
 
 
 def build_parts(cfg: Config, cmdp, demos):
@@ -195,13 +208,13 @@ def _sac_check(cfg: Config, gamma: float | None = None) -> None:
 
 # ----------------------------------------------------------------------------- the built-in learners
 _TABULAR = "cirl_rl.tabular.build:build"
-register_learner("gda", _TABULAR, check=_tabular_check, display="GDA-CIRL", recipe="recipes/gda_cirl.py",
+register_learner("gda", _TABULAR, display="GDA-CIRL", recipe="recipes/gda_cirl.py",
                  config="gda_cirl", thesis="gda", smoke=["max_iter=30", "hooks.eval_every=10"])
-register_learner("sgda", _TABULAR, check=_tabular_check, display="SGDA-CIRL", config="sgda_cirl", thesis="sgda",
+register_learner("sgda", _TABULAR, display="SGDA-CIRL", config="sgda_cirl", thesis="sgda",
                  smoke=["max_iter=30", "hooks.eval_every=10"])
-register_learner("q", _TABULAR, check=_tabular_check, display="Q-CIRL", recipe="recipes/q_cirl.py", config="q_cirl",
+register_learner("q", _TABULAR, display="Q-CIRL", recipe="recipes/q_cirl.py", config="q_cirl",
                  thesis="q", smoke=["max_iter=30", "hooks.eval_every=10"])
-register_learner("sac", "cirl_rl.continuous.build:build_sac", check=_sac_check, display="SAC-CIRL",
+register_learner("sac", "cirl_rl.continuous.build:build_sac", display="SAC-CIRL",
                  family="continuous", smoke=[
                      "max_iter=30", "hooks.eval_every=10", "sac.hidden=16", "sac.batch_size=32", "sac.frames_per_batch=4",
                      "sac.init_random_frames=20", "env.num_envs=2", "env.max_steps=30", "env.eval_episodes=2",

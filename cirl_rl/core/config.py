@@ -200,6 +200,15 @@ def _chain(path: Path, config_dir: Path, default_base: str | None, depth: int = 
     return _chain(_resolve(base_name, config_dir), config_dir, None, depth + 1) + [(path, data)]
 
 
+def _beside(config_file: Path, ref):
+    """A relative ``.py`` plugin path named in a config file, resolved beside that file when it is there."""
+    if isinstance(ref, str) and ref.endswith(".py") and not Path(ref).is_absolute():
+        cand = Path(config_file).parent / ref
+        if cand.is_file():
+            return str(cand.resolve())
+    return ref
+
+
 def load_config(name: str, overrides: list[str] | None = None, config_dir: Path | None = None) -> Config:
     """The recipe's default config ``name``, or the variant named by a ``config=...`` override, then
     overrides; complete and checked against :mod:`cirl_rl.core.schema`."""
@@ -220,5 +229,7 @@ def load_config(name: str, overrides: list[str] | None = None, config_dir: Path 
     cfg = defaults()
     for path, data in _chain(_resolve(variant or name, config_dir), config_dir, default_base=name if variant else None):
         _merge(cfg, data, str(path))
+        if isinstance(data, dict) and isinstance(data.get("plugins"), list):  # a plugin file beside its config
+            cfg["plugins"] = [_beside(path, ref) for ref in cfg["plugins"]]
     cfg = apply_overrides(cfg, rest)
     return Config.wrap(validate(cfg))

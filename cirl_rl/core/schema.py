@@ -22,8 +22,6 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from .metric_names import METRICS
-
 __all__ = ["FREE_MAPPINGS", "PER_RUN_KEYS", "ConfigError", "TrainConfig", "defaults", "list_valued", "per_run_values",
            "validate"]
 
@@ -143,8 +141,8 @@ class Hooks:
     tensorboard: bool = _bool(True)
     progress: bool = _bool(True)
     early_stop: bool = _bool(False)
-    early_stop_metric: str = _str("occupancy_l1", choices=METRICS,
-                                  doc="a metric the learner's evaluation records (core.metric_names)")
+    early_stop_metric: str = _str("occupancy_l1", doc="a metric the learner's evaluation records (core.metric_names; "
+                                                      "checked against the learner's list)")
     early_stop_patience: int = _num(20, ge=2, integer=True)
     early_stop_tol: float = _num(0.0, ge=0)
     converge: bool = _bool(True, doc="stop when w and xi have stopped moving (hooks.ConvergenceHook)")

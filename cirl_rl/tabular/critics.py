@@ -34,7 +34,7 @@ from .objectives import Q_STEPS
 from .policy import TabularPolicy
 
 __all__ = ["CRITICS", "BuildContext", "Critic", "CriticSpec", "ExactCritic", "TDCritic", "TableCritic", "check_options",
-           "config_errors", "make_qvalue"]
+           "config_errors", "make_qvalue", "register_critic"]
 
 
 class TableCritic(Critic):
@@ -200,3 +200,13 @@ CRITICS: dict[str, CriticSpec] = {
 }
 
 
+
+def register_critic(name: str, build: Callable[[BuildContext], Critic], check: Callable[[Config], None] | None = None,
+                    learns_w: bool = True, replace: bool = False) -> CriticSpec:
+    """Register a critic under ``loss.q=name`` (code outside the package: name its module in the config's
+    ``plugins``). ``build(ctx)`` gets a :class:`BuildContext`; ``check(cfg)`` raises ``ConfigError`` for keys it cannot
+    take; ``learns_w``: the learner has reward weights ``w``. A second registration raises unless ``replace=True``."""
+    if (name in CRITICS or name in Q_STEPS) and not replace:
+        raise ValueError(f"register_critic({name!r}): loss.q={name} is registered; pass replace=True")
+    CRITICS[name] = spec = CriticSpec(build, check, learns_w)
+    return spec
