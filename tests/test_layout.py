@@ -71,8 +71,9 @@ def module_graph(pkg_root: Path = PKG) -> dict[str, set[str]]:
     graph = {}
     for m, p in mods.items():
         graph[m] = {t for t in _imports(m, p) if t in mods and t != m}
-        # ``from .x import y`` names the package too; a package's own __init__ is not an edge of its modules
-        graph[m] = {t for t in graph[m] if not (t != m and m.startswith(t + ".") and mods[t].name == "__init__.py")}
+        # ``from . import x`` names the module's own layer package too: not an edge (its __init__ is a docstring);
+        # the root package ``cirl_rl`` is the public entry point, and an edge to it counts
+        graph[m] = {t for t in graph[m] if not (t != "cirl_rl" and m.startswith(t + ".") and mods[t].name == "__init__.py")}
     return graph
 
 

@@ -50,7 +50,7 @@ def code_version() -> str:
         import numpy
         import torch
 
-        from .. import __version__
+        from .version import __version__
 
         root = Path(__file__).resolve().parents[1]   # the package
         h = hashlib.sha256(f"{__version__} torch {torch.__version__} numpy {numpy.__version__}".encode())

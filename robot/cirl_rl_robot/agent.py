@@ -28,7 +28,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from cirl_rl.world import World
+from cirl_rl.model.world import World
 
 from .messages import Motor, PoseStamped
 from .safety import SafetyMonitor, StopEvent, StopReason, TimedPose

@@ -14,7 +14,7 @@ topic                                  type                                     
 =====================================  ==========================================  ========================
 
 The pose topic has the name and type of the lab's mocap topic, so ``load_demonstrations(bag,
-world)`` (``cirl_rl.bag_demos``) reads such a bag like one made with ``ros2 bag record``. The bag
+world)`` (``cirl_rl.model.bag_demos``) reads such a bag like one made with ``ros2 bag record``. The bag
 is complete once :meth:`RolloutBag.close` has run (``metadata.yaml`` is written then); the
 TensorDict file is the one that survives a ``kill -9``.
 """

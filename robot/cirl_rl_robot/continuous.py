@@ -35,7 +35,7 @@ Every ending (exit, limit, stop, interrupt) sends ``Motor(0, 0)`` and keeps send
 
 The record (:class:`ContinuousRecorder`) is a continuous demonstrations file
 (:func:`cirl_rl.continuous.expert.save_continuous_demonstrations`, format ``cirl_rl.continuous_demos/1``)
-with batch ``[1, T]``, one transition per tick, in the :class:`~cirl_rl.envs.unicycle.UnicycleEnv` keys:
+with batch ``[1, T]``, one transition per tick, in the :class:`~cirl_rl.continuous.unicycle.UnicycleEnv` keys:
 ``observation [4]``, ``pose [3]``, ``cell``, ``step_count [1]``, ``action [2]`` (the commanded
 ``(v, omega)``), ``constraint_cost [K]``, ``done/terminated/truncated [1]``, ``mask``, and under ``"next"``
 ``observation``, ``pose``, ``cell``, ``step_count``, ``constraint_cost`` (``dt * region[cell_t]``),
@@ -59,7 +59,7 @@ from typing import Any
 
 import numpy as np
 
-from cirl_rl.world import World
+from cirl_rl.model.world import World
 
 from .agent import SupervisedAgent
 from .continuous_recorder import ContinuousRecorder, _Step
@@ -214,7 +214,7 @@ class ContinuousAgent(SupervisedAgent):
         if params is None:
             params = getattr(policy, "params", None)
         if params is None:
-            from cirl_rl.envs.unicycle import UnicycleParams
+            from cirl_rl.continuous.unicycle import UnicycleParams
 
             params = UnicycleParams()
         if abs(params.dt * config.params.rate_hz - 1.0) > 1e-6:

@@ -14,7 +14,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
-from cirl_rl.world import World
+from cirl_rl.model.world import World
 
 from .recorder import QueuedSaves, SaveQueue, remove_leftovers
 
@@ -38,14 +38,14 @@ class ContinuousRecorder(QueuedSaves):
 
     Args:
         world: the world (cells, exits, constraints).
-        params: the env's :class:`~cirl_rl.envs.unicycle.UnicycleParams` (``dt``, the discount); the file
+        params: the env's :class:`~cirl_rl.continuous.unicycle.UnicycleParams` (``dt``, the discount); the file
             records them, so ``load_continuous_demonstrations(path, world, params)`` checks them.
         path: the file; None: memory only.
         meta: JSON-able metadata (``meta`` of the file).
     """
 
     def __init__(self, world: World, params: Any, path: str | Path | None = None, meta: dict | None = None):
-        from cirl_rl.envs.unicycle import resolved_gamma
+        from cirl_rl.continuous.unicycle import resolved_gamma
 
         self.world, self.params = world, params
         self.path = None if path is None else Path(path)
@@ -95,7 +95,7 @@ class ContinuousRecorder(QueuedSaves):
         return s >= 0 and bool(self._exit[s])
 
     def to_tensordict(self) -> TensorDict:
-        from cirl_rl.envs.unicycle import observation_from_pose
+        from cirl_rl.continuous.unicycle import observation_from_pose
 
         T, K, dt = len(self.steps), self._region.shape[1], float(self.params.dt)
         f32 = torch.float32

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from cirl_rl.world import World
+from cirl_rl.model.world import World
 
 from .controller import RobotParams
 from .messages import Motor, Pose2D

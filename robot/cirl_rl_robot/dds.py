@@ -104,14 +104,14 @@ def _write_json(path: Path | None, obj: dict) -> None:
     if path is None:
         print(json.dumps(obj))
         return
-    from cirl_rl.io import atomic_write_json
+    from cirl_rl import atomic_write_json
 
     atomic_write_json(path, obj)
 
 
 def run_sim_robot(a) -> int:
     """The simulated Jetbot with its motion capture, in real time, until SIGTERM/SIGINT or ``--duration``."""
-    from cirl_rl.world import load_world
+    from cirl_rl.model.world import load_world
 
     from .controller import RobotParams
     from .sim import SimJetbot, WheelNoise
@@ -165,7 +165,7 @@ def run_sim_robot(a) -> int:
 
 def run_rollout(a) -> int:
     """The rollout process: policy, safety and recording over DDS, in wheel mode, in real time."""
-    from cirl_rl.world import load_world
+    from cirl_rl.model.world import load_world
 
     from .policy import load_robot_policy
     from .rollout import RolloutAgent, RolloutConfig

@@ -1,12 +1,12 @@
 """Projector display: the world with the policy (or reward) overlay, as an RGB image.
 
-The image is drawn with the library's :func:`cirl_rl.plotting.plot_world` (world frame, metres)
+The image is drawn with the library's :func:`cirl_rl.model.plotting.plot_world` (world frame, metres)
 into an off-screen Agg canvas and returned as a ``[H, W, 3]`` uint8 array. The rclpy node
 publishes it as ``sensor_msgs/Image`` (``rgb8``) with :func:`image_message_fields`, or shows it
 full-screen on the projector with :func:`show_fullscreen`; :class:`ProjectorDisplay` redraws
 only when the policy or the reward changed.
 
-If ``cirl_rl.plotting`` is not importable (an older cirl-rl), a minimal drawing with the same
+If ``cirl_rl.model.plotting`` is not importable (an older cirl-rl), a minimal drawing with the same
 signature is used so that the robot still shows something.
 """
 
@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from cirl_rl.world import World
+from cirl_rl.model.world import World
 
 __all__ = [
     "ProjectorDisplay",
@@ -33,7 +33,7 @@ __all__ = [
 
 def _fallback_plot_world(world: World, reward=None, policy=None, ax=None, title=None, path=None,
                          trajectory=None, **_: Any):
-    """Minimal stand-in for ``cirl_rl.plotting.plot_world`` (cells, walls, exits, arrows, path)."""
+    """Minimal stand-in for ``cirl_rl.model.plotting.plot_world`` (cells, walls, exits, arrows, path)."""
     from matplotlib.figure import Figure
     from matplotlib.patches import Rectangle
 
@@ -79,7 +79,7 @@ def _fallback_plot_world(world: World, reward=None, policy=None, ax=None, title=
 
 
 try:  # the library's plot function (cirl_rl/plotting.py)
-    from cirl_rl.plotting import plot_world  # type: ignore
+    from cirl_rl.model.plotting import plot_world  # type: ignore
 except ImportError:  # pragma: no cover - depends on the cirl-rl version installed
     plot_world = _fallback_plot_world
 
@@ -209,7 +209,7 @@ def plot_rollout(world: World, path, policy=None, trace=None, true_trace=None, c
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from cirl_rl.io import atomic_write
+    from cirl_rl import atomic_write
 
     x0, x1, y0, y1 = world.bounds
     fig = Figure(figsize=(7.0 * (x1 - x0) / (y1 - y0) + 1.6, 7.0))

@@ -25,8 +25,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from cirl_rl.io import torch_load
-from cirl_rl.world import World
+from cirl_rl import torch_load
+from cirl_rl.model.world import World
 
 from .rollout import RolloutConfig
 from .sim import SimModel, run_sim_rollout

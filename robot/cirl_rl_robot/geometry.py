@@ -1,7 +1,7 @@
 """Poses and cells: pose -> cell, cell -> waypoint, and the one-cell move of the MPC.
 
 The world frame is the motion-capture frame (metres, x and y on the floor, yaw about z). A
-:class:`~cirl_rl.world.World` maps it to cells; this module adds headings and the move pattern
+:class:`~cirl_rl.model.world.World` maps it to cells; this module adds headings and the move pattern
 of ``robot/config/lab_interface.json``::
 
     path = [current pose at t=0,
@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cirl_rl.world import World
+from cirl_rl.model.world import World
 
 from .messages import ControlGoal, Pose2D
 

@@ -3,7 +3,7 @@
 Every rollout file is a demonstrations file with batch ``[N, T]`` (``recorder.py``). Merging pads
 the time dimension to the longest episode with ``mask = False`` (and zeros) and concatenates
 along ``N``; the result is again a demonstrations file, checked against the world, that a
-training recipe takes as ``demos=`` and that :func:`cirl_rl.estimation.empirical_occupancy`
+training recipe takes as ``demos=`` and that :func:`cirl_rl.model.estimation.empirical_occupancy`
 reads (padding is masked out).
 
 Command line::
@@ -22,9 +22,9 @@ from pathlib import Path
 import torch
 from tensordict import TensorDict
 
-from cirl_rl.demos import load_demonstrations, save_demonstrations
-from cirl_rl.io import torch_load
-from cirl_rl.world import World, load_world
+from cirl_rl import torch_load
+from cirl_rl.model.demos import load_demonstrations, save_demonstrations
+from cirl_rl.model.world import World, load_world
 
 __all__ = ["load_rollouts", "main", "merge_rollouts", "merge_tensordicts", "pad_time", "rollouts_to_buffer"]
 

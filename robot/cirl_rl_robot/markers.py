@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from cirl_rl.world import World
+from cirl_rl.model.world import World
 
 __all__ = ["ARROW", "CUBE", "CYLINDER", "DELETEALL", "fill_marker", "world_markers"]
 

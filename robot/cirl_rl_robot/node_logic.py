@@ -131,7 +131,7 @@ class PolicyNodeCore:
     def _load_policy(self):
         """The world, the policy and the agent's config; a continuous checkpoint runs in wheel mode."""
         from cirl_rl.continuous.policy_io import is_continuous_checkpoint, load_continuous_policy
-        from cirl_rl.world import load_world
+        from cirl_rl.model.world import load_world
 
         from .continuous import continuous_config_from_parameters
         from .policy import load_robot_policy
@@ -450,7 +450,7 @@ class PolicyNodeCore:
 
     def write_summary(self) -> None:
         """``summary.json``, once the stop guard has ended (or the node is going): its counts are final."""
-        from cirl_rl.io import atomic_write_json
+        from cirl_rl import atomic_write_json
 
         self.agent.recorder.writes.flush()  # the trajectory file is complete before the summary names it
         atomic_write_json(self.out_dir / "summary.json", self.summary())

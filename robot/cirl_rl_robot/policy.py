@@ -7,8 +7,8 @@ from pathlib import Path
 
 import torch
 
-from cirl_rl.checkpoint import LoadedPolicy, load_policy
-from cirl_rl.world import World
+from cirl_rl.model.checkpoint import LoadedPolicy, load_policy
+from cirl_rl.model.world import World
 
 __all__ = ["PolicyWatcher", "load_robot_policy"]
 
@@ -34,7 +34,7 @@ def load_robot_policy(path: str | Path, world: World | None = None, run: int = 0
 class PolicyWatcher:
     """Reloads a checkpoint when its file changes (training writes new ones as it goes).
 
-    ``poll()`` returns the new :class:`~cirl_rl.checkpoint.LoadedPolicy` when the file's
+    ``poll()`` returns the new :class:`~cirl_rl.model.checkpoint.LoadedPolicy` when the file's
     modification time or size changed since the last load and it loads cleanly (a file caught
     half-way through a non-atomic write is retried at the next poll), else None.
     """

@@ -1,9 +1,9 @@
 """Recording robot transitions into the simulator's TensorDict layout, saved atomically.
 
-A rollout file is a demonstrations file (:func:`cirl_rl.demos.save_demonstrations`), so
+A rollout file is a demonstrations file (:func:`cirl_rl.model.demos.save_demonstrations`), so
 ``load_demonstrations(path, world)`` reads it and a training recipe takes it as ``demos=``. Its
 TensorDict has batch ``[1, T]`` (one episode, ``T`` recorded transitions) with the keys and
-semantics of the simulator (``cirl_rl.envs.tabular.TabularEnv`` rolled out with
+semantics of the simulator (``cirl_rl.tabular.env.TabularEnv`` rolled out with
 ``positions=True``, i.e. what ``TabularCollector`` yields), so robot and simulated batches
 concatenate:
 
@@ -54,9 +54,9 @@ from typing import Any
 import numpy as np
 from tensordict import TensorDict
 
-from cirl_rl.bag_demos import episode_tensordict, exit_tails
-from cirl_rl.demos import save_demonstrations
-from cirl_rl.world import World
+from cirl_rl.model.bag_demos import episode_tensordict, exit_tails
+from cirl_rl.model.demos import save_demonstrations
+from cirl_rl.model.world import World
 
 __all__ = ["QueuedSaves", "SaveQueue", "TrajectoryRecorder", "Transition", "exit_tails", "remove_leftovers", "transitions_to_tensordict"]
 
@@ -78,7 +78,7 @@ class Transition:
 def transitions_to_tensordict(world: World, steps: list[Transition], truncated: bool) -> TensorDict:
     """``[1, T]`` TensorDict of ``steps`` (module docstring); ``truncated`` flags the last step if not terminated.
 
-    The layout is :func:`cirl_rl.bag_demos.episode_tensordict`'s, shared with demonstrations read from bags.
+    The layout is :func:`cirl_rl.model.bag_demos.episode_tensordict`'s, shared with demonstrations read from bags.
     """
     return episode_tensordict(world, [st.s for st in steps], [st.a for st in steps], [st.s2 for st in steps],
                               [st.position for st in steps], [st.next_position for st in steps],
@@ -88,7 +88,7 @@ def transitions_to_tensordict(world: World, steps: list[Transition], truncated: 
 def remove_leftovers(path: str | Path) -> list[str]:
     """Delete the temporary files an interrupted atomic save of ``path`` left (``.<name>.*.tmp``).
 
-    ``cirl_rl.io.atomic_write`` writes ``.<name>.<random>.tmp`` beside the file and renames it; a
+    ``cirl_rl.core.io.atomic_write`` writes ``.<name>.<random>.tmp`` beside the file and renames it; a
     process killed in between leaves it behind. A new recording of the same file removes them.
     Returns the names removed.
     """

@@ -56,7 +56,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from cirl_rl.world import World
+from cirl_rl.model.world import World
 
 from .agent import SupervisedAgent
 from .controller import LAB_MPC_INPUT_LIMIT, RobotParams, TrackingController

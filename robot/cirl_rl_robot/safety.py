@@ -46,7 +46,7 @@ from enum import Enum
 
 import numpy as np
 
-from cirl_rl.world import World
+from cirl_rl.model.world import World
 
 from .geometry import pose_to_cell
 from .messages import PoseStamped

@@ -21,7 +21,7 @@ LAB = ROOT / "envs" / "lab_maze.json"
 
 @pytest.fixture(scope="session")
 def world():
-    from cirl_rl.world import load_world
+    from cirl_rl.model.world import load_world
 
     return load_world(LAB)
 
@@ -29,8 +29,8 @@ def world():
 @pytest.fixture(scope="session")
 def expert_pi(world):
     """Soft-optimal policy of the reward minus 10 x the wall cost (beta 0.01): greedy-ish, wall-avoiding."""
-    from cirl_rl.cmdp import TabularCMDP
-    from cirl_rl.exact import soft_value_iteration
+    from cirl_rl.model.cmdp import TabularCMDP
+    from cirl_rl.model.exact import soft_value_iteration
 
     cmdp = TabularCMDP.from_world(world)
     return soft_value_iteration(cmdp.P, cmdp.r - cmdp.Psi.sum(-1) * 10.0, cmdp.gamma, beta=0.01).pi
@@ -41,7 +41,7 @@ def expert_file(tmp_path_factory, world, expert_pi):
     """A demonstrations file holding the expert (``load_policy`` reads its ``expert.pi``)."""
     from cirl_rl_robot.sim import run_sim_rollout
 
-    from cirl_rl.demos import save_demonstrations
+    from cirl_rl.model.demos import save_demonstrations
 
     path = tmp_path_factory.mktemp("expert") / "expert.pt"
     res = run_sim_rollout(world, expert_pi, (13, 15))

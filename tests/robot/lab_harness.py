@@ -201,7 +201,7 @@ def continuous_checkpoint(path: Path, world, v_loc: float = 3.0, w_loc: float = 
     the last layer's weight is zero and its bias puts (loc_v, loc_omega) at (v_loc, w_loc), so the
     TanhNormal mode is (v_max tanh(v_loc), omega_max tanh(w_loc))."""
     from cirl_rl.continuous.networks import make_actor
-    from cirl_rl.envs.unicycle import UnicycleParams
+    from cirl_rl.continuous.unicycle import UnicycleParams
 
     p = UnicycleParams()
     low = torch.tensor([-p.v_max, -p.omega_max], dtype=torch.float32)

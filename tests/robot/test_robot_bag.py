@@ -11,8 +11,8 @@ from cirl_rl_robot.rollout import RolloutConfig
 from cirl_rl_robot.sim import run_sim_rollout
 from rosbags.highlevel import AnyReader
 
-from cirl_rl.bag_demos import is_rosbag2, load_bag_demonstrations, trace_to_steps
-from cirl_rl.demos import DemoWorldMismatchError, load_demonstrations
+from cirl_rl.model.bag_demos import is_rosbag2, load_bag_demonstrations, trace_to_steps
+from cirl_rl.model.demos import DemoWorldMismatchError, load_demonstrations
 
 
 @pytest.fixture(scope="module")
@@ -142,8 +142,8 @@ def test_a_bag_with_two_robots_is_refused_with_the_topics(tmp_path, world):
 
 
 def test_the_recipes_expert_demos_key_takes_a_bag_folder(bagged):
-    from cirl_rl.experiment import input_file
-    from cirl_rl.io import InputError
+    from cirl_rl import InputError
+    from cirl_rl.app.experiment import input_file
 
     path, _, _ = bagged
     assert input_file({"expert": {"demos": str(path)}}, "expert.demos", "demonstrations file") == path

@@ -16,7 +16,7 @@ GRID = ROOT / "envs" / "gridworld_6x6.json"  # constraint '1' on cells (1..4, 1)
 
 @pytest.fixture(scope="module")
 def grid():
-    from cirl_rl.world import load_world
+    from cirl_rl.model.world import load_world
 
     return load_world(GRID)
 
@@ -139,7 +139,7 @@ def test_step_limit_and_rate_check(grid, forward):
 
 def test_trajectory_layout(grid, forward, tmp_path):
     from cirl_rl.continuous.expert import load_continuous_demonstrations
-    from cirl_rl.envs.unicycle import UnicycleEnv
+    from cirl_rl.continuous.unicycle import UnicycleEnv
 
     res = _run(grid, forward, (1, 0), math.pi / 2, out_path=tmp_path / "t.pt")
     td, params, meta = load_continuous_demonstrations(tmp_path / "t.pt", grid, forward.params)

@@ -105,7 +105,7 @@ def test_cross_process_exchange_over_dds(tmp_path, expert_file, world):
     assert bs["cell"] == [15, 15]
     ref = bs["last_reference"]
     assert abs(ref[0] - 1.5) < 1e-9 and abs(ref[1] - 0.0) < 1e-9  # the last reference is the exit's centre
-    from cirl_rl.demos import load_demonstrations
+    from cirl_rl.model.demos import load_demonstrations
 
     d = load_demonstrations(tmp_path / "traj.pt", world)
     assert d.td.batch_size[1] == 2 and d.config["robot"]["transport"] == "dds"

@@ -8,9 +8,9 @@ from cirl_rl_robot.display import ProjectorDisplay, image_message_fields, plot_r
 
 def test_uses_the_library_plot_function_when_present():
     try:
-        from cirl_rl.plotting import plot_world
+        from cirl_rl.model.plotting import plot_world
     except ImportError:
-        pytest.skip("cirl_rl.plotting is not in this checkout; the display uses its fallback drawing")
+        pytest.skip("cirl_rl.model.plotting is not in this checkout; the display uses its fallback drawing")
     assert display.plot_world is plot_world
 
 

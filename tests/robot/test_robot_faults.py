@@ -12,7 +12,7 @@ from cirl_rl_robot.faults import fault_starts, run_fault_suite
 from cirl_rl_robot.rollout import RolloutConfig
 from cirl_rl_robot.sim import run_sim_rollout
 
-from cirl_rl.demos import load_demonstrations
+from cirl_rl.model.demos import load_demonstrations
 
 # a constrained_cell stop here is one *before* a wall; stop_request is the suite's operator stop
 SAFE_STOPS = {"stale_pose", "constrained_cell", "stop_request"}

@@ -402,7 +402,7 @@ def test_a_continuous_checkpoint_runs_in_wheel_mode_whatever_mode_says(core_mod,
 
     from lab_harness import continuous_checkpoint
 
-    from cirl_rl.world import load_world
+    from cirl_rl.model.world import load_world
 
     grid = load_world(GRID)
     ckpt = continuous_checkpoint(tmp_path / "checkpoint.pt", grid)

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from cirl_rl.demos import load_demonstrations
+from cirl_rl.model.demos import load_demonstrations
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -8,8 +8,8 @@ from cirl_rl_robot.recorder import TrajectoryRecorder, Transition
 from cirl_rl_robot.rollout import RolloutConfig
 from cirl_rl_robot.sim import run_sim_rollout
 
-from cirl_rl.demos import load_demonstrations
-from cirl_rl.estimation import empirical_occupancy
+from cirl_rl.model.demos import load_demonstrations
+from cirl_rl.model.estimation import empirical_occupancy
 
 
 @pytest.fixture(scope="module")
@@ -68,8 +68,8 @@ def test_a_recorded_file_loads_as_demonstrations_in_the_simulator_layout(world, 
 def test_recorded_layout_is_the_simulators(world, expert_pi, recorded):
     """Keys, dtypes and per-step shapes equal those of the simulator's demonstrations, so they concatenate."""
     try:
-        from cirl_rl.cmdp import TabularCMDP
-        from cirl_rl.experiment import sample_demonstrations
+        from cirl_rl.app.experiment import sample_demonstrations
+        from cirl_rl.model.cmdp import TabularCMDP
 
         sim = sample_demonstrations(TabularCMDP.from_world(world), expert_pi, 4, 60, seed=0)
     except (ImportError, TypeError) as e:
@@ -172,8 +172,8 @@ def test_harvest_merges_rollouts_into_one_demonstrations_file(world, recorded, t
 
 
 def test_harvest_skips_empty_rollouts_and_checks_the_world(world, recorded, tmp_path):
-    from cirl_rl.demos import DemoWorldMismatchError, save_demonstrations
-    from cirl_rl.world import load_world
+    from cirl_rl.model.demos import DemoWorldMismatchError, save_demonstrations
+    from cirl_rl.model.world import load_world
 
     empty = tmp_path / "empty.pt"
     rec = TrajectoryRecorder(world, empty)

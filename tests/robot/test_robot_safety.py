@@ -14,7 +14,7 @@ from cirl_rl_robot.rollout import RolloutAgent, RolloutConfig
 from cirl_rl_robot.safety import SafetyConfig, SafetyMonitor, SafetyState, StopReason, TimedPose
 from cirl_rl_robot.sim import run_sim_rollout
 
-from cirl_rl.demos import load_demonstrations
+from cirl_rl.model.demos import load_demonstrations
 
 FREE = (7, 8)     # a free cell of the lab maze
 WALL = (3, 3)     # a wall (constrained) cell

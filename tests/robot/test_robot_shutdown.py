@@ -13,7 +13,7 @@ from cirl_rl_robot.messages import Motor
 from cirl_rl_robot.rollout import RolloutAgent, RolloutConfig
 from cirl_rl_robot.shutdown import ShutdownHalt
 
-from cirl_rl.demos import load_demonstrations
+from cirl_rl.model.demos import load_demonstrations
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -119,7 +119,7 @@ KILL_SCRIPT = """
 import sys
 sys.path[:0] = [{root!r}, {robot!r}]
 import numpy as np
-from cirl_rl.world import load_world
+from cirl_rl.model.world import load_world
 from cirl_rl_robot.rollout import RolloutConfig
 from cirl_rl_robot.sim import run_sim_rollout
 world = load_world({world!r})

@@ -36,7 +36,7 @@ def test_the_normal_robot_arrives_every_move(world, expert_pi):
 
 
 def test_a_world_whose_cells_cannot_be_driven_in_the_moves_time_is_refused(expert_pi):
-    from cirl_rl.world import load_world
+    from cirl_rl.model.world import load_world
 
     grid = load_world(ROOT / "envs" / "gridworld_6x6.json")  # 1 m cells in 1.5 s: the robot cannot
     pi = np.full((grid.n_states, grid.n_actions), 1.0 / grid.n_actions)

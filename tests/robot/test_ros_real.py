@@ -119,8 +119,8 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 from lab_harness import LAB, LabRun, cell_pose, continuous_checkpoint  # noqa: E402
 
-from cirl_rl.io import torch_load  # noqa: E402
-from cirl_rl.world import load_world  # noqa: E402
+from cirl_rl import torch_load  # noqa: E402
+from cirl_rl.model.world import load_world  # noqa: E402
 
 START = (13, 15)  # two moves from the exit (15, 15) under the expert
 WIFI = (0.02, 0.08)  # s: the PC <-> Jetbot latency the stop must survive
@@ -300,7 +300,7 @@ def test_the_node_runs_through_a_fast_dds_discovery_server(tmp_path, lab, expert
 
 
 def test_a_recorded_bag_reads_back_with_rosbags_and_trains(tmp_path, lab, expert_file):
-    from cirl_rl.bag_demos import load_bag_demonstrations
+    from cirl_rl.model.bag_demos import load_bag_demonstrations
 
     with LabRun(tmp_path, 71, {1: cell_pose(lab, START)}) as run:
         run.start_node(1, expert_file, mode="mpc", markers=True, display="topic")  # the RViz markers, the projector
