@@ -2,6 +2,7 @@
 rejected with the key named, numbers finite and in range, every shipped config valid."""
 
 import math
+import re
 
 import pytest
 import yaml
@@ -10,11 +11,40 @@ from cirl_rl.core.config import CONFIG_DIR, ConfigError, load_config
 from cirl_rl.core.schema import TrainConfig, defaults, validate
 
 
+def documented_defaults() -> dict:
+    """The commented-out reference in recipes/configs/sgda_cirl.yaml, uncommented and read."""
+    lines = [re.sub(r"^# ( *[a-z_0-9]+:.*)$", r"\1", line) for line in (CONFIG_DIR / "sgda_cirl.yaml").read_text().splitlines()]
+    return yaml.safe_load("\n".join(lines))
+
+
 def test_schema_defaults_equal_the_documented_yaml():
-    """recipes/configs/sgda_cirl.yaml documents every key: it must hold exactly the schema's defaults."""
-    documented = yaml.safe_load((CONFIG_DIR / "sgda_cirl.yaml").read_text())
-    assert documented == defaults()
+    """recipes/configs/sgda_cirl.yaml documents every key, commented out: the list is exactly the schema's defaults,
+    and the file itself sets nothing but its name (every default is written once, in the schema)."""
+    assert documented_defaults() == defaults()
+    assert yaml.safe_load((CONFIG_DIR / "sgda_cirl.yaml").read_text()) == {"config_name": "sgda_cirl"}
     assert load_config("sgda_cirl").to_dict() == defaults()
+
+
+def _flat(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict) and v and not k.endswith("kwargs"):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def test_a_shipped_config_restates_no_value_of_its_base():
+    """Each training config states only what it changes: no key equal to what its base (or the default) gives."""
+    for f in sorted(CONFIG_DIR.glob("*.yaml")):
+        data = yaml.safe_load(f.read_text()) or {}
+        if f.stem == "sgda_cirl" or (not data.get("base") and "algorithm" not in data):
+            continue                                          # the reference; the tools' configs (other schemas)
+        ref = _flat(load_config(data["base"]).to_dict() if data.get("base") else defaults())
+        same = [k for k, v in _flat({k: v for k, v in data.items() if k not in ("base", "config_name")}).items()
+                if k in ref and ref[k] == v]
+        assert same == [], f"{f.name} restates {same}"
 
 
 def test_every_shipped_config_is_valid():
@@ -96,3 +126,24 @@ def test_an_unknown_learner_names_the_key_and_the_closest_name():
     cfg = load_config("sgda_cirl", ["algorithm=sgdaa"])
     with pytest.raises(ConfigError, match=r"'algorithm'.*did you mean 'sgda'.*plugins"):
         learner_of(cfg)
+
+
+def test_classes_the_config_builds_take_their_defaults_from_the_schema():
+    """The hooks and the continuous env's parameters: a default written a second time (the checkpoint hook's
+    10 000 against the schema's 50 000, the env's 400 steps against 300) fails here."""
+    import inspect
+
+    from cirl_rl.continuous.unicycle import UnicycleParams
+    from cirl_rl.core import hooks
+    from cirl_rl.core.schema import default
+
+    pairs = [(hooks.CheckpointHook, "every", "hooks.checkpoint_every"), (hooks.TensorBoardHook, "every", "hooks.log_every"),
+             (hooks.ProgressBarHook, "every", "hooks.log_every"), (hooks.EarlyStopHook, "metric", "hooks.early_stop_metric"),
+             (hooks.EarlyStopHook, "patience", "hooks.early_stop_patience"), (hooks.EarlyStopHook, "tol", "hooks.early_stop_tol"),
+             (hooks.ConvergenceHook, "every", "hooks.converge_every"), (hooks.ConvergenceHook, "window", "hooks.converge_window"),
+             (hooks.ConvergenceHook, "tol", "hooks.converge_tol"), (hooks.ConvergenceHook, "min_iter", "hooks.converge_min_iter")]
+    for cls, arg, key in pairs:
+        assert inspect.signature(cls).parameters[arg].default == default(key), (cls.__name__, arg)
+    p = UnicycleParams()
+    for name in ("dt", "omega_max", "noise_rel", "noise_abs", "max_steps", "start_jitter", "action_repeat"):
+        assert getattr(p, name) == default(f"env.{name}"), name

@@ -13,6 +13,7 @@ from typing import Any
 
 import torch
 
+from ..core.schema import default
 from ..model.world import World
 
 __all__ = ["JETBOT_V_MAX", "JETBOT_WHEEL_BASE", "UnicycleParams", "cell_time", "continuous_budget", "resolved_gamma"]
@@ -62,17 +63,17 @@ class UnicycleParams:
             env's ``gamma`` is ``gamma_dt ** k`` per env step, and ``max_steps`` counts env steps. 1: off.
     """
 
-    dt: float = 0.1
+    dt: float = default("env.dt")
     v_max: float = JETBOT_V_MAX
-    omega_max: float = 3.0
+    omega_max: float = default("env.omega_max")
     wheel_base: float = JETBOT_WHEEL_BASE
-    noise_rel: float = 0.05
-    noise_abs: float = 0.005
-    max_steps: int = 400
+    noise_rel: float = default("env.noise_rel")
+    noise_abs: float = default("env.noise_abs")
+    max_steps: int = default("env.max_steps")
     gamma: float | None = None
     solid: tuple[str, ...] = ()
-    start_jitter: float = 0.0
-    action_repeat: int = 1
+    start_jitter: float = default("env.start_jitter")
+    action_repeat: int = default("env.action_repeat")
 
     def __post_init__(self):
         if isinstance(self.solid, (list, tuple)):

@@ -1,7 +1,8 @@
 """YAML configs with ``key.sub=value`` command-line overrides (in the manner of TorchRL's sota-implementations).
 
 Every key, its type, range and default is declared once, in :mod:`cirl_rl.core.schema`;
-``recipes/configs/sgda_cirl.yaml`` is its documented copy (a test keeps them equal). A named
+``recipes/configs/sgda_cirl.yaml`` lists them commented out, with what each means (a test keeps the list equal to
+the schema), and sets nothing else; every other config states only what it changes (tested). A named
 variant (``config=sgda_cirl_table_b1``) starts with ``base: <name>`` and changes a few keys; a
 file without ``base`` is read on top of the recipe's default config. Overrides are parsed as
 YAML values::

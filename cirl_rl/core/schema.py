@@ -1,7 +1,8 @@
 """The typed config schema: every key of a training config, its type, its range and its default, once.
 
-``recipes/configs/sgda_cirl.yaml`` is the documented copy of these defaults (a test keeps the two
-equal); the other named configs change a few keys on top. :func:`validate` turns a merged mapping
+``recipes/configs/sgda_cirl.yaml`` lists these defaults commented out, with what each key means (a test keeps
+the list equal to the schema); the named configs state only what they change. Classes the config builds read
+their defaults from here (:func:`default`). :func:`validate` turns a merged mapping
 into a complete, checked one, or raises a :class:`ConfigError` that names the key, what it must be,
 and what was given. Nothing here imports torch: a bad config answers before any heavy work.
 
@@ -204,7 +205,7 @@ class Output:
 
 @dataclass
 class TrainConfig:
-    """The whole training config (``recipes/configs/sgda_cirl.yaml`` documents each key)."""
+    """The whole training config (``recipes/configs/sgda_cirl.yaml`` documents each key, commented out)."""
 
     config_name: str = _str("sgda_cirl")
     algorithm: str = _str("sgda", doc="the learner, by its registered name (cirl_rl.app.registry.LEARNERS)")

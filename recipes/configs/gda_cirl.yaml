@@ -8,12 +8,9 @@ dtype: float64
 max_iter: 20000
 loss:
   q: exact
-  policy: npg
 optim:
   schedule: constant
-  eta_pi: 0.5
   eta_w: 0.05
-  eta_xi: 1.0
 projection:
   kind: l2_ball
   radius: 1.4142135623730951

@@ -11,9 +11,6 @@
 #   python recipes/q_cirl.py config=q_cirl_table_b1      # the thesis's Table B.1 values (free Q_r)
 base: q_cirl_implicit
 config_name: q_cirl
-average: 0.0005             # the running mean of the iterates, as SGDA-CIRL's default
-reward:
-  features: states_unconstrained   # the SGDA-CIRL default's state features: no column for a constrained cell
 loss:
   q: iq_reward_head
   q_kwargs: {}
@@ -24,5 +21,4 @@ dual:
     alpha: 50.0              # distance 0.72 at 20k, plain 0.10; docs/results.md), alpha is used with chi2
 optim:
   eta_q: 0.6                 # soft TD on Q_r (visit-normalised)
-  eta_w: 0.3
   decay: [eta_w, eta_xi]

@@ -9,7 +9,6 @@
 base: sgda_cirl
 config_name: q_cirl_implicit
 algorithm: q
-average: 0.0005              # the running mean of the policy and Q_r iterates (L1 at 20k: 0.010 vs 0.018 last iterate)
 loss:
   q: iq_learn
   policy: soft_policy_iteration   # pi = softmax(Q / beta) of Q = Q_r - xi^T Q_Psi (eq. 2.5, 2.24)
@@ -23,8 +22,6 @@ loss:
     absorbing: self_loop     # exits as absorbing states, so Q_r at the exits is learned (no zero-value bias)
 optim:
   eta_q: 4.0                 # IQ-Learn step on Q_r (eq. 2.33); the expectations are normalised per run
-  eta_qc: 0.6                # TD step on Q_Psi (eq. 2.31), visit-normalised: the fraction of the way to the target
-  eta_xi: 1.0
   decay: [eta_xi]
 dual:
   reward: none               # the reward is implicit in Q_r (eq. 2.23)

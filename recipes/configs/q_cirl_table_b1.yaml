@@ -18,6 +18,5 @@ optim:
   eta_qc: 0.000001           # eta_qc
   eta_xi: 0.01
 collector:
-  batch_size: 20
   max_steps: 10              # Table B.1: 10-step trajectories, each from s0
   explore_batch: 0

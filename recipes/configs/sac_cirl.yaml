@@ -9,7 +9,6 @@ algorithm: sac
 runs: 5
 max_iter: 40000
 beta: 0.05                   # the fixed SAC temperature (sac.alpha null: beta)
-average: 0.0005              # the reported w: its running mean (as the tabular default); the actor is the last one
 sac:
   hidden: 64                 # two hidden layers of 64 (128: 1.4x the time per iteration)
 env:
@@ -17,15 +16,11 @@ env:
   max_steps: 75              # 7 cm, and Q(s, a) hardly depends on a (its spread at a state was 1 % of Q)
 expert:
   n_trajectories: 200        # tracking-expert episodes (shared by the runs), 10 Hz
-reward:
-  features: states_unconstrained   # the tabular class lifted to metres: r is constant on each cell
 optim:                       # the dual steps, slower than SAC's (two time scales): a few thousand iterations
   eta_w: 0.005               # per unit change of w, where the tabular loop's NPG needs a few hundred
   eta_xi: 0.02
-  schedule: inverse
   schedule_t0: 10000
 hooks:
   converge: false            # measured: w and xi settle (21-25k) before the actor's cost does (1.8 b there): off (docs/results.md)
   eval_every: 2500
-  log_every: 500
   checkpoint_every: 10000

@@ -4,4 +4,3 @@ base: sgda_cirl
 config_name: sgda_cirl_l1_nonneg
 projection:
   kind: l1_ball_nonneg
-  radius: 2.0

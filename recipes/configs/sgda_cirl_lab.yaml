@@ -8,5 +8,4 @@ collector:
   frames_per_batch: 40       # 40-step trajectories, each from s0 (the far cells are > 10 steps away)
   max_steps: 40
 projection:
-  kind: l1_ball
   radius: 5.0
