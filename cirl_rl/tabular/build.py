@@ -121,37 +121,74 @@ def build(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
     """The pieces of one tabular learner (GDA-, SGDA- or Q-CIRL, by ``loss.q``) for ``cmdp`` and its
     demonstrations ``[R, N, T]`` or ``[N, T]``."""
     check_config(cfg, cmdp.gamma)
-    R, S, A = int(cfg.runs), cmdp.n_states, cmdp.n_actions
-    dt = _dtype(cfg.dtype)
-    beta, gamma = per_run_values(cfg.beta, R), cmdp.gamma
+    R, dt, gamma = int(cfg.runs), _dtype(cfg.dtype), cmdp.gamma
     spec = CRITICS.get(cfg.loss.q, CRITICS["soft_td"])
+    explore = int(cfg.collector.explore_batch) if cfg.loss.q != "exact" else 0
+    reward, constraint, policy, action_rng = _modules(cfg, cmdp, R, dt, spec.learns_w, explore)
+    expert, expert_mu_hat, target_mu = _expert_side(cfg, cmdp, demos, R)
+    phi_E = reward.feature_expectation(target_mu.to(dt)) if reward is not None else None               # [R, D]
+    shaped_reward, expectation_np = _lagrangian(reward, constraint, R, cmdp.n_states, cmdp.n_actions, dt)
+    systems = PolicySystemCache(cmdp.P.to(dt), gamma)
+    ctx = BuildContext(cfg, cmdp, R, dt, policy, reward, constraint, systems, shaped_reward, expert)
+    with config_errors("loss.q_kwargs"):
+        critic = spec.build(ctx) if cfg.loss.q in CRITICS else CRITICS["soft_td"].build(ctx, Q_STEPS[cfg.loss.q])
+    with config_errors("loss.policy", {"eta_pi": "optim.eta_pi"}):
+        policy_step = make_policy_step(cfg.loss.policy, per_run_values(cfg.optim.eta_pi, R),
+                                       per_run_values(cfg.beta, R), gamma)
+    proj = _Projections(reward.feature_expectation if reward is not None else None, expectation_np, constraint.Psi)
+    sampled = cfg.occupancy == "sampled"
+    if sampled:  # eq. (2.18) on the on-policy envs
+        estimator = SampledOccupancy(proj, cmdp.n_states, cmdp.n_actions, gamma, int(cfg.collector.max_steps),
+                                     explore_batch=explore, dtype=dt)
+    else:        # eq. (2.2) through the model
+        estimator = ExactOccupancy(proj, systems, cmdp.nu0.to(dt))
+    duals = wire_duals(cfg, R, learns_w=reward is not None,
+                       reward_options=lambda: _reward_step_options(cfg, reward, target_mu, dt))
+    owners = _step_owners(duals.owners, policy_step, critic)
+    averager = _averager(cfg, duals.schedule, policy, reward, critic)
+    collector = _collector(cfg, cmdp, policy, R, explore) if sampled or critic.needs_samples else None
+    relabel = RewardRelabel(shaped_reward, gamma) if cfg.collector.write_reward else None
+    state_only = is_state_only(cfg.reward.features) if reward is not None else bool(getattr(critic, "state_only", False))
+    return Parts(reward=reward, constraint=constraint, policy=policy, critic=critic,
+                 policy_update=TablePolicyUpdate(policy_step), policy_state=TablePolicyState(),
+                 estimator=estimator, reward_step=duals.reward_step, constraint_step=duals.constraint_step,
+                 averager=averager, schedule=duals.schedule, base_eta=duals.base_eta, eta_owners=owners,
+                 collector=collector, expert=expert, expert_mu_hat=expert_mu_hat, expert_target_mu=target_mu,
+                 phi_E=phi_E, budget=cmdp.budget.to(dt), evaluation=TabularEvaluationHook, state_only=state_only,
+                 relabel=relabel, save_collector=collector_state, load_collector=load_collector_state,
+                 state=TabularState(action_rng=action_rng, shaped_reward=shaped_reward))
 
-    # modules -----------------------------------------------------------------------------------------
+
+def _modules(cfg: Config, cmdp: TabularCMDP, R: int, dt, learns_w: bool, explore: int):
+    """The reward ``r_w = Phi w`` (``None`` when the reward lives in the critic), the constraint term ``Psi xi`` and
+    the uniform policy with its own action generator (seeded from the config: a run does not depend on torch's
+    global RNG, and a checkpoint resumes it)."""
     reward = None
-    if spec.learns_w:
+    if learns_w:
         with config_errors("reward.features"):
             reward = LinearReward(make_features(cfg.reward.features, cmdp), R, dtype=dt)
     constraint = ConstraintTerm(cmdp.Psi, R, dtype=dt)
-    critic_samples = cfg.loss.q != "exact"
-    explore = int(cfg.collector.explore_batch) if critic_samples else 0
-    # the policy's own generator for its action draws (TorchRL's Collector samples through it), seeded
-    # from the config: a run does not depend on torch's global RNG, and a checkpoint resumes it
     action_rng = torch.Generator().manual_seed(int(cfg.seed) + 7727)
-    policy = TabularPolicy.uniform(R, S, A, dtype=dt,
+    policy = TabularPolicy.uniform(R, cmdp.n_states, cmdp.n_actions, dtype=dt,
                                    explore_eps=per_run_values(cfg.collector.explore_eps, R) if explore else 0.0,
                                    explore_envs=explore, generator=action_rng)
+    return reward, constraint, policy, action_rng
 
-    # the expert side -------------------------------------------------------------------------------
+
+def _expert_side(cfg: Config, cmdp: TabularCMDP, demos, R: int):
+    """The expert sampler, the empirical occupancy ``mu_hat[R, S, A]`` (eq. (2.9)) and the dual target."""
     with config_errors("runs"):
         expert = ExpertBuffer(demos, R, batch=int(cfg.expert.batch), seed=int(cfg.seed))
-    sampled = cfg.occupancy == "sampled"
-    expert_mu_hat = empirical_occupancy(expert.demos, S, A, gamma)                                   # [R, S, A]
-    target_mu = expert_target(cfg.expert.target, expert.demos, cmdp, sampled=sampled,
+    expert_mu_hat = empirical_occupancy(expert.demos, cmdp.n_states, cmdp.n_actions, cmdp.gamma)      # [R, S, A]
+    target_mu = expert_target(cfg.expert.target, expert.demos, cmdp, sampled=cfg.occupancy == "sampled",
                               max_steps=int(cfg.collector.max_steps),
                               cloned_transitions=int(cfg.expert.cloned_transitions), seed=int(cfg.seed) + 104729)
-    phi_E = reward.feature_expectation(target_mu.to(dt)) if reward is not None else None               # [R, D]
+    return expert, expert_mu_hat, target_mu
 
-    # the Lagrangian reward r = Phi w - Psi xi (eq. (2.3)), numpy on the parameters' memory on CPU
+
+def _lagrangian(reward, constraint, R: int, S: int, A: int, dt):
+    """The Lagrangian reward ``r = Phi w - Psi xi`` (eq. (2.3)) as a callable, numpy on the parameters' memory on
+    CPU; and the reward's numpy feature expectation (``None`` off CPU or without ``w``)."""
     on_cpu = constraint.Psi.device.type == "cpu"
     PsiT = constraint.Psi.reshape(S * A, -1).T.contiguous().numpy() if on_cpu else None
     table_np, expectation_np = reward.numpy_ops() if (reward is not None and on_cpu) else (None, None)
@@ -165,44 +202,25 @@ def build(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
         r -= constraint.xi.detach().numpy() @ PsiT
         return torch.from_numpy(r).view(R, S, A)
 
-    systems = PolicySystemCache(cmdp.P.to(dt), gamma)
-    ctx = BuildContext(cfg, cmdp, R, dt, policy, reward, constraint, systems, shaped_reward, expert)
-    with config_errors("loss.q_kwargs"):
-        critic = spec.build(ctx) if cfg.loss.q in CRITICS else CRITICS["soft_td"].build(ctx, Q_STEPS[cfg.loss.q])
+    return shaped_reward, expectation_np
 
-    # policy update, estimator, dual steps, schedule, averaging ----------------------------------------
-    with config_errors("loss.policy", {"eta_pi": "optim.eta_pi"}):
-        policy_step = make_policy_step(cfg.loss.policy, per_run_values(cfg.optim.eta_pi, R), beta, gamma)
-    proj = _Projections(reward.feature_expectation if reward is not None else None, expectation_np, constraint.Psi)
-    if sampled:  # eq. (2.18) on the on-policy envs
-        estimator = SampledOccupancy(proj, S, A, gamma, int(cfg.collector.max_steps), explore_batch=explore, dtype=dt)
-    else:        # eq. (2.2) through the model
-        estimator = ExactOccupancy(proj, systems, cmdp.nu0.to(dt))
-    duals = wire_duals(cfg, R, learns_w=reward is not None,
-                       reward_options=lambda: _reward_step_options(cfg, reward, target_mu, dt))
-    schedule, owners = duals.schedule, duals.owners
+
+def _step_owners(owners: dict[str, Callable], policy_step, critic) -> dict[str, Callable]:
+    """The dual steps' owners, plus the policy step's ``eta_pi`` and the critic's steps (``critic.etas``)."""
     if hasattr(policy_step, "set_eta"):
         owners["eta_pi"] = policy_step.set_eta
     for name in critic.etas:
         owners[name] = lambda v, n=name: critic.set_eta(n, v)
+    return owners
+
+
+def _averager(cfg: Config, schedule, policy, reward, critic) -> IterateAverager:
+    """The iterate averager over the policy, ``w`` and what the critic asks to average (Q-CIRL's ``Q_r``)."""
     sources = {"policy": (lambda: policy.log_probs, True)}
     if reward is not None:
         sources["w"] = (lambda: reward.w, False)
     sources.update(getattr(critic, "averaged", {}))
-    averager = IterateAverager(sources, cfg.average, cfg.average_follows_schedule, cfg.average_power, schedule)
-
-    needs_samples = sampled or critic.needs_samples
-    collector = _collector(cfg, cmdp, policy, R, explore) if needs_samples else None
-    relabel = RewardRelabel(shaped_reward, gamma) if cfg.collector.write_reward else None
-    state_only = is_state_only(cfg.reward.features) if reward is not None else bool(getattr(critic, "state_only", False))
-    return Parts(reward=reward, constraint=constraint, policy=policy, critic=critic,
-                 policy_update=TablePolicyUpdate(policy_step), policy_state=TablePolicyState(),
-                 estimator=estimator, reward_step=duals.reward_step, constraint_step=duals.constraint_step,
-                 averager=averager, schedule=schedule, base_eta=duals.base_eta, eta_owners=owners, collector=collector,
-                 expert=expert, expert_mu_hat=expert_mu_hat, expert_target_mu=target_mu, phi_E=phi_E,
-                 budget=cmdp.budget.to(dt), evaluation=TabularEvaluationHook, state_only=state_only, relabel=relabel,
-                 save_collector=collector_state, load_collector=load_collector_state,
-                 state=TabularState(action_rng=action_rng, shaped_reward=shaped_reward))
+    return IterateAverager(sources, cfg.average, cfg.average_follows_schedule, cfg.average_power, schedule)
 
 
 @dataclass
