@@ -38,10 +38,11 @@ def cache_dir() -> Path | None:
 #: the modules whose code computes cached values (the world's tensors, the exact solvers, the sampler and the
 #: estimators); a change in any of them recomputes every entry. The callers' keys hold their own settings.
 _SOURCES = ("__init__.py", "model/world.py", "model/world_grid.py", "model/world_fields.py", "model/world_memory.py",
-            "model/world_sections.py", "model/world_checks.py", "model/cmdp.py", "model/exact.py", "model/constrained.py",
-            "model/constrained_results.py", "model/constrained_feasibility.py", "model/constrained_solvers.py",
-            "model/constrained_dual.py",
-            "tabular/policy.py", "model/estimation.py", "tabular/collectors.py", "tabular/env.py", "app/experiment.py",
+            "model/world_sections.py", "model/world_checks.py", "model/cmdp.py", "model/exact.py",
+            "model/constrained.py", "model/constrained_results.py", "model/constrained_feasibility.py",
+            "model/constrained_solvers.py", "model/constrained_dual.py", "tabular/policy.py", "model/estimation.py",
+            "tabular/collectors.py", "tabular/collectors_alias.py", "tabular/collectors_tables.py",
+            "tabular/collectors_batch.py", "tabular/collectors_simulation.py", "tabular/env.py", "app/experiment.py",
             "core/cache.py")
 
 

@@ -81,6 +81,11 @@ Examples:
     ...                              max_steps=100, seed=0, total_frames=10 * 20 * 10 * 3)
     >>> [td.batch_size for td in collector]
     [torch.Size([10, 20, 10]), torch.Size([10, 20, 10]), torch.Size([10, 20, 10])]
+
+The collector's pieces live next to this module: :mod:`.collectors_tables` (the outcome tables of steps 1-3
+and the draw), :mod:`.collectors_batch` (the bulk lookups and the TensorDict of step 4),
+:mod:`.collectors_alias` (:func:`alias_table`) and :mod:`.collectors_simulation` (the episodes behind
+:func:`simulated_occupancy`); every name is importable from here.
 """
 
 from __future__ import annotations
@@ -93,35 +98,21 @@ import torch
 from tensordict import TensorDict
 
 from ..model.cmdp import TabularCMDP
+from .collectors_alias import _alias_rows, alias_table  # noqa: F401
+from .collectors_batch import _BatchAssembly
+from .collectors_simulation import _NO_TRUNCATION_TAIL, _simulated_occupancy  # noqa: F401
+from .collectors_tables import _OutcomeTables
 from .env import TransitionTables
 from .policy import TabularPolicy
 
 __all__ = ["TabularCollector", "alias_table", "collector_state", "load_collector_state", "make_torchrl_collector",
            "simulated_occupancy"]
+# (the noqa: F401 imports keep every name this module held before the split importable from here)
 
 _DT = torch.float64
 
 
-def alias_table(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Walker/Vose alias table of a probability vector ``p[n]`` (all entries > 0).
-
-    Sampling: ``v = u * n``, ``i = floor(v)``; return ``i`` if ``v - i < prob[i]`` else ``alias[i]``.
-    Exact for a uniform ``u``; O(n) once, then O(1) per draw.
-    """
-    n = len(p)
-    q = np.asarray(p, dtype=np.float64) * n / np.sum(p)
-    prob, alias = np.ones(n), np.arange(n)
-    small = [i for i in range(n) if q[i] < 1.0]
-    large = [i for i in range(n) if q[i] >= 1.0]
-    while small and large:
-        s, l = small.pop(), large.pop()
-        prob[s], alias[s] = q[s], l
-        q[l] -= 1.0 - q[s]
-        (small if q[l] < 1.0 else large).append(l)
-    return prob, alias  # leftovers keep prob 1 (round-off)
-
-
-class TabularCollector:
+class TabularCollector(_OutcomeTables, _BatchAssembly):
     """Sample ``[R, N, T]`` batches of a tabular CMDP under a tabular policy, without ``EnvBase``:
     the batches of eq. (2.17) and (2.18), and the exploring envs' own row block when the policy explores.
 
@@ -179,67 +170,15 @@ class TabularCollector:
             raise ValueError("TabularCollector: batch_size has no envs")
         self.nR = nR = math.prod(R)
         self._policy_probs()  # validates S, A now rather than at the first batch
-        # exploring envs (TabularPolicy.explore_eps > 0): the trailing explore_envs of the last batch
-        # dim act with (1 - eps) pi + eps / A. They get their own block of rows in the tables
-        # (block nR + r for run r), so the step loop is the same for every env.
-        p = policy
-        self._explore = isinstance(p, TabularPolicy) and bool(np.any(p.explore_eps > 0)) and p.explore_envs != 0
-        n_last = self.batch_size[-1] if len(self.batch_size) else 1
-        if self._explore:
-            n_exp = n_last if p.explore_envs is None else min(int(p.explore_envs), n_last)
-            explores = (np.arange(B) % n_last) >= n_last - n_exp
-        else:
-            explores = np.zeros(B, dtype=bool)
-        self._explores = explores
+        self._explores = self._exploring_envs(policy, B)                              # sets self._explore
         self._nblocks = nb = 2 * nR if self._explore else nR
-
         tab = TransitionTables(cmdp)
-        self._tab = tab
-        M, K = tab.M, tab.K
-        self._S, self._A, self._M, self._K, self._AM = S, A, M, K, A * M
-        # static tables, numpy (outcome index jl = s * A * M + a * M + k, the TransitionTables order)
-        prob = tab.prob.numpy().reshape(S, A, M)
-        self._last_k = (prob > 0).sum(-1) - 1                                       # [S, A]
-        # within-(s, a) cdf of the successors, exactly 1 from the last successor on (padding included)
-        cdfP = np.where(np.arange(M) >= self._last_k[..., None], 1.0, prob.cumsum(-1))
         # how the outcome is drawn (see _joint_cdf and _split_tables): small tables lay the joint cdf out as one
         # column per (run, state) (a column gather over A * M rows costs few numpy ops per step); large ones draw
         # the action and then the successor in two smaller cumulative tables ("split"). The same comparisons of
         # the same float64 numbers, so the same draws either way (tested).
-        self._split = nb * S * A * M * 8 > _SPLIT_LAYOUT_BYTES
-        if self._split:
-            # successor thresholds cdfP[s, a, k] for k < M - 1, +inf from the last successor on (never counted);
-            # one contiguous [S * A] vector per k (index s * A + a), gathered per env
-            inf_tail = np.where(np.arange(M - 1) >= self._last_k[..., None], np.inf, cdfP[..., : M - 1])
-            self._succ_thr = np.ascontiguousarray(inf_tail.reshape(S * A, M - 1).T)   # [M-1, S*A]
-            self._act_thr = np.empty((A - 1, nb * S))                                # per batch: before[g, a + 1]
-            self._before = np.empty((nb, S, A))
-        else:
-            last_full = np.tile((A - 1) * M + self._last_k[:, -1], nb)                # last outcome, pi > 0
-            self._cdfP_T = np.ascontiguousarray(cdfP.transpose(1, 2, 0))            # [A, M, S]
-            self._tail_full = np.arange(A * M)[:, None] >= last_full[None, :]        # [A*M, nb*S]
-            self._cdf_buf = np.empty((A, M, nb, S))
-        self._succ = tab.succ.numpy()
-        self._term = tab.terminated.numpy()
-        self._reward = tab.reward.numpy()
-        self._cost = tab.cost.numpy()
-        self._action_of = (np.arange(S * self._AM) // M) % A
-        self._state_of = np.arange(S * self._AM) // self._AM
-        self._run_of_env = np.arange(B) // (B // nR)
-        self._block_of_env = self._run_of_env + nR * explores                         # row block of env b
-        self._roff = self._block_of_env * S                                          # its rows' offset
-        self._roff_am = self._roff * self._AM                                        # its outcomes' offset
-        # next state s' per local outcome s * A * M + c, -1 on entering an exit; the column layout's global table
-        # holds the next global row g' = block * S + s' per (global row, outcome) (small there: one lookup less)
-        self._code_local = np.where(self._term, -1, self._succ)                      # [S * A * M]
-        if not self._split:
-            code, rows = self._code_local.reshape(1, S, self._AM), np.arange(nb).reshape(nb, 1, 1) * S
-            self._code_flat = np.where(code < 0, -1, code + rows).reshape(-1)
-        self._t1 = np.arange(1, self.T + 1).reshape(self.T, 1)
-        nu_prob, nu_alias = alias_table(cmdp.nu0.numpy()[tab.nu_states.numpy()])
-        self._nu_states, self._nu_prob = tab.nu_states.numpy(), nu_prob
-        self._nu_alias_states = self._nu_states[nu_alias]
-        self._nu_uniform = bool((nu_prob >= 1.0).all())
+        self._split = nb * S * A * tab.M * 8 > _SPLIT_LAYOUT_BYTES
+        self._build_tables(tab)                                                        # collectors_tables
         self._pos = cmdp.world.state_positions().astype(np.float32) if positions else None
         self.batch_frames = B * self.T                                             # frames of all envs
         self._frames = 0
@@ -297,167 +236,8 @@ class TabularCollector:
         self._traj = state["traj_ids"].numpy().copy()
         self._next_traj, self._frames = int(state["next_traj"]), int(state["frames"])
 
-    # ------------------------------------------------------------------ policy and tables
-    def _policy_table(self) -> torch.Tensor:
-        p = self.policy
-        return p.log_probs if isinstance(p, TabularPolicy) else torch.as_tensor(p)
-
-    def _policy_probs(self) -> np.ndarray:
-        """``pi[nR, S, A]`` float64 from the live policy (greedy rows one-hot)."""
-        p, S, A = self.policy, self.cmdp.n_states, self.cmdp.n_actions
-        if isinstance(p, TabularPolicy):
-            lp = p.log_probs.detach().cpu().numpy()
-            pi = np.eye(A)[lp.argmax(-1)] if p.is_greedy() else np.exp(lp.astype(np.float64))
-        else:
-            pi = torch.as_tensor(p).detach().cpu().numpy().astype(np.float64)
-        if pi.shape[-2:] != (S, A):
-            raise ValueError(f"TabularCollector: the policy table is {list(pi.shape)}, expected [*R, {S}, {A}] "
-                             f"to match the CMDP")
-        if math.prod(pi.shape[:-2]) != self.nR:
-            raise ValueError(f"TabularCollector: the policy's run dims changed to {list(pi.shape[:-2])}; "
-                             f"build a new collector for a new batch layout")
-        return pi.reshape(self.nR, S, A)
-
-    def _behaviour_probs(self) -> np.ndarray:
-        """``[nb, S, A]``: the policy's rows, then (exploring envs) ``(1 - eps) pi + eps / A``."""
-        pi = self._policy_probs()
-        if not self._explore:
-            return pi
-        p = self.policy
-        return np.concatenate([pi, pi if p.is_greedy() else p.behaviour_probs(pi)])  # greedy: no exploration
-
-    def _cumulative(self, pi: np.ndarray, out: np.ndarray) -> np.ndarray:
-        """``out[..., a] = pi[..., 0] + ... + pi[..., a - 1]`` (``0`` for ``a = 0``), added left to right.
-
-        The one place where the mass of the earlier actions is summed: both layouts read it, so their
-        thresholds are the same float64 numbers (``np.cumsum`` is slower on these small trailing axes).
-        """
-        out[..., 0] = 0.0
-        for a in range(1, self._A):
-            np.add(out[..., a - 1], pi[..., a - 1], out=out[..., a])
-        return out
-
-    def _last_positive(self, pi: np.ndarray) -> np.ndarray | None:
-        """``a_last[nb, S]``, the last action of positive probability of each row, or ``None`` if all are."""
-        positive = pi > 0
-        if positive.all():                                                           # softmax policies
-            return None
-        if not positive.any(-1).all():
-            raise ValueError("TabularCollector: the policy gives probability 0 to every action of some state")
-        return self._A - 1 - np.argmax(positive[..., ::-1], -1)
-
-    def _joint_cdf(self) -> np.ndarray:
-        """``cdf[A * M, nb * S]`` (column layout): per global row ``g``, the cdf of ``pi(a|s) P(s'|s,a)``
-        over the outcomes ``(a, k)``, ``before[g, a] + pi[g, a] * cdfP[s, a, k]``.
-
-        From the row's last positive outcome on the entries are 2, so ``#(cdf <= u)`` for ``u < 1``
-        is always an outcome of positive probability (never padding, never a zero-probability action).
-        """
-        pi = self._behaviour_probs()                                                 # [nb, S, A]
-        a_last = self._last_positive(pi)
-        piT = np.ascontiguousarray(pi.transpose(2, 0, 1))                            # [A, nb, S]
-        before = self._cumulative(pi, np.empty_like(pi)).transpose(2, 0, 1)          # [A, nb, S]
-        buf = self._cdf_buf                                                          # [A, M, nb, S], reused
-        np.multiply(piT[:, None], self._cdfP_T[:, :, None, :], out=buf)
-        np.add(buf, before[:, None], out=buf)
-        cdf = buf.reshape(self._AM, -1)
-        if a_last is None:
-            tail = self._tail_full
-        else:
-            last = (a_last * self._M + self._last_k[np.arange(self._S), a_last]).reshape(-1)
-            tail = np.arange(self._AM)[:, None] >= last[None, :]
-        np.copyto(cdf, 2.0, where=tail)
-        return cdf
-
-    def _split_tables(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The split layout's per-batch tables: ``(act_thr[A - 1, nb * S], before[nb * S * A], pi[nb * S * A])``.
-
-        The joint cdf of the column layout is ``before[g, a] + pi[g, a] * cdfP[s, a, k]``, nondecreasing along
-        ``(a, k)``, and its entry at ``a``'s last successor is ``before[g, a + 1]`` (the same float sum). So its
-        count ``c = #(cdf[g] <= u)`` factors exactly as ``c = a * M + k`` with
-
-        - ``a = #(act_thr[:, g] <= u)``, ``act_thr[a', g] = before[g, a' + 1]`` for ``a' < a_last[g]`` and ``+inf``
-          from the last positive action on (the joint table's tail of 2s): an action of positive probability;
-        - ``k = #(before[g, a] + pi[g, a] * succ_thr[:, s * A + a] <= u)``, where the static ``succ_thr`` is
-          ``cdfP`` with ``+inf`` from the last successor on (``pi[g, a] > 0``, so never a NaN).
-
-        A step then gathers ``A - 1`` action thresholds per env from a table a quarter of the joint one, and
-        ``M - 1`` successor thresholds from a table of ``S * A * (M - 1)`` shared by all runs (cache-resident),
-        instead of the ``A * M`` entries of a ``nb * S * A * M`` table (9.2 MB of float64 at ``R = 1000`` on the
-        6x6 world with its exploring envs, ``nb = 2000``, rebuilt every batch: out of cache).
-        """
-        pi = self._behaviour_probs()                                                 # [nb, S, A]
-        a_last = self._last_positive(pi)
-        before = self._cumulative(pi, self._before)
-        A, thr = self._A, self._act_thr
-        np.copyto(thr, before.reshape(-1, A)[:, 1:].T)
-        if a_last is not None:
-            np.copyto(thr, np.inf, where=np.arange(A - 1)[:, None] >= a_last.reshape(1, -1))
-        return thr, before.reshape(-1), np.ascontiguousarray(pi).reshape(-1)
-
-    def _sample_start(self, u: np.ndarray) -> np.ndarray:
-        """``s_0 ~ nu0`` by the alias method, from uniforms ``u[...]`` in [0, 1)."""
-        v = u * len(self._nu_prob)
-        i = np.minimum(v.astype(np.int64), len(self._nu_prob) - 1)
-        if self._nu_uniform:  # every alias cell is full: the draw is states[floor(u n)]
-            return self._nu_states[i]
-        return np.where(v - i < self._nu_prob[i], self._nu_states[i], self._nu_alias_states[i])
-
-    # ------------------------------------------------------------------ sampling
-    def _outcome_fn(self):
-        """``draw(g, u, out)``: env ``b``'s drawn outcome ``c[b] = a * M + k`` of its row ``g[b]``, for this batch's
-        policy, as an index into the layout's next-row table: global ``out = g * A * M + c`` into ``_code_flat``
-        (columns; small tables) or local ``out = s * A * M + c`` into ``_code_local`` (split: the global table is as
-        large as the joint cdf, 9.2 MB of int64 at ``R = 1000``, one cache miss per env and step)."""
-        B, AM = self.B, self._AM
-        small = AM < 256
-        if not self._split:
-            cdf = self._joint_cdf()
-            hit = np.empty((AM, B), dtype=bool)                                      # [A*M, B]
-            hits = hit.view(np.uint8) if small else hit                             # count on uint8 when it fits
-            cnt = np.empty(B, dtype=np.uint8 if small else np.int64)
-            col = np.empty((AM, B))
-
-            def draw(g, u, out):
-                np.take(cdf, g, axis=1, out=col, mode="clip")
-                np.less_equal(col, u, out=hit)
-                np.add.reduce(hits, axis=0, dtype=cnt.dtype, out=cnt)
-                np.multiply(g, AM, out=out)
-                return np.add(out, cnt, out=out)
-            return draw
-
-        act_thr, before, pi = self._split_tables()
-        succ_thr, A, M = self._succ_thr, self._A, self._M
-        roff_a = self._roff * A
-        f = np.empty(B)
-        b, p = np.empty(B), np.empty(B)
-        ha = np.empty((A - 1, B), dtype=bool)
-        hk = np.empty((M - 1, B), dtype=bool)
-        na = np.empty(B, dtype=np.uint8 if A < 256 else np.int64)
-        nk = np.empty(B, dtype=np.uint8 if M < 256 else np.int64)
-        sa = np.empty(B, dtype=np.int64)
-        ua, uk = (ha.view(np.uint8), hk.view(np.uint8))
-
-        def draw(g, u, out):
-            for a in range(A - 1):                                                   # the action
-                np.take(act_thr[a], g, out=f, mode="clip")
-                np.less_equal(f, u, out=ha[a])
-            np.add.reduce(ua, axis=0, dtype=na.dtype, out=na)
-            np.multiply(g, A, out=out)
-            np.add(out, na, out=out)                                                 # j = g * A + a
-            np.take(before, out, out=b, mode="clip")
-            np.take(pi, out, out=p, mode="clip")
-            np.subtract(out, roff_a, out=sa)                                         # s * A + a
-            for k in range(M - 1):                                                   # the successor
-                np.take(succ_thr[k], sa, out=f, mode="clip")
-                np.multiply(f, p, out=f)
-                np.add(f, b, out=f)
-                np.less_equal(f, u, out=hk[k])
-            np.add.reduce(uk, axis=0, dtype=nk.dtype, out=nk)
-            np.multiply(sa, M, out=out)
-            return np.add(out, nk, out=out)                                          # (s * A + a) * M + k
-        return draw
-
+    # ------------------------------------------------------------------ sampling (the tables and the draw:
+    # collectors_tables; the TensorDict: collectors_batch)
     def rollout(self) -> TensorDict:
         """Collect one batch ``[*batch_size, T]`` and advance the env state (see the module docstring)."""
         T, B = self.T, self.B
@@ -496,69 +276,6 @@ class TabularCollector:
         self._g, self._n = X[T].copy(), N[T].copy()
         self._frames += self.batch_frames
         return out
-
-    def _traj_ids(self, D: np.ndarray) -> np.ndarray:
-        """``("collector", "traj_ids")[T, B]``: new ids in the order Collector assigns them (time, then env)."""
-        new = np.where(D, self._next_traj + np.cumsum(D.reshape(-1)).reshape(D.shape) - 1, -1)
-        cur = np.maximum(np.maximum.accumulate(new, axis=0), self._traj)              # id after step t
-        ids = np.concatenate([self._traj[None], cur[:-1]])
-        self._next_traj += int(D.sum())
-        self._traj = cur[-1].copy()
-        return ids
-
-    def _assemble(self, X: np.ndarray, N: np.ndarray, G: np.ndarray, D: np.ndarray) -> TensorDict:
-        T, K, B = self.T, self._K, self.B
-        shp = (*self.batch_size, T)
-
-        def tt(x: np.ndarray, *trail: int) -> torch.Tensor:
-            return torch.from_numpy(x).view(*shp, *trail)
-
-        jl = np.empty((B, T), dtype=np.int64)                                         # [B, T] local outcome
-        np.subtract(G.T, 0 if self._split else self._roff_am[:, None], out=jl)
-        # lookups in the small static tables: np.take without bounds checks (jl is in range) is ~2x fancy indexing
-        obs = np.take(self._state_of, jl, mode="clip")
-        act = np.take(self._action_of, jl, mode="clip")
-        s2 = np.take(self._succ, jl, mode="clip")
-        cost = np.take(self._cost, jl, axis=0, mode="clip")                           # [B, T, K]
-        term = np.take(self._term, jl, mode="clip")
-        done = np.ascontiguousarray(D.T)
-        nb = np.ascontiguousarray(N[:-1].T)
-        new = TensorDict._new_unsafe  # every entry is built here with the batch shape: skip the checks
-        bs = torch.Size(shp)
-        if self.minimal:
-            nxt = new({"observation": tt(s2), "terminated": tt(term, 1), "done": tt(done, 1),
-                       "constraint_cost": tt(cost, K)}, batch_size=bs)
-            return new({"observation": tt(obs), "action": tt(act), "step_count": tt(nb, 1), "next": nxt},
-                       batch_size=bs)
-        names = [None] * (len(shp) - 1) + ["time"]
-        n1 = nb + 1
-        trunc = n1 >= ms if (ms := self.max_steps) is not None else np.zeros_like(term)
-        prev = np.concatenate([self._prev_cost[:, None], cost[:, :-1]], 1)
-        prev[nb == 0] = 0.0                                                          # cost after a reset
-        self._prev_cost = np.where(D[-1][:, None], np.float32(0), cost[:, -1])
-        nxt = {"observation": tt(s2), "reward": tt(self._reward[jl], 1), "constraint_cost": tt(cost, K),
-               "step_count": tt(n1, 1), "terminated": tt(term, 1), "truncated": tt(trunc, 1), "done": tt(done, 1)}
-        root = {"observation": tt(obs), "action": tt(act), "step_count": tt(nb, 1), "constraint_cost": tt(prev, K),
-                # numpy zeros: calloc, no torch intra-op threads (which are slow on a busy 2-core CPU)
-                **{k: tt(np.zeros((B, T), dtype=bool), 1) for k in ("done", "terminated", "truncated")}}
-        if self._pos is not None:
-            root["position"] = tt(self._pos[obs], 2)
-            nxt["position"] = tt(self._pos[s2], 2)
-        p = self.policy
-        if isinstance(p, TabularPolicy) and p.return_log_prob:
-            # the behaviour's log-probability, as TabularPolicy.forward writes it: the policy's own
-            # table, and log((1 - eps) pi + eps / A) in the exploring envs unless the policy is greedy
-            lp = p.log_probs.detach().reshape(self.nR, self._S * self._A).cpu().numpy()
-            if self._explore:
-                pi = np.exp(lp).reshape(self.nR, self._S, self._A)
-                mixed = lp if p.is_greedy() else np.log(p.behaviour_probs(pi)).reshape(lp.shape).astype(lp.dtype)
-                lp = np.concatenate([lp, mixed])
-            root[p.log_prob_key] = tt(lp[self._block_of_env[:, None], obs * self._A + act])
-        if self.track_traj_ids:
-            ids = np.ascontiguousarray(self._traj_ids(D).T)
-            root["collector"] = new({"traj_ids": tt(ids)}, batch_size=bs, names=names)
-        root["next"] = new(nxt, batch_size=bs, names=names)
-        return new(root, batch_size=bs, names=names)
 
     # ------------------------------------------------------------------ iteration
     def next(self) -> TensorDict:
@@ -687,132 +404,3 @@ def simulated_occupancy(cmdp: TabularCMDP, pi: torch.Tensor, n_transitions: int,
            "n_transitions": int(n_transitions), "max_steps": None if max_steps is None else int(max_steps),
            "seed": int(seed), "n_envs": int(n_envs), "frames": int(frames)}
     return cached("simulated_occupancy", key, lambda: {"mu": _simulated_occupancy(*args)})["mu"]
-
-
-def _alias_rows(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Alias tables of every row of ``p[n, K]`` (entries >= 0, each row's sum > 0), vectorised over rows.
-
-    Returns ``(prob[n, K], alias[n, K])``: cell ``i`` of row ``r`` is drawn with probability ``1 / K``,
-    then gives ``i`` with probability ``prob[r, i]`` and ``alias[r, i]`` otherwise. Each of the ``K - 1``
-    rounds pairs, in every row, the smallest free cell with the largest (Vose's pairing); zero-probability
-    cells get ``prob = 0``, so they are never drawn.
-    """
-    n, K = p.shape
-    q = p * (K / p.sum(-1, keepdims=True))
-    prob, alias = np.ones((n, K)), np.tile(np.arange(K), (n, 1))
-    free = np.ones((n, K), dtype=bool)
-    rows = np.arange(n)
-    for _ in range(K - 1):
-        s = np.argmin(np.where(free, q, np.inf), -1)
-        qs = q[rows, s]
-        free[rows, s] = False
-        big = np.argmax(np.where(free, q, -np.inf), -1)        # the free cells' mean is 1: q[big] >= 1
-        small = qs < 1.0
-        prob[rows, s] = np.where(small, qs, 1.0)
-        alias[rows, s] = np.where(small, big, s)
-        q[rows, big] -= np.where(small, 1.0 - qs, 0.0)         # stays >= qs >= 0
-    return prob, alias
-
-
-#: the discounted mass below which an episode without truncation (max_steps=None) is stopped
-_NO_TRUNCATION_TAIL = 1e-17
-
-
-def _simulated_occupancy(cmdp: TabularCMDP, pi: torch.Tensor, n_transitions: int, max_steps: int | None,
-                         seed: int, n_envs: int, frames: int) -> torch.Tensor:
-    """Whole episodes of all runs side by side (see :func:`simulated_occupancy`); ``frames`` is unused."""
-    lead = pi.shape[:-2]
-    S, A, gamma = cmdp.n_states, cmdp.n_actions, float(cmdp.gamma)
-    if tuple(pi.shape[-2:]) != (S, A):
-        raise ValueError(f"simulated_occupancy: the policy table is {list(pi.shape)}, expected [*R, {S}, {A}]")
-    nR = math.prod(lead)
-    p = pi.detach().cpu().reshape(nR, S, A).numpy()
-    if not (p >= 0).all() or not (p.sum(-1) > 0).all():
-        raise ValueError("simulated_occupancy: the policy has a negative or NaN entry, or gives probability 0 "
-                         "to every action of some state")
-    tab = TransitionTables(cmdp)
-    M = tab.M
-    K = A * M                                               # outcomes (a, k) of a row (r, s)
-    bits = max(1, (K - 1).bit_length())
-    Kp = 1 << bits                                          # padded to a power of two: cell = top bits
-    joint = np.zeros((nR * S, Kp))
-    joint[:, :K] = (p[..., None] * tab.prob.numpy().reshape(1, S, A, M)).reshape(nR * S, K)
-    prob, alias = _alias_rows(joint)
-    # a draw: one raw 64-bit word, seen as two 32-bit halves; the high half's top bits pick the cell
-    # c = row * Kp + i, the low half keeps it (take = 1: the cell's own outcome) if below the cell's threshold
-    # prob * 2^32, else gives its alias (take = 0); h = 2 * c + take indexes everything after that. A full
-    # cell is its own alias, so its threshold 2^32 - 1 changes nothing; others are exact to 2^-32.
-    hi_shift = np.uint32(32 - bits)
-    thr = np.minimum(np.rint(prob.reshape(-1) * 2.0 ** 32), 2.0 ** 32 - 1).astype(np.uint32)
-    cell = np.arange(nR * S * Kp).reshape(nR * S, Kp)
-    outcome = np.stack([alias + (cell - cell % Kp), cell], -1).reshape(-1)     # h -> global outcome cell
-    a_of = (outcome % Kp) // M                                                  # padding cells: never drawn
-    k_of = np.minimum(outcome % Kp, K - 1) % M
-    row_of = outcome // Kp                                                      # r * S + s
-    s_of, r_of = row_of % S, row_of // S
-    sa = np.minimum(s_of * A + a_of, S * A - 1)
-    jl = sa * M + k_of                                                          # TransitionTables outcome
-    succ, term = tab.succ.numpy()[jl], tab.terminated.numpy()[jl]
-    H = 2 * nR * S * Kp
-    if H >= 2 ** 31:
-        raise ValueError(f"simulated_occupancy: {nR} runs x {S} states x {Kp} outcomes is too large a table")
-    nxt_of = np.where(term, -1, (r_of * S + succ) * Kp).astype(np.int32)       # next row's first cell, -1: exit
-    run_first = np.arange(nR + 1) * (S * Kp)                                     # each run's first cell
-    if max_steps is not None:
-        T = int(max_steps)
-    else:
-        T = max(1, math.ceil(math.log(_NO_TRUNCATION_TAIL) / math.log(gamma))) if gamma > 0 else 1
-    g_pow = gamma ** np.arange(T, dtype=np.float64)
-
-    nu_states = tab.nu_states.numpy()
-    nu_prob, nu_alias = alias_table(cmdp.nu0.numpy()[nu_states])
-    nu_alias = nu_states[nu_alias]
-    rng = np.random.Generator(np.random.PCG64(int(seed)))
-    bitgen = rng.bit_generator
-    width = max(1, int(n_envs))
-
-    acc = np.zeros(H)                                       # sum_t gamma^t #(draws h at step t)
-    used = np.zeros(nR, dtype=np.int64)                     # transitions per run
-    episodes = np.zeros(nR, dtype=np.int64)
-    mean_len = np.full(nR, float(T))                        # before any episode: the longest possible
-    tmp = np.empty(H)
-    first = True
-    while True:
-        E = np.clip(np.floor((n_transitions - used) / mean_len), 0, width).astype(np.int64)
-        if first:
-            E = np.maximum(E, 1)                            # at least one episode per run
-            first = False
-        if not E.any():
-            break
-        v = rng.random(int(E.sum())) * len(nu_prob)
-        i = np.minimum(v.astype(np.int64), len(nu_prob) - 1)
-        s0 = np.where(v - i < nu_prob[i], nu_states[i], nu_alias[i])
-        # live episodes' first cell of their row, in run order (dropping the ended ones keeps the order)
-        base = ((np.repeat(np.arange(nR) * S, E) + s0) * Kp).astype(np.int32)
-        live = np.zeros(nR + 1, dtype=np.int64)
-        for t in range(T):
-            if base.size == 0:
-                break
-            live += np.searchsorted(base, run_first)        # the runs' boundaries (base is partitioned by run)
-            raw = bitgen.random_raw(base.size).view(np.uint32)
-            h = base + (raw[1::2] >> hi_shift)              # the cell (int64)
-            take = raw[0::2] < np.take(thr, h)
-            h += h
-            h += take
-            c = np.bincount(h, minlength=H)
-            np.multiply(c, g_pow[t], out=tmp)
-            acc += tmp
-            nxt = np.take(nxt_of, h)
-            base = np.compress(nxt >= 0, nxt)
-        used += np.diff(live)                               # transitions of each run in this round
-        episodes += E
-        mean_len = used / np.maximum(episodes, 1)
-
-    # h -> (r, s, a) visits and exit tails (the estimator of estimation.empirical_occupancy)
-    ok = acc > 0
-    mu = np.bincount((r_of * S + s_of)[ok] * A + a_of[ok], (1 - gamma) * acc[ok], minlength=nR * S * A)
-    ex = ok & term
-    tail = np.bincount(r_of[ex] * S + succ[ex], gamma * acc[ex], minlength=nR * S)
-    mu = mu.reshape(nR, S, A) + tail.reshape(nR, S, 1) / A
-    mu /= episodes.reshape(nR, 1, 1)
-    return torch.from_numpy(mu).view(*lead, S, A)
