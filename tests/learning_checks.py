@@ -294,7 +294,7 @@ def _run6(name: str, overrides: list[str], seed: int):
 def sgda_default_20k(seed: int = 0) -> list[Margin]:
     """The SGDA-CIRL default at 20k iterations (measured: occupancy L1 0.013, reward distance 0.10): the mean over
     runs within the thresholds, and the expert (nearly) soft-optimal for the learned ``r_w - Psi xi``."""
-    from cirl_rl.app.experiment import _best_response_l1
+    from cirl_rl.app.summary import _best_response_l1
 
     tr = _run6("sgda_cirl", ["max_iter=20000", "hooks.eval_every=1000"], seed)
     h = tr.history
@@ -307,7 +307,7 @@ def sgda_default_20k(seed: int = 0) -> list[Margin]:
 def sgda_stale_critic_20k(seed: int = 0) -> list[Margin]:
     """The same run with ``collector.explore_batch=0``: the soft-optimal policy of its learned reward is far from
     the expert (the stale critic, ``docs/equations.md``)."""
-    from cirl_rl.app.experiment import _best_response_l1
+    from cirl_rl.app.summary import _best_response_l1
 
     tr = _run6("sgda_cirl", ["max_iter=20000", "hooks.eval_every=1000", "collector.explore_batch=0"], seed)
     return [above("mean best_response_l1", [float(_best_response_l1(tr).mean())], 0.10)]

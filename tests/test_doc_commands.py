@@ -24,7 +24,8 @@ SOURCES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")), *sorted((R
            *sorted((ROOT / "recipes" / "configs").glob("*.yaml"))]
 COMMAND = re.compile(r"python (recipes/[a-z_0-9]+\.py|-m cirl_rl\.export)((?:[ \t]+[^\s|`\"#)]+)*)")
 #: what CI cannot provide: left out (the docs say what they need next to them)
-NEEDS = {"ray.address=": "a Ray cluster", "/bag": "a recorded ROS 2 bag", "best.yaml": "a finished sweep"}
+NEEDS = {"ray.address=": "a Ray cluster", "/bag": "a recorded ROS 2 bag", "best.yaml": "a finished sweep",
+         "my_project/": "the worked example's files (tests/test_extending.py writes them and runs it)"}
 
 
 def doc_commands() -> list[tuple[str, str]]:

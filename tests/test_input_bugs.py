@@ -192,7 +192,7 @@ def test_the_cache_can_be_switched_off_or_unwritable(tmp_path, monkeypatch):
 
 
 def test_prepare_reuses_the_lp_the_expert_and_the_demonstrations(cache_dir, monkeypatch, tiny_world, tmp_path):
-    from cirl_rl.app import experiment
+    from cirl_rl.app import experiment, setup
     from cirl_rl.core.config import load_config
 
     wfile = tmp_path / "tiny.json"
@@ -205,7 +205,7 @@ def test_prepare_reuses_the_lp_the_expert_and_the_demonstrations(cache_dir, monk
 
     monkeypatch.setattr(constrained, "solve_lp", boom)
     monkeypatch.setattr(constrained, "dual_ascent_expert", boom)
-    monkeypatch.setattr(experiment, "sample_demonstrations", boom)
+    monkeypatch.setattr(setup, "sample_demonstrations", boom)
     t0 = time.perf_counter()
     cmdp2, expert2, demos2, info2 = experiment.prepare(cfg)
     assert time.perf_counter() - t0 < 1.0

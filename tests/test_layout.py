@@ -146,8 +146,8 @@ def cycles(graph):
 def test_the_graph_sees_every_kind_of_import():
     g = module_graph()
     assert "cirl_rl.core.hooks" in g["cirl_rl.core.trainer"]                 # module level
-    assert "cirl_rl.model.demos" in g["cirl_rl.app.experiment"]              # inside a function
-    assert "cirl_rl.model.constrained" in g["cirl_rl.app.experiment"]        # _Lazy("..model.constrained")
+    assert "cirl_rl.model.demos" in g["cirl_rl.app.entry"]                   # inside a function
+    assert "cirl_rl.model.constrained" in g["cirl_rl.app.lazy"]              # _Lazy("..model.constrained")
 
 
 def test_layers_follow_the_import_rules():

@@ -80,6 +80,7 @@ def test_a_learner_keeps_the_contract(name, room, tmp_path):
         assert (out / f).stat().st_size > 0, f
     assert list((out / "tensorboard").glob("events.*")), "the TensorBoard hook wrote no events"
     written = json.loads((out / "summary.json").read_text())
+    assert written == json.loads(json.dumps(summary))           # the recipe returns what it wrote
     assert set(SUMMARY_KEYS) <= set(written), sorted(set(SUMMARY_KEYS) - set(written))
     assert written["learner"] == name and written["algorithm"] == lrn.display and written["iterations"] == 20
     ck = torch_load(out / "checkpoint.pt", "checkpoint")

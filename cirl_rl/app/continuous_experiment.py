@@ -13,7 +13,9 @@ from ..continuous.build import env_params
 from ..continuous.expert import collect_demonstrations, load_continuous_demonstrations, rollout_metrics
 from ..core.config import Config
 from ..core.io import InputError, atomic_write_json, atomic_write_text
-from .experiment import _cached_expert, _stats, common_summary, convergence_summary, world_of
+from .entry import world_of
+from .setup import _cached_expert
+from .summary import _stats, common_summary, convergence_summary
 
 __all__ = ["expert_scores", "prepare_continuous", "print_continuous_summary", "summarise_continuous",
            "write_continuous_figures",

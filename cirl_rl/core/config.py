@@ -186,12 +186,15 @@ def apply_overrides(cfg: dict, overrides: list[str], schema: bool | None = None)
 
 def _chain(path: Path, config_dir: Path, default_base: str | None, depth: int = 0) -> list[tuple[Path, dict]]:
     """The files of a ``base:`` chain, root first. A file without ``base`` (other than the recipe's
-    default) is read on top of ``default_base``, so its keys are checked and the rest are the recipe's."""
+    default) is read on top of ``default_base``, so its keys are checked and the rest are the recipe's.
+    The root config, the one named by the schema's default ``config_name`` (``sgda_cirl``), is the schema's
+    defaults themselves: it is read on top of nothing, whichever recipe names it."""
     if depth > 10:
         raise ConfigError(f"{path}: 'base' chain is too deep (a cycle?)")
     data = _read(path)
     base_name = data.pop("base", None)
-    if base_name is None and default_base is not None \
+    root = Path(path).resolve() == _resolve(defaults()["config_name"], CONFIG_DIR).resolve()
+    if base_name is None and default_base is not None and not root \
             and _resolve(default_base, config_dir).resolve() != Path(path).resolve():
         base_name = default_base
     if base_name is None:
