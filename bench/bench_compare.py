@@ -3,6 +3,8 @@
     python bench/bench_compare.py --other /tmp/cirl_before                 # SGDA-CIRL default, R = 10
     python bench/bench_compare.py --other ../old --config gda_cirl --runs 10
     python bench/bench_compare.py --other /tmp/cirl_before --runs 10,100,1000 --quick-expert --repeats 7
+    python bench/bench_compare.py --other /tmp/cirl_before --config sac_cirl --runs 2 --iters 100 \
+        --set "world=/tmp/tiny_room.json sac.hidden=64 sac.batch_size=128 env.num_envs=4 expert.n_trajectories=32"
 
 Each repeat runs the same timing job once per checkout, alternating (A B A B ...), in fresh
 subprocesses whose ``PYTHONPATH`` points at the checkout; the job builds the trainer from the
@@ -35,12 +37,15 @@ try:
 except ImportError:
     from cirl_rl.trainer import CIRLTrainer as make_trainer   # a checkout before it
 name, runs, iters, quick = sys.argv[1], [int(r) for r in sys.argv[2].split(",")], int(sys.argv[3]), sys.argv[4] == "1"
+more = [a for a in sys.argv[5].split(" ") if a]
 torch.set_num_threads(1)
 out = {}
 for R in runs:
     extra = ["expert.n_trajectories=100", "expert.target=empirical"] if quick else []
     cfg = load_config(name, [f"runs={R}", "hooks.tensorboard=false", "hooks.progress=false",
-                             "hooks.checkpoint_every=0", "output.figures=false"] + extra)
+                             "hooks.checkpoint_every=0", "output.figures=false"] + extra + more)
+    if cfg.algorithm == "sac":   # the continuous set-up (its old path works in both layouts)
+        from cirl_rl.continuous.experiment import prepare_continuous as prepare
     cmdp, expert, demos, _ = prepare(cfg)
     tr = make_trainer(cfg, cmdp, expert, demos, "/tmp/bench_compare_out")
     n = max(20, iters * 10 // R)
@@ -50,20 +55,23 @@ for R in runs:
     for _ in range(n):
         tr.step()
     dt = (time.perf_counter() - t0) / n / R
-    pi = tr.output_policy().double()
-    l1 = metrics.occupancy_l1(exact.occupancy(cmdp.P, cmdp.nu0, pi, cmdp.gamma), expert.mu)
+    if cfg.algorithm == "sac":   # a network policy: its dual iterates stand for the result
+        l1 = tr.constraint.xi.detach().double().sum(-1)
+    else:
+        pi = tr.output_policy().double()
+        l1 = metrics.occupancy_l1(exact.occupancy(cmdp.P, cmdp.nu0, pi, cmdp.gamma), expert.mu)
     out[R] = {"ms_per_run_iteration": dt * 1e3, "occupancy_l1": l1.tolist()}
     del tr
 print(json.dumps(out))
 """
 
 
-def run(checkout: Path, config: str, runs: str, iters: int, quick: bool) -> dict:
+def run(checkout: Path, config: str, runs: str, iters: int, quick: bool, more: str = "") -> dict:
     env = {"PYTHONPATH": str(checkout), "PATH": "/usr/bin:/bin", "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
     import os
 
     env = {**os.environ, **env}
-    out = subprocess.run([sys.executable, "-c", JOB, config, runs, str(iters), "1" if quick else "0"], cwd=checkout,
+    out = subprocess.run([sys.executable, "-c", JOB, config, runs, str(iters), "1" if quick else "0", more], cwd=checkout,
                          env=env, capture_output=True, text=True)
     if out.returncode:
         raise RuntimeError(f"bench_compare: the timing job failed in {checkout}:\n{out.stderr[-3000:]}")
@@ -78,12 +86,13 @@ def main(argv=None) -> dict:
     ap.add_argument("--iters", type=int, default=2000, help="timed iterations at R = 10 (scaled by 10 / R, >= 20)")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--quick-expert", action="store_true", help="100 demonstrations, empirical target (fast build)")
+    ap.add_argument("--set", default="", help="more key=value overrides, space-separated (e.g. a world= and sizes)")
     a = ap.parse_args(argv)
     this, other = [], []
     for k in range(a.repeats):
         for checkout, acc in ((ROOT, this), (a.other.resolve(), other)) if k % 2 == 0 else \
                 ((a.other.resolve(), other), (ROOT, this)):
-            acc.append(run(checkout, a.config, a.runs, a.iters, a.quick_expert))
+            acc.append(run(checkout, a.config, a.runs, a.iters, a.quick_expert, a.set))
     result = {}
     print(f"{a.config}, {a.repeats} alternating repeats (medians; ms per run-iteration)")
     for R in this[0]:
