@@ -193,3 +193,21 @@ def test_a_planted_circle_fails(tmp_path):
     (copy / "core" / "io.py").write_text((copy / "core" / "io.py").read_text()
                                          + "\n\ndef _planted():\n    from . import cache\n")
     assert any("cirl_rl.core.io" in c and "cirl_rl.core.cache" in c for c in cycles(module_graph(copy)))
+
+
+#: functions allowed past 80 lines, with the reason (measured hot paths only); none today
+LONG_FUNCTIONS_EXCEPTED: dict[str, str] = {}
+
+
+def test_no_module_over_500_lines_and_no_function_over_80():
+    long_files = [f"{p.relative_to(REPO)}: {n}" for p in sorted(PKG.rglob("*.py"))
+                  if (n := len(p.read_text().splitlines())) > 500]
+    long_fns = []
+    for p in sorted(PKG.rglob("*.py")):
+        for node in ast.walk(ast.parse(p.read_text())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                n = node.end_lineno - (node.decorator_list[0].lineno if node.decorator_list else node.lineno) + 1
+                where = f"{p.relative_to(REPO)}:{node.name}"
+                if n > 80 and where not in LONG_FUNCTIONS_EXCEPTED:
+                    long_fns.append(f"{where}: {n}")
+    assert long_files == [] and long_fns == [], (long_files, long_fns)
