@@ -211,3 +211,22 @@ def test_no_module_over_500_lines_and_no_function_over_80():
                 if n > 80 and where not in LONG_FUNCTIONS_EXCEPTED:
                     long_fns.append(f"{where}: {n}")
     assert long_files == [] and long_fns == [], (long_files, long_fns)
+
+
+def test_every_old_import_path_is_the_new_module():
+    """The shims of the flat layout (kept for one release) hand out the layered modules themselves, so that
+    monkeypatching or pickling by the old name reaches the same objects."""
+    import importlib
+    import re
+
+    assert len(SHIMS) >= 40
+    for old in sorted(SHIMS):
+        path = REPO / Path(*old.split("."))
+        path = path / "__init__.py" if path.is_dir() else path.with_suffix(".py")
+        mod = importlib.import_module(old)
+        m = re.search(r"^from (\S+) import (\w+) as _module$", path.read_text(), flags=re.M)
+        if m is None:                      # a package shim re-exports its names
+            assert mod.__all__, old
+            continue
+        assert mod is importlib.import_module(f"{m.group(1)}.{m.group(2)}"), old
+        assert layer_of(mod.__name__) in LAYERS, (old, mod.__name__)
