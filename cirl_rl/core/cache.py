@@ -43,7 +43,7 @@ _SOURCES = ("__init__.py", "model/world.py", "model/world_grid.py", "model/world
             "model/constrained_solvers.py", "model/constrained_dual.py", "tabular/policy.py", "model/estimation.py",
             "tabular/collectors.py", "tabular/collectors_alias.py", "tabular/collectors_tables.py",
             "tabular/collectors_batch.py", "tabular/collectors_simulation.py", "tabular/env.py", "app/experiment.py",
-            "core/cache.py")
+            "app/setup.py", "core/cache.py", "core/version.py")
 
 
 def code_version() -> str:
