@@ -28,7 +28,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 
 JOB = r"""
-import json, sys, time, torch
+import json, sys, time
+# only the checkout on PYTHONPATH: an editable install's finder would serve the modules a checkout lacks (an old
+# flat layout has no cirl_rl.app) from the installed tree, and mix the two
+sys.meta_path[:] = [f for f in sys.meta_path if not getattr(f, "__module__", "").startswith("__editable__")]
+import torch
 from cirl_rl.config import load_config          # the old paths: both layouts have them (shims since 0.2)
 from cirl_rl.experiment import prepare
 from cirl_rl import exact, metrics
@@ -62,6 +66,10 @@ for R in runs:
         l1 = metrics.occupancy_l1(exact.occupancy(cmdp.P, cmdp.nu0, pi, cmdp.gamma), expert.mu)
     out[R] = {"ms_per_run_iteration": dt * 1e3, "occupancy_l1": l1.tolist()}
     del tr
+import cirl_rl
+assert cirl_rl.__file__.startswith(sys.argv[6]), (cirl_rl.__file__, sys.argv[6])
+assert all(m.__file__.startswith(sys.argv[6]) for k, m in sys.modules.items()
+           if k.startswith("cirl_rl") and getattr(m, "__file__", None)), "modules from another tree"
 print(json.dumps(out))
 """
 
@@ -71,7 +79,8 @@ def run(checkout: Path, config: str, runs: str, iters: int, quick: bool, more: s
     import os
 
     env = {**os.environ, **env}
-    out = subprocess.run([sys.executable, "-c", JOB, config, runs, str(iters), "1" if quick else "0", more], cwd=checkout,
+    out = subprocess.run([sys.executable, "-c", JOB, config, runs, str(iters), "1" if quick else "0", more,
+                          str(checkout.resolve())], cwd=checkout,
                          env=env, capture_output=True, text=True)
     if out.returncode:
         raise RuntimeError(f"bench_compare: the timing job failed in {checkout}:\n{out.stderr[-3000:]}")
