@@ -468,3 +468,25 @@ def test_convergence_rule_changes_nothing_until_it_stops(tiny_setup, tmp_path):
     again.load_state_dict(hook.state_dict())
     assert len(again.records) == 6 and torch.equal(again.records[-1][1], hook.records[-1][1])
     assert (again.converged_at == -1).all()                                          # min_iter: none stopped
+
+
+def test_convergence_rule_waits_for_a_required_metric(tiny_setup, tmp_path):
+    """hooks.converge_require: a run whose w and xi have settled converges only once its latest evaluation's metric
+    is within the bound. A bound the metric never meets keeps every run going to the cap; a bound it always meets
+    stops where the plain rule does; a metric the learner does not record is refused naming the key."""
+    from cirl_rl.core.hooks import ConvergenceHook
+
+    base = ["hooks.converge=true", "hooks.converge_every=250", "hooks.eval_every=250"]
+    free = _trainer(tiny_setup, "sgda_cirl", base + ["max_iter=30000"], tmp_path / "a").run()
+    assert free.stop_reason.startswith("converged") and free.iteration < 30000
+    cap = f"max_iter={free.iteration + 1000}"
+    held = _trainer(tiny_setup, "sgda_cirl", base + [cap, "hooks.converge_require=w_norm",
+                                                     "hooks.converge_require_max=0.0"], tmp_path / "b").run()
+    hook = next(h for h in held.hooks if isinstance(h, ConvergenceHook))
+    assert held.iteration == free.iteration + 1000 and held.stop_reason == "max_iter reached"
+    assert (hook.converged_at < 0).all()
+    loose = _trainer(tiny_setup, "sgda_cirl", base + [cap, "hooks.converge_require=occupancy_l1",
+                                                      "hooks.converge_require_max=10"], tmp_path / "c").run()
+    assert loose.iteration == free.iteration and "occupancy_l1 <= 10" in loose.stop_reason
+    with pytest.raises(ConfigError, match=r"hooks.converge_require.*'success_rate'"):
+        _trainer(tiny_setup, "sgda_cirl", base + [cap, "hooks.converge_require=success_rate"], tmp_path / "d").run()

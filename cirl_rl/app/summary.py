@@ -107,8 +107,9 @@ def convergence_summary(trainer) -> dict[str, Any]:
         "stop_reason": trainer.stop_reason,
         "rule": f"per run: the first check at which w (the reported reward weights; Q-CIRL: the reported policy) and "
                 f"xi have each moved by <= {hook.tol:g} of their L1 size (xi: of max(||xi||, 1)) at every one of the "
-                f"last {hook.window} checks, {hook.every} iterations apart, after >= {hook.min_iter} iterations; "
-                f"training stops when every run has (max_iter is the cap)"}}
+                f"last {hook.window} checks, {hook.every} iterations apart, after >= {hook.min_iter} iterations"
+                + (f", with the latest evaluation's {hook.require} <= {hook.require_max:g}" if hook.require else "")
+                + "; training stops when every run has (max_iter is the cap)"}}
 
 
 

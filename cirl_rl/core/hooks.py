@@ -219,11 +219,19 @@ class ConvergenceHook(Hook):
     (``trainer.stop_reason`` says so); :attr:`converged_at` holds each run's iteration (``summary.json``'s
     ``convergence``). The rule reads the iterates and consumes no random numbers: with it off
     (``hooks.converge: false``) a run is what it was before the rule existed, to the last digit.
+
+    ``require`` (``hooks.converge_require``) adds a condition on what the learner's own evaluation estimates: a run
+    converges only at a check where that metric of the latest evaluation is at most ``require_max`` too (SAC-CIRL:
+    ``constraint_violation`` 0, the actor's rollout cost within the budget; its ``w`` and ``xi`` settle before
+    the actor's cost does).
     """
 
     def __init__(self, every: int = default("hooks.converge_every"), window: int = default("hooks.converge_window"),
-                 tol: float = default("hooks.converge_tol"), min_iter: int = default("hooks.converge_min_iter")):
+                 tol: float = default("hooks.converge_tol"), min_iter: int = default("hooks.converge_min_iter"),
+                 require: str | None = default("hooks.converge_require"),
+                 require_max: float = default("hooks.converge_require_max")):
         self.every, self.window, self.tol, self.min_iter = int(every), int(window), float(tol), int(min_iter)
+        self.require, self.require_max = require, float(require_max)
         self.records: list[tuple[int, torch.Tensor, torch.Tensor]] = []
         self.converged_at: np.ndarray | None = None
 
@@ -254,13 +262,28 @@ class ConvergenceHook(Hook):
         moved = torch.zeros(trainer.R, dtype=torch.bool)
         for (_, w0, x0), (_, w1, x1) in zip(self.records[:-1], self.records[1:]):
             moved |= self._moved(w0, w1, 1e-12) | self._moved(x0, x1, 1.0)
-        new = (~moved).numpy() & (self.converged_at < 0)
+        new = (~moved).numpy() & (self.converged_at < 0) & self._required(trainer)
         self.converged_at[new] = it + 1
         if (self.converged_at >= 0).all():
+            also = f", with {self.require} <= {self.require_max:g}" if self.require else ""
             trainer.stop_reason = (f"converged: w and xi moved by <= {self.tol:g} (relative) over {self.window} checks "
-                                   f"{self.every} iterations apart, in every run")
+                                   f"{self.every} iterations apart{also}, in every run")
             return True
         return None
+
+    def on_start(self, trainer):
+        if self.require is not None and self.require not in trainer.parts.evaluation.metric_names:
+            raise ConfigError(f"config key 'hooks.converge_require': {trainer.name} does not record {self.require!r}; "
+                              f"choose one of {sorted(trainer.parts.evaluation.metric_names)}")
+
+    def _required(self, trainer) -> np.ndarray:
+        """``[R]``: the runs whose latest evaluation meets ``require`` (all of them without one)."""
+        if self.require is None:
+            return np.ones(trainer.R, dtype=bool)
+        last = trainer.last_eval
+        if last is None or self.require not in last:
+            return np.zeros(trainer.R, dtype=bool)
+        return np.asarray(last[self.require].detach().cpu().numpy() <= self.require_max).reshape(trainer.R)
 
     def state_dict(self) -> dict[str, Any]:
         return {"records": [(i, w.clone(), x.clone()) for i, w, x in self.records],

@@ -151,6 +151,9 @@ class Hooks:
     converge_window: int = _num(5, ge=1, integer=True, doc="checks in a row that must show no move")
     converge_tol: float = _num(0.01, gt=0, doc="largest move per check, relative to the iterate's L1 norm")
     converge_min_iter: int = _num(0, ge=0, integer=True, doc="iterations before the rule may stop a run")
+    converge_require: str | None = _str(None, none=True, doc="a metric of the latest evaluation that must also be "
+                                                           "at most converge_require_max (e.g. constraint_violation)")
+    converge_require_max: float = _num(0.0, ge=0, doc="the bound on converge_require")
 
 
 @dataclass

@@ -95,7 +95,8 @@ class CIRLTrainer:
                                              tol=h.early_stop_tol))
         if h.converge:
             hooks.append(HOOKS["converge"](every=h.converge_every, window=h.converge_window, tol=h.converge_tol,
-                                           min_iter=h.converge_min_iter))
+                                           min_iter=h.converge_min_iter, require=h.converge_require,
+                                           require_max=h.converge_require_max))
         if h.tensorboard:
             hooks.append(HOOKS["tensorboard"](every=h.log_every))
         hooks.append(HOOKS["checkpoint"](every=h.checkpoint_every))

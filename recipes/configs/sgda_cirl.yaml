@@ -94,6 +94,8 @@ config_name: sgda_cirl
 #   converge_window: 5         #   of the last 5 checks (summary.json: convergence). false: run to max_iter, as
 #   converge_tol: 0.01         #   before the rule existed, to the last digit
 #   converge_min_iter: 0
+#   converge_require: null     # a metric of the latest evaluation that must also be <= converge_require_max for a
+#   converge_require_max: 0.0  #   run to count as converged (SAC-CIRL: constraint_violation, the actor within b)
 
 # env:                         # the continuous env (algorithm: sac only; cirl_rl/envs/unicycle.py)
 #   dt: 0.1                    # seconds per step (the lab controller's 10 Hz)
