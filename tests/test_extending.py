@@ -78,3 +78,27 @@ def test_a_misnamed_plugin_names_the_key(tmp_path):
                           f"config={project / 'random_soft_q.yaml'}", "--check"], cwd=tmp_path, capture_output=True,
                          text=True, timeout=120)
     assert run.returncode == 2 and "'plugins'" in run.stderr and "no_such_file.py" in run.stderr, run.stderr
+
+
+def test_an_entry_point_plugin_is_loaded_when_a_learner_is_looked_up(monkeypatch):
+    """A distribution that declares its module in the ``cirl_rl.plugins`` group needs no ``plugins:`` key."""
+    import importlib.metadata
+
+    from cirl_rl.app import registry
+
+    loaded = []
+
+    class FakeEntryPoint:
+        name = "mine"
+
+        def load(self):
+            loaded.append(True)
+            registry.register_learner("ep_learner", "cirl_rl.tabular.build:build", display="EP", replace=True)
+
+    def entry_points(group=None):
+        return [FakeEntryPoint()] if group == registry.ENTRY_POINT_GROUP else []
+
+    monkeypatch.setattr(importlib.metadata, "entry_points", entry_points)
+    monkeypatch.setattr(registry, "_LOADED", set())
+    monkeypatch.setattr(registry, "LEARNERS", dict(registry.LEARNERS))
+    assert registry.learner("ep_learner").display == "EP" and loaded == [True]
