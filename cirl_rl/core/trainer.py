@@ -1,5 +1,6 @@
 """The CIRL training loop: one loop for GDA-CIRL (Algorithm 1), SGDA-CIRL (Algorithm 2), Q-CIRL
-(Algorithm 3) and SAC-CIRL (continuous control, :mod:`cirl_rl.continuous`). The pieces are built from the config by :mod:`cirl_rl.tabular.build`; this module only iterates.
+(Algorithm 3) and SAC-CIRL (continuous control, :mod:`cirl_rl.continuous`). The pieces are built by the
+learner's builder, named by the config's ``algorithm`` in :mod:`cirl_rl.app.registry`; this module only iterates.
 
 One iteration (:meth:`CIRLTrainer.step`):
 
