@@ -21,6 +21,7 @@ optim:                       # the dual steps, slower than SAC's (two time scale
   eta_xi: 0.02
   schedule_t0: 10000
 hooks:
-  converge: false            # measured: w and xi settle (21-25k) before the actor's cost does (1.8 b there): off (docs/results.md)
+  converge_require: constraint_violation   # stop only where w and xi have settled AND the actor's rollout cost is
+                             # within b (w and xi settle at 21-25k, before the cost does: docs/results.md)
   eval_every: 2500
   checkpoint_every: 10000
