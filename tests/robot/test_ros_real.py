@@ -186,7 +186,12 @@ def test_a_sac_checkpoint_drives_in_wheel_mode_on_the_lab_graph(tmp_path):
 
 def _first_goal_plus(run: LabRun, rid: int, delay: float, timeout: float = 40.0) -> float:
     """Wait until the robot has been driving for ``delay`` s; returns the time."""
-    run.wait_for(lambda: run.moving(rid), timeout, f"W{rid} to move")
+    try:
+        run.wait_for(lambda: run.moving(rid), timeout, f"W{rid} to move")
+    except AssertionError as e:       # say why: the node's, the watchdog's and the lab graph's last words
+        outs = {f: (run.tmp / f).read_text()[-1500:] for f in (f"node{rid}.out", f"watchdog{rid}.out", "graph.out")
+                if (run.tmp / f).exists()}
+        raise AssertionError(f"{e}\n" + "\n".join(f"--- {f}:\n{o}" for f, o in outs.items())) from None
     time.sleep(delay)
     return time.time()
 
