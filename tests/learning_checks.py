@@ -328,14 +328,15 @@ def gda_l1_cloned_20k(seed: int = 0) -> list[Margin]:
 
 
 def q_cirl_default_20k(seed: int = 0) -> list[Margin]:
-    """The Q-CIRL default (a reward head on the state features without the constrained cells) learns its constraint
-    as a constraint: ``xi`` far from 0 in every run (measured 0.55-1.05, the expert's 0.972; the thesis's free
-    ``Q_r``, ``config=q_cirl_implicit``, ends at 0-0.33) and a reward at EPIC 0.013 (the free ``Q_r``: 0.48)."""
+    """The Q-CIRL default (a reward head on the state features without the constrained cells, its target calibrated
+    to the budget) learns its constraint as a constraint: ``xi`` near the expert's 0.972 in every run (measured over
+    seeds 0-9, 100 runs: 0.87-1.18 of it, median error 3.9 %; without the calibration 0.55-1.28, and the thesis's free
+    ``Q_r``, ``config=q_cirl_implicit``, ends at 0-0.33) and a reward at EPIC <= 0.022 (the free ``Q_r``: 0.48)."""
     tr = _run6("q_cirl", ["max_iter=20000", "hooks.eval_every=1000"], seed)
     h, xi = tr.history, tr.constraint.xi.detach().flatten().numpy()
     xi_E = float(tr.expert.xi.flatten()[0])
-    return [above("xi / expert's", xi / xi_E, 0.4),
-            below("|median xi / expert's - 1|", [abs(float(np.median(xi)) / xi_E - 1)], 0.2),
+    return [above("xi / expert's", xi / xi_E, 0.7), below("xi / expert's", xi / xi_E, 1.3),
+            below("|median xi / expert's - 1|", [abs(float(np.median(xi)) / xi_E - 1)], 0.1),
             below("mean epic", [np.mean(h["epic"][-1])], 0.05),
             below("mean occupancy_l1", [np.mean(h["occupancy_l1"][-1])], 0.03),
             below("constraint_violation", h["constraint_violation"][-1], 1e-3)]

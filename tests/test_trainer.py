@@ -361,14 +361,14 @@ def test_expert_target_from_the_config(tiny_setup, tmp_path):
 
     cmdp, _, demos = tiny_setup
     S, A = cmdp.n_states, cmdp.n_actions
-    gda = _trainer(tiny_setup, "gda_cirl", ["expert.target=cloned"], tmp_path)
+    gda = _trainer(tiny_setup, "gda_cirl", ["expert.target=cloned", "expert.calibrate=none"], tmp_path)
     want = exact.occupancy(cmdp.P, cmdp.nu0, cloned_policy(demos, S, A), cmdp.gamma)
     torch.testing.assert_close(gda.parts.expert_target_mu, want)
-    emp = _trainer(tiny_setup, "gda_cirl", ["expert.target=empirical"], tmp_path)
+    emp = _trainer(tiny_setup, "gda_cirl", ["expert.target=empirical", "expert.calibrate=none"], tmp_path)
     torch.testing.assert_close(emp.parts.expert_target_mu, empirical_occupancy(demos, S, A, cmdp.gamma))
     # SGDA: simulated with the collector's truncation; near the exact cloned occupancy for long episodes
-    sg = _trainer(tiny_setup, "sgda_cirl", ["expert.target=cloned", "expert.cloned_transitions=100000",
-                                            "collector.max_steps=60"], tmp_path)
+    sg = _trainer(tiny_setup, "sgda_cirl", ["expert.target=cloned", "expert.calibrate=none",
+                                            "expert.cloned_transitions=100000", "collector.max_steps=60"], tmp_path)
     assert ((sg.parts.expert_target_mu - want).abs().sum((-1, -2)) < 0.06).all()
     with pytest.raises(ConfigError, match="expert.target"):
         _trainer(tiny_setup, "gda_cirl", ["expert.target=cloned_policy"], tmp_path)

@@ -88,10 +88,17 @@ def summarise(trainer: CIRLTrainer) -> dict[str, Any]:
         "expert_sample_error_l1": _stats(
             (trainer.expert_mu_hat - trainer.expert.mu).abs().sum((-1, -2)).numpy()),
         **_accuracy(trainer, steps),
+        **_calibration(trainer),
         **_per_run_settings(trainer.cfg),
         **convergence_summary(trainer),
     }
 
+
+
+def _calibration(trainer: CIRLTrainer) -> dict[str, Any]:
+    """``expert_calibration``: what ``expert.calibrate: budget`` did to the dual target (none when off)."""
+    cal = getattr(trainer.parts.state, "calibration", None)
+    return {} if cal is None else {"expert_calibration": cal.summary(trainer.parts.budget.to(cal.lam.dtype))}
 
 
 def convergence_summary(trainer) -> dict[str, Any]:
@@ -285,6 +292,13 @@ def print_summary(summary: dict[str, Any], out: Path, file=sys.stdout) -> None:
             mean = "never" if s["mean"] is None else f"{s['mean']:.4g}"
             print(f"  {k:32s} {mean} (target {s['target']:g}, {s['runs_reached']} of {summary['runs']} runs)",
                   file=file)
+    cal = summary.get("expert_calibration")
+    if cal is not None:
+        on = [any(r) for r in cal["calibrated"]]
+        lo = min(min(r) for r in cal["target_cost_over_b_before"])
+        hi = max(max(r) for r in cal["target_cost_over_b_before"])
+        print(f"  {'expert target calibrated to b':32s} {sum(on)} of {len(on)} runs (target {lo:.3g}-{hi:.3g} b "
+              f"before; expert_calibration in summary.json)", file=file)
     t = summary["time_per_iteration_s"]
     print(f"  {'time per run-iteration':32s} {t['per_run'] * 1e3:.4f} ms", file=file)
     print(f"outputs in {out}", file=file)

@@ -70,6 +70,9 @@ def check_sac_config(cfg: Config) -> None:
             raise ConfigError(f"config key '{key}': {name!r} is not available with algorithm: sac; choose one of "
                               f"{sorted(reg)}")
     check_dual_options(cfg)
+    if cfg.expert.calibrate != "none":
+        raise ConfigError(f"config key 'expert.calibrate': {cfg.expert.calibrate!r} tilts a tabular dual target; "
+                          "SAC-CIRL reads its phi_E from the demonstrations as they are: set expert.calibrate=none")
     lists = list_valued(cfg)
     for key in ("optim.eta_q", "optim.eta_pi", "beta", "collector.explore_eps"):
         if key in lists:

@@ -74,6 +74,14 @@ class Expert:
     seed: int = _num(1000, integer=True)
     target: str = _str("cloned", choices=("cloned", "empirical"))
     cloned_transitions: int = _num(2_000_000, ge=1, integer=True)
+    calibrate: str = _str("budget", choices=("none", "budget"),
+                          doc="budget: tilt the demonstrations so that the dual target costs b where they are within "
+                              "calibrate_z standard errors of it (the expert's constraints bind; "
+                              "model/calibration.py)")
+    calibrate_z: float = _num(3.0, gt=0, doc="the binding test: demonstrations' cost within this many standard errors "
+                                              "of b")
+    calibrate_tol: float = _num(0.01, gt=0, lt=1, doc="stop the tilt when the target's cost is within this fraction "
+                                                      "of b")
     batch: int = _num(0, ge=0, integer=True, doc="expert trajectories per run and iteration for losses that read "
                                                   "expert transitions; 0: all demonstrations, each weighted")
 

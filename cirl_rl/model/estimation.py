@@ -106,7 +106,8 @@ def empirical_state_occupancy(td: TensorDictBase, n_states: int, gamma: float,
 def empirical_occupancy(td: TensorDictBase, n_states: int, n_actions: int, gamma: float,
                         exit_action_probs: torch.Tensor | None = None,
                         max_steps: int | None = None, dtype: torch.dtype = torch.float64,
-                        step_bound: int | None = None, normalise: bool = True, envs: int | None = None):
+                        step_bound: int | None = None, normalise: bool = True, envs: int | None = None,
+                        weights: torch.Tensor | None = None):
     """Normalised state-action occupancy ``mu_hat[*R, S, A]`` from trajectories: eq. (2.9) on the
     demonstrations, eq. (2.18) on the policy's batch (the Monte Carlo dual gradient).
 
@@ -127,15 +128,23 @@ def empirical_occupancy(td: TensorDictBase, n_states: int, n_actions: int, gamma
             by a running mean of the starts instead).
         envs: count only the first ``envs`` trajectories of each run (``td[..., :envs, :]``, e.g. the
             on-policy envs of a batch whose last ones explore), without slicing the TensorDict.
+        weights: ``[*R, N]`` a weight per trajectory (the budget calibration's tilt,
+            :mod:`~cirl_rl.model.calibration`); the estimate is the weighted mean over episodes.
 
     Returns:
         ``mu_hat[*R, S, A]``. Sums to 1 when every episode ends in an exit.
     """
-    if step_bound is not None and max_steps is None and exit_action_probs is None:
+    if step_bound is not None and max_steps is None and exit_action_probs is None and weights is None:
         return _occupancy_numpy(td, n_states, n_actions, gamma, int(step_bound), dtype, normalise, envs)
     if envs is not None:
         td = td[..., :envs, :]
-    w_step, w_exit, _, n_ep = discount_weights(td, gamma, max_steps, dtype, step_bound, check=normalise)
+    w_step, w_exit, valid, n_ep = discount_weights(td, gamma, max_steps, dtype, step_bound, check=normalise)
+    if weights is not None:
+        q = weights.to(dtype).unsqueeze(-1)
+        w_step, w_exit = w_step * q, w_exit * q
+        t = td.get("step_count").reshape(w_step.shape)
+        starts = (t == 0) if valid is None else (t == 0) & valid
+        n_ep = (starts.to(dtype) * q).sum((-1, -2))
     s = td.get("observation").reshape(w_step.shape).long()
     a = td.get("action").reshape(w_step.shape).long()
     s2 = td.get(("next", "observation")).reshape(w_step.shape)
@@ -210,7 +219,8 @@ def first_episode_mask(td: TensorDictBase) -> torch.Tensor:
     return before == 0
 
 
-def cloned_policy(td: TensorDictBase, n_states: int, n_actions: int) -> torch.Tensor:
+def cloned_policy(td: TensorDictBase, n_states: int, n_actions: int, weights: torch.Tensor | None = None
+                  ) -> torch.Tensor:
     """The expert's policy cloned by counting, ``pi_hat(a | s) = n(s, a) / n(s)``, ``[*R, S, A]`` float64.
 
     ``n`` counts the valid steps (``mask``, if present) of the demonstrations ``td[*R, N, T]``;
@@ -219,15 +229,18 @@ def cloned_policy(td: TensorDictBase, n_states: int, n_actions: int) -> torch.Te
     true dynamics is the maximum-likelihood estimate of the expert's occupancy when the dynamics
     are known or can be simulated (the ``cloned`` dual target, see ``docs/equations.md``). It keeps
     the demonstrations' information about the expert's *actions* and drops their start-state and
-    transition sampling noise, which eq. (2.9) carries into the dual target.
+    transition sampling noise, which eq. (2.9) carries into the dual target. ``weights[*R, N]``: a weight per
+    trajectory on its counts (the budget calibration, :mod:`~cirl_rl.model.calibration`).
     """
     s = td.get("observation")
     a = td.get("action").reshape(s.shape)
     lead = s.shape[:-2]
     m = td.get("mask", None)
     ones = torch.ones(s.shape, dtype=torch.float64) if m is None else m.reshape(s.shape).to(torch.float64)
+    if weights is not None:
+        ones = ones * weights.to(torch.float64).unsqueeze(-1)
     idx = (s.long() * n_actions + a.long()).reshape(*lead, -1)
     n = torch.zeros(*lead, n_states * n_actions, dtype=torch.float64)
     n = n.scatter_add_(-1, idx, ones.reshape(*lead, -1)).unflatten(-1, (n_states, n_actions))
     ns = n.sum(-1, keepdim=True)
-    return torch.where(ns > 0, n / ns.clamp_min(1.0), torch.full_like(n, 1.0 / n_actions))
+    return torch.where(ns > 0, n / torch.where(ns > 0, ns, 1.0), torch.full_like(n, 1.0 / n_actions))

@@ -36,6 +36,7 @@ from ..core.dual_wiring import wire_duals
 from ..core.options import check_dual_options, check_options, config_errors
 from ..core.parts import Parts
 from ..core.schema import list_valued, per_run_values
+from ..model.calibration import Calibration
 from ..model.cmdp import TabularCMDP
 from ..model.estimation import empirical_occupancy
 from ..model.features import FEATURES, is_state_only, make_features
@@ -125,7 +126,7 @@ def build(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
     spec = CRITICS.get(cfg.loss.q, CRITICS["soft_td"])
     explore = int(cfg.collector.explore_batch) if cfg.loss.q != "exact" else 0
     reward, constraint, policy, action_rng = _modules(cfg, cmdp, R, dt, spec.learns_w, explore)
-    expert, expert_mu_hat, target_mu = _expert_side(cfg, cmdp, demos, R)
+    expert, expert_mu_hat, target_mu, calibration = _expert_side(cfg, cmdp, demos, R)
     phi_E = reward.feature_expectation(target_mu.to(dt)) if reward is not None else None               # [R, D]
     shaped_reward, expectation_np = _lagrangian(reward, constraint, R, cmdp.n_states, cmdp.n_actions, dt)
     systems = PolicySystemCache(cmdp.P.to(dt), gamma)
@@ -156,7 +157,7 @@ def build(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
                  collector=collector, expert=expert, expert_mu_hat=expert_mu_hat, expert_target_mu=target_mu,
                  phi_E=phi_E, budget=cmdp.budget.to(dt), evaluation=TabularEvaluationHook, state_only=state_only,
                  relabel=relabel, save_collector=collector_state, load_collector=load_collector_state,
-                 state=TabularState(action_rng=action_rng, shaped_reward=shaped_reward))
+                 state=TabularState(action_rng=action_rng, shaped_reward=shaped_reward, calibration=calibration))
 
 
 def _modules(cfg: Config, cmdp: TabularCMDP, R: int, dt, learns_w: bool, explore: int):
@@ -176,14 +177,17 @@ def _modules(cfg: Config, cmdp: TabularCMDP, R: int, dt, learns_w: bool, explore
 
 
 def _expert_side(cfg: Config, cmdp: TabularCMDP, demos, R: int):
-    """The expert sampler, the empirical occupancy ``mu_hat[R, S, A]`` (eq. (2.9)) and the dual target."""
+    """The expert sampler, the empirical occupancy ``mu_hat[R, S, A]`` (eq. (2.9)), the dual target and its
+    calibration to the budget (``expert.calibrate``)."""
     with config_errors("runs"):
         expert = ExpertBuffer(demos, R, batch=int(cfg.expert.batch), seed=int(cfg.seed))
     expert_mu_hat = empirical_occupancy(expert.demos, cmdp.n_states, cmdp.n_actions, cmdp.gamma)      # [R, S, A]
-    target_mu = expert_target(cfg.expert.target, expert.demos, cmdp, sampled=cfg.occupancy == "sampled",
-                              max_steps=int(cfg.collector.max_steps),
-                              cloned_transitions=int(cfg.expert.cloned_transitions), seed=int(cfg.seed) + 104729)
-    return expert, expert_mu_hat, target_mu
+    e = cfg.expert
+    target_mu, calibration = expert_target(
+        e.target, expert.demos, cmdp, sampled=cfg.occupancy == "sampled", max_steps=int(cfg.collector.max_steps),
+        cloned_transitions=int(e.cloned_transitions), seed=int(cfg.seed) + 104729, calibrate=e.calibrate,
+        calibrate_z=float(e.calibrate_z), calibrate_tol=float(e.calibrate_tol))
+    return expert, expert_mu_hat, target_mu, calibration
 
 
 def _lagrangian(reward, constraint, R: int, S: int, A: int, dt):
@@ -230,6 +234,7 @@ class TabularState(LearnerState):
 
     action_rng: torch.Generator
     shaped_reward: Callable[[], torch.Tensor]
+    calibration: Calibration | None = None   # the dual target's calibration to the budget (expert.calibrate)
 
 
 def _collector(cfg: Config, cmdp: TabularCMDP, policy: TabularPolicy, R: int, explore: int):

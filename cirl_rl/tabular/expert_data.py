@@ -9,6 +9,7 @@ import torch
 from tensordict import TensorDictBase
 
 from ..model import exact
+from ..model.calibration import Calibration, solve_tilt, trajectory_costs
 from ..model.cmdp import TabularCMDP
 from ..model.estimation import cloned_policy, empirical_occupancy
 
@@ -58,8 +59,10 @@ class ExpertBuffer:
 
 
 def expert_target(kind: str, demos: TensorDictBase, cmdp: TabularCMDP, *, sampled: bool, max_steps: int,
-                  cloned_transitions: int, seed: int) -> torch.Tensor:
-    """The expert occupancy the reward dual step matches, ``[R, S, A]`` float64 (``expert.target``).
+                  cloned_transitions: int, seed: int, calibrate: str = "none", calibrate_z: float = 3.0,
+                  calibrate_tol: float = 0.01) -> tuple[torch.Tensor, Calibration | None]:
+    """The expert occupancy the reward dual step matches, ``[R, S, A]`` float64 (``expert.target``), and what its
+    calibration to the budget did (``None`` when ``calibrate`` is ``none``).
 
     * ``empirical``: eq. (2.9) on the demonstrations (the thesis). For sampled occupancies the
       demonstrations are truncated at ``collector.max_steps``, like the policy's episodes.
@@ -69,15 +72,40 @@ def expert_target(kind: str, demos: TensorDictBase, cmdp: TabularCMDP, *, sample
       so only the simulator touches ``P``). The maximum-likelihood estimate of ``mu_E`` when the
       dynamics are known or simulated: it keeps what the demonstrations say about the expert's actions
       and drops their start-state and transition noise (``docs/results.md``).
+
+    ``calibrate: budget`` (``expert.calibrate``) reweights the demonstrations by the exponential tilt of
+    :mod:`~cirl_rl.model.calibration` until the target costs ``b`` in every run whose demonstrations are within
+    ``calibrate_z`` standard errors of it: the expert's constraints bind, so its expected cost is ``b``. The
+    simulated target is re-estimated from the same seed at each tilt.
     """
     S, A = cmdp.n_states, cmdp.n_actions
-    if kind == "empirical":
-        return empirical_occupancy(demos, S, A, cmdp.gamma, max_steps=max_steps if sampled else None)
-    if kind == "cloned":
-        pi_hat = cloned_policy(demos, S, A)
+    if kind not in ("empirical", "cloned"):
+        raise ValueError(f"expert.target: unknown {kind!r}; choose 'empirical' (eq. (2.9)) or 'cloned'")
+    trunc = max_steps if sampled else None
+    Psi = cmdp.Psi.reshape(S * A, -1).to(torch.float64)
+
+    def target(weights: torch.Tensor | None) -> torch.Tensor:
+        if kind == "empirical":
+            return empirical_occupancy(demos, S, A, cmdp.gamma, max_steps=trunc, weights=weights)
+        pi_hat = cloned_policy(demos, S, A, weights=weights)
         if not sampled:
             return exact.occupancy(cmdp.P, cmdp.nu0, pi_hat, cmdp.gamma)
         from .collectors import simulated_occupancy
 
         return simulated_occupancy(cmdp, pi_hat, int(cloned_transitions), max_steps, seed=seed)
-    raise ValueError(f"expert.target: unknown {kind!r}; choose 'empirical' (eq. (2.9)) or 'cloned'")
+
+    if calibrate == "none":
+        return target(None), None
+    if calibrate != "budget":
+        raise ValueError(f"expert.calibrate: unknown {calibrate!r}; choose 'budget' or 'none'")
+    C = trajectory_costs(demos, cmdp.Psi, cmdp.gamma, trunc)          # [R, N, K]
+    if C.ndim == 2:
+        C = C.unsqueeze(0)
+
+    def built(weights: torch.Tensor):
+        mu = target(weights if demos.batch_dims == 3 else weights[0])
+        mu = mu if mu.ndim == 3 else mu.unsqueeze(0)
+        return mu, mu.reshape(mu.shape[0], -1) @ Psi
+
+    mu, cal = solve_tilt(built, C, cmdp.budget.to(torch.float64), z=calibrate_z, tol=calibrate_tol)
+    return (mu if demos.batch_dims == 3 else mu[0]), cal

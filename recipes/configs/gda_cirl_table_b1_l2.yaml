@@ -10,3 +10,4 @@ reward:
   features: states           # "Everywhere" (Table B.1)
 expert:
   target: empirical          # eq. (2.9), as the thesis
+  calibrate: none            # the demonstrations as they are, as the thesis (no tilt to the budget)

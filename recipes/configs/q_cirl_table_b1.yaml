@@ -4,6 +4,7 @@ config_name: q_cirl_table_b1
 beta: 0.01
 expert:
   target: empirical
+  calibrate: none            # the demonstrations as they are, as the thesis (no tilt to the budget)
   batch: 20                  # expert transitions sampled per iteration: 20 trajectories per run
 loss:
   q_normalise: batch

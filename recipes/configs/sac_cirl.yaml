@@ -16,6 +16,7 @@ env:
   max_steps: 75              # 7 cm, and Q(s, a) hardly depends on a (its spread at a state was 1 % of Q)
 expert:
   n_trajectories: 200        # tracking-expert episodes (shared by the runs), 10 Hz
+  calibrate: none            # phi_E from the demonstrations as they are (the tilt to b is for tabular targets)
 optim:                       # the dual steps, slower than SAC's (two time scales): a few thousand iterations
   eta_w: 0.005               # per unit change of w, where the tabular loop's NPG needs a few hundred
   eta_xi: 0.02

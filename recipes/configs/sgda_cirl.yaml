@@ -30,6 +30,10 @@ config_name: sgda_cirl
 #   seed: 1000                 # all runs' demonstrations are drawn in one [runs, N] batch from this seed
 #   target: cloned             # the dual target: cloned (occupancy of pi_hat(a|s) = n(s,a)/n(s), simulated) | empirical (eq. 2.9)
 #   cloned_transitions: 2000000  # simulated transitions per run that estimate the cloned target (sampled occupancy only)
+#   calibrate: budget          # tilt the demonstrations so that the dual target costs b (the expert's constraint binds:
+                             # its expected cost is b); none: the demonstrations as they are (model/calibration.py)
+#   calibrate_z: 3.0           # ... only where the demonstrations cost within this many standard errors of b
+#   calibrate_tol: 0.01        # stop tilting when the target's cost is within this fraction of b
 #   batch: 0                   # losses that read expert transitions (Q-CIRL): trajectories per run and iteration,
                              # drawn per run from the demonstrations; 0: all of them every iteration, each weighted
 

@@ -18,6 +18,7 @@ reward:
   features: states
 expert:
   target: empirical          # eq. (2.9), as the thesis
+  calibrate: none            # the demonstrations as they are, as the thesis (no tilt to the budget)
 collector:
   max_steps: 10              # Table B.1: 10-step trajectories, each from s0
   explore_batch: 0           # the thesis's Q step sees the on-policy batch alone
