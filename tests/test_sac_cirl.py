@@ -225,6 +225,16 @@ def test_recipe_writes_its_outputs(tiny_world, tmp_path):
     assert s["algorithm"] == "SAC-CIRL" and s["iterations"] == 300 == summary["iterations"]
     assert set(s["final"]) >= {"success_rate", "discounted_return", "discounted_cost", "reward_distance"}
     assert s["expert"]["success_rate"] == 1.0 and s["frames_per_run"] == 300 * 4
+    # every run, not the mean: the worst run's success, return and cost, and which run it is
+    for key, pick in (("success_rate", min), ("discounted_return", min), ("discounted_cost", max)):
+        w, per = s["worst_run"][key], s["final"][key]["per_run"]
+        assert w["worst"] == pick(per) and per[w["worst_run"]] == w["worst"]
+    v = s["vs_expert"]
+    assert v["cost_vs_budget"]["worst"] == max(v["cost_vs_budget"]["per_run"])
+    assert v["success_vs_expert"]["worst"] == min(v["success_vs_expert"]["per_run"])
+    ex = s["expert"]
+    assert len(ex["cost_vs_budget"]) == len(ex["budget"]) == len(ex["cost_standard_error"])
+    assert ex["cost_vs_budget"][0] == pytest.approx(ex["discounted_cost"][0] / ex["budget"][0])
 
 
 def test_macro_steps_group_the_demonstrations_like_action_repeat():

@@ -26,10 +26,30 @@ def expert_scores(demos, gamma: float, budget: torch.Tensor) -> dict[str, Any]:
     """The expert's success rate, true discounted return and cost over its demonstrations (what the learner is
     scored against)."""
     m = rollout_metrics(demos, gamma)
-    cost = m["discounted_cost"].to(torch.float64)
+    cost = m["discounted_cost"].to(torch.float64).reshape(-1)
+    b = budget.to(torch.float64).reshape(-1)
+    se = _episode_cost_se(demos, gamma, cost.numel())
     return {"success_rate": float(m["success_rate"]), "discounted_return": float(m["discounted_return"]),
-            "discounted_cost": [float(x) for x in cost.reshape(-1)], "budget": [float(x) for x in budget.reshape(-1)],
+            "discounted_cost": [float(x) for x in cost], "budget": [float(x) for x in b],
+            "cost_vs_budget": [float(c / x) if x > 0 else None for c, x in zip(cost, b)],
+            "cost_standard_error": [float(x) for x in se],
             "episode_length": float(m["episode_length"]), "episodes": int(demos.shape[0])}
+
+
+def _episode_cost_se(demos, gamma: float, K: int) -> torch.Tensor:
+    """``[K]`` the standard error of the demonstrations' mean discounted cost (from each episode's own)."""
+    n = int(demos.shape[0])
+    if n < 2 or K == 0:
+        return torch.zeros(K, dtype=torch.float64)
+    per = rollout_metrics(demos.unsqueeze(1), gamma)["discounted_cost"].to(torch.float64).reshape(n, K)  # [N, K]
+    return per.std(0) / n ** 0.5
+
+
+def _with_worst(x: np.ndarray, worst: str) -> dict[str, Any]:
+    """``_stats`` plus the worst run's value and index (``worst``: ``min`` or ``max``)."""
+    x = np.asarray(x, dtype=np.float64)
+    i = int(np.argmin(x) if worst == "min" else np.argmax(x))
+    return {**_stats(x), "worst": float(x[i]), "worst_run": i}
 
 
 def prepare_continuous(cfg: Config):
@@ -80,18 +100,21 @@ def summarise_continuous(trainer, info: dict[str, Any]) -> dict[str, Any]:
     per_run = {k: _stats(v) for k, v in final.items()}
     zero = metrics.reward_distance(metrics.state_reward(torch.zeros_like(trainer.expert.r)),
                                    metrics.state_reward(trainer.expert.r))
-    ratios = {
-        "success_vs_expert": _stats(final["success_rate"] / max(ex["success_rate"], 1e-12)),
-        "return_vs_expert": _stats(final["discounted_return"] / ex["discounted_return"]),
-        "cost_vs_budget": _stats(final["discounted_cost"] / max(max(ex["budget"], default=0.0), 1e-12)),
+    ratios = {  # each with its worst run: a user deploys one run, not the mean
+        "success_vs_expert": _with_worst(final["success_rate"] / max(ex["success_rate"], 1e-12), "min"),
+        "return_vs_expert": _with_worst(final["discounted_return"] / ex["discounted_return"], "min"),
+        "cost_vs_budget": _with_worst(final["discounted_cost"] / max(max(ex["budget"], default=0.0), 1e-12), "max"),
     }
+    worst = {"success_rate": _with_worst(final["success_rate"], "min"),
+             "discounted_return": _with_worst(final["discounted_return"], "min"),
+             "discounted_cost": _with_worst(final["discounted_cost"], "max")}
     frames = trainer.iterations_run * int(trainer.cfg.env.num_envs) * int(trainer.cfg.sac.frames_per_batch)
     return {
         **common_summary(trainer), "config": trainer.cfg.get("config_name"),
         "frames_per_run": trainer.iteration * int(trainer.cfg.env.num_envs) * int(trainer.cfg.sac.frames_per_batch),
         "wall_s": trainer.elapsed, "ms_per_iteration": 1e3 * trainer.time_per_iteration,
         "us_per_frame": 1e6 * trainer.elapsed / max(frames * trainer.R, 1),
-        "final": per_run, "expert": ex, "vs_expert": ratios,
+        "final": per_run, "worst_run": worst, "expert": ex, "vs_expert": ratios,
         "reward_distance_zero_reward": float(zero), "lp_value": info.get("lp_value"), "demos": info.get("demos"),
         "reward_features": trainer.cfg.reward.features,
         **convergence_summary(trainer),
@@ -100,7 +123,8 @@ def summarise_continuous(trainer, info: dict[str, Any]) -> dict[str, Any]:
 
 def write_continuous_figures(trainer, out: Path, episodes: int = 6) -> None:
     """``reward_map.png`` (the learned reward at the cell centres beside ``r_E``), ``trajectories.png`` (the actor's
-    deterministic paths over the maze, run 0) and ``training_curves.png``."""
+    deterministic paths over the maze, one panel per run) and ``training_curves.png`` (every run drawn, ``xi``'s
+    trace included)."""
     import matplotlib.pyplot as plt
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
@@ -118,13 +142,20 @@ def write_continuous_figures(trainer, out: Path, episodes: int = 6) -> None:
     env = _make_env(world, trainer.parts.state.params, (trainer.R, episodes), "cpu", int(trainer.cfg.seed) + 4242)
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         td = rollout(env, trainer.policy, int(trainer.parts.state.params.max_steps))
-    fig = plot_world(world, reward=r[0], title=f"{trainer.name} run 0: {episodes} deterministic episodes")
-    ax = fig.axes[0]
-    for m in range(episodes):
-        mask = td["mask"][0, m]
-        xy = td["pose"][0, m][mask][:, :2]
-        end = td["next", "pose"][0, m][mask][-1:, :2]
-        plot_trajectory(ax, world, torch.cat([xy, end]).numpy(), colour=f"C{m % 10}")
+    R, (gh, gw) = trainer.R, world.shape
+    cols = min(R, 5)
+    rows = -(-R // cols)
+    fig = plt.figure(figsize=(cols * (1.2 + 0.45 * gw), rows * (1.0 + 0.45 * gh)))
+    for run in range(R):                      # every run: a user deploys one run, not the mean
+        ax = fig.add_subplot(rows, cols, run + 1)
+        plot_world(world, reward=r[run], ax=ax, colorbar=False,
+                   title=f"run {run}: success {float(h['success_rate'][-1][run]):.2f}")
+        for m in range(episodes):
+            mask = td["mask"][run, m]
+            xy = td["pose"][run, m][mask][:, :2]
+            end = td["next", "pose"][run, m][mask][-1:, :2]
+            plot_trajectory(ax, world, torch.cat([xy, end]).numpy(), colour=f"C{m % 10}")
+    fig.suptitle(f"{trainer.name}: {episodes} deterministic episodes per run")
     save_figure(fig, out / "trajectories.png")
     plt.close(fig)
     steps = np.asarray(h["iteration"])
@@ -134,8 +165,8 @@ def write_continuous_figures(trainer, out: Path, episodes: int = 6) -> None:
     ref = {k: ex[k] for k in ("success_rate", "discounted_return") if k in ex}
     if ex.get("budget"):
         ref["discounted_cost"] = max(ex["budget"])
-    plot_curves(curves, steps=steps, path=out / "training_curves.png", reference=ref,
-                title=f"{trainer.name}: mean ± std over {trainer.R} runs")
+    plot_curves(curves, steps=steps, path=out / "training_curves.png", reference=ref, show_runs=True,
+                title=f"{trainer.name}: mean ± std over {trainer.R} runs, each run thin")
 
 
 def write_continuous_outputs(trainer, out: Path, info: dict[str, Any]) -> dict[str, Any]:
@@ -164,4 +195,11 @@ def print_continuous_summary(summary: dict[str, Any], out: Path) -> None:
             print(f"  {label:18s} {f[k]['mean']:.4g} ± {f[k]['std']:.2g}")
     print(f"  vs expert: success {v['success_vs_expert']['mean']:.3f}, return {v['return_vs_expert']['mean']:.3f}; "
           f"cost / b {v['cost_vs_budget']['mean']:.3f}; zero-reward distance {summary['reward_distance_zero_reward']:.3f}")
+    print(f"  worst run: success {v['success_vs_expert']['worst']:.3f} (run {v['success_vs_expert']['worst_run']}), "
+          f"return {v['return_vs_expert']['worst']:.3f} (run {v['return_vs_expert']['worst_run']}), cost / b "
+          f"{v['cost_vs_budget']['worst']:.3f} (run {v['cost_vs_budget']['worst_run']})")
+    ex = summary["expert"]
+    if ex.get("cost_vs_budget"):
+        print(f"  the expert's cost / b {[None if c is None else round(c, 3) for c in ex['cost_vs_budget']]} "
+              f"(standard error {[round(s / b, 3) if b else None for s, b in zip(ex['cost_standard_error'], ex['budget'])]})")
     print(f"outputs in {out}")
