@@ -64,12 +64,13 @@ def prepare_continuous(cfg: Config):
     from ..model.cmdp import TabularCMDP
 
     world = world_of(cfg)
+    cmdp = TabularCMDP.from_world(world)
+    lp_value, expert = _cached_expert(cfg, cmdp, world)
+    budget_info = _set_budget(cfg, world, cmdp, expert)
     learner = env_params(cfg)
     # the demonstrations are 10 Hz, as the robots': one physics step a row, the same episode length in seconds
     params = dataclasses.replace(learner, action_repeat=1, max_steps=learner.max_steps * learner.action_repeat)
     torch.set_num_threads(int(cfg.get("threads", 1) or 1))
-    cmdp = TabularCMDP.from_world(world)
-    lp_value, expert = _cached_expert(cfg, cmdp, world)
     if cfg.expert.demos:
         try:
             demos, _, _ = load_continuous_demonstrations(cfg.expert.demos, world, params)
@@ -87,7 +88,26 @@ def prepare_continuous(cfg: Config):
           f"{scores['success_rate']:.3f}, return {scores['discounted_return']:.3f}, cost "
           f"{[round(c, 4) for c in scores['discounted_cost']]} vs b {[round(b, 4) for b in scores['budget']]}",
           flush=True)
-    return cmdp, expert, demos, {"lp_value": lp_value, "demos": source, "expert": scores}
+    if budget_info:
+        print(f"  budget (env.budget: tracker): {[round(x, 5) for x in budget_info['budget_seconds']]} s, the tracker's "
+              f"{[round(x, 3) for x in budget_info['seconds_per_cell_step']]} s per cell-step (cell time "
+              f"{budget_info['cell_time_s']:.3f} s: {[round(x, 5) for x in budget_info['cell_time_budget_seconds']]} s)",
+              flush=True)
+    return cmdp, expert, demos, {"lp_value": lp_value, "demos": source, "expert": scores, "budget": budget_info}
+
+
+def _set_budget(cfg: Config, world, cmdp, expert) -> dict[str, Any] | None:
+    """``env.budget: tracker``: derive the thresholds (:func:`cirl_rl.continuous.budget.tracker_budget`) and write
+    them into ``env.budget_seconds``, so that the env, the checkpoint, ``config.yaml`` and a resume all carry them.
+    Returns what the derivation measured (``None`` when the thresholds are given or the rule is ``cell_time``)."""
+    if cfg.env.budget != "tracker" or cfg.env.get("budget_seconds") is not None:
+        return None
+    from ..continuous.budget import tracker_budget
+
+    budget, info = tracker_budget(world, cmdp, expert.pi, expert.mu, env_params(cfg), int(cfg.env.budget_episodes),
+                                  seed=int(cfg.expert.seed) + 7919)
+    cfg.env.budget_seconds = list(budget)
+    return info
 
 
 def summarise_continuous(trainer, info: dict[str, Any]) -> dict[str, Any]:
@@ -117,6 +137,9 @@ def summarise_continuous(trainer, info: dict[str, Any]) -> dict[str, Any]:
         "final": per_run, "worst_run": worst, "expert": ex, "vs_expert": ratios,
         "reward_distance_zero_reward": float(zero), "lp_value": info.get("lp_value"), "demos": info.get("demos"),
         "reward_features": trainer.cfg.reward.features,
+        "budget": info.get("budget") or {"rule": trainer.cfg.env.budget if trainer.cfg.env.get("budget_seconds") is None
+                                          else "given (env.budget_seconds)",
+                                          "budget_seconds": ex["budget"]},
         **convergence_summary(trainer),
     }
 

@@ -72,6 +72,8 @@ def check_resume_file(path: str | Path, world: World | None, cfg: dict | None = 
 
     # a key added to the schema after the checkpoint was written holds its default there
     old = {**{k: v for k, v in _flat(defaults()).items() if k not in old}, **old}
+    if new.get("env.budget_seconds") is None and new.get("env.budget") == "tracker":
+        new["env.budget_seconds"] = old.get("env.budget_seconds")   # derived at set-up, deterministically
     diff = sorted(k for k in set(old) | set(new) if not k.startswith(_RESUME_FREE) and old.get(k) != new.get(k))
     if diff:
         shown = ", ".join(f"{k}: {old.get(k)!r} -> {new.get(k)!r}" for k in diff[:6])

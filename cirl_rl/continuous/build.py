@@ -53,6 +53,13 @@ def env_params(cfg: Config) -> UnicycleParams:
                               start_jitter=float(e.start_jitter), action_repeat=int(e.get("action_repeat", 1)))
     if e.v_max is not None:
         kw["v_max"] = float(e.v_max)
+    seconds = e.get("budget_seconds")
+    if seconds is not None:
+        if not isinstance(seconds, (list, tuple)) or not all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                                             for x in seconds):
+            raise ConfigError(f"config key 'env.budget_seconds': {seconds!r} is not a list of numbers (discounted "
+                              "seconds per constraint, e.g. [0.038]); null derives them (env.budget)")
+        kw["budget"] = tuple(float(x) for x in seconds)
     try:
         return UnicycleParams(**kw)
     except ValueError as err:
@@ -121,6 +128,10 @@ def build_sac(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
     world = cmdp.world
     if world is None:
         raise ConfigError("algorithm: sac needs a world file (config key 'world'), not a bare CMDP")
+    if cfg.env.budget == "tracker" and cfg.env.get("budget_seconds") is None:
+        raise ConfigError("config key 'env.budget_seconds' is null with env.budget: tracker; the derived thresholds "
+                          "are written there by cirl_rl.app.continuous_experiment.prepare_continuous (as "
+                          "recipes/sac_cirl.py does): call it first, or set env.budget=cell_time")
     R, N, s = int(cfg.runs), int(cfg.env.num_envs), cfg.sac
     params = env_params(cfg)
     torch.manual_seed(int(cfg.seed))                       # replay sampling and the actor's draws

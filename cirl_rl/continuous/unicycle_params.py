@@ -61,6 +61,9 @@ class UnicycleParams:
             decides every ``k dt`` seconds; the dynamics, walls and exits still step ``dt``). The step's
             cost and reward are the discounted sums over its physics steps, ``sum_j gamma_dt^j c_j``, the
             env's ``gamma`` is ``gamma_dt ** k`` per env step, and ``max_steps`` counts env steps. 1: off.
+        budget: the constraint thresholds in discounted seconds, one per constraint in ``world.constraint_ids``
+            order (:func:`continuous_budget`); None: the cell-time rule ``b_k * tau``. SAC-CIRL's recipe sets it to
+            the tracker-derived budget (``env.budget: tracker``, :func:`cirl_rl.continuous.budget.tracker_budget`).
     """
 
     dt: float = default("env.dt")
@@ -74,10 +77,13 @@ class UnicycleParams:
     solid: tuple[str, ...] = ()
     start_jitter: float = default("env.start_jitter")
     action_repeat: int = default("env.action_repeat")
+    budget: tuple[float, ...] | None = None
 
     def __post_init__(self):
         if isinstance(self.solid, (list, tuple)):
             object.__setattr__(self, "solid", tuple(self.solid))
+        if isinstance(self.budget, list):
+            object.__setattr__(self, "budget", tuple(self.budget))
         self.validate()
 
     def validate(self) -> None:
@@ -100,6 +106,10 @@ class UnicycleParams:
         if isinstance(self.action_repeat, bool) or not isinstance(self.action_repeat, int) or self.action_repeat < 1:
             raise _fail("action_repeat", f"must be a positive integer (physics steps per env step, 1: off); "
                         f"got {self.action_repeat!r}")
+        if self.budget is not None and (not isinstance(self.budget, tuple)
+                                        or not all(_is_num(b) and b >= 0 for b in self.budget)):
+            raise _fail("budget", f"must be None (the cell-time rule) or a tuple of discounted seconds >= 0, one per "
+                        f"constraint; got {self.budget!r}")
         if not _is_num(self.start_jitter) or not 0 <= self.start_jitter < 0.5:
             raise _fail("start_jitter", f"must be a number in [0, 0.5) (a fraction of gridsize, so the start stays "
                         f"in its cell); got {self.start_jitter!r}")
@@ -108,6 +118,7 @@ class UnicycleParams:
         """Plain JSON-able dict (``solid`` as a list); :meth:`from_dict` reads it back."""
         d = dataclasses.asdict(self)
         d["solid"] = list(self.solid)
+        d["budget"] = None if self.budget is None else list(self.budget)
         return d
 
     @classmethod
@@ -140,11 +151,21 @@ def cell_time(world: World, params: UnicycleParams) -> float:
 
 
 def continuous_budget(world: World, params: UnicycleParams) -> torch.Tensor:
-    """``[K]`` float64 thresholds ``b_k * tau`` in ``world.constraint_ids`` order.
+    """``[K]`` float64 thresholds in discounted seconds, in ``world.constraint_ids`` order: ``params.budget`` when
+    set, else the cell-time rule ``b_k * tau``.
 
     ``world.b[k]`` bounds the expected discounted number of cell-steps spent in region ``k``;
-    one cell-step is ``tau`` (:func:`cell_time`) seconds at top speed, so the continuous bound on
-    ``E[sum_t gamma^t constraint_cost_t]`` (discounted seconds in the region) is ``b_k * tau``.
+    one cell-step is ``tau`` (:func:`cell_time`) seconds at top speed, so the cell-time rule's bound on
+    ``E[sum_t gamma^t constraint_cost_t]`` (discounted seconds in the region) is ``b_k * tau``. A robot that
+    drives slower than top speed through a region (turning, braking) spends more than ``tau`` per cell in it, so
+    the rule can sit below what the expert itself pays (the lab maze's tracker: 1.2 b); the tracker-derived
+    budget (:func:`cirl_rl.continuous.budget.tracker_budget`) measures the exchange rate instead.
     """
+    K = len(world.constraint_ids)
+    if params.budget is not None:
+        if len(params.budget) != K:
+            raise ValueError(f"UnicycleParams.budget: {len(params.budget)} values for {K} constraints "
+                             f"{list(world.constraint_ids)}; give one per constraint")
+        return torch.tensor(params.budget, dtype=torch.float64).reshape(K)
     tau = cell_time(world, params)
     return torch.tensor([world.b[k] * tau for k in world.constraint_ids], dtype=torch.float64)

@@ -178,6 +178,12 @@ class Env:
     solid: list = _strlist([], doc="constraint ids whose segments are walls too")
     start_jitter: float = _num(0.0, ge=0, le=0.5, doc="start offset from the cell centre, fraction of a cell")
     action_repeat: int = _num(1, ge=1, integer=True, doc="physics steps of dt per env step (the policy's rate)")
+    budget: str = _str("tracker", choices=("tracker", "cell_time"),
+                       doc="the constraint thresholds in discounted seconds: tracker (b times the tracking expert's "
+                           "seconds per tabular cell-step, continuous/budget.py) | cell_time (b * gridsize / v_max)")
+    budget_episodes: int = _num(10_000, ge=2, integer=True, doc="tracker episodes that measure the tracker budget")
+    budget_seconds: Any = _any(None, doc="explicit thresholds, discounted seconds per constraint; null: env.budget's "
+                                         "rule (the SAC-CIRL recipe writes the derived ones here)")
     num_envs: int = _num(4, ge=1, integer=True, doc="training envs per run")
     eval_episodes: int = _num(32, ge=1, integer=True, doc="episodes per run of each evaluation")
 
