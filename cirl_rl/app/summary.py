@@ -267,7 +267,11 @@ def write_figures(trainer: CIRLTrainer, out: Path) -> None:
 
 
 
-def print_summary(summary: dict[str, Any], out: Path, file=sys.stdout) -> None:
+def print_summary(summary: dict[str, Any], out: Path, file=None) -> None:
+    """The summary's figures, one line each, to ``file`` (default: the ``sys.stdout`` of the moment of the call, not
+    of the import)."""
+    file = sys.stdout if file is None else file
+
     def f(k):
         s = summary[k]
         return f"{s['mean']:.4g} ± {s['std']:.2g}"

@@ -112,6 +112,10 @@ config_name: sgda_cirl
 #   solid: []                  # constraint ids whose segments are walls as well (the lab maze: [walls])
 #   start_jitter: 0.0          # start offset from the start cell's centre, fraction of a cell
 #   action_repeat: 1           # physics steps of dt per env step: the policy acts every action_repeat * dt seconds
+#   budget: tracker            # the thresholds in discounted seconds: tracker (b times the tracking expert's seconds
+                             # per tabular cell-step; continuous/budget.py) | cell_time (b * gridsize / v_max)
+#   budget_episodes: 10000     # tracker episodes that measure the tracker budget
+#   budget_seconds: null       # explicit thresholds per constraint; null: env.budget's rule (the recipe writes them)
 #   num_envs: 4                # training envs per run
 #   eval_episodes: 32          # episodes per run of each evaluation
 # sac:                         # SAC-CIRL (algorithm: sac only; cirl_rl/continuous/sac.py)
