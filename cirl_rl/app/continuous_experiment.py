@@ -11,6 +11,7 @@ import torch
 
 from ..continuous.build import env_params
 from ..continuous.expert import collect_demonstrations, load_continuous_demonstrations, rollout_metrics
+from ..continuous.rollout_scores import episode_costs
 from ..core.config import Config
 from ..core.io import InputError, atomic_write_json, atomic_write_text
 from .entry import world_of
@@ -28,21 +29,12 @@ def expert_scores(demos, gamma: float, budget: torch.Tensor) -> dict[str, Any]:
     m = rollout_metrics(demos, gamma)
     cost = m["discounted_cost"].to(torch.float64).reshape(-1)
     b = budget.to(torch.float64).reshape(-1)
-    se = _episode_cost_se(demos, gamma, cost.numel())
+    se = episode_costs(demos, gamma)[1] if cost.numel() else torch.zeros(0, dtype=torch.float64)
     return {"success_rate": float(m["success_rate"]), "discounted_return": float(m["discounted_return"]),
             "discounted_cost": [float(x) for x in cost], "budget": [float(x) for x in b],
             "cost_vs_budget": [float(c / x) if x > 0 else None for c, x in zip(cost, b)],
             "cost_standard_error": [float(x) for x in se],
             "episode_length": float(m["episode_length"]), "episodes": int(demos.shape[0])}
-
-
-def _episode_cost_se(demos, gamma: float, K: int) -> torch.Tensor:
-    """``[K]`` the standard error of the demonstrations' mean discounted cost (from each episode's own)."""
-    n = int(demos.shape[0])
-    if n < 2 or K == 0:
-        return torch.zeros(K, dtype=torch.float64)
-    per = rollout_metrics(demos.unsqueeze(1), gamma)["discounted_cost"].to(torch.float64).reshape(n, K)  # [N, K]
-    return per.std(0) / n ** 0.5
 
 
 def _with_worst(x: np.ndarray, worst: str) -> dict[str, Any]:

@@ -33,7 +33,7 @@ import torch
 from ..model import exact
 from ..model.cmdp import TabularCMDP
 from ..model.world import World
-from .rollout_scores import rollout_metrics
+from .rollout_scores import episode_costs
 from .rollouts import collect_demonstrations
 from .unicycle_params import UnicycleParams, cell_time, resolved_gamma
 
@@ -57,10 +57,10 @@ def tracker_budget(world: World, cmdp: TabularCMDP, pi_E: torch.Tensor, mu_E: to
     for i, start in enumerate(range(0, int(episodes), _CHUNK)):   # in chunks: 10 000 episodes of 300 steps at once
         n = min(_CHUNK, int(episodes) - start)                    # would hold a few GB
         td = collect_demonstrations(world, pi_E, n, p, seed=int(seed) + i)
-        chunks.append(rollout_metrics(td.unsqueeze(1), g)["discounted_cost"].to(torch.float64).reshape(n, -1))
+        chunks.append(episode_costs(td, g)[0])
     per = torch.cat(chunks)                                                      # [episodes, K]
     C = per.mean(0)                                                              # [K] seconds
-    se = per.std(0) / max(int(episodes), 1) ** 0.5 if int(episodes) > 1 else torch.zeros_like(C)
+    se = per.std(0) / int(episodes) ** 0.5 if int(episodes) > 1 else torch.zeros_like(C)
     c_tab = exact.expected_costs(mu_E, cmdp.Psi, cmdp.gamma).to(torch.float64).reshape(-1)   # [K] cell-steps
     b = torch.tensor([world.b[k] for k in world.constraint_ids], dtype=torch.float64)
     tau = cell_time(world, p)

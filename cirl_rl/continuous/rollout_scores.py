@@ -19,7 +19,7 @@ from collections.abc import Callable
 import torch
 from tensordict import TensorDictBase
 
-__all__ = ["discounted_cost_expectation", "discounted_feature_expectation", "rollout_metrics"]
+__all__ = ["discounted_cost_expectation", "discounted_feature_expectation", "episode_costs", "rollout_metrics"]
 
 
 def _valid_mask(td: TensorDictBase) -> torch.Tensor:
@@ -65,6 +65,15 @@ def rollout_metrics(td: TensorDictBase, gamma: float) -> dict[str, torch.Tensor]
 
 
 # --------------------------------------------------------------------------- expectations for the dual steps
+def episode_costs(td: TensorDictBase, gamma: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(per[M, K], se[K])``: each episode's discounted cost (``rollout_metrics``' ``discounted_cost`` of that episode
+    alone) of ``td[M, T]`` and the standard error of their mean (0 for fewer than two episodes), float64."""
+    n = int(td.shape[0])
+    per = rollout_metrics(td.unsqueeze(1), gamma)["discounted_cost"].to(torch.float64).reshape(n, -1)
+    se = per.std(0) / n ** 0.5 if n > 1 else torch.zeros(per.shape[-1], dtype=torch.float64)
+    return per, se
+
+
 def discounted_feature_expectation(td: TensorDictBase, features: Callable[[torch.Tensor], torch.Tensor],
                                    gamma: float) -> torch.Tensor:
     """Normalised discounted feature expectation of episodes ``[*B, M, T]``, with absorbing exits.

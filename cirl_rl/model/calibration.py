@@ -128,6 +128,7 @@ def solve_tilt(target_of: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Ten
     lo = torch.full_like(lam, -torch.inf)
     hi = torch.full_like(lam, torch.inf)
     prev_lam, prev_g = None, None
+    var = C.var(-2).clamp_min(1e-30)                 # d(mean cost)/d(lambda) of the demonstrations: Newton's slope
     while n_eval < max_evaluations:
         todo = active & (g.abs() > tol * b)
         if not todo.any():
@@ -135,12 +136,11 @@ def solve_tilt(target_of: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Ten
         lo = torch.where(todo & (g < 0), torch.maximum(lo, lam), lo)
         hi = torch.where(todo & (g > 0), torch.minimum(hi, lam), hi)
         if prev_lam is None:
-            var = C.var(-2).clamp_min(1e-30)
             step = -g / var
         else:
             dl, dg = lam - prev_lam, g - prev_g
             ok = (dl.abs() > 0) & (dg * dl > 0)
-            step = torch.where(ok, -g * dl / torch.where(ok, dg, 1.0), -g / C.var(-2).clamp_min(1e-30))
+            step = torch.where(ok, -g * dl / torch.where(ok, dg, 1.0), -g / var)
         new = lam + step
         bracketed = torch.isfinite(lo) & torch.isfinite(hi)
         outside = (new <= lo) | (new >= hi)
