@@ -99,7 +99,8 @@ def test_constants_gamma_budget_and_helpers():
 
 @pytest.mark.parametrize("world,solid", [(LAB, ("walls",)), (W6, ())])
 def test_walls_are_never_crossed_and_positions_stay_in_the_room(world, solid):
-    env = UnicycleEnv(world, UnicycleParams(solid=solid, max_steps=10_000, start_jitter=0.4), batch_size=(256,), seed=3)
+    env = UnicycleEnv(world, UnicycleParams(solid=solid, max_steps=10_000, start_jitter=0.4, room_walls="slide"),
+                      batch_size=(256,), seed=3)
     poses, _, _ = _drive(env, _random_actions(env, 500, seed=4))
     xy = poses[..., :2].double().numpy()
     x0, x1, y0, y1 = world.bounds
@@ -124,12 +125,113 @@ def test_walls_are_never_crossed_and_positions_stay_in_the_room(world, solid):
         on_wall = (np.minimum(np.abs(p1 - np.array([x0, y0])), np.abs(p1 - np.array([x1, y1]))) < 1e-3).any(-1)
         assert on_wall.mean() > 0.005
         assert (moved[on_wall] > 0).mean() > 0.5
-        quiet = UnicycleEnv(world, UnicycleParams(noise_rel=0, noise_abs=0), batch_size=(1,), seed=0)
+        quiet = UnicycleEnv(world, UnicycleParams(noise_rel=0, noise_abs=0, room_walls="slide"), batch_size=(1,), seed=0)
         td = TensorDict({"pose": torch.tensor([[x1 - 0.05, 2.0, math.pi / 4]]), "cell": quiet.geometry.cell_index(
             torch.tensor([[x1 - 0.05, 2.0]])), "step_count": torch.zeros(1, 1, dtype=torch.int64)}, batch_size=(1,))
         poses, _, _ = _drive(quiet, torch.tensor([[[JETBOT_V_MAX, 0.0]]]).expand(10, 1, 2), td=td)
         assert poses[-1, 0, 0] <= x1 and poses[-1, 0, 0] > x1 - 1e-3          # at the wall,
         assert poses[-1, 0, 1] > 2.0 + 0.4                                     # slid up along it
+
+
+def _at(env, poses):
+    """A tensordict that puts ``env`` (batch ``[n]``) at ``poses[n, 3]``."""
+    pose = torch.tensor(poses, dtype=torch.float32)
+    return TensorDict({"pose": pose, "cell": env.geometry.cell_index(pose[:, :2]),
+                       "step_count": torch.zeros(len(poses), 1, dtype=torch.int64)}, batch_size=(len(poses),))
+
+
+@pytest.mark.parametrize("repeat", [1, 3])
+def test_room_walls_stop_ends_the_episode_before_the_wall_as_the_supervisor_does(repeat):
+    """room_walls: stop is the robot's look-ahead (arc over stop_lookahead s + stop_margin m ends off the map -> stop
+    where it is, terminated and off_map), never a slide: forwards, backwards and at an angle; parallel is free."""
+    p = UnicycleParams(noise_rel=0, noise_abs=0, action_repeat=repeat, max_steps=1000)
+    assert p.room_walls == "stop"                                    # the default: the robot's supervisor
+    env = UnicycleEnv(W6, p, batch_size=(4,), seed=0)
+    x0, x1, y0, y1 = W6.bounds
+    v = JETBOT_V_MAX
+    reach = v * p.stop_lookahead + p.stop_margin                     # 0.196 m: the look-ahead's reach, straight on
+    td = _at(env, [[x1 - 1.0, 2.0, 0.0],                             # at the east wall, forwards
+                   [x0 + 1.0, 1.0, 0.0],                             # at the west wall, backwards
+                   [x1 - 1.0, 2.6, math.pi / 4],                     # at an angle (slid along it before)
+                   [x1 - 0.1, -2.0, math.pi / 2]])                   # parallel to the east wall, 0.1 m from it
+    act = torch.tensor([[v, 0.0], [-v, 0.0], [v, 0.0], [v, 0.0]])
+    stopped_at, prev = [None] * 4, td["pose"].clone()
+    for _ in range(60):
+        td.set("action", act)
+        nxt = env.step(td)["next"]
+        off = nxt["off_map"].squeeze(-1)
+        assert torch.equal(off & ~nxt["terminated"].squeeze(-1), torch.zeros(4, dtype=torch.bool))
+        for i in range(4):
+            if bool(off[i]) and stopped_at[i] is None:
+                stopped_at[i] = nxt["pose"][i].clone()
+                # the pose of a stopped physics step does not change: still inside the room, short of the wall
+                assert x0 < float(nxt["pose"][i, 0]) < x1 and y0 < float(nxt["pose"][i, 1]) < y1
+        td = nxt.exclude("reward", "done", "terminated", "truncated", "off_map")
+        live = torch.tensor([s is None for s in stopped_at])
+        td.set("pose", torch.where(live.unsqueeze(-1), td["pose"], prev))   # a stopped env stays stopped
+        prev = td["pose"].clone()
+    assert stopped_at[3] is None                                     # parallel: never stopped
+    xe = float(stopped_at[0][0])
+    assert x1 - reach - 1e-4 < xe <= x1 - reach + v * p.dt + 1e-4    # stopped at the first look-ahead past the wall
+    xw = float(stopped_at[1][0])
+    assert x0 + reach - v * p.dt - 1e-4 <= xw < x0 + reach + 1e-4
+    assert float(stopped_at[2][0]) < x1 - 0.05                        # never reaches the wall at an angle either
+
+
+def test_room_walls_stop_is_absorbing_with_the_cells_cost_tail_and_no_exit_reward():
+    p = UnicycleParams(noise_rel=0, noise_abs=0)                  # the lab maze's walls are not solid here
+    env = UnicycleEnv(LAB, p, batch_size=(1,), seed=0)
+    # the lab maze's cell 248 (0.1, -3.0) lies on the south edge, in the constraint 'walls'; head south in it
+    td = _at(env, [[0.1, -3.0, -math.pi / 2]])
+    cell = int(td["cell"][0])
+    assert float(env.geometry.region[cell].sum()) > 0 and not bool(env.geometry.exit_mask[cell])
+    td.set("action", torch.tensor([[0.5, 0.0]]))
+    nxt = env.step(td)["next"]
+    assert bool(nxt["off_map"][0, 0]) and bool(nxt["terminated"][0, 0]) and bool(nxt["done"][0, 0])
+    assert torch.equal(nxt["pose"], td["pose"]) and int(nxt["cell"][0]) == cell
+    assert float(nxt["reward"][0, 0]) == 0.0
+    g = env.gamma_dt
+    want = p.dt * env.geometry.region[cell] * (1.0 + g / (1.0 - g))  # this step's cost + the absorbing tail
+    torch.testing.assert_close(nxt["constraint_cost"][0], want.to(torch.float32))
+    # the slide rule keeps going instead
+    slide = UnicycleEnv(LAB, UnicycleParams(noise_rel=0, noise_abs=0, room_walls="slide"), batch_size=(1,), seed=0)
+    td.set("action", torch.tensor([[0.5, 0.0]]))
+    nxt = slide.step(td)["next"]
+    assert not bool(nxt["off_map"][0, 0]) and not bool(nxt["terminated"][0, 0])
+
+
+def test_off_map_episodes_are_not_successes():
+    from cirl_rl.continuous.expert import rollout, rollout_metrics
+
+    env = UnicycleEnv(W6, UnicycleParams(noise_rel=0, noise_abs=0, max_steps=200), batch_size=(6,), seed=0)
+
+    class Straight(torch.nn.Module):   # full speed ahead from a random heading: some exits, some walls
+        def forward(self, td):
+            td.set("action", torch.tensor([JETBOT_V_MAX, 0.0]).expand(*td.batch_size, 2))
+            return td
+
+    td = rollout(env, Straight(), 200)
+    m = rollout_metrics(td, env.gamma)
+    assert float(m["off_map_rate"]) > 0
+    assert float(m["success_rate"]) + float(m["off_map_rate"]) == pytest.approx(1.0)
+
+
+def test_explore_starts_spread_the_first_envs_over_the_map():
+    p = UnicycleParams(explore_starts=0.5)
+    env = UnicycleEnv(W6, p, batch_size=(2, 8), seed=0)
+    assert env.explore_envs.tolist() == [[True] * 4 + [False] * 4] * 2
+    g = env.geometry
+    cells = torch.stack([env.reset()["cell"] for _ in range(100)])              # [100, 2, 8]
+    explore, own = cells[:, :, :4].flatten(), cells[:, :, 4:].flatten()
+    assert (g.start_probs[own] > 0).all()                                       # nu0's support only
+    assert not g.exit_mask[explore].any()
+    assert len(set(explore.tolist())) >= 30                                     # 34 non-exit cells, 800 draws
+    assert (g.start_probs[explore] == 0).any()
+    lab = UnicycleEnv(LAB, UnicycleParams(solid=("walls",), explore_starts=1.0), batch_size=(64,), seed=0)
+    walls = lab.geometry.region[:, list(LAB.constraint_ids).index("walls")] > 0
+    assert not walls[lab.reset()["cell"]].any()                                 # never inside a solid wall's cell
+    with pytest.raises(ValueError, match="explore_starts"):
+        UnicycleParams(explore_starts=1.5)
 
 
 def test_constraint_cost_is_time_in_the_region():
@@ -243,6 +345,7 @@ def test_wheel_saturation_keeps_the_curvature(v, w):
     ({"wheel_base": "x"}, "wheel_base"), ({"noise_rel": -1}, "noise_rel"), ({"noise_abs": -0.1}, "noise_abs"),
     ({"max_steps": 0}, "max_steps"), ({"max_steps": 2.5}, "max_steps"), ({"gamma": 1.0}, "gamma"),
     ({"solid": "walls"}, "solid"), ({"start_jitter": 0.5}, "start_jitter"),
+    ({"room_walls": "bounce"}, "room_walls"), ({"stop_margin": -0.1}, "stop_margin"),
 ])
 def test_params_validation_names_the_field(kw, field):
     with pytest.raises(ValueError, match=rf"UnicycleParams\.{field}\b"):
@@ -270,7 +373,7 @@ def test_gym_env_passes_sb3_check_env_and_sac_learns():
     assert env.unwrapped.params.solid == ("walls",)
     obs, info = env.reset(seed=3)
     assert obs.shape == (4,) and obs.dtype == np.float32 and env.observation_space.contains(obs)
-    assert set(info) == {"constraint_cost", "cost", "cell", "pose"} and info["pose"].shape == (3,)
+    assert set(info) == {"constraint_cost", "cost", "cell", "pose", "off_map"} and info["pose"].shape == (3,)
     first = [env.step(np.array([0.5, 1.0], dtype=np.float32))[0] for _ in range(5)]
     env.reset(seed=3)
     again = [env.step(np.array([0.5, 1.0], dtype=np.float32))[0] for _ in range(5)]

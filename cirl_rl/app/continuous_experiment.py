@@ -30,7 +30,8 @@ def expert_scores(demos, gamma: float, budget: torch.Tensor) -> dict[str, Any]:
     cost = m["discounted_cost"].to(torch.float64).reshape(-1)
     b = budget.to(torch.float64).reshape(-1)
     se = episode_costs(demos, gamma)[1] if cost.numel() else torch.zeros(0, dtype=torch.float64)
-    return {"success_rate": float(m["success_rate"]), "discounted_return": float(m["discounted_return"]),
+    return {"success_rate": float(m["success_rate"]), "off_map_rate": float(m["off_map_rate"]),
+            "discounted_return": float(m["discounted_return"]),
             "discounted_cost": [float(x) for x in cost], "budget": [float(x) for x in b],
             "cost_vs_budget": [float(c / x) if x > 0 else None for c, x in zip(cost, b)],
             "cost_standard_error": [float(x) for x in se],

@@ -18,6 +18,7 @@ dual steps         ``objectives.dual`` (the same classes)       ``objectives.dua
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
@@ -45,12 +46,16 @@ __all__ = ["ContinuousDemos", "SACState", "build_sac", "check_sac_config", "env_
 
 
 def env_params(cfg: Config) -> UnicycleParams:
-    """The config's ``env`` section as :class:`~cirl_rl.continuous.unicycle.UnicycleParams`."""
+    """The config's ``env`` section as :class:`~cirl_rl.continuous.unicycle.UnicycleParams`: the env that the expert,
+    the evaluations and the robot see (``explore_starts`` 0; :func:`build_sac` sets it on the training env alone)."""
     e = cfg.env
     kw: dict[str, Any] = dict(dt=float(e.dt), omega_max=float(e.omega_max), noise_rel=float(e.noise_rel),
                               noise_abs=float(e.noise_abs), max_steps=int(e.max_steps),
                               gamma=None if e.gamma is None else float(e.gamma), solid=tuple(e.solid),
-                              start_jitter=float(e.start_jitter), action_repeat=int(e.get("action_repeat", 1)))
+                              start_jitter=float(e.start_jitter), action_repeat=int(e.get("action_repeat", 1)),
+                              room_walls=str(e.get("room_walls", "stop")),
+                              stop_lookahead=float(e.get("stop_lookahead", 0.2)),
+                              stop_margin=float(e.get("stop_margin", 0.05)))
     if e.v_max is not None:
         kw["v_max"] = float(e.v_max)
     seconds = e.get("budget_seconds")
@@ -135,7 +140,11 @@ def build_sac(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
     R, N, s = int(cfg.runs), int(cfg.env.num_envs), cfg.sac
     params = env_params(cfg)
     torch.manual_seed(int(cfg.seed))                       # replay sampling and the actor's draws
-    env = UnicycleEnv(world, params, batch_size=(R, N), seed=int(cfg.seed))
+    explore = float(cfg.env.get("explore_starts", 0.0))
+    env = UnicycleEnv(world, dataclasses.replace(params, explore_starts=explore), batch_size=(R, N), seed=int(cfg.seed))
+    if explore > 0 and not bool((~env.explore_envs).any()):
+        raise ConfigError(f"config key 'env.explore_starts': {explore} leaves none of the {N} training envs per run "
+                          "starting from the world's nu0 (the estimator needs one); lower it or raise env.num_envs")
     gamma, gamma_dt, k = float(env.gamma), float(env.gamma_dt), int(params.action_repeat)   # per env step, per dt
     features = PositionFeatures(cfg.reward.features, cmdp, env.geometry)
     reward = ContinuousReward(features, R, cmdp.n_actions)
@@ -170,7 +179,8 @@ def build_sac(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
     budget = ((1.0 - gamma_dt) / params.dt * env.budget).to(torch.float32)                # [K]
     warmup_steps = -(-int(s.init_random_frames) // N)                                    # per env
     estimator = NoExpectations(phi_E, budget) if plain else \
-        EpisodeExpectations(features, gamma_dt, R, N, phi_E, budget, params.dt, int(s.window), warmup_steps, k)
+        EpisodeExpectations(features, gamma_dt, R, N, phi_E, budget, params.dt, int(s.window), warmup_steps, k,
+                            counted=~env.explore_envs)
     duals = wire_duals(cfg, R, plain=plain)
     averager = IterateAverager({"w": (lambda: reward.w, False)}, cfg.average, cfg.average_follows_schedule,
                                cfg.average_power, duals.schedule)

@@ -15,7 +15,9 @@ run's estimate, an exponential average over about ``window`` episodes (Monte Car
 steps; the dual steps are slower than the policy's, so a short lag is the two-timescale regime). Until a
 run has finished an episode, its estimate is the target itself (``phi_E``, ``budget``): no dual step. The
 episodes of the warm-up (``warmup`` steps per env of uniform random actions, before the first SAC update)
-are not the policy's: an env's episodes count from its first reset after the warm-up.
+are not the policy's: an env's episodes count from its first reset after the warm-up. Nor are those of the envs
+that start anywhere on the map (``env.explore_starts``, ``counted`` False): their start distribution is not
+``nu0``, so their episodes train the critic but never enter the estimate.
 """
 
 from __future__ import annotations
@@ -38,16 +40,23 @@ class EpisodeExpectations:
         dt: the env's step (``c_t / dt = psi_t``). window: episodes averaged. warmup: steps per env before
         the policy acts (the collector's random frames). action_repeat: ``k`` physics steps per env step
         (``gamma`` is per physics step; an env step weighs ``phi(s_t)`` by ``G = sum_{j<k} gamma^j``, its
-        state held, and its cost is already the discounted sum).
+        state held, and its cost is already the discounted sum). counted: ``[R, N]`` bool, the envs whose
+        episodes start from ``nu0`` (None: all; the env's ``~explore_envs``).
     """
 
     def __init__(self, features, gamma: float, runs: int, envs: int, phi_E: torch.Tensor, budget: torch.Tensor,
-                 dt: float, window: int = 20, warmup: int = 0, action_repeat: int = 1):
+                 dt: float, window: int = 20, warmup: int = 0, action_repeat: int = 1,
+                 counted: torch.Tensor | None = None):
         self.features, self.gamma, self.window, self.dt = features, float(gamma), int(window), float(dt)
         k = int(action_repeat)
         self.G, self.gamma_step = (1.0 - self.gamma ** k) / (1.0 - self.gamma), self.gamma ** k
         self.warmup, self.steps = int(warmup), 0
         self.counting = torch.full((runs, envs), self.warmup == 0)   # per env: its episode began after the warm-up
+        self.counted = torch.ones(runs, envs, dtype=torch.bool) if counted is None else \
+            counted.to(torch.bool).cpu().expand(runs, envs).clone()
+        if not bool(self.counted.any(-1).all()):
+            raise ValueError("EpisodeExpectations: every run needs an env that starts from nu0 (counted); lower "
+                             "env.explore_starts below 1")
         D, K = phi_E.shape[-1], budget.shape[-1]
         dt = torch.float64
         self.acc_phi = torch.zeros(runs, envs, D, dtype=dt)
@@ -60,7 +69,7 @@ class EpisodeExpectations:
 
     def _push(self, ended: torch.Tensor) -> None:
         """Fold the counted episodes that ended (``ended[R, N]``) into the per-run averages, then reset their sums."""
-        done = ended & self.counting
+        done = ended & self.counting & self.counted
         if self.steps >= self.warmup:
             self.counting |= ended                                              # the next episode is the policy's
         n = done.sum(-1)                                                        # [R]

@@ -4,7 +4,8 @@ Every ``hooks.eval_every`` iterations :class:`ContinuousEvaluationHook` rolls th
 ``(v, omega)``, as TorchRL's SAC evaluates) for ``env.eval_episodes`` episodes per run, from the same seed
 each time (common random numbers: the curves show the learner, not the draw), and records per run ``[R]``:
 
-* ``success_rate``, ``discounted_return`` (the true reward, exit tail included), ``discounted_cost`` (the
+* ``success_rate`` (episodes that entered an exit), ``off_map_rate`` (episodes the supervisor stopped before the
+  room's wall, ``env.room_walls: stop``), ``discounted_return`` (the true reward, exit tail included), ``discounted_cost`` (the
   largest over constraints of ``E[sum_t gamma^t c_t]``, seconds) and ``constraint_violation``
   (``max_k (cost_k - b_k)_+``), ``episode_length``;
 * ``reward_distance``: the learned state reward at the cell centres against ``r_E``, the tabular definition
@@ -40,6 +41,7 @@ def evaluate_continuous(trainer, episodes: int | None = None) -> dict[str, torch
     K = cost.shape[-1]
     return {
         "success_rate": m["success_rate"],
+        "off_map_rate": m["off_map_rate"],
         "discounted_return": m["discounted_return"],
         "discounted_cost": cost.max(-1).values if K else torch.zeros(trainer.R, dtype=torch.float64),
         "constraint_violation": (cost - budget).clamp_min(0).max(-1).values if K else

@@ -36,7 +36,8 @@ def rollout_metrics(td: TensorDictBase, gamma: float) -> dict[str, torch.Tensor]
 
     With ``mask`` (else: every step up to the first ``done``) and ``t`` the index along time::
 
-        success_rate       = mean_m 1[some valid step of m has terminated]   (entered an exit)
+        success_rate       = mean_m 1[some valid step of m has terminated, not off_map]   (entered an exit)
+        off_map_rate       = mean_m 1[some valid step of m is off_map]   (stopped before the room's wall)
         discounted_return  = mean_m sum_t mask gamma^t r_t
         discounted_cost    = mean_m sum_t mask gamma^t c_t                    [*B, K]
         episode_length     = mean_m sum_t mask
@@ -56,8 +57,11 @@ def rollout_metrics(td: TensorDictBase, gamma: float) -> dict[str, torch.Tensor]
     r = td.get(("next", "reward")).to(torch.float64).squeeze(-1)
     c = td.get(("next", "constraint_cost")).to(torch.float64)
     term = td.get(("next", "terminated")).squeeze(-1).bool() & mask
+    off = td.get(("next", "off_map"), None)
+    off = torch.zeros_like(term) if off is None else off.squeeze(-1).bool() & mask
     return {
-        "success_rate": term.any(-1).to(torch.float64).mean(-1),
+        "success_rate": (term & ~off).any(-1).to(torch.float64).mean(-1),
+        "off_map_rate": off.any(-1).to(torch.float64).mean(-1),
         "discounted_return": (w * r).sum(-1).mean(-1),
         "discounted_cost": (w[..., None] * c).sum(-2).mean(-2),
         "episode_length": mask.to(torch.float64).sum(-1).mean(-1),

@@ -23,9 +23,23 @@ Units and conventions:
   heading turns by ``omega' dt``;
 * walls and the no-tunnelling rule: the room is the grid's outer boundary (the outer edges of the
   cells, ``World.bounds``); the segments of the constraints named in ``params.solid`` are walls
-  too. A step whose end leaves the room ends on its boundary instead (the robot slides along the
-  room's wall, as one pushed against it at an angle does; a robot that stops dead at the first
-  touch gets stuck, facing the wall, wherever its policy points it at one). If the straight motion
+  too. The room's wall, ``params.room_walls``:
+
+  - ``"stop"`` (the default), as the robot's safety supervisor (``SafetyMonitor.check_ahead`` in
+    ``robot/cirl_rl_robot/continuous.py``): before each physics step the commanded (bounded, saturated,
+    noise-free) twist's exact arc over ``stop_lookahead`` seconds is predicted, and its end point moved
+    ``stop_margin`` metres further along its final heading (backwards for ``v < 0``). If that point lies
+    off the map, the robot is stopped where it is (the pose does not change) and the episode ends:
+    ``terminated`` and ``off_map`` are set. A stopped robot stays in its cell for good: like an exit, the
+    stop is absorbing, with no exit reward (the true reward is 0 from then on) and the cell's cost tail
+    ``gamma / (1 - gamma) * dt * region[cell]`` on the stopping step, so discounted returns, costs and
+    feature expectations (the learned reward's tail ``r_w(s_stop)``) are those of the absorbing CMDP.
+    Parking there is something a policy could do anyway (``v = 0``), so a stop adds no option; it only
+    takes away what the robot cannot do: keep driving at the wall.
+  - ``"slide"``: a step whose end leaves the room ends on its boundary instead (the robot slides along
+    the room's wall, as one pushed against it at an angle does).
+
+  If the straight motion
   segment (the chord from the old to that new position) touches a solid wall segment, the position
   does not move that step (the heading still turns). The test is conservative by ``WALL_MARGIN`` (0.1 mm): a chord that passes within
   about that distance of a wall counts as touching it, so float32 rounding can never let a
@@ -56,6 +70,8 @@ Keys (per-env shapes; the env batch ``[*B]`` goes in front)::
     constraint_cost    float32 [K]  ("next", ...) as above; zeros at reset
     action             float32 [2]  (v, omega), Bounded(low=(-v_max, -omega_max), high=(v_max, omega_max))
     ("next", "reward") float32 [1]
+    off_map            bool    [1]  ("next", ...) the supervisor stopped the robot before the room's wall
+                                    (``room_walls: stop``; a stop is ``terminated`` too); False at reset
     terminated / truncated / done  bool [1]
 
 ``cell`` is carried state, like ``pose``: the cost of a step is looked up from the input's
@@ -64,7 +80,10 @@ Keys (per-env shapes; the env batch ``[*B]`` goes in front)::
 
 Reset (all envs, or those flagged in ``"_reset"``): start cell ``~ world.nu0()``, position its
 centre plus ``uniform(-start_jitter, start_jitter) * gridsize`` per axis, heading
-``~ uniform[-pi, pi)``, ``step_count = 0``.
+``~ uniform[-pi, pi)``, ``step_count = 0``. With ``params.explore_starts = f > 0`` the first
+``round(f * N)`` envs along the last batch dimension (``N``) draw their start cell uniformly from
+:attr:`UnicycleEnv.explore_cells` (every cell but the exits and the cells of ``solid`` constraints)
+instead: training starts spread over the map (:attr:`UnicycleEnv.explore_envs` is their mask).
 
 Speed: ``_step`` is ~40 small tensor ops on the flattened batch with every table precomputed in
 :class:`UnicycleGeometry`, and ``_step_proc_data`` (EnvBase's per-step reward-shape and done-key
@@ -176,7 +195,20 @@ class UnicycleEnv(EnvBase):
         self._cost_tail = (tail * p.dt * g.region * g.exit_mask.unsqueeze(-1)).contiguous()   # [S, K]
         self._has_cost_tail = bool(self._cost_tail.abs().sum() > 0)
         self._reward_tail = (tail * g.exit_reward).contiguous()                               # [S]
+        self._cost_stop_tail = (tail * p.dt * g.region).contiguous()                              # [S, K]
+        self._stop_walls = p.room_walls == "stop"
         self._start_states = (g.start_probs > 0).nonzero().flatten()
+        ids = list(world.constraint_ids)
+        solid_cells = g.region[:, [ids.index(c) for c in p.solid]].sum(-1) > 0 if p.solid else \
+            torch.zeros(world.n_states, dtype=torch.bool, device=dev)
+        #: the cells an exploring env may start in: not an exit, not in a solid constraint
+        self.explore_cells = (~g.exit_mask & ~solid_cells).nonzero().flatten()
+        n_last = int(self.batch_size[-1]) if len(self.batch_size) else 1
+        n_explore = int(round(float(p.explore_starts) * n_last))
+        #: ``[*B]`` bool: the envs whose starts are drawn from :attr:`explore_cells`
+        self.explore_envs = (torch.arange(n_last, device=dev) < n_explore).expand(self.batch_size).clone() \
+            if len(self.batch_size) else torch.tensor(n_explore > 0, device=dev)
+        self._any_explore = n_explore > 0
         cdf = g.start_probs[self._start_states].cumsum(0)
         cdf[-1] = 2.0
         self._start_cdf = cdf.contiguous()
@@ -200,6 +232,7 @@ class UnicycleEnv(EnvBase):
             cell=Categorical(n=S, shape=B, dtype=torch.int64, device=dev),
             step_count=Bounded(low=0, high=self.params.max_steps, shape=(*B, 1), dtype=torch.int64, device=dev),
             constraint_cost=Unbounded(shape=(*B, K), dtype=torch.float32, device=dev),
+            off_map=Categorical(n=2, shape=(*B, 1), dtype=torch.bool, device=dev),
             shape=B, device=dev,
         )
         self.action_spec = Bounded(low=-self._vw_max.expand(*B, 2), high=self._vw_max.expand(*B, 2),
@@ -229,6 +262,10 @@ class UnicycleEnv(EnvBase):
         n = B.numel()
         u = torch.rand(n, 4, generator=self.rng, dtype=torch.float64, device=dev)
         s = self._start_states[torch.searchsorted(self._start_cdf, u[:, 0].contiguous(), right=True)]
+        if self._any_explore:
+            cells = self.explore_cells
+            pick = cells[(u[:, 0] * cells.numel()).long().clamp_max_(cells.numel() - 1)]
+            s = torch.where(self.explore_envs.reshape(-1), pick, s)
         xy = g.centres[s]
         j = self.params.start_jitter
         if j > 0:
@@ -244,14 +281,16 @@ class UnicycleEnv(EnvBase):
             "cell": s.view(B),
             "step_count": torch.zeros((*B, 1), dtype=torch.int64, device=dev),
             "constraint_cost": torch.zeros((*B, self._K), dtype=torch.float32, device=dev),
+            "off_map": false.clone(),
             "done": false, "terminated": false.clone(), "truncated": false.clone(),
         }
         return TensorDict(out, batch_size=B, device=dev)
 
     def _physics(self, pose: torch.Tensor, s: torch.Tensor, act: torch.Tensor):
         """One physics step of ``dt`` from ``pose[n, 3]`` in cells ``s[n]`` with the bounded twist ``act[n, 2]``:
-        ``(pose1, s1, entered_exit, reward, cost)``."""
+        ``(pose1, s1, terminal, reward, cost, off_map)``."""
         dev, g, p = self.device, self.geometry, self.params
+        off = self._stopped(pose, act) if self._stop_walls else None
         if self._noise:
             e = torch.randn(act.shape[0], 4, generator=self.rng, dtype=torch.float32, device=dev)
             act = act * (1.0 + p.noise_rel * e[:, :2]) + p.noise_abs * e[:, 2:]
@@ -266,13 +305,38 @@ class UnicycleEnv(EnvBase):
         th1 = torch.remainder(th + dth + math.pi, _TWO_PI) - math.pi
         th1 = torch.where(th1 >= math.pi, th1 - _TWO_PI, th1)
         pose1 = torch.cat([xy1, th1.unsqueeze(-1)], dim=-1)
+        if off is not None:                       # stopped before the wall: the robot does not move
+            pose1 = torch.where(off.unsqueeze(-1), pose, pose1)
+            xy1 = pose1[:, :2]
         s1 = g.cell_index(xy1)
         entered = g.exit_mask[s1] & ~g.exit_mask[s]
         reward = torch.where(entered, self._reward_tail[s1], 0.0)
         cost = self._cost_tab[s]
         if self._has_cost_tail:
             cost = cost + torch.where(entered.unsqueeze(-1), self._cost_tail[s1], 0.0)
-        return pose1, s1, g.exit_mask[s1], reward, cost
+        term = g.exit_mask[s1]
+        if off is None:
+            off = torch.zeros_like(term)
+        else:                                     # a stop is absorbing in its cell: the cell's cost tail
+            off = off & ~term
+            cost = cost + torch.where(off.unsqueeze(-1), self._cost_stop_tail[s], 0.0)
+            term = term | off
+        return pose1, s1, term, reward, cost, off
+
+    def _stopped(self, pose: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        """``[n]`` bool: the supervisor's look-ahead of the commanded twist ``act[n, 2]`` from ``pose[n, 3]`` (its
+        arc over ``stop_lookahead`` s, then ``stop_margin`` m along the final heading) ends off the map."""
+        p = self.params
+        h = float(p.stop_lookahead)
+        v, w, th = act[:, 0], act[:, 1], pose[:, 2]
+        dth = w * h
+        chord = v * h * torch.sinc(dth * (0.5 / math.pi))
+        mid, end = th + 0.5 * dth, th + dth
+        m = float(p.stop_margin) * torch.sign(v)
+        x = pose[:, 0] + chord * torch.cos(mid) + m * torch.cos(end)
+        y = pose[:, 1] + chord * torch.sin(mid) + m * torch.sin(end)
+        lo, hi = self.geometry.lo, self.geometry.hi
+        return (x < lo[0]) | (x > hi[0]) | (y < lo[1]) | (y > hi[1])
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         B, dev, p = self.batch_size, self.device, self.params
@@ -286,17 +350,18 @@ class UnicycleEnv(EnvBase):
         wheel = v.abs() + w.abs() * self._half_wb
         scale = (p.v_max / wheel.clamp_min(1e-12)).clamp_max_(1.0)
         act = act * scale.unsqueeze(-1)
-        pose1, s1, term, reward, cost = self._physics(pose, s, act)
-        if p.action_repeat > 1:  # hold the action: discounted sums over the physics steps, frozen at an exit
+        pose1, s1, term, reward, cost, off = self._physics(pose, s, act)
+        if p.action_repeat > 1:  # hold the action: discounted sums over the physics steps, frozen at an exit or stop
             disc = 1.0
             for _ in range(p.action_repeat - 1):
                 disc *= self.gamma_dt
-                pose2, s2, term2, r2, c2 = self._physics(pose1, s1, act)
+                pose2, s2, term2, r2, c2, off2 = self._physics(pose1, s1, act)
                 live = ~term
                 pose1 = torch.where(live.unsqueeze(-1), pose2, pose1)
                 s1 = torch.where(live, s2, s1)
                 reward = reward + disc * torch.where(live, r2, 0.0)
                 cost = cost + disc * torch.where(live.unsqueeze(-1), c2, 0.0)
+                off = off | (off2 & live)
                 term = term | term2
         term = term.unsqueeze(-1)
         trunc = n >= p.max_steps
@@ -306,6 +371,7 @@ class UnicycleEnv(EnvBase):
             "cell": s1.view(B),
             "step_count": n.view(*B, 1),
             "constraint_cost": cost.view(*B, self._K),
+            "off_map": off.view(*B, 1),
             "reward": reward.view(*B, 1),
             "terminated": term.view(*B, 1),
             "truncated": trunc.view(*B, 1),

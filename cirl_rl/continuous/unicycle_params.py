@@ -61,6 +61,19 @@ class UnicycleParams:
             decides every ``k dt`` seconds; the dynamics, walls and exits still step ``dt``). The step's
             cost and reward are the discounted sums over its physics steps, ``sum_j gamma_dt^j c_j``, the
             env's ``gamma`` is ``gamma_dt ** k`` per env step, and ``max_steps`` counts env steps. 1: off.
+        room_walls: what the room's outer wall does to a robot driving at it. ``"stop"`` (the default): what the
+            robot's safety supervisor does (``robot/cirl_rl_robot/continuous.py``, ``SafetyMonitor.check_ahead``):
+            before each physics step the commanded twist's arc over ``stop_lookahead`` seconds, plus
+            ``stop_margin`` metres along its final heading, is predicted; an end point off the map stops the
+            robot where it is and ends the episode (``terminated`` and ``off_map``; the robot stays in its cell
+            for good, an absorbing state of no exit reward). ``"slide"``: the step ends on the room's boundary
+            and the robot slides along the wall (the env before issue #22).
+        stop_lookahead: seconds of the supervisor's look-ahead (the robot's ``lookahead_ticks / rate_hz``, 0.2).
+        stop_margin: metres beyond the look-ahead's end (the robot's ``lookahead_margin``, 0.05).
+        explore_starts: the fraction of each run's training envs (the first ``round(explore_starts * N)`` along
+            the last batch dimension) whose episodes start in a uniformly drawn cell (every cell but the exits
+            and the cells of ``solid`` constraints) instead of ``world.nu0``: exploration that reaches the whole
+            map. Their episodes are not the policy's own (the estimator skips them); evaluation envs use 0.
         budget: the constraint thresholds in discounted seconds, one per constraint in ``world.constraint_ids``
             order (:func:`continuous_budget`); None: the cell-time rule ``b_k * tau``. SAC-CIRL's recipe sets it to
             the tracker-derived budget (``env.budget: tracker``, :func:`cirl_rl.continuous.budget.tracker_budget`).
@@ -77,6 +90,10 @@ class UnicycleParams:
     solid: tuple[str, ...] = ()
     start_jitter: float = default("env.start_jitter")
     action_repeat: int = default("env.action_repeat")
+    room_walls: str = default("env.room_walls")
+    stop_lookahead: float = default("env.stop_lookahead")
+    stop_margin: float = default("env.stop_margin")
+    explore_starts: float = 0.0
     budget: tuple[float, ...] | None = None
 
     def __post_init__(self):
@@ -110,6 +127,17 @@ class UnicycleParams:
                                         or not all(_is_num(b) and b >= 0 for b in self.budget)):
             raise _fail("budget", f"must be None (the cell-time rule) or a tuple of discounted seconds >= 0, one per "
                         f"constraint; got {self.budget!r}")
+        if self.room_walls not in ("stop", "slide"):
+            raise _fail("room_walls", f"must be 'stop' (the robot's supervisor: the episode ends before the room's "
+                        f"wall) or 'slide' (slide along it); got {self.room_walls!r}")
+        for f in ("stop_lookahead", "stop_margin"):
+            x = getattr(self, f)
+            if not _is_num(x) or x < 0:
+                raise _fail(f, f"must be a finite number >= 0 (seconds / metres of the supervisor's look-ahead); "
+                            f"got {x!r}")
+        if not _is_num(self.explore_starts) or not 0 <= self.explore_starts <= 1:
+            raise _fail("explore_starts", f"must be a fraction in [0, 1] of the training envs; got "
+                        f"{self.explore_starts!r}")
         if not _is_num(self.start_jitter) or not 0 <= self.start_jitter < 0.5:
             raise _fail("start_jitter", f"must be a number in [0, 0.5) (a fraction of gridsize, so the start stays "
                         f"in its cell); got {self.start_jitter!r}")

@@ -112,6 +112,11 @@ config_name: sgda_cirl
 #   solid: []                  # constraint ids whose segments are walls as well (the lab maze: [walls])
 #   start_jitter: 0.0          # start offset from the start cell's centre, fraction of a cell
 #   action_repeat: 1           # physics steps of dt per env step: the policy acts every action_repeat * dt seconds
+#   room_walls: stop           # the room's outer wall: stop (as the robot's supervisor: the episode ends before the
+                             # wall, off_map) | slide (along it)
+#   stop_lookahead: 0.2        # seconds of the supervisor's look-ahead (the robot's lookahead_ticks / rate_hz)
+#   stop_margin: 0.05          # metres beyond it (the robot's lookahead_margin)
+#   explore_starts: 0.0        # fraction of the training envs that start in any cell (not counted by the estimator)
 #   budget: tracker            # the thresholds in discounted seconds: tracker (b times the tracking expert's seconds
                              # per tabular cell-step; continuous/budget.py) | cell_time (b * gridsize / v_max)
 #   budget_episodes: 10000     # tracker episodes that measure the tracker budget
