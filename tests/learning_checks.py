@@ -216,7 +216,12 @@ TINY_ROOM = {"description": "3x3 open room of 0.25 m cells, one exit in a corner
 
 SAC_ARGS = ["runs=2", "sac.hidden=64", "sac.batch_size=128", "sac.init_random_frames=200", "env.num_envs=4",
             "env.max_steps=60", "env.eval_episodes=16", "expert.n_trajectories=32", "projection.radius=1.0",
-            "optim.eta_w=0.05", "optim.eta_xi=0.1", "sac.alpha=0.5", "hooks.tensorboard=false", "hooks.progress=false"]
+            "optim.eta_w=0.05", "optim.eta_xi=0.1", "sac.alpha=0.5", "hooks.tensorboard=false", "hooks.progress=false",
+            "env.room_walls=slide"]
+# env.room_walls=slide: the room is 0.75 m across and its exit sits in a corner, while the supervisor's look-ahead
+# (env.room_walls: stop, the default) reaches 0.2 m ahead at top speed: most headings near a wall would end the
+# episode, a different problem from the one this check has a known answer for (the tests of the stop rule are in
+# tests/test_unicycle.py; the 6x6 and lab-maze runs in docs/results.md use it).
 # sac.alpha: the temperature of the maximum-entropy game. At the default's 0.05 the soft best response is nearly
 # deterministic and the slower, stochastic tracking expert sits at the kink of the dual between "drive to the exit"
 # and "stay away": the reward's exit weight swung by O(1) and every run alternated between all and 1 of 8 episodes

@@ -156,6 +156,15 @@ def test_episode_estimator_is_the_discounted_average_with_the_exit_tail():
     torch.testing.assert_close(out.phi[0].double(), want.double(), rtol=1e-5, atol=1e-6)
     want_c = (1 - g) / dt * (0.1 * g + 0.1 * (1 + g + g ** 2)) / 2
     torch.testing.assert_close(out.c[0, 0].double(), torch.tensor(want_c, dtype=torch.float64), rtol=1e-5, atol=1e-6)
+    # env 1 starting anywhere (env.explore_starts): its episode is not the policy's from nu0 and never enters
+    est = EpisodeExpectations(feats, g, 1, 2, torch.zeros(1, 9), torch.zeros(1), dt=dt, window=1,
+                              counted=torch.tensor([[True, False]]))
+    out = est(None, batch)
+    torch.testing.assert_close(out.phi[0].double(), ((1 - g) * phi0).double(), rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(out.c[0, 0].double(), torch.tensor((1 - g) / dt * 0.1 * g, dtype=torch.float64),
+                               rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="explore_starts"):
+        EpisodeExpectations(feats, g, 1, 2, torch.zeros(1, 9), torch.zeros(1), dt=dt, counted=torch.zeros(1, 2))
     # the batch function of the expert's side agrees on the same two episodes
     td = TensorDict({"pose": torch.cat([pos[0], z[0, ..., :1]], -1),
                      "next": {"pose": torch.cat([npos[0], z[0, ..., :1]], -1), "terminated": term[0],

@@ -324,19 +324,9 @@ class UnicycleEnv(EnvBase):
         return pose1, s1, term, reward, cost, off
 
     def _stopped(self, pose: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
-        """``[n]`` bool: the supervisor's look-ahead of the commanded twist ``act[n, 2]`` from ``pose[n, 3]`` (its
-        arc over ``stop_lookahead`` s, then ``stop_margin`` m along the final heading) ends off the map."""
-        p = self.params
-        h = float(p.stop_lookahead)
-        v, w, th = act[:, 0], act[:, 1], pose[:, 2]
-        dth = w * h
-        chord = v * h * torch.sinc(dth * (0.5 / math.pi))
-        mid, end = th + 0.5 * dth, th + dth
-        m = float(p.stop_margin) * torch.sign(v)
-        x = pose[:, 0] + chord * torch.cos(mid) + m * torch.cos(end)
-        y = pose[:, 1] + chord * torch.sin(mid) + m * torch.sin(end)
-        lo, hi = self.geometry.lo, self.geometry.hi
-        return (x < lo[0]) | (x > hi[0]) | (y < lo[1]) | (y > hi[1])
+        """``[n]`` bool: the supervisor's look-ahead of the commanded twist ``act[n, 2]`` from ``pose[n, 3]`` ends off
+        the map (:meth:`UnicycleGeometry.off_map_ahead`)."""
+        return self.geometry.off_map_ahead(pose, act, self.params.stop_lookahead, self.params.stop_margin)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         B, dev, p = self.batch_size, self.device, self.params

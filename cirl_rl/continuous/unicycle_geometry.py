@@ -5,6 +5,8 @@ solid wall segments, constraint regions, exits, start distribution and cell cent
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 from ..model.world import World
@@ -109,6 +111,22 @@ class UnicycleGeometry:
         i = ij[..., 0].clamp(0, self.shape[0] - 1)
         j = ij[..., 1].clamp(0, self.shape[1] - 1)
         return i * self.shape[1] + j
+
+    def off_map_ahead(self, pose: torch.Tensor, act: torch.Tensor, horizon: float, margin: float) -> torch.Tensor:
+        """``[N]`` bool: the robot supervisor's look-ahead leaves the map (``SafetyMonitor.check_ahead`` of
+        ``robot/cirl_rl_robot/continuous.py``): the exact arc of the twist ``act[N, 2] = (v, omega)`` from
+        ``pose[N, 3]`` over ``horizon`` seconds, its end moved ``margin`` metres further along the final heading
+        (backwards for ``v < 0``; not at all for ``v = 0``, so a turn on the spot is never stopped), ends
+        outside the room ``[lo, hi]``."""
+        v, w, th = act[:, 0], act[:, 1], pose[:, 2]
+        dth = w * float(horizon)
+        chord = v * float(horizon) * torch.sinc(dth * (0.5 / math.pi))
+        mid, end = th + 0.5 * dth, th + dth
+        m = float(margin) * torch.sign(v)
+        x = pose[:, 0] + chord * torch.cos(mid) + m * torch.cos(end)
+        y = pose[:, 1] + chord * torch.sin(mid) + m * torch.sin(end)
+        lo, hi = self.lo.to(pose.device), self.hi.to(pose.device)
+        return (x < lo[0]) | (x > hi[0]) | (y < lo[1]) | (y > hi[1])
 
     def blocked(self, p0: torch.Tensor, p1: torch.Tensor) -> torch.Tensor:
         """``[N]`` bool: the chord ``p0 -> p1`` (``[N, 2]``) touches a wall or ends outside the room.
