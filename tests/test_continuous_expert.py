@@ -226,6 +226,35 @@ def test_expert_in_the_lab_maze_does_not_drive_into_walls(lab_world):
     assert int(pushed.sum()) <= 2
 
 
+def test_expert_drives_as_the_supervisor_allows(lab_world):
+    """room_walls: stop: a twist whose look-ahead leaves the map becomes a turn on the spot; the lab maze's
+    expert (exits in the outer wall, legs along the outer row) is then never stopped at the edge."""
+    from cirl_rl.app.experiment import make_expert
+    from cirl_rl.model.cmdp import TabularCMDP
+
+    pi = make_expert(TabularCMDP.from_world(lab_world), 0.1).pi
+    stop, slide = unicycle.UnicycleParams(solid=("walls",)), unicycle.UnicycleParams(solid=("walls",),
+                                                                                    room_walls="slide")
+    assert stop.room_walls == "stop"
+    x0, x1, y0, y1 = lab_world.bounds
+    # in the outer row (0.1 m from the north wall) heading north: the expert turns without driving on
+    pose = torch.tensor([[0.3, y1 - 0.1, math.pi / 2], [0.3, y1 - 0.1, -math.pi / 2]])
+    td = TensorDict({"pose": pose, "step_count": torch.ones(2, 1, dtype=torch.int64)}, [2])
+    a = TrackingExpert(lab_world, pi, stop, seed=0)(td.clone())["action"]
+    geo = unicycle.UnicycleGeometry.from_world(lab_world, stop)
+    assert not geo.off_map_ahead(pose, a, stop.stop_lookahead, stop.stop_margin).any()
+    td = collect_demonstrations(lab_world, pi, 48, stop, seed=0)
+    m = rollout_metrics(td, unicycle.resolved_gamma(lab_world, stop))
+    assert float(m["off_map_rate"]) == 0.0 and float(m["success_rate"]) >= 0.9
+    # the same expert without the rule is stopped in the outer row in some episodes
+    plain = TrackingExpert(lab_world, pi, slide, seed=0)
+    env = unicycle.UnicycleEnv(lab_world, stop, batch_size=(48,), seed=0)
+    from cirl_rl.continuous.expert import rollout
+
+    m = rollout_metrics(rollout(env, plain, stop.max_steps), env.gamma)
+    assert float(m["off_map_rate"]) > 0.0
+
+
 def test_evaluate_policy_takes_a_torchrl_actor_over_runs(world6):
     """Any TensorDict policy: a TorchRL ProbabilisticActor (as SAC's) over batch (R, M), its mode by default."""
     from tensordict.nn import NormalParamExtractor, TensorDictModule
