@@ -287,3 +287,31 @@ def test_rbf_features_are_gaussian_bumps_at_the_cell_centres(tiny_world, tmp_pat
                      "sac.batch_size=16", "hooks.eval_every=1000", "output.figures=false")
     tr.run()
     assert tr.reward.w.shape == (2, 9) and torch.isfinite(tr.reward.w).all()
+
+
+def test_jetbot_bench_spreads_the_starts_and_drives_every_run(trained, tmp_path, capsys):
+    """bench/bench_jetbot_starts.py: farthest-point start cells (free, distinct, spread), and one simulated Jetbot
+    rollout per run and start with its outcome counted."""
+    import importlib.util
+    import json
+
+    from cirl_rl.model.world import load_world
+
+    spec = importlib.util.spec_from_file_location("bench_jetbot_starts", ROOT / "bench" / "bench_jetbot_starts.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    w6 = load_world(ROOT / "envs" / "gridworld_6x6.json")
+    cells = bench.spread_cells(w6, 12)
+    assert len(set(cells)) == 12
+    ex, con = w6.exit_mask(), w6.constraint_masks()
+    assert not any(ex[w6.state_index(i, j)] or any(con[w6.state_index(i, j)]) for i, j in cells)
+    xy = np.array([w6.cell_to_metres(i, j) for i, j in cells])
+    d = np.sqrt(((xy[:, None] - xy[None]) ** 2).sum(-1))
+    assert d[d > 0].min() >= 1.4                                        # no two starts in neighbouring cells
+    _, _, out = trained
+    bench.main([str(out / "checkpoint.pt"), "--cells", "2", "--max-steps", "40", "--out", str(tmp_path)])
+    text = capsys.readouterr().out
+    assert "run 0: exit" in text and "run 1: exit" in text and "worst run" in text
+    got = json.loads((tmp_path / "summary.json").read_text())
+    assert len(got["rollouts"]) == 4 and len(got["exits_per_run"]) == 2
+    assert all(r["outcome"] for r in got["rollouts"])
