@@ -158,10 +158,11 @@ def write_continuous_figures(trainer, out: Path, episodes: int = 6) -> None:
     env = _make_env(world, trainer.parts.state.params, (trainer.R, episodes), "cpu", int(trainer.cfg.seed) + 4242)
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         td = rollout(env, trainer.policy, int(trainer.parts.state.params.max_steps))
-    R, (gh, gw) = trainer.R, world.shape
+    R, (nx, ny) = trainer.R, world.shape       # x runs along a panel's width, y along its height
     cols = min(R, 5)
     rows = -(-R // cols)
-    fig = plt.figure(figsize=(cols * (1.2 + 0.45 * gw), rows * (1.0 + 0.45 * gh)))
+    scale = 0.45 * 12 / max(12, nx, ny)        # a panel at most about 6 inches on its long side
+    fig = plt.figure(figsize=(cols * (1.2 + scale * nx), rows * (1.0 + scale * ny)))
     for run in range(R):                      # every run: a user deploys one run, not the mean
         ax = fig.add_subplot(rows, cols, run + 1)
         plot_world(world, reward=r[run], ax=ax, colorbar=False,
@@ -175,7 +176,7 @@ def write_continuous_figures(trainer, out: Path, episodes: int = 6) -> None:
     save_figure(fig, out / "trajectories.png")
     plt.close(fig)
     steps = np.asarray(h["iteration"])
-    curves = {k: np.stack(h[k]).T for k in ("success_rate", "discounted_return", "discounted_cost",
+    curves = {k: np.stack(h[k]).T for k in ("success_rate", "off_map_rate", "discounted_return", "discounted_cost",
                                              "reward_distance", "epic", "w_norm", "xi") if k in h}
     ex = trainer.parts.state.expert_scores or {}
     ref = {k: ex[k] for k in ("success_rate", "discounted_return") if k in ex}
@@ -204,9 +205,10 @@ def print_continuous_summary(summary: dict[str, Any], out: Path) -> None:
     f, v = summary["final"], summary["vs_expert"]
     print(f"{summary['algorithm']} ({summary['runs']} runs, {summary['iterations']} iterations, "
           f"{summary['frames_per_run']} frames per run, {summary['wall_s']:.0f} s):")
-    for k, label in (("success_rate", "success rate"), ("discounted_return", "discounted return"),
+    for k, label in (("success_rate", "success rate"), ("off_map_rate", "stopped at the edge"),
+                     ("discounted_return", "discounted return"),
                      ("discounted_cost", "discounted cost"), ("reward_distance", "reward distance"),
-                     ("epic", "EPIC distance")):
+                     ("epic", "EPIC distance"), ("xi", "xi at the end")):
         if k in f:
             print(f"  {label:18s} {f[k]['mean']:.4g} ± {f[k]['std']:.2g}")
     print(f"  vs expert: success {v['success_vs_expert']['mean']:.3f}, return {v['return_vs_expert']['mean']:.3f}; "
