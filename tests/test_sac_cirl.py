@@ -315,3 +315,32 @@ def test_jetbot_bench_spreads_the_starts_and_drives_every_run(trained, tmp_path,
     got = json.loads((tmp_path / "summary.json").read_text())
     assert len(got["rollouts"]) == 4 and len(got["exits_per_run"]) == 2
     assert all(r["outcome"] for r in got["rollouts"])
+
+
+def test_mode_envs_act_with_the_actors_mode_and_alone_give_the_cost_estimate(tiny_world, tmp_path):
+    """sac.mode_envs: the last envs of each run act with the deterministic mode (what the robot runs); the cost
+    estimate reads only their episodes, the feature estimate only the sampling ones."""
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from cirl_rl.continuous.networks import ModeEnvsActor
+
+    tr, _ = _trainer(tiny_world, tmp_path, "sac.mode_envs=1", "env.explore_starts=0.25", "max_iter=30",
+                     "sac.init_random_frames=8", "sac.batch_size=16", "hooks.eval_every=1000", "output.figures=false")
+    est = tr.parts.estimator
+    N = int(tr.cfg.env.num_envs)
+    assert est.counted.tolist() == [[False, True, True, False]] * tr.R          # explore env 0, mode env 3
+    assert est.cost_counted.tolist() == [[False, False, False, True]] * tr.R
+    actor = tr.policy
+    low, high = tr.parts.state.env.action_spec.space.low[0, 0], tr.parts.state.env.action_spec.space.high[0, 0]
+    mix = ModeEnvsActor(actor, est.cost_counted, low, high)
+    obs = torch.randn(tr.R, N, 4)
+    with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+        a = mix(TensorDict({"observation": obs}, [tr.R, N]))["action"]
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        mode = actor(TensorDict({"observation": obs}, [tr.R, N]))["action"]
+    torch.testing.assert_close(a[:, 3], mode[:, 3])                          # the mode env: the mode
+    assert not torch.allclose(a[:, :3], mode[:, :3])                         # the others: samples
+    tr.run()
+    assert int(est.cost_episodes.min()) >= 0 and bool((est.episodes >= 0).all())
+    with pytest.raises(ConfigError, match="mode_envs"):
+        _trainer(tiny_world, tmp_path / "bad", "sac.mode_envs=3", "env.explore_starts=0.25")

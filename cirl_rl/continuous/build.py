@@ -38,7 +38,7 @@ from .estimator import EpisodeExpectations, NoExpectations
 from .evaluation import ContinuousEvaluationHook
 from .expert import discounted_feature_expectation
 from .features import CONTINUOUS_FEATURES, ContinuousReward, PositionFeatures
-from .networks import make_actor, make_qvalue
+from .networks import ModeEnvsActor, make_actor, make_qvalue
 from .sac import ExpertTransitions, LagrangianRelabel, SACActorStep, SACCritic, TrueRewardRelabel
 from .unicycle import UnicycleEnv, UnicycleParams
 
@@ -142,9 +142,13 @@ def build_sac(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
     torch.manual_seed(int(cfg.seed))                       # replay sampling and the actor's draws
     explore = float(cfg.env.get("explore_starts", 0.0))
     env = UnicycleEnv(world, dataclasses.replace(params, explore_starts=explore), batch_size=(R, N), seed=int(cfg.seed))
-    if explore > 0 and not bool((~env.explore_envs).any()):
-        raise ConfigError(f"config key 'env.explore_starts': {explore} leaves none of the {N} training envs per run "
-                          "starting from the world's nu0 (the estimator needs one); lower it or raise env.num_envs")
+    # the first n_explore envs of each run start anywhere, the last n_mode act with the mode, the rest sample from nu0
+    n_mode, n_explore = int(s.get("mode_envs", 0)), int(env.explore_envs.reshape(-1, N)[0].sum())
+    if n_explore + n_mode >= N:
+        raise ConfigError(f"config keys 'env.explore_starts' ({explore}: {n_explore} envs) and 'sac.mode_envs' "
+                          f"({n_mode}) leave none of the {N} training envs per run sampling the actor from the "
+                          "world's nu0 (the feature estimate needs one); lower them or raise env.num_envs")
+    mode_mask = (torch.arange(N) >= N - n_mode).expand(R, N).clone()       # the last n_mode envs of each run
     gamma, gamma_dt, k = float(env.gamma), float(env.gamma_dt), int(params.action_repeat)   # per env step, per dt
     features = PositionFeatures(cfg.reward.features, cmdp, env.geometry)
     reward = ContinuousReward(features, R, cmdp.n_actions)
@@ -169,7 +173,8 @@ def build_sac(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
     critic = SACCritic(loss, replay, relabel, float(s.lr_q), float(s.lr_actor), target,
                        warmup=max(int(s.init_random_frames), int(s.batch_size)), expert=expert,
                        expert_batch=expert_batch)
-    collector = Collector(env, actor, frames_per_batch=R * N * int(s.frames_per_batch), total_frames=-1,
+    behaviour = ModeEnvsActor(actor, mode_mask, low, high) if n_mode else actor
+    collector = Collector(env, behaviour, frames_per_batch=R * N * int(s.frames_per_batch), total_frames=-1,
                           init_random_frames=R * int(s.init_random_frames), auto_register_policy_transforms=False)
 
     # the demonstrations are 10 Hz (one physics step a row): their expectation with the per-dt discount
@@ -180,7 +185,8 @@ def build_sac(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
     warmup_steps = -(-int(s.init_random_frames) // N)                                    # per env
     estimator = NoExpectations(phi_E, budget) if plain else \
         EpisodeExpectations(features, gamma_dt, R, N, phi_E, budget, params.dt, int(s.window), warmup_steps, k,
-                            counted=~env.explore_envs)
+                            counted=~env.explore_envs & ~mode_mask,
+                            cost_counted=(~env.explore_envs & mode_mask) if n_mode else None)
     duals = wire_duals(cfg, R, plain=plain)
     averager = IterateAverager({"w": (lambda: reward.w, False)}, cfg.average, cfg.average_follows_schedule,
                                cfg.average_power, duals.schedule)

@@ -18,6 +18,13 @@ episodes of the warm-up (``warmup`` steps per env of uniform random actions, bef
 are not the policy's: an env's episodes count from its first reset after the warm-up. Nor are those of the envs
 that start anywhere on the map (``env.explore_starts``, ``counted`` False): their start distribution is not
 ``nu0``, so their episodes train the critic but never enter the estimate.
+
+**The deployed policy's cost** (``sac.mode_envs``, ``cost_counted``): the robot runs the actor's mode, not its
+samples, and a deterministic policy cannot mix between crossing a constrained region and going round it at one
+state the way the soft-optimal one does: its cost per run is what the constraint is about. The last
+``sac.mode_envs`` of each run's envs act with the mode (:class:`~cirl_rl.continuous.sac.ModeEnvsActor`); the cost
+estimate ``c_pi`` that the dual step on ``xi`` reads is then theirs alone, and the feature estimate ``phi_pi`` that
+the step on ``w`` reads stays the sampling envs' (the maximum-entropy game of eq. (2.21) is about the soft policy).
 """
 
 from __future__ import annotations
@@ -41,12 +48,13 @@ class EpisodeExpectations:
         the policy acts (the collector's random frames). action_repeat: ``k`` physics steps per env step
         (``gamma`` is per physics step; an env step weighs ``phi(s_t)`` by ``G = sum_{j<k} gamma^j``, its
         state held, and its cost is already the discounted sum). counted: ``[R, N]`` bool, the envs whose
-        episodes start from ``nu0`` (None: all; the env's ``~explore_envs``).
+        episodes enter the feature estimate (None: all; the env's ``~explore_envs``, less the mode envs).
+        cost_counted: ``[R, N]`` bool, the envs whose episodes enter the cost estimate (None: ``counted``).
     """
 
     def __init__(self, features, gamma: float, runs: int, envs: int, phi_E: torch.Tensor, budget: torch.Tensor,
                  dt: float, window: int = 20, warmup: int = 0, action_repeat: int = 1,
-                 counted: torch.Tensor | None = None):
+                 counted: torch.Tensor | None = None, cost_counted: torch.Tensor | None = None):
         self.features, self.gamma, self.window, self.dt = features, float(gamma), int(window), float(dt)
         k = int(action_repeat)
         self.G, self.gamma_step = (1.0 - self.gamma ** k) / (1.0 - self.gamma), self.gamma ** k
@@ -54,9 +62,12 @@ class EpisodeExpectations:
         self.counting = torch.full((runs, envs), self.warmup == 0)   # per env: its episode began after the warm-up
         self.counted = torch.ones(runs, envs, dtype=torch.bool) if counted is None else \
             counted.to(torch.bool).cpu().expand(runs, envs).clone()
-        if not bool(self.counted.any(-1).all()):
-            raise ValueError("EpisodeExpectations: every run needs an env that starts from nu0 (counted); lower "
-                             "env.explore_starts below 1")
+        self.cost_counted = self.counted.clone() if cost_counted is None else \
+            cost_counted.to(torch.bool).cpu().expand(runs, envs).clone()
+        if not bool(self.counted.any(-1).all()) or not bool(self.cost_counted.any(-1).all()):
+            raise ValueError("EpisodeExpectations: every run needs an env that starts from nu0 for each estimate "
+                             "(counted, cost_counted); lower env.explore_starts or sac.mode_envs, or raise "
+                             "env.num_envs")
         D, K = phi_E.shape[-1], budget.shape[-1]
         dt = torch.float64
         self.acc_phi = torch.zeros(runs, envs, D, dtype=dt)
@@ -64,30 +75,35 @@ class EpisodeExpectations:
         self.disc = torch.ones(runs, envs, dtype=dt)
         self.phi = phi_E.to(dt).expand(runs, D).clone()
         self.c = budget.to(dt).expand(runs, K).clone()
-        self.episodes = torch.zeros(runs, dtype=torch.long)
+        self.episodes = torch.zeros(runs, dtype=torch.long)          # folded into phi, per run
+        self.cost_episodes = torch.zeros(runs, dtype=torch.long)     # folded into c, per run
         self.out_dtype = phi_E.dtype
 
     def _push(self, ended: torch.Tensor) -> None:
         """Fold the counted episodes that ended (``ended[R, N]``) into the per-run averages, then reset their sums."""
-        done = ended & self.counting & self.counted
+        live = ended & self.counting
         if self.steps >= self.warmup:
             self.counting |= ended                                              # the next episode is the policy's
+        g = 1.0 - self.gamma
+        self.phi, n_phi = self._ema(self.phi, self.episodes, live & self.counted, self.acc_phi, g)
+        self.c, n_c = self._ema(self.c, self.cost_episodes, live & self.cost_counted, self.acc_c, g / self.dt)
+        self.episodes += n_phi
+        self.cost_episodes += n_c
+        self._reset(ended)
+
+    def _ema(self, est: torch.Tensor, seen: torch.Tensor, done: torch.Tensor, acc: torch.Tensor, scale: float):
+        """``est[R, X]`` moved towards the mean of ``scale * acc`` over the envs ``done[R, N]``: an EMA of rate
+        ``1 / window`` per episode (``n`` episodes at once weigh ``1 - (1 - 1/window)^n``; all of it at a run's
+        first). Returns the new estimate and the episodes folded per run."""
         n = done.sum(-1)                                                        # [R]
         if not bool(n.any()):
-            self._reset(ended)
-            return
-        d = done.to(torch.float64)
-        g = 1.0 - self.gamma
-        mean_phi = g * (self.acc_phi * d.unsqueeze(-1)).sum(1) / n.clamp_min(1).unsqueeze(-1)
-        mean_c = (g / self.dt) * (self.acc_c * d.unsqueeze(-1)).sum(1) / n.clamp_min(1).unsqueeze(-1)
-        # an EMA of rate 1/window per episode: n episodes at once weigh 1 - (1 - 1/window)^n (all, at first)
+            return est, n
+        d = done.to(torch.float64).unsqueeze(-1)
+        mean = scale * (acc * d).sum(1) / n.clamp_min(1).unsqueeze(-1)
         keep = (1.0 - 1.0 / self.window) ** n.to(torch.float64)
-        keep = torch.where(self.episodes == 0, torch.zeros_like(keep), keep)
+        keep = torch.where(seen == 0, torch.zeros_like(keep), keep)
         keep = torch.where(n == 0, torch.ones_like(keep), keep).unsqueeze(-1)
-        self.phi = keep * self.phi + (1 - keep) * mean_phi
-        self.c = keep * self.c + (1 - keep) * mean_c
-        self.episodes += n
-        self._reset(ended)
+        return keep * est + (1 - keep) * mean, n
 
     def _reset(self, ended: torch.Tensor) -> None:
         self.acc_phi[ended] = 0.0
@@ -115,7 +131,8 @@ class EpisodeExpectations:
         return Expectations(self.phi.to(self.out_dtype), self.c.to(self.out_dtype))
 
     def state_dict(self) -> dict[str, Any]:
-        st = {k: getattr(self, k).clone() for k in ("acc_phi", "acc_c", "disc", "phi", "c", "episodes", "counting")}
+        st = {k: getattr(self, k).clone() for k in ("acc_phi", "acc_c", "disc", "phi", "c", "episodes",
+                                                      "cost_episodes", "counting")}
         return {**st, "steps": self.steps}
 
     def load_state_dict(self, st: dict[str, Any]) -> None:

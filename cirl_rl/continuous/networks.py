@@ -16,10 +16,10 @@ from __future__ import annotations
 import math
 
 import torch
-from tensordict.nn import NormalParamExtractor, TensorDictModule
+from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictModuleBase
 from torch import nn
 
-__all__ = ["EnsembleLinear", "EnsembleMLP", "make_actor", "make_qvalue", "select_run"]
+__all__ = ["EnsembleLinear", "EnsembleMLP", "ModeEnvsActor", "make_actor", "make_qvalue", "select_run"]
 
 
 class EnsembleLinear(nn.Module):
@@ -83,6 +83,31 @@ def make_actor(runs: int, obs_dim: int, action_low: torch.Tensor, action_high: t
     return ProbabilisticActor(module, in_keys=["loc", "scale"], out_keys=["action"], distribution_class=TanhNormal,
                               distribution_kwargs={"low": action_low.clone(), "high": action_high.clone()},
                               return_log_prob=True)
+
+
+class ModeEnvsActor(TensorDictModuleBase):
+    """The collector's policy when some training envs act with the actor's mode (``sac.mode_envs``).
+
+    Runs ``actor`` (a :func:`make_actor` actor, under the collector's exploration type) and, for the envs of
+    ``mask[R, N]``, replaces the sampled ``"action"`` by the mode ``low + (high - low) (tanh(loc) + 1) / 2``: what
+    ``ExplorationType.DETERMINISTIC`` gives, and what the robot runs. Those envs' episodes are the deployed
+    policy's, whose cost the dual step on ``xi`` reads (:mod:`cirl_rl.continuous.estimator`).
+    """
+
+    def __init__(self, actor, mask: torch.Tensor, action_low: torch.Tensor, action_high: torch.Tensor):
+        super().__init__()
+        self.actor = actor
+        self.in_keys, self.out_keys = list(actor.in_keys), list(actor.out_keys)
+        self.register_buffer("mask", mask.to(torch.bool).clone())
+        self.register_buffer("low", action_low.clone())
+        self.register_buffer("high", action_high.clone())
+
+    def forward(self, tensordict):
+        td = self.actor(tensordict)
+        mode = self.low + (self.high - self.low) * (torch.tanh(td.get("loc")) + 1.0) / 2.0
+        m = self.mask.reshape(*self.mask.shape, *([1] * (mode.ndim - self.mask.ndim)))
+        td.set("action", torch.where(m, mode.to(td.get("action").dtype), td.get("action")))
+        return td
 
 
 def make_qvalue(runs: int, obs_dim: int, act_dim: int, hidden: int = 128, depth: int = 2,

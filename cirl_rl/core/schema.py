@@ -211,6 +211,8 @@ class SAC:
     tau: float = _num(0.005, gt=0, le=1, doc="SoftUpdate of the target critics")
     alpha: float | None = _num(None, gt=0, none=True, doc="fixed entropy temperature; null: beta")
     window: int = _num(20, ge=1, integer=True, doc="episodes the feature/cost estimate averages (EMA)")
+    mode_envs: int = _num(0, ge=0, integer=True, doc="training envs per run acting with the actor's mode (what the "
+                                                    "robot runs); their episodes alone give the cost estimate")
     expert_fraction: float = _num(0.25, ge=0, lt=1, doc="share of each minibatch drawn from the demonstrations")
 
 

@@ -136,6 +136,8 @@ config_name: sgda_cirl
 #   tau: 0.005                 # SoftUpdate of the target critics
 #   alpha: null                # fixed entropy temperature; null: beta
 #   window: 20                 # completed episodes the policy's feature and cost estimate averages (EMA)
+#   mode_envs: 0               # training envs per run acting with the actor's mode (what the robot runs): their
+                             # episodes alone give the cost estimate the dual step on xi reads
 #   expert_fraction: 0.25      # share of each minibatch drawn from the demonstrations' transitions (relabelled alike)
 # summary:                     # time-to-accuracy in summary.json: the first evaluation after which a run stays at
 #   target_occupancy_l1: null  # or below this occupancy L1 (null: the thesis's final value for the algorithm)
