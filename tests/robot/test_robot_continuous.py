@@ -81,10 +81,17 @@ def test_continuous_checkpoint_stops_before_a_constrained_region(grid, forward, 
     assert ag.recorder.finished and ag.recorder.truncated and len(ag.recorder.steps) >= 3
 
 
-def test_lookahead_also_stops_before_leaving_the_map(grid, forward):
-    res = _run(grid, forward, (0, 4), math.pi)  # heading -x, towards the room's edge at x = -0.5
+def test_lookahead_also_stops_before_leaving_the_map(grid, forward, tmp_path):
+    from cirl_rl.continuous.expert import load_continuous_demonstrations
+
+    res = _run(grid, forward, (0, 4), math.pi, out_path=tmp_path / "t.pt")  # heading -x, towards the edge at x = -0.5
     assert res.agent.stop_event.reason.value == "off_map" and "stopped before it" in res.agent.stop_event.detail
     assert res.extras["entered_constrained_cells"] == [] and res.extras["wheels_after_end"] == [0.0, 0.0]
+    # the record ends as the env's absorbing off_map stop does: terminated, not truncated, no exit reward
+    td, _, _ = load_continuous_demonstrations(tmp_path / "t.pt", grid, forward.params)
+    assert bool(td["next", "off_map"][0, -1]) and not td["next", "off_map"][0, :-1].any()
+    assert bool(td["next", "terminated"][0, -1]) and not bool(td["next", "truncated"][0, -1])
+    assert float(td["next", "reward"].abs().sum()) == 0.0 and not td["off_map"].any()
 
 
 def test_continuous_rollout_reaches_an_exit_and_halts(grid, forward, tmp_path):
