@@ -143,7 +143,8 @@ def build_sac(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
     explore = float(cfg.env.get("explore_starts", 0.0))
     env = UnicycleEnv(world, dataclasses.replace(params, explore_starts=explore), batch_size=(R, N), seed=int(cfg.seed))
     # the first n_explore envs of each run start anywhere, the last n_mode act with the mode, the rest sample from nu0
-    n_mode, n_explore = int(s.get("mode_envs", 0)), int(env.explore_envs.reshape(-1, N)[0].sum())
+    exploring = env.explore_envs.cpu()
+    n_mode, n_explore = int(s.get("mode_envs", 0)), int(exploring.reshape(-1, N)[0].sum())
     if n_explore + n_mode >= N:
         raise ConfigError(f"config keys 'env.explore_starts' ({explore}: {n_explore} envs) and 'sac.mode_envs' "
                           f"({n_mode}) leave none of the {N} training envs per run sampling the actor from the "
@@ -173,7 +174,7 @@ def build_sac(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
     critic = SACCritic(loss, replay, relabel, float(s.lr_q), float(s.lr_actor), target,
                        warmup=max(int(s.init_random_frames), int(s.batch_size)), expert=expert,
                        expert_batch=expert_batch)
-    behaviour = ModeEnvsActor(actor, mode_mask, low, high) if n_mode else actor
+    behaviour = ModeEnvsActor(actor, mode_mask.to(env.device), low, high) if n_mode else actor
     collector = Collector(env, behaviour, frames_per_batch=R * N * int(s.frames_per_batch), total_frames=-1,
                           init_random_frames=R * int(s.init_random_frames), auto_register_policy_transforms=False)
 
@@ -185,8 +186,7 @@ def build_sac(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
     warmup_steps = -(-int(s.init_random_frames) // N)                                    # per env
     estimator = NoExpectations(phi_E, budget) if plain else \
         EpisodeExpectations(features, gamma_dt, R, N, phi_E, budget, params.dt, int(s.window), warmup_steps, k,
-                            counted=~env.explore_envs & ~mode_mask,
-                            cost_counted=(~env.explore_envs & mode_mask) if n_mode else None)
+                            counted=~exploring & ~mode_mask, cost_counted=(~exploring & mode_mask) if n_mode else None)
     duals = wire_duals(cfg, R, plain=plain)
     averager = IterateAverager({"w": (lambda: reward.w, False)}, cfg.average, cfg.average_follows_schedule,
                                cfg.average_power, duals.schedule)
