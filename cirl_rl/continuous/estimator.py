@@ -22,7 +22,7 @@ that start anywhere on the map (``env.explore_starts``, ``counted`` False): thei
 **The deployed policy's cost** (``sac.mode_envs``, ``cost_counted``): the robot runs the actor's mode, not its
 samples, and a deterministic policy cannot mix between crossing a constrained region and going round it at one
 state the way the soft-optimal one does: its cost per run is what the constraint is about. The last
-``sac.mode_envs`` of each run's envs act with the mode (:class:`~cirl_rl.continuous.sac.ModeEnvsActor`); the cost
+``sac.mode_envs`` of each run's envs act with the mode (:class:`~cirl_rl.continuous.networks.ModeEnvsActor`); the cost
 estimate ``c_pi`` that the dual step on ``xi`` reads is then theirs alone, and the feature estimate ``phi_pi`` that
 the step on ``w`` reads stays the sampling envs' (the maximum-entropy game of eq. (2.21) is about the soft policy).
 """

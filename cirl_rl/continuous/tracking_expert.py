@@ -19,6 +19,7 @@ from tensordict.nn import TensorDictModuleBase
 from ..core.io import InputError, fmt_num
 from ..model.world import World
 from .tracking import TrackingGains, _wrap, kanayama_control
+from .unicycle_geometry import UnicycleGeometry
 
 __all__ = ["TrackingExpert", "wall_blocked_moves"]
 
@@ -131,9 +132,7 @@ class TrackingExpert(TensorDictModuleBase):
         self.register_buffer("_succ", succ)
         self.register_buffer("_centres", torch.as_tensor(world.state_positions(), dtype=torch.float32))
         self._stop_walls = getattr(params, "room_walls", "slide") == "stop"
-        if self._stop_walls:
-            from .unicycle_geometry import UnicycleGeometry
-            self._geometry = UnicycleGeometry.from_world(world, params)
+        self._geometry = UnicycleGeometry.from_world(world, params) if self._stop_walls else None
         self.in_keys = ["pose", "cell", "step_count"]
         self.out_keys = ["action"]
         self._gen: torch.Generator | None = None

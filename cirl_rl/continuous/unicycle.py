@@ -192,10 +192,10 @@ class UnicycleEnv(EnvBase):
         tail = self.gamma_dt / (1.0 - self.gamma_dt)
         p = params
         self._cost_tab = (p.dt * g.region).contiguous()                                       # [S, K]
-        self._cost_tail = (tail * p.dt * g.region * g.exit_mask.unsqueeze(-1)).contiguous()   # [S, K]
+        self._cost_stop_tail = (tail * p.dt * g.region).contiguous()                          # [S, K]: stays in s
+        self._cost_tail = (self._cost_stop_tail * g.exit_mask.unsqueeze(-1)).contiguous()    # [S, K]: the exits
         self._has_cost_tail = bool(self._cost_tail.abs().sum() > 0)
         self._reward_tail = (tail * g.exit_reward).contiguous()                               # [S]
-        self._cost_stop_tail = (tail * p.dt * g.region).contiguous()                              # [S, K]
         self._stop_walls = p.room_walls == "stop"
         self._start_states = (g.start_probs > 0).nonzero().flatten()
         ids = list(world.constraint_ids)
