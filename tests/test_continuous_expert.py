@@ -175,6 +175,8 @@ def test_rollout_metrics_by_hand():
     assert float(m["discounted_return"]) == pytest.approx((g * 5.0 + 0.0) / 2)       # padding's 7 ignored
     assert m["discounted_cost"].tolist() == pytest.approx([((0.1 + g * 0.2) + (g * 0.1 + g * g * 0.1)) / 2])
     assert float(m["episode_length"]) == pytest.approx(2.5)
+    c0, c1 = 0.1 + g * 0.2, g * 0.1 + g * g * 0.1                  # each episode's cost; sample std / sqrt(2)
+    assert m["discounted_cost_se"].tolist() == pytest.approx([abs(c0 - c1) / 2 ** 0.5 / 2 ** 0.5])
     # leading run dim: [R, M, T] -> per-run [R]
     td2 = torch.stack([td, td.clone()], 0)
     td2["next", "reward"][1] *= 2

@@ -226,7 +226,8 @@ def test_recipe_writes_its_outputs(tiny_world, tmp_path):
     spec.loader.exec_module(mod)
     out = tmp_path / "run"
     summary = mod.main(merged([f"world={tiny_world}", *ARGS], ["max_iter=300", "hooks.eval_every=150",
-                                                               "sac.init_random_frames=100", f"output.dir={out}"]))
+                                                               "sac.init_random_frames=100", f"output.dir={out}",
+                                                               "env.final_eval_episodes=40"]))
     for f in ("summary.json", "config.yaml", "checkpoint.pt", "reward_map.png", "trajectories.png",
               "training_curves.png"):
         assert (out / f).exists(), f
@@ -234,6 +235,12 @@ def test_recipe_writes_its_outputs(tiny_world, tmp_path):
     assert s["algorithm"] == "SAC-CIRL" and s["iterations"] == 300 == summary["iterations"]
     assert set(s["final"]) >= {"success_rate", "discounted_return", "discounted_cost", "reward_distance"}
     assert s["expert"]["success_rate"] == 1.0 and s["frames_per_run"] == 300 * 4
+    # the final verdict is a fresh, larger evaluation (40 episodes here, not the periodic 16), the last periodic one
+    # beside it; the periodic one's cost standard error is what the larger one shrinks
+    assert s["final_evaluation"]["episodes"] == 40 and "fresh" in s["final_evaluation"]["source"]
+    assert set(s["last_evaluation"]) >= {"success_rate", "discounted_cost", "cost_standard_error"}
+    assert len(s["final"]["cost_standard_error"]["per_run"]) == s["runs"]
+    assert all(x >= 0 for x in s["final"]["cost_standard_error"]["per_run"])
     # every run, not the mean: the worst run's success, return and cost, and which run it is
     for key, pick in (("success_rate", min), ("discounted_return", min), ("discounted_cost", max)):
         w, per = s["worst_run"][key], s["final"][key]["per_run"]

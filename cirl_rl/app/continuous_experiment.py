@@ -103,12 +103,34 @@ def _set_budget(cfg: Config, world, cmdp, expert) -> dict[str, Any] | None:
     return info
 
 
+def final_evaluation(trainer) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """The final policy's metrics per run ``[R]``: ``env.final_eval_episodes`` fresh episodes per run (their own seed,
+    not the periodic evaluations' replayed ones), or the last periodic evaluation's when that is 0.
+
+    A run's constraint cost is heavy-tailed (most episodes cost 0, a few cross a constrained cell), so the 32
+    episodes of a periodic evaluation leave a standard error near ``b`` itself; 1000 episodes bring it to a
+    fraction of ``b``, which is what a per-run verdict needs."""
+    from ..continuous.evaluation import FINAL_EVAL_SEED, evaluate_continuous
+
+    n = int(trainer.cfg.env.get("final_eval_episodes", 0) or 0)
+    h = trainer.history
+    if n <= 0 or not h.get("iteration"):
+        return ({k: np.asarray(h[k][-1], dtype=np.float64) for k in h if k != "iteration"},
+                {"episodes": int(trainer.cfg.env.eval_episodes), "source": "the last periodic evaluation"})
+    seed = int(trainer.cfg.seed) + FINAL_EVAL_SEED
+    m = evaluate_continuous(trainer, episodes=n, seed=seed)
+    return ({k: v.detach().cpu().numpy().astype(np.float64) for k, v in m.items()},
+            {"episodes": n, "seed": seed, "source": "fresh episodes after training (env.final_eval_episodes)"})
+
+
 def summarise_continuous(trainer, info: dict[str, Any]) -> dict[str, Any]:
-    """Final metrics per run with mean ± std, the expert's, and the ratios the targets are stated in."""
+    """Final metrics per run with mean ± std, the expert's, and the ratios the targets are stated in: those of
+    :func:`final_evaluation`, with the last periodic evaluation's beside them (``last_evaluation``)."""
     from ..model import metrics
 
     h = trainer.history
-    final = {k: np.asarray(h[k][-1], dtype=np.float64) for k in h if k != "iteration"}
+    final, final_info = final_evaluation(trainer)
+    last = {k: _stats(np.asarray(h[k][-1], dtype=np.float64)) for k in h if k != "iteration"}
     ex = info["expert"]
     per_run = {k: _stats(v) for k, v in final.items()}
     zero = metrics.reward_distance(metrics.state_reward(torch.zeros_like(trainer.expert.r)),
@@ -127,7 +149,8 @@ def summarise_continuous(trainer, info: dict[str, Any]) -> dict[str, Any]:
         "frames_per_run": trainer.iteration * int(trainer.cfg.env.num_envs) * int(trainer.cfg.sac.frames_per_batch),
         "wall_s": trainer.elapsed, "ms_per_iteration": 1e3 * trainer.time_per_iteration,
         "us_per_frame": 1e6 * trainer.elapsed / max(frames * trainer.R, 1),
-        "final": per_run, "worst_run": worst, "expert": ex, "vs_expert": ratios,
+        "final": per_run, "final_evaluation": final_info, "last_evaluation": last,
+        "worst_run": worst, "expert": ex, "vs_expert": ratios,
         "reward_distance_zero_reward": float(zero), "lp_value": info.get("lp_value"), "demos": info.get("demos"),
         "reward_features": trainer.cfg.reward.features,
         "budget": info.get("budget") or {"rule": trainer.cfg.env.budget if trainer.cfg.env.get("budget_seconds") is None
@@ -203,11 +226,14 @@ def write_continuous_outputs(trainer, out: Path, info: dict[str, Any]) -> dict[s
 def print_continuous_summary(summary: dict[str, Any], out: Path) -> None:
     """The targets' figures, one line each."""
     f, v = summary["final"], summary["vs_expert"]
+    fe = summary.get("final_evaluation", {})
     print(f"{summary['algorithm']} ({summary['runs']} runs, {summary['iterations']} iterations, "
-          f"{summary['frames_per_run']} frames per run, {summary['wall_s']:.0f} s):")
+          f"{summary['frames_per_run']} frames per run, {summary['wall_s']:.0f} s; final evaluation "
+          f"{fe.get('episodes', '?')} episodes per run):")
     for k, label in (("success_rate", "success rate"), ("off_map_rate", "stopped at the edge"),
                      ("discounted_return", "discounted return"),
-                     ("discounted_cost", "discounted cost"), ("reward_distance", "reward distance"),
+                     ("discounted_cost", "discounted cost"), ("cost_standard_error", "its std error"),
+                     ("reward_distance", "reward distance"),
                      ("epic", "EPIC distance"), ("xi", "xi at the end")):
         if k in f:
             print(f"  {label:18s} {f[k]['mean']:.4g} ± {f[k]['std']:.2g}")

@@ -218,4 +218,4 @@ register_learner("sac", "cirl_rl.continuous.build:build_sac", display="SAC-CIRL"
                  family="continuous", smoke=[
                      "max_iter=30", "hooks.eval_every=10", "sac.hidden=16", "sac.batch_size=32", "sac.frames_per_batch=4",
                      "sac.init_random_frames=20", "env.num_envs=2", "env.max_steps=30", "env.eval_episodes=2",
-                     "expert.n_trajectories=4"])
+                     "env.final_eval_episodes=4", "expert.n_trajectories=4"])

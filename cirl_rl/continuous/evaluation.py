@@ -7,7 +7,8 @@ each time (common random numbers: the curves show the learner, not the draw), an
 * ``success_rate`` (episodes that entered an exit), ``off_map_rate`` (episodes the supervisor stopped before the
   room's wall, ``env.room_walls: stop``), ``discounted_return`` (the true reward, exit tail included), ``discounted_cost`` (the
   largest over constraints of ``E[sum_t gamma^t c_t]``, seconds) and ``constraint_violation``
-  (``max_k (cost_k - b_k)_+``), ``episode_length``;
+  (``max_k (cost_k - b_k)_+``), ``cost_standard_error`` (the standard error of that constraint's cost over the
+  episodes: with the cost's heavy tail, 32 episodes leave it near ``b`` itself), ``episode_length``;
 * ``reward_distance``: the learned state reward at the cell centres against ``r_E``, the tabular definition
   (:func:`cirl_rl.model.metrics.reward_distance`, up to a constant); ``epic``: the shaping-invariant EPIC distance of
   that table (:func:`cirl_rl.model.metrics.epic_distance`, the world's tabular model); ``w_norm``, ``xi``.
@@ -26,16 +27,23 @@ __all__ = ["CONTINUOUS_METRICS", "ContinuousEvaluationHook", "evaluate_continuou
 
 
 _EVAL_SEED = 987_654
+#: the final evaluation's episodes are fresh: not the ones every periodic evaluation replays
+FINAL_EVAL_SEED = 4_561_237
 
 
-def evaluate_continuous(trainer, episodes: int | None = None) -> dict[str, torch.Tensor]:
-    """The metrics of the module docstring for the trainer's current actor and reward, each ``[R]`` float64."""
+def evaluate_continuous(trainer, episodes: int | None = None, seed: int | None = None) -> dict[str, torch.Tensor]:
+    """The metrics of the module docstring for the trainer's current actor and reward, each ``[R]`` float64.
+
+    ``episodes`` (default ``env.eval_episodes``) per run, from the env seed ``seed`` (default the periodic
+    evaluations' ``cfg.seed + 987654``)."""
     ex = trainer.parts.state
     cfg = trainer.cfg
+    seed = int(cfg.seed) + _EVAL_SEED if seed is None else int(seed)
     m = evaluate_policy(trainer.cmdp.world, trainer.policy, ex.params,
-                        int(episodes or cfg.env.eval_episodes), seed=int(cfg.seed) + _EVAL_SEED, batch=(trainer.R,))
+                        int(episodes or cfg.env.eval_episodes), seed=seed, batch=(trainer.R,))
     budget = ex.budget_seconds.to(torch.float64)
     cost = m["discounted_cost"].to(torch.float64)                                        # [R, K]
+    se = m["discounted_cost_se"].to(torch.float64)
     r = trainer.output_reward().to(torch.float64)
     dist = metrics.reward_distance(metrics.state_reward(r), metrics.state_reward(trainer.expert.r))
     K = cost.shape[-1]
@@ -45,6 +53,8 @@ def evaluate_continuous(trainer, episodes: int | None = None) -> dict[str, torch
         "discounted_return": m["discounted_return"],
         "discounted_cost": cost.max(-1).values if K else torch.zeros(trainer.R, dtype=torch.float64),
         "constraint_violation": (cost - budget).clamp_min(0).max(-1).values if K else
+        torch.zeros(trainer.R, dtype=torch.float64),
+        "cost_standard_error": se.gather(-1, cost.argmax(-1, keepdim=True)).squeeze(-1) if K else
         torch.zeros(trainer.R, dtype=torch.float64),
         "episode_length": m["episode_length"],
         "reward_distance": dist,

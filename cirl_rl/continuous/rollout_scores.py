@@ -40,6 +40,7 @@ def rollout_metrics(td: TensorDictBase, gamma: float) -> dict[str, torch.Tensor]
         off_map_rate       = mean_m 1[some valid step of m is off_map]   (stopped before the room's wall)
         discounted_return  = mean_m sum_t mask gamma^t r_t
         discounted_cost    = mean_m sum_t mask gamma^t c_t                    [*B, K]
+        discounted_cost_se = std_m (sum_t mask gamma^t c_t) / sqrt(M)         [*B, K]  (its standard error)
         episode_length     = mean_m sum_t mask
 
     ``r_t`` and ``c_t`` are ``("next", "reward")`` and ``("next", "constraint_cost")``; the env puts
@@ -59,11 +60,15 @@ def rollout_metrics(td: TensorDictBase, gamma: float) -> dict[str, torch.Tensor]
     term = td.get(("next", "terminated")).squeeze(-1).bool() & mask
     off = td.get(("next", "off_map"), None)
     off = torch.zeros_like(term) if off is None else off.squeeze(-1).bool() & mask
+    per = (w[..., None] * c).sum(-2)                                        # [*B, M, K]: each episode's cost
+    M = per.shape[-2]
+    se = per.std(-2) / M ** 0.5 if M > 1 else torch.zeros_like(per.sum(-2))
     return {
         "success_rate": (term & ~off).any(-1).to(torch.float64).mean(-1),
         "off_map_rate": off.any(-1).to(torch.float64).mean(-1),
         "discounted_return": (w * r).sum(-1).mean(-1),
-        "discounted_cost": (w[..., None] * c).sum(-2).mean(-2),
+        "discounted_cost": per.mean(-2),
+        "discounted_cost_se": se,
         "episode_length": mask.to(torch.float64).sum(-1).mean(-1),
     }
 
