@@ -178,43 +178,6 @@ def test_room_walls_stop_ends_the_episode_before_the_wall_as_the_supervisor_does
     assert float(stopped_at[2][0]) < x1 - 0.05                        # never reaches the wall at an angle either
 
 
-@pytest.mark.parametrize("repeat", [1, 3])
-def test_room_walls_turn_turns_on_the_spot_where_the_supervisor_would_stop(repeat):
-    """room_walls: turn is the wall guard: where the stop rule would end the episode the same twist is executed as
-    a turn on the spot (v = 0, the same omega), the episode goes on, and the robot never reaches the wall; once it
-    has turned away it drives on. Far from the walls it is the stop rule's (and the slide rule's) dynamics."""
-    x0, x1, y0, y1 = W6.bounds
-    v = JETBOT_V_MAX
-    kw = dict(noise_rel=0, noise_abs=0, action_repeat=repeat, max_steps=1000)
-    turn = UnicycleEnv(W6, UnicycleParams(room_walls="turn", **kw), batch_size=(2,), seed=0)
-    stop = UnicycleEnv(W6, UnicycleParams(room_walls="stop", **kw), batch_size=(2,), seed=0)
-    start = [[x1 - 0.15, 2.0, 0.0], [x1 - 2.0, 2.0, 0.0]]             # facing the east wall; far from it
-    td_t, td_s = _at(turn, start), _at(stop, start)
-    act = torch.tensor([[v, 1.0], [v, 1.0]])                          # forwards, turning left
-    td_t.set("action", act)
-    td_s.set("action", act)
-    nt, ns = turn.step(td_t)["next"], stop.step(td_s)["next"]
-    assert bool(ns["off_map"][0, 0]) and bool(ns["terminated"][0, 0])  # the supervisor's stop ...
-    assert not bool(nt["off_map"][0, 0]) and not bool(nt["terminated"][0, 0])   # ... is a turn here
-    torch.testing.assert_close(nt["pose"][0, :2], td_t["pose"][0, :2])           # on the spot
-    assert abs(float(nt["pose"][0, 2]) - 1.0 * turn.params.dt * repeat) < 1e-5
-    torch.testing.assert_close(nt["pose"][1], ns["pose"][1])                   # far from the wall: the same motion
-    td = nt.exclude("reward", "done", "terminated", "truncated", "off_map")
-    moved = False
-    for _ in range(40):                                                # it turns away, then drives along the wall
-        td.set("action", act[:1].expand(2, 2))
-        nxt = turn.step(td)["next"]
-        assert not bool(nxt["off_map"].any()) and not bool(nxt["terminated"].any()) and float(nxt["pose"][:, 0].max()) < x1
-        moved |= float((nxt["pose"][0, :2] - td["pose"][0, :2]).norm()) > 1e-3
-        td = nxt.exclude("reward", "done", "terminated", "truncated", "off_map")
-    assert moved
-    # the guard is the tracking expert's step 4: one function
-    g = turn.geometry
-    pose = torch.tensor(start)
-    guarded = g.guard_walls(pose, act, turn.params.stop_lookahead, turn.params.stop_margin)
-    assert float(guarded[0, 0]) == 0.0 and float(guarded[0, 1]) == 1.0 and torch.equal(guarded[1], act[1])
-
-
 def test_room_walls_stop_is_absorbing_with_the_cells_cost_tail_and_no_exit_reward():
     p = UnicycleParams(noise_rel=0, noise_abs=0)                  # the lab maze's walls are not solid here
     env = UnicycleEnv(LAB, p, batch_size=(1,), seed=0)

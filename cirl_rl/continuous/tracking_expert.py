@@ -77,7 +77,7 @@ class TrackingExpert(TensorDictModuleBase):
     3. A leg whose target falls behind the robot (``e_x < 0``, overshoot) is re-aimed:
        ``th_r = atan2(c_g - p)`` from the current position.
 
-    4. With ``params.room_walls`` ``"stop"`` or ``"turn"`` the expert drives as the robot's supervisor allows: a twist whose
+    4. With ``params.room_walls == "stop"`` the expert drives as the robot's supervisor allows: a twist whose
        look-ahead (:meth:`~cirl_rl.continuous.unicycle_geometry.UnicycleGeometry.off_map_ahead`) leaves the map
        becomes a turn on the spot (``v = 0``, the same ``omega``), which the supervisor never stops.
 
@@ -131,7 +131,7 @@ class TrackingExpert(TensorDictModuleBase):
         self.register_buffer("_greedy_action", pi.argmax(-1))
         self.register_buffer("_succ", succ)
         self.register_buffer("_centres", torch.as_tensor(world.state_positions(), dtype=torch.float32))
-        self._stop_walls = getattr(params, "room_walls", "slide") in ("stop", "turn")
+        self._stop_walls = getattr(params, "room_walls", "slide") == "stop"
         self._geometry = UnicycleGeometry.from_world(world, params) if self._stop_walls else None
         self.in_keys = ["pose", "cell", "step_count"]
         self.out_keys = ["action"]
@@ -212,7 +212,8 @@ class TrackingExpert(TensorDictModuleBase):
         action = torch.where(stay[:, None], torch.zeros_like(action), action)
         if self._stop_walls:     # 4. the robot's supervisor would stop this twist before the room's wall: turn on the spot
             g = self._geometry
-            action = g.guard_walls(pose, action, self.params.stop_lookahead, self.params.stop_margin)
+            off = g.off_map_ahead(pose, action, self.params.stop_lookahead, self.params.stop_margin)
+            action = torch.where(off[:, None], torch.stack([torch.zeros_like(action[:, 1]), action[:, 1]], -1), action)
         self._state = {"target": target, "heading": heading, "age": age, "xy": xy, "v": action[:, 0]}
         tensordict.set("action", action.reshape(*batch, 2))
         return tensordict

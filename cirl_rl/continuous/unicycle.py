@@ -36,11 +36,6 @@ Units and conventions:
     feature expectations (the learned reward's tail ``r_w(s_stop)``) are those of the absorbing CMDP.
     Parking there is something a policy could do anyway (``v = 0``), so a stop adds no option; it only
     takes away what the robot cannot do: keep driving at the wall.
-  - ``"turn"``: the same look-ahead, but a twist whose look-ahead ends off the map is executed as a turn on
-    the spot (``v = 0``, the same ``omega``) and the episode goes on. This is the wall guard that the tracking
-    expert applies to its own twists, and that the robot node applies before the supervisor sees a twist
-    (``ContinuousAgent``, ``room_walls: turn``): so on the robot the supervisor never stops a twist at the
-    room's wall, and pointing at the wall costs what it costs there, the time to turn away.
   - ``"slide"``: a step whose end leaves the room ends on its boundary instead (the robot slides along
     the room's wall, as one pushed against it at an angle does).
 
@@ -202,7 +197,6 @@ class UnicycleEnv(EnvBase):
         self._has_cost_tail = bool(self._cost_tail.abs().sum() > 0)
         self._reward_tail = (tail * g.exit_reward).contiguous()                               # [S]
         self._stop_walls = p.room_walls == "stop"
-        self._turn_walls = p.room_walls == "turn"
         self._start_states = (g.start_probs > 0).nonzero().flatten()
         ids = list(world.constraint_ids)
         solid_cells = g.region[:, [ids.index(c) for c in p.solid]].sum(-1) > 0 if p.solid else \
@@ -292,16 +286,11 @@ class UnicycleEnv(EnvBase):
         }
         return TensorDict(out, batch_size=B, device=dev)
 
-    def _physics(self, pose: torch.Tensor, s: torch.Tensor, act: torch.Tensor, omega: torch.Tensor | None = None):
-        """One physics step of ``dt`` from ``pose[n, 3]`` in cells ``s[n]`` with the bounded, saturated twist
-        ``act[n, 2]`` (``omega[n]``: the bounded ``omega`` before saturation, for the wall guard's turn):
+    def _physics(self, pose: torch.Tensor, s: torch.Tensor, act: torch.Tensor):
+        """One physics step of ``dt`` from ``pose[n, 3]`` in cells ``s[n]`` with the bounded twist ``act[n, 2]``:
         ``(pose1, s1, terminal, reward, cost, off_map)``."""
         dev, g, p = self.device, self.geometry, self.params
         off = self._stopped(pose, act) if self._stop_walls else None
-        if self._turn_walls:    # the wall guard: a twist that would leave the map is a turn on the spot (unsaturated)
-            turn = self._stopped(pose, act).unsqueeze(-1)
-            act = torch.where(turn, torch.stack([torch.zeros_like(act[:, 1]), act[:, 1] if omega is None else omega],
-                                                -1), act)
         if self._noise:
             e = torch.randn(act.shape[0], 4, generator=self.rng, dtype=torch.float32, device=dev)
             act = act * (1.0 + p.noise_rel * e[:, :2]) + p.noise_abs * e[:, 2:]
@@ -350,14 +339,13 @@ class UnicycleEnv(EnvBase):
         v, w = act[:, 0], act[:, 1]
         wheel = v.abs() + w.abs() * self._half_wb
         scale = (p.v_max / wheel.clamp_min(1e-12)).clamp_max_(1.0)
-        omega = w.clamp(-p.v_max / max(self._half_wb, 1e-12), p.v_max / max(self._half_wb, 1e-12))  # a pure turn's saturation
         act = act * scale.unsqueeze(-1)
-        pose1, s1, term, reward, cost, off = self._physics(pose, s, act, omega)
+        pose1, s1, term, reward, cost, off = self._physics(pose, s, act)
         if p.action_repeat > 1:  # hold the action: discounted sums over the physics steps, frozen at an exit or stop
             disc = 1.0
             for _ in range(p.action_repeat - 1):
                 disc *= self.gamma_dt
-                pose2, s2, term2, r2, c2, off2 = self._physics(pose1, s1, act, omega)
+                pose2, s2, term2, r2, c2, off2 = self._physics(pose1, s1, act)
                 live = ~term
                 pose1 = torch.where(live.unsqueeze(-1), pose2, pose1)
                 s1 = torch.where(live, s2, s1)

@@ -128,14 +128,6 @@ class UnicycleGeometry:
         lo, hi = self.lo.to(pose.device), self.hi.to(pose.device)
         return (x < lo[0]) | (x > hi[0]) | (y < lo[1]) | (y > hi[1])
 
-    def guard_walls(self, pose: torch.Tensor, act: torch.Tensor, horizon: float, margin: float) -> torch.Tensor:
-        """The wall guard: ``act[N, 2]`` with ``v = 0`` (the same ``omega``: a turn on the spot) where the twist's
-        look-ahead :meth:`off_map_ahead` leaves the map, the twist unchanged elsewhere. A turn on the spot is never
-        stopped, so a guarded twist always passes the supervisor's room rule (``room_walls: turn``; the tracking
-        expert's step 4)."""
-        off = self.off_map_ahead(pose, act, horizon, margin)
-        return torch.where(off.unsqueeze(-1), torch.stack([torch.zeros_like(act[:, 1]), act[:, 1]], -1), act)
-
     def blocked(self, p0: torch.Tensor, p1: torch.Tensor) -> torch.Tensor:
         """``[N]`` bool: the chord ``p0 -> p1`` (``[N, 2]``) touches a wall or ends outside the room.
 

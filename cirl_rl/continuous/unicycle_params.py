@@ -66,10 +66,7 @@ class UnicycleParams:
             before each physics step the commanded twist's arc over ``stop_lookahead`` seconds, plus
             ``stop_margin`` metres along its final heading, is predicted; an end point off the map stops the
             robot where it is and ends the episode (``terminated`` and ``off_map``; the robot stays in its cell
-            for good, an absorbing state of no exit reward). ``"turn"``: the same look-ahead, but such a twist is
-            executed as a turn on the spot (``v = 0``, the same ``omega``) and the episode goes on: the wall guard
-            that the tracking expert and the robot node (``ContinuousAgent``) apply before the supervisor sees a
-            twist. ``"slide"``: the step ends on the room's boundary
+            for good, an absorbing state of no exit reward). ``"slide"``: the step ends on the room's boundary
             and the robot slides along the wall (the env before issue #22).
         stop_lookahead: seconds of the supervisor's look-ahead (the robot's ``lookahead_ticks / rate_hz``, 0.2).
         stop_margin: metres beyond the look-ahead's end (the robot's ``lookahead_margin``, 0.05).
@@ -130,10 +127,9 @@ class UnicycleParams:
                                         or not all(_is_num(b) and b >= 0 for b in self.budget)):
             raise _fail("budget", f"must be None (the cell-time rule) or a tuple of discounted seconds >= 0, one per "
                         f"constraint; got {self.budget!r}")
-        if self.room_walls not in ("stop", "turn", "slide"):
+        if self.room_walls not in ("stop", "slide"):
             raise _fail("room_walls", f"must be 'stop' (the robot's supervisor: the episode ends before the room's "
-                        f"wall), 'turn' (the wall guard: a twist that would leave the map turns on the spot) or "
-                        f"'slide' (slide along it); got {self.room_walls!r}")
+                        f"wall) or 'slide' (slide along it); got {self.room_walls!r}")
         for f in ("stop_lookahead", "stop_margin"):
             x = getattr(self, f)
             if not _is_num(x) or x < 0:

@@ -24,10 +24,7 @@ Per tick (:meth:`ContinuousAgent.tick`)::
     4. the pose in an exit cell -> finish "exit"; step or time limit -> finish "step_limit" / "time_limit"
     5. extrapolate the pose from when it was taken to now with the twist the wheels are running
     6. (v, omega) = actor(pose), clipped to the env's box; non-finite -> stop (policy_error)
-    7. with the env's ``room_walls: turn``, the env's wall guard: a twist one of whose look-ahead points (below)
-       is off the map becomes a turn on the spot (``v = 0``, the same omega; ``wall_turns`` counts them), so
-       the supervisor never stops the robot at the room's wall;
-       look-ahead (SafetyMonitor.check_ahead): the arcs of the commanded twist and of the twist the
+    7. look-ahead (SafetyMonitor.check_ahead): the arcs of the commanded twist and of the twist the
        wheels will make of it (saturation, dead-zone lift), ``lookahead_ticks`` ticks plus
        ``lookahead_margin`` metres ahead; a point in a constrained cell (or off the map) -> stop
        BEFORE entering (reason constrained_cell / off_map)
@@ -237,9 +234,6 @@ class ContinuousAgent(SupervisedAgent):
         self._repeat = int(getattr(params, "action_repeat", 1) or 1)
         self._held: np.ndarray | None = None
         self._held_ticks = 0
-        # room_walls: turn: the env's wall guard runs here, before the supervisor sees the twist
-        self._turn_walls = getattr(params, "room_walls", "stop") == "turn"
-        self.wall_turns = 0
         self.phase = ContinuousPhase.WAIT_START
         self.t_first: float | None = None
         self.pending: _Step | None = None
@@ -312,13 +306,12 @@ class ContinuousAgent(SupervisedAgent):
             return
         v = float(np.clip(a[0], -self._box[0], self._box[0]))
         w = float(np.clip(a[1], -self._box[1], self._box[1]))
+        motor = wheels_from_twist(v, w, self.config.params)
+        made = twist_from_wheels(motor, self.config.params)
         horizon = self.config.lookahead_ticks / self.config.params.rate_hz
-        motor, made, ahead = self._ahead(ppose, v, w, horizon)
-        if self._turn_walls and any(pose_to_cell(self.world, p[0], p[1]) is None for p in ahead):
-            # room_walls: turn, the env's wall guard: a twist whose look-ahead leaves the map is a turn on the spot,
-            # so the supervisor never stops the robot at the room's wall (constrained cells still stop it)
-            motor, made, ahead = self._ahead(ppose, 0.0, w, horizon)
-            self.wall_turns += 1
+        ahead = []
+        for tv, tw in ((v, w), made):
+            ahead += arc_points(*ppose, tv, tw, horizon, self.config.lookahead_margin)
         ev = self.safety.check_ahead([(p[0], p[1]) for p in ahead], now, what=f"the actor's twist "
                                      f"(v {v:.3f} m/s, omega {w:.3f} rad/s) from ({ppose[0]:.3f}, {ppose[1]:.3f})")
         if ev is not None:
@@ -331,16 +324,6 @@ class ContinuousAgent(SupervisedAgent):
         self._port(now, "Motor", self.actuator.send_wheels, motor)
         end = ahead[-1] if ahead else ppose
         self._port(now, "reference", self.actuator.publish_reference, Pose2D(end[0], end[1], wrap_angle(end[2])))
-
-    def _ahead(self, ppose, v: float, w: float, horizon: float):
-        """``(motor, made, points)``: the wheels for ``(v, w)``, the twist they make, and the look-ahead points of
-        both arcs (step 7)."""
-        motor = wheels_from_twist(v, w, self.config.params)
-        made = twist_from_wheels(motor, self.config.params)
-        ahead = []
-        for tv, tw in ((v, w), made):
-            ahead += arc_points(*ppose, tv, tw, horizon, self.config.lookahead_margin)
-        return motor, made, ahead
 
     def _close_pending(self, now: float) -> None:
         """Record the pending transition with the newest pose as its next pose (if one came since)."""
@@ -380,5 +363,5 @@ class ContinuousAgent(SupervisedAgent):
                 "last_action": None if last is None else list(last.action),
                 "poses_received": self.poses_received, "out_of_order_poses": self.stale_messages,
                 "save_errors": rec.save_errors, "file": None if rec.path is None or not rec.saves else str(rec.path),
-                "guard_zeros": self.guard_zeros, "overrides": self.overrides, "wall_turns": self.wall_turns,
+                "guard_zeros": self.guard_zeros, "overrides": self.overrides,
                 "clock_offset": self.safety.clock_offset}

@@ -94,29 +94,6 @@ def test_lookahead_also_stops_before_leaving_the_map(grid, forward, tmp_path):
     assert float(td["next", "reward"].abs().sum()) == 0.0 and not td["off_map"].any()
 
 
-def test_room_walls_turn_guards_the_twist_before_the_supervisor(grid, forward, tmp_path):
-    """A policy trained with env.room_walls: turn drives under the env's wall guard: a twist whose look-ahead leaves
-    the map becomes a turn on the spot, so the supervisor never stops the robot at the room's wall; the record keeps
-    the actor's twist (the env's action), the wheels turn on the spot."""
-    import dataclasses
-
-    turn = dataclasses.replace(forward.params, room_walls="turn")
-    v = float(forward.params.v_max)
-    circle = lambda pose: np.array([v, 1.5])                          # noqa: E731  (forwards, turning left)
-    kw = dict(env_params=turn, seed=5)
-    res = _run(grid, circle, (0, 4), math.pi, out_path=tmp_path / "t.pt", **kw)   # heading -x, at the west edge
-    ag = res.agent
-    assert ag.stop_event is None or ag.stop_event.reason.value != "off_map"
-    assert ag.wall_turns > 0 and ag.summary()["wall_turns"] == ag.wall_turns
-    x0, x1, y0, y1 = grid.bounds
-    assert all(x0 < x < x1 and y0 < y < y1 for _, x, y, _ in res.true_trace)
-    assert all(np.allclose(st.action, (v, 1.5)) for st in ag.recorder.steps)      # the actor's twist is recorded
-    # the same start under the stop rule: the supervisor stops it before the edge
-    stop = _run(grid, circle, (0, 4), math.pi, env_params=forward.params, seed=5)
-    assert stop.agent.stop_event is not None and stop.agent.stop_event.reason.value == "off_map"
-    assert stop.agent.wall_turns == 0
-
-
 def test_continuous_rollout_reaches_an_exit_and_halts(grid, forward, tmp_path):
     from cirl_rl.continuous.expert import load_continuous_demonstrations
 
