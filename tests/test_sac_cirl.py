@@ -241,6 +241,9 @@ def test_recipe_writes_its_outputs(tiny_world, tmp_path):
     assert set(s["last_evaluation"]) >= {"success_rate", "discounted_cost", "cost_standard_error"}
     assert len(s["final"]["cost_standard_error"]["per_run"]) == s["runs"]
     assert all(x >= 0 for x in s["final"]["cost_standard_error"]["per_run"])
+    sel = s["selection"]                                       # sac.select: feasible, the default
+    assert sel["rule"] == "feasible" and len(sel["iteration"]) == len(sel["feasible"]) == s["runs"]
+    assert all(it in (0, 150, 300) for it in sel["iteration"])           # an evaluated iterate of each run
     # every run, not the mean: the worst run's success, return and cost, and which run it is
     for key, pick in (("success_rate", min), ("discounted_return", min), ("discounted_cost", max)):
         w, per = s["worst_run"][key], s["final"][key]["per_run"]
@@ -350,3 +353,53 @@ def test_mode_envs_act_with_the_actors_mode_and_alone_give_the_cost_estimate(tin
     tr.run()                                                                 # the collector drives the mixed policy
     with pytest.raises(ConfigError, match="mode_envs"):
         _trainer(tiny_world, tmp_path / "bad", "sac.mode_envs=3", "env.explore_starts=0.25")
+
+
+def test_feasible_selection_deploys_each_runs_best_feasible_iterate():
+    """sac.select: feasible keeps, per run, the evaluated iterate that meets b by z standard errors and reaches an
+    exit most often (the later on a tie); a run with no feasible evaluation keeps its last iterate; a resume trains
+    on from the last iterate."""
+    from types import SimpleNamespace
+
+    from cirl_rl.continuous.selection import FeasibleSelection
+
+    policy = torch.nn.Linear(1, 3, bias=False)                # weight [3, 1]: one row per run (R = 3)
+    tr = SimpleNamespace(policy=policy, history={}, R=3, iteration=0)
+    sel = FeasibleSelection("feasible", z=1.0, budget=torch.tensor([1.0]))
+    evals = [  # (iteration, weight per run, success, cost, se)
+        (10, [1.0, 1.0, 1.0], [0.9, 0.5, 1.0], [0.5, 0.5, 2.0], [0.1, 0.1, 0.1]),
+        (20, [2.0, 2.0, 2.0], [0.8, 0.7, 1.0], [0.5, 0.95, 3.0], [0.1, 0.1, 0.1]),    # run 1: 0.95 + 0.1 > 1
+        (30, [3.0, 3.0, 3.0], [0.9, 0.6, 1.0], [0.2, 0.1, 2.5], [0.1, 0.1, 0.1]),     # run 0: a tie, the later
+    ]
+    for it, w, succ, cost, se in evals:
+        with torch.no_grad():
+            policy.weight.copy_(torch.tensor(w).unsqueeze(-1))
+        for k, v in (("iteration", it), ("success_rate", succ), ("discounted_cost", cost),
+                     ("cost_standard_error", se)):
+            tr.history.setdefault(k, []).append(np.asarray(v))
+        sel.consider(tr)
+    tr.iteration = 40
+    with torch.no_grad():
+        policy.weight.copy_(torch.tensor([[4.0], [4.0], [4.0]]))
+    st = sel.state_dict()
+    rep = sel.deploy(tr)
+    assert rep["iteration"] == [30, 30, 40] and rep["feasible"] == [True, True, False]
+    assert policy.weight.squeeze(-1).tolist() == [3.0, 3.0, 4.0]
+    assert sel.last["weight"].squeeze(-1).tolist() == [4.0, 4.0, 4.0]
+    sel.resume(tr)                                               # a resume: back to the last iterate
+    assert policy.weight.squeeze(-1).tolist() == [4.0, 4.0, 4.0]
+    again = FeasibleSelection("feasible", z=1.0, budget=torch.tensor([1.0]))
+    again.load_state_dict(st)
+    assert again.deploy(tr)["iteration"] == [30, 30, 40]
+    # z = 0 admits run 1's second evaluation (0.95 <= 1), more successful than its third
+    sel0 = FeasibleSelection("feasible", z=0.0, budget=torch.tensor([1.0]))
+    for i in range(3):
+        h = {k: v[: i + 1] for k, v in tr.history.items()}
+        with torch.no_grad():
+            policy.weight.copy_(torch.tensor(evals[i][1]).unsqueeze(-1))
+        sel0.consider(SimpleNamespace(policy=policy, history=h, R=3, iteration=0))
+    assert sel0.iteration.tolist() == [30, 20, -1]
+    # last: nothing is kept, nothing swapped
+    keep = FeasibleSelection("last", z=1.0, budget=torch.tensor([1.0]))
+    keep.consider(tr)
+    assert keep.deploy(tr)["iteration"] == [40, 40, 40] and keep.last is None

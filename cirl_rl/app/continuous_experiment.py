@@ -119,8 +119,19 @@ def final_evaluation(trainer) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
                 {"episodes": int(trainer.cfg.env.eval_episodes), "source": "the last periodic evaluation"})
     seed = int(trainer.cfg.seed) + FINAL_EVAL_SEED
     m = evaluate_continuous(trainer, episodes=n, seed=seed)
-    return ({k: v.detach().cpu().numpy().astype(np.float64) for k, v in m.items()},
-            {"episodes": n, "seed": seed, "source": "fresh episodes after training (env.final_eval_episodes)"})
+    info = {"episodes": n, "seed": seed, "source": "fresh episodes after training (env.final_eval_episodes)"}
+    last_weights = getattr(trainer.parts.state, "last_iterate", None)
+    if last_weights is not None:                     # sac.select deployed other iterates: the last one's, beside
+        deployed = {k: v.detach().clone() for k, v in trainer.policy.state_dict().items()}
+        trainer.policy.load_state_dict(last_weights)
+        try:
+            last = evaluate_continuous(trainer, episodes=n, seed=seed)
+        finally:
+            trainer.policy.load_state_dict(deployed)
+        info["last_iterate"] = {k: _stats(last[k].detach().cpu().numpy().astype(np.float64))
+                                for k in ("success_rate", "off_map_rate", "discounted_return", "discounted_cost",
+                                          "cost_standard_error")}
+    return {k: v.detach().cpu().numpy().astype(np.float64) for k, v in m.items()}, info
 
 
 def summarise_continuous(trainer, info: dict[str, Any]) -> dict[str, Any]:
@@ -150,6 +161,7 @@ def summarise_continuous(trainer, info: dict[str, Any]) -> dict[str, Any]:
         "wall_s": trainer.elapsed, "ms_per_iteration": 1e3 * trainer.time_per_iteration,
         "us_per_frame": 1e6 * trainer.elapsed / max(frames * trainer.R, 1),
         "final": per_run, "final_evaluation": final_info, "last_evaluation": last,
+        "selection": trainer.parts.state.selection,
         "worst_run": worst, "expert": ex, "vs_expert": ratios,
         "reward_distance_zero_reward": float(zero), "lp_value": info.get("lp_value"), "demos": info.get("demos"),
         "reward_features": trainer.cfg.reward.features,
@@ -242,6 +254,10 @@ def print_continuous_summary(summary: dict[str, Any], out: Path) -> None:
     print(f"  worst run: success {v['success_vs_expert']['worst']:.3f} (run {v['success_vs_expert']['worst_run']}), "
           f"return {v['return_vs_expert']['worst']:.3f} (run {v['return_vs_expert']['worst_run']}), cost / b "
           f"{v['cost_vs_budget']['worst']:.3f} (run {v['cost_vs_budget']['worst_run']})")
+    sel = summary.get("selection") or {}
+    if sel.get("iteration") is not None:
+        print(f"  deployed iterate (sac.select: {sel['rule']}): {sel['iteration']}"
+              + (f", feasible {sel['feasible']}" if sel.get("feasible") is not None else ""))
     ex = summary["expert"]
     if ex.get("cost_vs_budget"):
         print(f"  the expert's cost / b {[None if c is None else round(c, 3) for c in ex['cost_vs_budget']]} "

@@ -212,3 +212,5 @@ class SACState(LearnerState):
     gamma: float
     budget_seconds: torch.Tensor
     expert_scores: dict | None = None
+    selection: dict | None = None            # which iterate each run deployed (sac.select), set at the end
+    last_iterate: dict | None = None         # the last iterate's actor weights when other iterates were deployed

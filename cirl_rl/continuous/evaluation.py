@@ -22,6 +22,7 @@ from ..core.hooks import EvaluationHook
 from ..core.metric_names import CONTINUOUS_METRICS
 from ..model import metrics
 from .expert import evaluate_policy
+from .selection import FeasibleSelection
 
 __all__ = ["CONTINUOUS_METRICS", "ContinuousEvaluationHook", "evaluate_continuous"]
 
@@ -65,8 +66,48 @@ def evaluate_continuous(trainer, episodes: int | None = None, seed: int | None =
 
 
 class ContinuousEvaluationHook(EvaluationHook):
-    """:class:`~cirl_rl.core.hooks.EvaluationHook` with :func:`evaluate_continuous` (``trainer.history``, ``last_eval``)."""
+    """:class:`~cirl_rl.core.hooks.EvaluationHook` with :func:`evaluate_continuous` (``trainer.history``, ``last_eval``),
+    and the choice of the deployed iterate (``sac.select``, :class:`~cirl_rl.continuous.selection.FeasibleSelection`):
+    every evaluation is offered to it, and at the end of training the chosen iterate of each run goes into the actor
+    (``trainer.parts.state.selection`` then says which)."""
 
     metric_names = CONTINUOUS_METRICS
     metrics = staticmethod(evaluate_continuous)
+
+    def __init__(self, every: int):
+        super().__init__(every)
+        self.selection: FeasibleSelection | None = None
+        self._pending: dict | None = None
+
+    def on_start(self, trainer):
+        sac = trainer.cfg.sac
+        self.selection = FeasibleSelection(str(sac.get("select", "last")), float(sac.get("select_z", 1.0)),
+                                           trainer.parts.state.budget_seconds)
+        if self._pending is not None:
+            self.selection.load_state_dict(self._pending)
+            self._pending = None
+            self.selection.resume(trainer)
+        super().on_start(trainer)
+
+    def _record(self, trainer, it):
+        n = len(trainer.history.get("iteration", []))
+        super()._record(trainer, it)
+        if self.selection is not None and len(trainer.history["iteration"]) > n:    # a new evaluation
+            self.selection.consider(trainer)
+
+    def on_end(self, trainer):
+        super().on_end(trainer)
+        trainer.parts.state.selection = self.selection.deploy(trainer)
+        trainer.parts.state.last_iterate = self.selection.last       # None unless other iterates were deployed
+
+    def state_dict(self):
+        return {} if self.selection is None else {"selection": self.selection.state_dict()}
+
+    def load_state_dict(self, state):
+        st = (state or {}).get("selection")
+        if st is not None:
+            if self.selection is None:
+                self._pending = st
+            else:
+                self.selection.load_state_dict(st)
 

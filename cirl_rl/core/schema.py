@@ -217,6 +217,10 @@ class SAC:
     mode_envs: int = _num(0, ge=0, integer=True, doc="training envs per run acting with the actor's mode (what the "
                                                     "robot runs); their episodes alone give the cost estimate")
     expert_fraction: float = _num(0.25, ge=0, lt=1, doc="share of each minibatch drawn from the demonstrations")
+    select: str = _str("feasible", choices=("feasible", "last"),
+                       doc="the iterate each run deploys: feasible (the evaluated one that meets the budget by "
+                           "select_z standard errors and reaches an exit most often; the last if none does) | last")
+    select_z: float = _num(1.0, ge=0, doc="sac.select: feasible's margin, in standard errors of the evaluated cost")
 
 
 @dataclass

@@ -123,6 +123,8 @@ config_name: sgda_cirl
 #   budget_seconds: null       # explicit thresholds per constraint; null: env.budget's rule (the recipe writes them)
 #   num_envs: 4                # training envs per run
 #   eval_episodes: 32          # episodes per run of each evaluation
+#   final_eval_episodes: 1000  # fresh episodes per run of the final evaluation summary.json reports (0: the last
+                             # periodic evaluation's)
 # sac:                         # SAC-CIRL (algorithm: sac only; cirl_rl/continuous/sac.py)
 #   reward: cirl               # cirl: the learned Lagrangian reward r_w - xi^T psi | env: plain SAC on the env reward
 #   hidden: 128                # units per hidden layer (actor and critics; one network per run)
@@ -139,6 +141,9 @@ config_name: sgda_cirl
 #   mode_envs: 0               # training envs per run acting with the actor's mode (what the robot runs): their
                              # episodes alone give the cost estimate the dual step on xi reads
 #   expert_fraction: 0.25      # share of each minibatch drawn from the demonstrations' transitions (relabelled alike)
+#   select: feasible           # the iterate each run deploys: feasible (the evaluated one that meets the budget by
+                             # select_z standard errors and reaches an exit most often; the last if none) | last
+#   select_z: 1.0              # that margin, in standard errors of the evaluated cost
 # summary:                     # time-to-accuracy in summary.json: the first evaluation after which a run stays at
 #   target_occupancy_l1: null  # or below this occupancy L1 (null: the thesis's final value for the algorithm)
 #   target_reward_distance: null  # and this reward distance (null: the thesis's final value)
