@@ -91,6 +91,11 @@ def test_resume_restores_actor_critic_and_duals(trained, tiny_world, tmp_path):
         torch.testing.assert_close(a, b, msg=k)
     for a, b in zip(tr.critic.q_params, fresh.critic.q_params):
         torch.testing.assert_close(a, b)
+    # sac.select: the checkpoint's actor is the deployed one; a resume trains on from the last iterate
+    fresh.hooks[0].on_start(fresh)
+    want = tr.parts.state.last_iterate or tr.policy.state_dict()
+    for k, a in fresh.policy.state_dict().items():
+        torch.testing.assert_close(a, want[k], msg=k)
 
 
 def test_relabel_is_the_lagrangian_reward_with_the_exit_tail():

@@ -172,7 +172,7 @@ def summarise_continuous(trainer, info: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def write_continuous_figures(trainer, out: Path, episodes: int = 6) -> None:
+def write_continuous_figures(trainer, out: Path, episodes: int = 6, summary: dict[str, Any] | None = None) -> None:
     """``reward_map.png`` (the learned reward at the cell centres beside ``r_E``), ``trajectories.png`` (the actor's
     deterministic paths over the maze, one panel per run) and ``training_curves.png`` (every run drawn, ``xi``'s
     trace included)."""
@@ -198,10 +198,12 @@ def write_continuous_figures(trainer, out: Path, episodes: int = 6) -> None:
     rows = -(-R // cols)
     scale = 0.45 * 12 / max(12, nx, ny)        # a panel at most about 6 inches on its long side
     fig = plt.figure(figsize=(cols * (1.2 + scale * nx), rows * (1.0 + scale * ny)))
+    succ = (summary or {}).get("final", {}).get("success_rate", {}).get("per_run") or h["success_rate"][-1]
+    its = ((summary or {}).get("selection") or {}).get("iteration")
     for run in range(R):                      # every run: a user deploys one run, not the mean
         ax = fig.add_subplot(rows, cols, run + 1)
         plot_world(world, reward=r[run], ax=ax, colorbar=False,
-                   title=f"run {run}: success {float(h['success_rate'][-1][run]):.2f}")
+                   title=f"run {run}: success {float(succ[run]):.2f}" + (f" (iteration {its[run]})" if its else ""))
         for m in range(episodes):
             mask = td["mask"][run, m]
             xy = td["pose"][run, m][mask][:, :2]
@@ -231,7 +233,7 @@ def write_continuous_outputs(trainer, out: Path, info: dict[str, Any]) -> dict[s
     atomic_write_text(out / "config.yaml", yaml.safe_dump(trainer.cfg.to_dict(), sort_keys=False))
     if trainer.cfg.output.figures:
         trainer.parts.state.expert_scores = info["expert"]
-        write_continuous_figures(trainer, out)
+        write_continuous_figures(trainer, out, summary=summary)
     return summary
 
 

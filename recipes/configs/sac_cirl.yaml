@@ -14,6 +14,8 @@ sac:
 env:
   action_repeat: 4           # the policy decides every 0.4 s (4 physics steps of 0.1 s): at 10 Hz one step moves
   max_steps: 75              # 7 cm, and Q(s, a) hardly depends on a (its spread at a state was 1 % of Q)
+  eval_episodes: 200         # the cost's standard error is ~5 b / sqrt(episodes): 0.35 b here, 0.85 b at 32; the
+                             # deployed iterate is chosen on it (sac.select), ~1 s an evaluation
 expert:
   n_trajectories: 200        # tracking-expert episodes (shared by the runs), 10 Hz
   calibrate: none            # phi_E from the demonstrations as they are (the tilt to b is for tabular targets)
