@@ -187,7 +187,8 @@ SMALL_TRAIN = ["runs=1", "max_iter=20", "expert.n_trajectories=20", "expert.hori
                "expert.cloned_transitions=2000", "hooks.eval_every=10", "hooks.log_every=10", "hooks.progress=false",
                "hooks.tensorboard=false", "output.figures=false"]
 SMALL_SAC = ["runs=1", "max_iter=20", "sac.init_random_frames=10", "sac.batch_size=16", "sac.hidden=16",
-             "env.num_envs=2", "env.eval_episodes=2", "hooks.eval_every=10", "hooks.log_every=10",
+             "env.num_envs=2", "env.eval_episodes=2", "env.final_eval_episodes=4", "hooks.eval_every=10",
+             "hooks.log_every=10",
              "hooks.progress=false", "hooks.tensorboard=false", "output.figures=false"]
 
 
