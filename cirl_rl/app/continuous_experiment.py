@@ -11,7 +11,6 @@ import torch
 
 from ..continuous.build import env_params
 from ..continuous.expert import collect_demonstrations, load_continuous_demonstrations, rollout_metrics
-from ..continuous.rollout_scores import episode_costs
 from ..core.config import Config
 from ..core.io import InputError, atomic_write_json, atomic_write_text
 from .entry import world_of
@@ -29,7 +28,7 @@ def expert_scores(demos, gamma: float, budget: torch.Tensor) -> dict[str, Any]:
     m = rollout_metrics(demos, gamma)
     cost = m["discounted_cost"].to(torch.float64).reshape(-1)
     b = budget.to(torch.float64).reshape(-1)
-    se = episode_costs(demos, gamma)[1] if cost.numel() else torch.zeros(0, dtype=torch.float64)
+    se = m["discounted_cost_se"].to(torch.float64).reshape(-1)
     return {"success_rate": float(m["success_rate"]), "off_map_rate": float(m["off_map_rate"]),
             "discounted_return": float(m["discounted_return"]),
             "discounted_cost": [float(x) for x in cost], "budget": [float(x) for x in b],

@@ -79,8 +79,7 @@ def episode_costs(td: TensorDictBase, gamma: float) -> tuple[torch.Tensor, torch
     alone) of ``td[M, T]`` and the standard error of their mean (0 for fewer than two episodes), float64."""
     n = int(td.shape[0])
     per = rollout_metrics(td.unsqueeze(1), gamma)["discounted_cost"].to(torch.float64).reshape(n, -1)
-    se = per.std(0) / n ** 0.5 if n > 1 else torch.zeros(per.shape[-1], dtype=torch.float64)
-    return per, se
+    return per, rollout_metrics(td, gamma)["discounted_cost_se"].to(torch.float64).reshape(-1)
 
 
 def discounted_feature_expectation(td: TensorDictBase, features: Callable[[torch.Tensor], torch.Tensor],
