@@ -6,7 +6,7 @@ piece              SAC-CIRL                                     tabular SGDA-CIR
 collector          TorchRL ``Collector`` over ``UnicycleEnv``   ``TabularCollector``
                    ``[R, N]``, the actor acting
 critic             :class:`~.sac.SACCritic`: replay, relabel,   ``TDCritic`` (soft TD on ``Q[R, S, A]``)
-                   ``SACLoss.qvalue_v2_loss``
+                   ``qvalue_v2_loss`` (``sac.loss``)
 policy update      :class:`~.sac.SACActorStep`                  ``TablePolicyUpdate`` (NPG)
 estimator          :class:`~.estimator.EpisodeExpectations`     ``SampledOccupancy``
 dual steps         ``objectives.dual`` (the same classes)       ``objectives.dual``
@@ -38,8 +38,9 @@ from .estimator import EpisodeExpectations, NoExpectations
 from .evaluation import ContinuousEvaluationHook
 from .expert import discounted_feature_expectation
 from .features import CONTINUOUS_FEATURES, ContinuousReward, PositionFeatures
-from .networks import ModeEnvsActor, make_actor, make_qvalue
+from .networks import ModeEnvsActor, make_actor
 from .sac import ExpertTransitions, LagrangianRelabel, SACActorStep, SACCritic, TrueRewardRelabel
+from .sac_losses import SAC_LOSSES, build_sac_loss
 from .unicycle import UnicycleEnv, UnicycleParams
 
 __all__ = ["ContinuousDemos", "SACState", "build_sac", "check_sac_config", "env_params"]
@@ -82,6 +83,9 @@ def check_sac_config(cfg: Config) -> None:
             raise ConfigError(f"config key '{key}': {name!r} is not available with algorithm: sac; choose one of "
                               f"{sorted(reg)}")
     check_dual_options(cfg)
+    if cfg.sac.loss not in SAC_LOSSES:
+        raise ConfigError(f"config key 'sac.loss': {cfg.sac.loss!r} is not a SAC loss; choose one of "
+                          f"{sorted(SAC_LOSSES)} (cirl_rl/continuous/sac_losses.py)")
     if cfg.expert.calibrate != "none":
         raise ConfigError(f"config key 'expert.calibrate': {cfg.expert.calibrate!r} tilts a tabular dual target; "
                           "SAC-CIRL reads its phi_E from the demonstrations as they are: set expert.calibrate=none")
@@ -127,8 +131,6 @@ def build_sac(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
     """The pieces of SAC-CIRL for the world of ``cmdp`` and the continuous demonstrations ``demos[N, T]``."""
     from torchrl.collectors import Collector
     from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-    from torchrl.objectives import SACLoss, SoftUpdate
-
     check_sac_config(cfg)
     world = cmdp.world
     if world is None:
@@ -158,12 +160,10 @@ def build_sac(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
     low, high = env.action_spec.space.low[0, 0].clone(), env.action_spec.space.high[0, 0].clone()
     obs_dim = int(env.observation_spec["observation"].shape[-1])
     actor = make_actor(R, obs_dim, low, high, int(s.hidden), int(s.depth), gen)
-    qvalue = make_qvalue(R, obs_dim, int(low.numel()), int(s.hidden), int(s.depth), gen)
     alpha = float(s.alpha) if s.alpha is not None else float(cfg.beta)
-    loss = SACLoss(actor, qvalue, num_qvalue_nets=2, fixed_alpha=True, alpha_init=alpha, loss_function="l2",
-                   target_entropy=-float(low.numel()))  # unused: the temperature is fixed
-    loss.make_value_estimator(gamma=gamma)
-    target = SoftUpdate(loss, tau=float(s.tau))
+    sac_loss = build_sac_loss(str(s.loss), actor, R, obs_dim, int(low.numel()), int(s.hidden), int(s.depth), alpha,
+                              gamma, float(s.tau), gen)
+    loss = sac_loss.loss
     expert_batch = int(round(float(s.expert_fraction) * int(s.batch_size)))
     replay = TensorDictReplayBuffer(storage=LazyTensorStorage(int(s.buffer_size)),
                                     batch_size=int(s.batch_size) - expert_batch)
@@ -171,9 +171,9 @@ def build_sac(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
     relabel = TrueRewardRelabel() if plain else LagrangianRelabel(features, reward, constraint, gamma_dt, params.dt, k)
     expert = ExpertTransitions(demos, torch.Generator().manual_seed(int(cfg.seed) + 2), k, gamma_dt) \
         if expert_batch else None
-    critic = SACCritic(loss, replay, relabel, float(s.lr_q), float(s.lr_actor), target,
+    critic = SACCritic(loss, replay, relabel, float(s.lr_q), float(s.lr_actor), sac_loss.target,
                        warmup=max(int(s.init_random_frames), int(s.batch_size)), expert=expert,
-                       expert_batch=expert_batch)
+                       expert_batch=expert_batch, q_params=sac_loss.q_params, actor_params=sac_loss.actor_params)
     behaviour = ModeEnvsActor(actor, mode_mask.to(env.device), low, high) if n_mode else actor
     collector = Collector(env, behaviour, frames_per_batch=R * N * int(s.frames_per_batch), total_frames=-1,
                           init_random_frames=R * int(s.init_random_frames), auto_register_policy_transforms=False)
@@ -202,7 +202,7 @@ def build_sac(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
 
 @dataclass
 class SACState(LearnerState):
-    """SAC-CIRL's own state: the training env and its parameters, the reward features, TorchRL's ``SACLoss``, the
+    """SAC-CIRL's own state: the training env and its parameters, the reward features, the SAC loss, the
     per-step discount, the budget in seconds, and the expert's scores once the experiment computed them."""
 
     env: UnicycleEnv

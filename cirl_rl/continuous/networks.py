@@ -45,6 +45,12 @@ class EnsembleLinear(nn.Module):
         y = torch.baddbmm(self.bias, x.reshape(R, -1, x.shape[-1]), self.weight)
         return y.reshape(R, *lead, y.shape[-1])
 
+    def apply_detached(self, x: torch.Tensor) -> torch.Tensor:
+        """:meth:`forward` with the weight and bias detached."""
+        R = self.weight.shape[0]
+        y = torch.baddbmm(self.bias.detach(), x.reshape(R, -1, x.shape[-1]), self.weight.detach())
+        return y.reshape(R, *x.shape[1:-1], y.shape[-1])
+
 
 class EnsembleMLP(nn.Module):
     """``R`` independent MLPs (ReLU hidden layers, linear output) over inputs ``[R, *, in]``.
@@ -59,10 +65,19 @@ class EnsembleMLP(nn.Module):
         self.layers = nn.ModuleList(EnsembleLinear(runs, a, b, generator) for a, b in zip(sizes[:-1], sizes[1:]))
 
     def forward(self, *xs: torch.Tensor) -> torch.Tensor:
+        return self._run(xs, False)
+
+    def forward_detached(self, *xs: torch.Tensor) -> torch.Tensor:
+        """The same output with the weights held fixed: gradients reach the inputs, not the parameters (SAC's
+        actor term through the critics)."""
+        return self._run(xs, True)
+
+    def _run(self, xs, detach: bool) -> torch.Tensor:
         x = torch.cat(xs, -1) if len(xs) > 1 else xs[0]
+        last = len(self.layers) - 1
         for i, layer in enumerate(self.layers):
-            x = layer(x)
-            if i < len(self.layers) - 1:
+            x = layer.apply_detached(x) if detach else layer(x)
+            if i < last:
                 x = torch.relu(x)
         return x
 

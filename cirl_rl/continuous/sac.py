@@ -1,7 +1,7 @@
-"""SAC-CIRL's critic and policy pieces: TorchRL's ``SACLoss`` on the learned Lagrangian reward.
+"""SAC-CIRL's critic and policy pieces: SAC's losses (:mod:`.sac_losses`) on the learned Lagrangian reward.
 
 The primal player of SGDA-CIRL (Algorithm 2) with neural function classes: the critic step is
-``SACLoss.qvalue_v2_loss`` (soft TD on two Q networks with ``SoftUpdate`` targets, the continuous analogue
+``qvalue_v2_loss`` (soft TD on two Q networks with ``SoftUpdate`` targets, the continuous analogue
 of eq. (2.14)-(2.17)), the policy step ``SACLoss.actor_loss`` (the soft policy improvement that NPG
 approximates in the tabular case, eq. (2.10)), and the entropy temperature is fixed to the learner's
 ``beta`` (``sac.alpha``), the temperature of the maximum-entropy IRL objective, so the runs do not share a
@@ -131,21 +131,24 @@ class SACCritic(Critic):
     target critics follow by ``SoftUpdate``. Nothing is learned before ``warmup`` transitions per run.
 
     Args:
-        loss: ``torchrl.objectives.SACLoss`` (``fixed_alpha=True``). replay: a TorchRL replay buffer.
+        loss: a ``sac.loss`` (:mod:`.sac_losses`: :class:`~.ensemble_loss.EnsembleSACLoss` or TorchRL's
+            ``SACLoss`` with ``fixed_alpha=True``). replay: a TorchRL replay buffer.
         relabel: :class:`LagrangianRelabel` or :class:`TrueRewardRelabel`. lr_q, lr_actor: Adam steps.
-        target: ``torchrl.objectives.SoftUpdate``. warmup: transitions per run before the first update.
+        target: the target critics' update (``step()``). warmup: transitions per run before the first update.
         expert, expert_batch: :class:`ExpertTransitions` and how many of a minibatch come from it.
+        q_params, actor_params: the parameters the two Adam optimisers step (default: ``SACLoss``'s).
     """
 
     needs_samples = True
     needs_autograd = True
 
     def __init__(self, loss, replay, relabel, lr_q: float, lr_actor: float, target, warmup: int,
-                 expert: ExpertTransitions | None = None, expert_batch: int = 0):
+                 expert: ExpertTransitions | None = None, expert_batch: int = 0, q_params=None, actor_params=None):
         self.loss, self.replay, self.relabel, self.target = loss, replay, relabel, target
         self.expert, self.expert_batch = expert, int(expert_batch) if expert is not None else 0
-        self.q_params = list(loss.qvalue_network_params.values(True, True))
-        self.actor_params = list(loss.actor_network_params.values(True, True))
+        self.q_params = list(q_params if q_params is not None else loss.qvalue_network_params.values(True, True))
+        self.actor_params = list(actor_params if actor_params is not None
+                                 else loss.actor_network_params.values(True, True))
         self.q_optim = torch.optim.Adam(self.q_params, lr=lr_q, foreach=True)
         self.actor_optim = torch.optim.Adam(self.actor_params, lr=lr_actor, foreach=True)
         self.warmup = int(warmup)

@@ -203,6 +203,9 @@ class SAC:
     """SAC-CIRL's networks and losses (``algorithm: sac``)."""
 
     reward: str = _str("cirl", choices=("cirl", "env"), doc="cirl: the learned Lagrangian reward; env: plain SAC")
+    loss: str = _str("ensemble",
+                     doc="the SAC loss: ensemble (SAC's terms on the run ensembles, continuous/ensemble_loss.py) | "
+                         "torchrl (TorchRL's SACLoss, the reference; slower)")
     hidden: int = _num(128, ge=1, integer=True)
     depth: int = _num(2, ge=1, integer=True)
     lr_actor: float = _num(3e-4, gt=0)

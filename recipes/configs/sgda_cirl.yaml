@@ -127,6 +127,8 @@ config_name: sgda_cirl
                              # periodic evaluation's)
 # sac:                         # SAC-CIRL (algorithm: sac only; cirl_rl/continuous/sac.py)
 #   reward: cirl               # cirl: the learned Lagrangian reward r_w - xi^T psi | env: plain SAC on the env reward
+#   loss: ensemble             # the SAC loss (continuous/sac_losses.py): ensemble (SAC's terms on the run ensembles,
+                             # 1.4x faster an iteration) | torchrl (TorchRL's SACLoss, the reference it is tested against)
 #   hidden: 128                # units per hidden layer (actor and critics; one network per run)
 #   depth: 2                   # hidden layers
 #   lr_actor: 0.0003
