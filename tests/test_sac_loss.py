@@ -112,10 +112,11 @@ def test_ensemble_soft_update_is_softupdates_rule():
 
 @pytest.mark.parametrize("name", ["ensemble", "torchrl"])
 def test_each_loss_trains_the_trainer(name, tmp_path):
-    """``sac.loss`` swaps the loss from the config: the critics and the actor move, the targets follow."""
+    """``sac.loss`` swaps the loss from the config: the critics and the actor move."""
+    import json
+
     from learning_checks import TINY_ROOM, sac_trainer
 
-    import json
     world = tmp_path / "tiny.json"
     world.write_text(json.dumps(TINY_ROOM))
     tr, _ = sac_trainer(world, tmp_path / "out", f"sac.loss={name}", "max_iter=40", "sac.init_random_frames=16",

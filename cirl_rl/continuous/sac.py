@@ -156,18 +156,18 @@ class SACCritic(Critic):
         self.minibatch: TensorDict | None = None
 
     def store(self, batch: TensorDict) -> None:
-        """Append the collector's ``[R, N, T]`` batch as ``N * T`` items ``[R]``."""
+        """Append the collector's ``[R, N, T]`` batch as ``N * T`` items ``[R]``, the keys a minibatch reads alone."""
         R = batch.shape[0]
-        items = batch.reshape(R, -1).transpose(0, 1).contiguous()                        # [N * T, R]
-        if "env_reward" not in items["next"].keys():
-            items.set(("next", "env_reward"), items["next", "reward"])
+        if "env_reward" not in batch["next"].keys():
+            batch.set(("next", "env_reward"), batch["next", "reward"])
+        items = batch.select(*MINIBATCH_KEYS, strict=False).reshape(R, -1).transpose(0, 1).contiguous()  # [N T, R]
         self.replay.extend(items)
         self.seen += items.shape[0]
 
     def sample(self) -> TensorDict:
         """``[R, B]``: ``B - B_E`` policy transitions from the replay buffer, then ``B_E`` expert ones."""
         mb = self.replay.sample().transpose(0, 1)                                         # [R, B - B_E]
-        mb = mb.select(*MINIBATCH_KEYS, strict=False)
+        mb = mb.select(*MINIBATCH_KEYS, strict=False)                    # (drops the buffer's own "index")
         if self.expert_batch:
             mb = torch.cat([mb.contiguous(), self.expert.sample(mb.shape[0], self.expert_batch)], dim=1)
         return mb.contiguous()
