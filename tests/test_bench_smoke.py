@@ -67,6 +67,14 @@ def test_bench_sac_overhead_prints_the_ratio(capsys):
     assert res["cirl_vs_plain_loop"] > 0 and set(res["median_s_per_frame"]) == {"sac_cirl", "plain_loop", "plain_trainer"}
 
 
+def test_bench_sac_loss_prints_both_losses(capsys):
+    res = _load("bench_sac_loss").main(["--runs", "1", "--batch", "16", "--warmup", "20", "--demos", "4",
+                                        "--iters", "3", "--blocks", "1"])
+    out = capsys.readouterr().out
+    assert "torchrl / ensemble" in out and set(res["ms_per_iteration"]) == {"ensemble", "torchrl"}
+    assert all(v > 0 for v in res["ms_per_iteration"].values())
+
+
 def test_bench_seeds_reports_pass_rate_and_margin(capsys):
     """bench_seeds runs a check in a child process per seed and thread count and prints each row's pass rate."""
     code = _load("bench_seeds").main(["--checks", "iq_learn_plain", "--seeds", "3", "--threads", "1", "2"])
