@@ -7,7 +7,7 @@ import torch
 from tensordict import TensorDict
 
 from cirl_rl.continuous.ensemble_loss import squashed_sample
-from cirl_rl.continuous.networks import make_actor
+from cirl_rl.continuous.networks import EnsembleMLP, input_boxes, make_actor
 from cirl_rl.continuous.sac_losses import build_sac_loss
 
 LOW, HIGH = torch.tensor([-0.7, -3.0]), torch.tensor([0.7, 3.0])
@@ -40,11 +40,13 @@ def _minibatch(gen: torch.Generator) -> TensorDict:
     }, [R, B])
 
 
-def _pair():
+def _pair(boxed: bool = False):
     """The reference (TorchRL's SACLoss) and the ensemble loss on one actor, with the reference's critics copied
-    into the ensemble (net j of run r is member j R + r)."""
-    actor = make_actor(R, 4, LOW, HIGH, H, 2, torch.Generator().manual_seed(1))
-    kw = dict(alpha=0.2, gamma=0.9, tau=0.1)
+    into the ensemble (net j of run r is member j R + r); ``boxed``: with ``sac.normalise``'s input boxes."""
+    obs_box, in_box = input_boxes(torch.tensor([-0.5, -0.5]), torch.tensor([5.5, 3.5]), LOW, HIGH) if boxed \
+        else (None, None)
+    actor = make_actor(R, 4, LOW, HIGH, H, 2, torch.Generator().manual_seed(1), obs_box)
+    kw = dict(alpha=0.2, gamma=0.9, tau=0.1, in_box=in_box)
     ref = build_sac_loss("torchrl", actor, R, 4, 2, H, 2, generator=torch.Generator().manual_seed(2), **kw)
     ens = build_sac_loss("ensemble", actor, R, 4, 2, H, 2, generator=torch.Generator().manual_seed(3), **kw)
     for src, dst in ((ref.loss.qvalue_network_params, ens.loss.qvalue),
@@ -57,8 +59,9 @@ def _pair():
     with torch.no_grad():                                          # targets apart from the critics, as in training
         for p in ens.loss.target_qvalue.parameters():
             p.add_(0.01)
-        for p in ref.loss.target_qvalue_network_params.values(True, True):
-            p.add_(0.01)
+        for key, p in ref.loss.target_qvalue_network_params.items(True, True):
+            if key[-1] in ("weight", "bias"):                       # not the input boxes
+                p.add_(0.01)
     return actor, ref, ens
 
 
@@ -66,8 +69,9 @@ def _grads(params) -> list[torch.Tensor]:
     return [p.grad.clone() for p in params]
 
 
-def test_ensemble_loss_matches_torchrls_sac_loss():
-    actor, ref, ens = _pair()
+@pytest.mark.parametrize("boxed", [False, True])
+def test_ensemble_loss_matches_torchrls_sac_loss(boxed):
+    actor, ref, ens = _pair(boxed)
     td = _minibatch(torch.Generator().manual_seed(4))
     out = {}
     for name, parts in (("ref", ref), ("ens", ens)):
@@ -136,3 +140,48 @@ def test_unknown_loss_is_a_config_error():
 
     with pytest.raises(ConfigError, match="sac.loss"):
         check_config(load_config("sac_cirl", ["sac.loss=fused"]))
+
+
+def test_input_box_maps_the_room_and_the_action_box_to_the_unit_box():
+    obs_box, in_box = input_boxes(torch.tensor([-0.5, -0.5]), torch.tensor([5.5, 3.5]), LOW, HIGH)
+    corner = torch.tensor([5.5, -0.5, -1.0, 1.0, 0.7, -3.0])
+    torch.testing.assert_close((corner - in_box[0]) / in_box[1], torch.tensor([1.0, -1.0, -1.0, 1.0, 1.0, -1.0]))
+    torch.testing.assert_close(in_box[0][:4], obs_box[0])
+    gen = torch.Generator().manual_seed(0)
+    boxed = EnsembleMLP(R, 6, 1, H, 2, gen, *in_box)
+    plain = EnsembleMLP(R, 6, 1, H, 2)
+    plain.load_state_dict({k: v for k, v in boxed.state_dict().items() if not k.startswith("in_")})
+    x = torch.randn(R, 5, 6)
+    torch.testing.assert_close(boxed(x), plain((x - in_box[0]) / in_box[1]))
+    torch.testing.assert_close(boxed.forward_detached(x), boxed(x))
+    with pytest.raises(ValueError, match="in_scale"):
+        EnsembleMLP(R, 6, 1, H, 2, None, in_box[0], -in_box[1])
+
+
+def test_checkpoints_with_and_without_the_input_box_drive_as_trained(tmp_path):
+    """``sac.normalise`` on (the default) and off: the checkpoint's actor acts as the trainer's."""
+    import json
+
+    import numpy as np
+    from learning_checks import TINY_ROOM, sac_trainer
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from cirl_rl.continuous.policy_io import load_continuous_policy
+    from cirl_rl.continuous.unicycle import observation_from_pose
+
+    world = tmp_path / "tiny.json"
+    world.write_text(json.dumps(TINY_ROOM))
+    poses = torch.tensor([[0.1, 0.05, 0.3], [0.4, 0.2, -2.0]])
+    for flag in ("true", "false"):
+        out = tmp_path / f"out_{flag}"
+        tr, _ = sac_trainer(world, out, f"sac.normalise={flag}", "max_iter=30", "sac.init_random_frames=16",
+                            "sac.batch_size=16", "hooks.eval_every=1000", "hooks.checkpoint_every=0",
+                            "output.figures=false", "env.final_eval_episodes=2")
+        tr.run()
+        net = tr.policy.module[0].module[0]
+        assert net.normalised == (flag == "true")
+        pol = load_continuous_policy(out / "checkpoint.pt", run=1)
+        obs = observation_from_pose(poses).expand(tr.R, 2, 4).contiguous()
+        with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+            a = tr.policy(TensorDict({"observation": obs}, [tr.R, 2]))["action"][1]
+        np.testing.assert_allclose(pol.act(poses.numpy()), a.double().numpy(), rtol=1e-5, atol=1e-6)

@@ -38,7 +38,7 @@ from .estimator import EpisodeExpectations, NoExpectations
 from .evaluation import ContinuousEvaluationHook
 from .expert import discounted_feature_expectation
 from .features import CONTINUOUS_FEATURES, ContinuousReward, PositionFeatures
-from .networks import ModeEnvsActor, make_actor
+from .networks import ModeEnvsActor, input_boxes, make_actor
 from .sac import ExpertTransitions, LagrangianRelabel, SACActorStep, SACCritic, TrueRewardRelabel
 from .sac_losses import SAC_LOSSES, build_sac_loss
 from .unicycle import UnicycleEnv, UnicycleParams
@@ -159,10 +159,11 @@ def build_sac(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
     gen = torch.Generator().manual_seed(int(cfg.seed) + 1)
     low, high = env.action_spec.space.low[0, 0].clone(), env.action_spec.space.high[0, 0].clone()
     obs_dim = int(env.observation_spec["observation"].shape[-1])
-    actor = make_actor(R, obs_dim, low, high, int(s.hidden), int(s.depth), gen)
+    obs_box, in_box = input_boxes(env.geometry.lo, env.geometry.hi, low, high) if s.normalise else (None, None)
+    actor = make_actor(R, obs_dim, low, high, int(s.hidden), int(s.depth), gen, obs_box)
     alpha = float(s.alpha) if s.alpha is not None else float(cfg.beta)
     sac_loss = build_sac_loss(str(s.loss), actor, R, obs_dim, int(low.numel()), int(s.hidden), int(s.depth), alpha,
-                              gamma, float(s.tau), gen)
+                              gamma, float(s.tau), gen, in_box=in_box)
     loss = sac_loss.loss
     expert_batch = int(round(float(s.expert_fraction) * int(s.batch_size)))
     replay = TensorDictReplayBuffer(storage=LazyTensorStorage(int(s.buffer_size)),

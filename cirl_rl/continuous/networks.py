@@ -19,7 +19,8 @@ import torch
 from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictModuleBase
 from torch import nn
 
-__all__ = ["EnsembleLinear", "EnsembleMLP", "ModeEnvsActor", "make_actor", "make_qvalue", "select_run"]
+__all__ = ["EnsembleLinear", "EnsembleMLP", "ModeEnvsActor", "input_boxes", "make_actor", "make_qvalue",
+           "select_run"]
 
 
 class EnsembleLinear(nn.Module):
@@ -56,13 +57,26 @@ class EnsembleMLP(nn.Module):
     """``R`` independent MLPs (ReLU hidden layers, linear output) over inputs ``[R, *, in]``.
 
     Several inputs are concatenated on the last dim (``Q(s, a)`` takes ``(observation, action)``).
+    ``in_centre`` and ``in_scale`` (``[in]``, optional) map the input's box to ``[-1, 1]`` first,
+    ``(x - centre) / scale`` (``sac.normalise``): positions in metres span the room (0-6 m on the 6x6 world) where
+    the heading's cosine and sine span 1, and the angular rate 3 rad/s where the speed spans 0.7 m/s. They are
+    buffers ``[R, 1, in]``, fixed, saved with the weights.
     """
 
     def __init__(self, runs: int, in_features: int, out_features: int, hidden: int = 128, depth: int = 2,
-                 generator: torch.Generator | None = None):
+                 generator: torch.Generator | None = None, in_centre: torch.Tensor | None = None,
+                 in_scale: torch.Tensor | None = None):
         super().__init__()
         sizes = [in_features] + [hidden] * depth + [out_features]
         self.layers = nn.ModuleList(EnsembleLinear(runs, a, b, generator) for a, b in zip(sizes[:-1], sizes[1:]))
+        self.normalised = in_centre is not None
+        if self.normalised:
+            scale = torch.ones(in_features) if in_scale is None else torch.as_tensor(in_scale, dtype=torch.float32)
+            if scale.shape != (in_features,) or not bool((scale > 0).all()):
+                raise ValueError(f"EnsembleMLP: in_scale must be {in_features} positive numbers, got {scale}")
+            centre = torch.as_tensor(in_centre, dtype=torch.float32).reshape(in_features)
+            self.register_buffer("in_centre", centre.expand(runs, 1, in_features).clone())
+            self.register_buffer("in_scale", scale.expand(runs, 1, in_features).clone())
 
     def forward(self, *xs: torch.Tensor) -> torch.Tensor:
         return self._run(xs, False)
@@ -74,6 +88,9 @@ class EnsembleMLP(nn.Module):
 
     def _run(self, xs, detach: bool) -> torch.Tensor:
         x = torch.cat(xs, -1) if len(xs) > 1 else xs[0]
+        if self.normalised:
+            lead = x.shape
+            x = ((x.reshape(lead[0], -1, lead[-1]) - self.in_centre) / self.in_scale).reshape(lead)
         last = len(self.layers) - 1
         for i, layer in enumerate(self.layers):
             x = layer.apply_detached(x) if detach else layer(x)
@@ -83,16 +100,18 @@ class EnsembleMLP(nn.Module):
 
 
 def make_actor(runs: int, obs_dim: int, action_low: torch.Tensor, action_high: torch.Tensor, hidden: int = 128,
-               depth: int = 2, generator: torch.Generator | None = None):
+               depth: int = 2, generator: torch.Generator | None = None, obs_box: tuple | None = None):
     """SAC's squashed-Gaussian actor ``a = tanh(u)`` rescaled to ``[low, high]``, ``u ~ N(mu(s), sigma(s))``.
 
     Returns a ``ProbabilisticActor`` reading ``"observation"`` ``[R, *, obs_dim]`` and writing ``"action"``
     (and ``"action_log_prob"``); its mode (``ExplorationType.DETERMINISTIC``) is the deterministic policy.
+    ``obs_box = (centre, scale)`` normalises the observation first (:class:`EnsembleMLP`).
     """
     from torchrl.modules import ProbabilisticActor, TanhNormal
 
     act_dim = int(action_low.numel())
-    net = nn.Sequential(EnsembleMLP(runs, obs_dim, 2 * act_dim, hidden, depth, generator),
+    centre, scale = obs_box if obs_box is not None else (None, None)
+    net = nn.Sequential(EnsembleMLP(runs, obs_dim, 2 * act_dim, hidden, depth, generator, centre, scale),
                         NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=1e-3))
     module = TensorDictModule(net, in_keys=["observation"], out_keys=["loc", "scale"])
     return ProbabilisticActor(module, in_keys=["loc", "scale"], out_keys=["action"], distribution_class=TanhNormal,
@@ -126,12 +145,24 @@ class ModeEnvsActor(TensorDictModuleBase):
 
 
 def make_qvalue(runs: int, obs_dim: int, act_dim: int, hidden: int = 128, depth: int = 2,
-                generator: torch.Generator | None = None):
-    """``Q(s, a)`` as a ``ValueOperator`` reading ``("observation", "action")``, writing ``"state_action_value"``."""
+                generator: torch.Generator | None = None, in_box: tuple | None = None):
+    """``Q(s, a)`` as a ``ValueOperator`` reading ``("observation", "action")``, writing ``"state_action_value"``;
+    ``in_box = (centre, scale)`` of the ``obs_dim + act_dim`` inputs normalises them first."""
     from torchrl.modules import ValueOperator
 
-    return ValueOperator(EnsembleMLP(runs, obs_dim + act_dim, 1, hidden, depth, generator),
+    centre, scale = in_box if in_box is not None else (None, None)
+    return ValueOperator(EnsembleMLP(runs, obs_dim + act_dim, 1, hidden, depth, generator, centre, scale),
                          in_keys=["observation", "action"])
+
+
+def input_boxes(lo: torch.Tensor, hi: torch.Tensor, action_low: torch.Tensor, action_high: torch.Tensor):
+    """``(centre, scale)`` of the observation ``(x, y, cos, sin)`` in the room ``[lo, hi]`` and of
+    ``(observation, action)``: the boxes :class:`EnsembleMLP` maps to ``[-1, 1]``."""
+    lo, hi = lo.to(torch.float32).reshape(2), hi.to(torch.float32).reshape(2)
+    obs = (torch.cat([(lo + hi) / 2, torch.zeros(2)]), torch.cat([(hi - lo) / 2, torch.ones(2)]))
+    a_lo, a_hi = action_low.to(torch.float32), action_high.to(torch.float32)
+    both = (torch.cat([obs[0], (a_lo + a_hi) / 2]), torch.cat([obs[1], (a_hi - a_lo) / 2]))
+    return obs, both
 
 
 def select_run(state_dict: dict[str, torch.Tensor], run: int) -> dict[str, torch.Tensor]:

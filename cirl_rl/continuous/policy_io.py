@@ -99,7 +99,9 @@ def load_continuous_policy(path: str | Path, world: World | None = None, run: in
     params: UnicycleParams = env_params(Config.wrap(cfg))
     sac = cfg["sac"]
     low = torch.tensor([-params.v_max, -params.omega_max], dtype=torch.float32)
-    actor = make_actor(1, 4, low, -low, int(sac["hidden"]), int(sac["depth"]))
+    # a normalised actor's input box travels with its weights (absent from checkpoints before sac.normalise)
+    box = (torch.zeros(4), torch.ones(4)) if any(k.endswith("in_centre") for k in st) else None
+    actor = make_actor(1, 4, low, -low, int(sac["hidden"]), int(sac["depth"]), obs_box=box)
     actor.load_state_dict(select_run(st, int(run)))
     actor.eval()
     return ContinuousPolicy(actor=actor, world=world or trained_in, params=params, run=int(run), source=str(path))

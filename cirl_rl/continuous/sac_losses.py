@@ -32,25 +32,30 @@ class SACLossParts:
 
 
 def _ensemble(actor, runs: int, obs_dim: int, act_dim: int, hidden: int, depth: int, alpha: float, gamma: float,
-              tau: float, generator: torch.Generator) -> SACLossParts:
-    q = EnsembleMLP(2 * runs, obs_dim + act_dim, 1, hidden, depth, generator)
+              tau: float, generator: torch.Generator, in_box: tuple | None = None) -> SACLossParts:
+    centre, scale = in_box if in_box is not None else (None, None)
+    q = EnsembleMLP(2 * runs, obs_dim + act_dim, 1, hidden, depth, generator, centre, scale)
     loss = EnsembleSACLoss(actor, q, alpha, gamma)
     return SACLossParts(loss, EnsembleSoftUpdate(loss, tau), list(q.parameters()), list(loss.policy_net.parameters()))
 
 
 def _torchrl(actor, runs: int, obs_dim: int, act_dim: int, hidden: int, depth: int, alpha: float, gamma: float,
-             tau: float, generator: torch.Generator) -> SACLossParts:
+             tau: float, generator: torch.Generator, in_box: tuple | None = None) -> SACLossParts:
     from torchrl.objectives import SACLoss, SoftUpdate
 
-    qvalue = make_qvalue(runs, obs_dim, act_dim, hidden, depth, generator)
+    qvalue = make_qvalue(runs, obs_dim, act_dim, hidden, depth, generator, in_box)
     loss = SACLoss(actor, qvalue, num_qvalue_nets=2, fixed_alpha=True, alpha_init=alpha, loss_function="l2",
                    target_entropy=-float(act_dim))  # unused: the temperature is fixed
     loss.make_value_estimator(gamma=gamma)
-    return SACLossParts(loss, SoftUpdate(loss, tau=tau), list(loss.qvalue_network_params.values(True, True)),
-                        list(loss.actor_network_params.values(True, True)))
+    def trained(params) -> list[torch.Tensor]:                      # the weights, not the input boxes' buffers
+        return [p for p in params.values(True, True) if p.requires_grad]
+
+    return SACLossParts(loss, SoftUpdate(loss, tau=tau), trained(loss.qvalue_network_params),
+                        trained(loss.actor_network_params))
 
 
-#: ``sac.loss`` name -> builder ``(actor, runs, obs_dim, act_dim, hidden, depth, alpha, gamma, tau, generator)``
+#: ``sac.loss`` name -> builder ``(actor, runs, obs_dim, act_dim, hidden, depth, alpha, gamma, tau, generator,
+#: in_box=None)``; ``in_box``: the critics' input normalisation (``networks.input_boxes``, ``sac.normalise``)
 SAC_LOSSES: dict[str, Callable[..., SACLossParts]] = {"ensemble": _ensemble, "torchrl": _torchrl}
 
 
