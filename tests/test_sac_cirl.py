@@ -332,6 +332,25 @@ def test_jetbot_bench_spreads_the_starts_and_drives_every_run(trained, tmp_path,
     assert all(r["outcome"] for r in got["rollouts"])
 
 
+def test_edge_stop_bench_counts_every_episode_and_draws_them(trained, tmp_path, capsys):
+    """bench/bench_edge_stops.py: per run, exits + stops + time-outs are every episode, and the stops by start
+    cell add up to the stopped share."""
+    import importlib.util
+    import json
+
+    spec = importlib.util.spec_from_file_location("bench_edge_stops", ROOT / "bench" / "bench_edge_stops.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    _, _, out = trained
+    res = bench.main([str(out / "checkpoint.pt"), "--episodes", "16", "--out", str(tmp_path)])
+    assert [r["run"] for r in res] == [0, 1] and "most stops" in capsys.readouterr().out
+    for r in res:
+        assert r["success"] + r["off_map"] + r["timeout"] == pytest.approx(1.0)
+        assert sum(s["n"] for s in r["stops"]) == round(16 * r["off_map"]) == len(r["paths"])
+    assert (tmp_path / "edge_stops.png").stat().st_size > 0
+    assert len(json.loads((tmp_path / "summary.json").read_text())) == 2
+
+
 def test_mode_envs_act_with_the_actors_mode_and_alone_give_the_cost_estimate(tiny_world, tmp_path):
     """sac.mode_envs: the last envs of each run act with the deterministic mode (what the robot runs); the cost
     estimate reads only their episodes, the feature estimate only the sampling ones."""
