@@ -206,7 +206,7 @@ class SAC:
     loss: str = _str("ensemble",
                      doc="the SAC loss: ensemble (SAC's terms on the run ensembles, continuous/ensemble_loss.py) | "
                          "torchrl (TorchRL's SACLoss, the reference; slower)")
-    normalise: bool = _bool(False, doc="map the networks' inputs (position, heading, action) to [-1, 1] by the room's "
+    normalise: bool = _bool(True, doc="map the networks' inputs (position, heading, action) to [-1, 1] by the room's "
                                       "and the action box's bounds")
     hidden: int = _num(128, ge=1, integer=True)
     depth: int = _num(2, ge=1, integer=True)

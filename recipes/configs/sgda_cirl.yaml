@@ -129,7 +129,7 @@ config_name: sgda_cirl
 #   reward: cirl               # cirl: the learned Lagrangian reward r_w - xi^T psi | env: plain SAC on the env reward
 #   loss: ensemble             # the SAC loss (continuous/sac_losses.py): ensemble (SAC's terms on the run ensembles,
                              # 1.4x faster an iteration) | torchrl (TorchRL's SACLoss, the reference it is tested against)
-#   normalise: false           # map the networks' inputs to [-1, 1]: position by the room's bounds, the action by its box
+#   normalise: true            # map the networks' inputs to [-1, 1]: position by the room's bounds, the action by its box
 #   hidden: 128                # units per hidden layer (actor and critics; one network per run)
 #   depth: 2                   # hidden layers
 #   lr_actor: 0.0003
