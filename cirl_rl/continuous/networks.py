@@ -58,9 +58,9 @@ class EnsembleMLP(nn.Module):
 
     Several inputs are concatenated on the last dim (``Q(s, a)`` takes ``(observation, action)``).
     ``in_centre`` and ``in_scale`` (``[in]``, optional) map the input's box to ``[-1, 1]`` first,
-    ``(x - centre) / scale`` (``sac.normalise``): positions in metres span the room (0-6 m on the 6x6 world) where
-    the heading's cosine and sine span 1, and the angular rate 3 rad/s where the speed spans 0.7 m/s. They are
-    buffers ``[R, 1, in]``, fixed, saved with the weights.
+    ``(x - centre) / scale`` (``sac.normalise``): positions in metres span the room (-0.5 to 5.5 m on the 6x6
+    world) where the heading's cosine and sine span 2, and the angular rate 6 rad/s where the speed spans 1.5 m/s.
+    They are buffers ``[R, 1, in]``, fixed, saved with the weights.
     """
 
     def __init__(self, runs: int, in_features: int, out_features: int, hidden: int = 128, depth: int = 2,
