@@ -173,8 +173,8 @@ def build_sac(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
     expert = ExpertTransitions(demos, torch.Generator().manual_seed(int(cfg.seed) + 2), k, gamma_dt) \
         if expert_batch else None
     critic = SACCritic(loss, replay, relabel, float(s.lr_q), float(s.lr_actor), sac_loss.target,
-                       warmup=max(int(s.init_random_frames), int(s.batch_size)), expert=expert,
-                       expert_batch=expert_batch, q_params=sac_loss.q_params, actor_params=sac_loss.actor_params)
+                       warmup=max(int(s.init_random_frames), int(s.batch_size)), q_params=sac_loss.q_params,
+                       actor_params=sac_loss.actor_params, expert=expert, expert_batch=expert_batch)
     behaviour = ModeEnvsActor(actor, mode_mask.to(env.device), low, high) if n_mode else actor
     collector = Collector(env, behaviour, frames_per_batch=R * N * int(s.frames_per_batch), total_frames=-1,
                           init_random_frames=R * int(s.init_random_frames), auto_register_policy_transforms=False)

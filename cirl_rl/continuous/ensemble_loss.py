@@ -73,7 +73,6 @@ class EnsembleSACLoss(LossModule):
 
     def __init__(self, actor, qvalue: EnsembleMLP, alpha: float, gamma: float):
         super().__init__()
-        self.actor = actor
         self.policy_net = actor.module[0].module                # EnsembleMLP -> NormalParamExtractor: (loc, scale)
         kw = actor.module[1].distribution_kwargs
         self.register_buffer("low", kw["low"].detach().clone())

@@ -40,17 +40,13 @@ class EnsembleLinear(nn.Module):
                                                                                         generator=generator))
         self.bias = nn.Parameter(torch.empty(runs, 1, out_features).uniform_(-bound, bound, generator=generator))
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        R = self.weight.shape[0]
+    def forward(self, x: torch.Tensor, detach: bool = False) -> torch.Tensor:
+        """``detach``: with the weight and bias held fixed (gradients reach ``x`` alone)."""
+        w, b = (self.weight.detach(), self.bias.detach()) if detach else (self.weight, self.bias)
+        R = w.shape[0]
         lead = x.shape[1:-1]
-        y = torch.baddbmm(self.bias, x.reshape(R, -1, x.shape[-1]), self.weight)
+        y = torch.baddbmm(b, x.reshape(R, -1, x.shape[-1]), w)
         return y.reshape(R, *lead, y.shape[-1])
-
-    def apply_detached(self, x: torch.Tensor) -> torch.Tensor:
-        """:meth:`forward` with the weight and bias detached."""
-        R = self.weight.shape[0]
-        y = torch.baddbmm(self.bias.detach(), x.reshape(R, -1, x.shape[-1]), self.weight.detach())
-        return y.reshape(R, *x.shape[1:-1], y.shape[-1])
 
 
 class EnsembleMLP(nn.Module):
@@ -93,7 +89,7 @@ class EnsembleMLP(nn.Module):
             x = ((x.reshape(lead[0], -1, lead[-1]) - self.in_centre) / self.in_scale).reshape(lead)
         last = len(self.layers) - 1
         for i, layer in enumerate(self.layers):
-            x = layer.apply_detached(x) if detach else layer(x)
+            x = layer(x, detach)
             if i < last:
                 x = torch.relu(x)
         return x

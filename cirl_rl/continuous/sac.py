@@ -2,7 +2,7 @@
 
 The primal player of SGDA-CIRL (Algorithm 2) with neural function classes: the critic step is
 ``qvalue_v2_loss`` (soft TD on two Q networks with ``SoftUpdate`` targets, the continuous analogue
-of eq. (2.14)-(2.17)), the policy step ``SACLoss.actor_loss`` (the soft policy improvement that NPG
+of eq. (2.14)-(2.17)), the policy step ``actor_loss`` (the soft policy improvement that NPG
 approximates in the tabular case, eq. (2.10)), and the entropy temperature is fixed to the learner's
 ``beta`` (``sac.alpha``), the temperature of the maximum-entropy IRL objective, so the runs do not share a
 learned temperature.
@@ -136,19 +136,17 @@ class SACCritic(Critic):
         relabel: :class:`LagrangianRelabel` or :class:`TrueRewardRelabel`. lr_q, lr_actor: Adam steps.
         target: the target critics' update (``step()``). warmup: transitions per run before the first update.
         expert, expert_batch: :class:`ExpertTransitions` and how many of a minibatch come from it.
-        q_params, actor_params: the parameters the two Adam optimisers step (default: ``SACLoss``'s).
+        q_params, actor_params: the parameters the two Adam optimisers step (``sac_losses.SACLossParts``).
     """
 
     needs_samples = True
     needs_autograd = True
 
-    def __init__(self, loss, replay, relabel, lr_q: float, lr_actor: float, target, warmup: int,
-                 expert: ExpertTransitions | None = None, expert_batch: int = 0, q_params=None, actor_params=None):
+    def __init__(self, loss, replay, relabel, lr_q: float, lr_actor: float, target, warmup: int, q_params,
+                 actor_params, expert: ExpertTransitions | None = None, expert_batch: int = 0):
         self.loss, self.replay, self.relabel, self.target = loss, replay, relabel, target
         self.expert, self.expert_batch = expert, int(expert_batch) if expert is not None else 0
-        self.q_params = list(q_params if q_params is not None else loss.qvalue_network_params.values(True, True))
-        self.actor_params = list(actor_params if actor_params is not None
-                                 else loss.actor_network_params.values(True, True))
+        self.q_params, self.actor_params = list(q_params), list(actor_params)
         self.q_optim = torch.optim.Adam(self.q_params, lr=lr_q, foreach=True)
         self.actor_optim = torch.optim.Adam(self.actor_params, lr=lr_actor, foreach=True)
         self.warmup = int(warmup)
@@ -158,9 +156,10 @@ class SACCritic(Critic):
     def store(self, batch: TensorDict) -> None:
         """Append the collector's ``[R, N, T]`` batch as ``N * T`` items ``[R]``, the keys a minibatch reads alone."""
         R = batch.shape[0]
-        if "env_reward" not in batch["next"].keys():
-            batch.set(("next", "env_reward"), batch["next", "reward"])
-        items = batch.select(*MINIBATCH_KEYS, strict=False).reshape(R, -1).transpose(0, 1).contiguous()  # [N T, R]
+        items = batch.select(*MINIBATCH_KEYS, strict=False)
+        if "env_reward" not in items["next"].keys():
+            items.set(("next", "env_reward"), batch["next", "reward"])
+        items = items.reshape(R, -1).transpose(0, 1).contiguous()                      # [N * T, R]
         self.replay.extend(items)
         self.seen += items.shape[0]
 
