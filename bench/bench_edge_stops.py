@@ -52,6 +52,15 @@ def run_outcomes(ck: Path, run: int, episodes: int, seed: int) -> dict:
             "paths": paths, "world": pol.world}
 
 
+def torch_state(ck: Path) -> dict:
+    """The checkpoint's actor weights ``state.policy`` (every tensor ``[R, ...]``); InputError naming the file."""
+    from cirl_rl.continuous.policy_io import load_continuous_policy
+    from cirl_rl.core.io import torch_load
+
+    load_continuous_policy(ck, run=0)                                    # its checks and messages
+    return torch_load(Path(ck), "training checkpoint")["state"]["policy"]
+
+
 def draw(results: list[dict], path: Path, max_paths: int) -> None:
     import matplotlib
 
@@ -81,14 +90,17 @@ def main(argv=None) -> list[dict]:
     p.add_argument("--paths", type=int, default=40, help="stopped paths drawn per run")
     p.add_argument("--out", type=Path, default=None)
     a = p.parse_args(argv)
-    import torch
-
     from cirl_rl.continuous.policy_io import load_continuous_policy
+    from cirl_rl.core.io import InputError
 
-    R = int(next(iter(torch.load(a.checkpoint, weights_only=False, map_location="cpu")["state"]["policy"]
-                      .values())).shape[0]) if a.runs is None else None
-    runs = a.runs if a.runs is not None else list(range(R))
-    load_continuous_policy(a.checkpoint, run=runs[0])                      # the file's errors, before any rollout
+    try:                                          # the file's errors (missing, not a checkpoint, a run) before any rollout
+        R = int(next(iter(torch_state(a.checkpoint).values())).shape[0])
+        runs = a.runs if a.runs else list(range(R))
+        for r in runs:
+            load_continuous_policy(a.checkpoint, run=r)
+    except InputError as err:
+        print(f"error: {err}", file=sys.stderr)
+        raise SystemExit(2) from None
     results = [run_outcomes(a.checkpoint, r, a.episodes, a.seed) for r in runs]
     print(f"{a.checkpoint}: {a.episodes} episodes per run, the actor's mode")
     print(f"{'run':>4s} {'exit':>7s} {'stopped':>8s} {'timeout':>8s}  most stops (start -> stop: stops / episodes)")

@@ -349,6 +349,9 @@ def test_edge_stop_bench_counts_every_episode_and_draws_them(trained, tmp_path, 
         assert sum(s["n"] for s in r["stops"]) == round(16 * r["off_map"]) == len(r["paths"])
     assert (tmp_path / "edge_stops.png").stat().st_size > 0
     assert len(json.loads((tmp_path / "summary.json").read_text())) == 2
+    with pytest.raises(SystemExit) as err:                                        # a bad run: exit 2, one line
+        bench.main([str(out / "checkpoint.pt"), "--runs", "5"])
+    assert err.value.code == 2 and "run=5 out of range" in capsys.readouterr().err
 
 
 def test_mode_envs_act_with_the_actors_mode_and_alone_give_the_cost_estimate(tiny_world, tmp_path):
