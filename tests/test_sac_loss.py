@@ -7,7 +7,7 @@ import torch
 from tensordict import TensorDict
 
 from cirl_rl.continuous.ensemble_loss import squashed_sample
-from cirl_rl.continuous.networks import EnsembleMLP, input_boxes, make_actor
+from cirl_rl.continuous.networks import EnsembleMLP, fourier_frequencies, input_boxes, make_actor
 from cirl_rl.continuous.sac_losses import build_sac_loss
 
 LOW, HIGH = torch.tensor([-0.7, -3.0]), torch.tensor([0.7, 3.0])
@@ -40,11 +40,12 @@ def _minibatch(gen: torch.Generator) -> TensorDict:
     }, [R, B])
 
 
-def _pair(boxed: bool = False):
+def _pair(boxed: bool = False, fourier: float = 0.0):
     """The reference (TorchRL's SACLoss) and the ensemble loss on one actor, with the reference's critics copied
-    into the ensemble (net j of run r is member j R + r); ``boxed``: with ``sac.normalise``'s input boxes."""
-    obs_box, in_box = input_boxes(torch.tensor([-0.5, -0.5]), torch.tensor([5.5, 3.5]), LOW, HIGH) if boxed \
-        else (None, None)
+    into the ensemble (net j of run r is member j R + r); ``boxed``: with ``sac.normalise``'s input boxes
+    (``fourier``: and ``sac.fourier``'s basis)."""
+    obs_box, in_box = input_boxes(torch.tensor([-0.5, -0.5]), torch.tensor([5.5, 3.5]), LOW, HIGH, (6, 4),
+                                  fourier) if boxed else (None, None)
     actor = make_actor(R, 4, LOW, HIGH, H, 2, torch.Generator().manual_seed(1), obs_box)
     kw = dict(alpha=0.2, gamma=0.9, tau=0.1, in_box=in_box)
     ref = build_sac_loss("torchrl", actor, R, 4, 2, H, 2, generator=torch.Generator().manual_seed(2), **kw)
@@ -69,9 +70,9 @@ def _grads(params) -> list[torch.Tensor]:
     return [p.grad.clone() for p in params]
 
 
-@pytest.mark.parametrize("boxed", [False, True])
-def test_ensemble_loss_matches_torchrls_sac_loss(boxed):
-    actor, ref, ens = _pair(boxed)
+@pytest.mark.parametrize("boxed, fourier", [(False, 0.0), (True, 0.0), (True, 1.0)])
+def test_ensemble_loss_matches_torchrls_sac_loss(boxed, fourier):
+    actor, ref, ens = _pair(boxed, fourier)
     td = _minibatch(torch.Generator().manual_seed(4))
     out = {}
     for name, parts in (("ref", ref), ("ens", ens)):
@@ -158,6 +159,47 @@ def test_input_box_maps_the_room_and_the_action_box_to_the_unit_box():
         EnsembleMLP(R, 6, 1, H, 2, None, in_box[0], -in_box[1])
 
 
+def test_fourier_frequencies_reach_the_grids_nyquist_on_each_axis():
+    f = fourier_frequencies((16, 31), 1.0)
+    assert f.shape == (2, 8 + 16)
+    kx, ky = f[0][f[0] > 0] / torch.pi, f[1][f[1] > 0] / torch.pi
+    torch.testing.assert_close(kx, torch.arange(1.0, 9.0))
+    torch.testing.assert_close(ky, torch.arange(1.0, 17.0))
+    assert not ((f[0] > 0) & (f[1] > 0)).any()                     # each column is one axis
+    # the finest x wave has a period of two cells of [-1, 1]: 2 / 8 = 2 * (2 / 16)
+    assert float(2 / kx.max()) == pytest.approx(2 * 2 / 16)
+    assert fourier_frequencies((6, 6), 0.5).shape == (2, 2 + 2)
+    assert fourier_frequencies((6, 6), 0.0).shape == (2, 0)
+
+
+def test_fourier_basis_is_appended_to_the_mapped_input():
+    """``sac.fourier``: the first layer reads ``[z, sin(z B), cos(z B)]`` of the mapped input ``z``."""
+    obs_box, in_box = input_boxes(torch.tensor([-0.5, -0.5]), torch.tensor([5.5, 3.5]), LOW, HIGH, (6, 4), 1.0)
+    freq = in_box[2]
+    assert freq.shape == (6, 3 + 2) and not freq[2:].any()         # on the position only, not heading or action
+    torch.testing.assert_close(obs_box[2], freq[:4])
+    four = EnsembleMLP(R, 6, 1, H, 2, torch.Generator().manual_seed(0), *in_box)
+    assert four.layers[0].weight.shape == (R, 6 + 2 * 5, H)
+    plain = EnsembleMLP(R, 6 + 2 * 5, 1, H, 2)
+    plain.load_state_dict({k: v for k, v in four.state_dict().items() if not k.startswith("in_")})
+    x = torch.randn(R, 5, 6)
+    z = (x - in_box[0]) / in_box[1]
+    torch.testing.assert_close(four(x), plain(torch.cat([z, torch.sin(z @ freq), torch.cos(z @ freq)], -1)))
+    torch.testing.assert_close(four.forward_detached(x), four(x))
+    with pytest.raises(ValueError, match="in_freq"):
+        EnsembleMLP(R, 6, 1, H, 2, None, None, None, freq)
+    with pytest.raises(ValueError, match="in_freq"):
+        EnsembleMLP(R, 6, 1, H, 2, None, in_box[0], in_box[1], freq[:4])
+
+
+def test_fourier_without_the_box_is_a_config_error():
+    from cirl_rl.app.registry import check_config
+    from cirl_rl.core.config import ConfigError, load_config
+
+    with pytest.raises(ConfigError, match="sac.fourier"):
+        check_config(load_config("sac_cirl", ["sac.fourier=1", "sac.normalise=false"]))
+
+
 def test_checkpoints_with_and_without_the_input_box_drive_as_trained(tmp_path):
     """``sac.normalise`` on (the default) and off: the checkpoint's actor acts as the trainer's."""
     import json
@@ -172,14 +214,14 @@ def test_checkpoints_with_and_without_the_input_box_drive_as_trained(tmp_path):
     world = tmp_path / "tiny.json"
     world.write_text(json.dumps(TINY_ROOM))
     poses = torch.tensor([[0.1, 0.05, 0.3], [0.4, 0.2, -2.0]])
-    for flag in ("true", "false"):
-        out = tmp_path / f"out_{flag}"
-        tr, _ = sac_trainer(world, out, f"sac.normalise={flag}", "max_iter=30", "sac.init_random_frames=16",
+    for flag, fourier in (("true", 0), ("false", 0), ("true", 1)):
+        out = tmp_path / f"out_{flag}_{fourier}"
+        tr, _ = sac_trainer(world, out, f"sac.normalise={flag}", f"sac.fourier={fourier}", "max_iter=30", "sac.init_random_frames=16",
                             "sac.batch_size=16", "hooks.eval_every=1000", "hooks.checkpoint_every=0",
                             "output.figures=false", "env.final_eval_episodes=2")
         tr.run()
         net = tr.policy.module[0].module[0]
-        assert net.normalised == (flag == "true")
+        assert net.normalised == (flag == "true") and net.fourier == (fourier > 0)
         pol = load_continuous_policy(out / "checkpoint.pt", run=1)
         obs = observation_from_pose(poses).expand(tr.R, 2, 4).contiguous()
         with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):

@@ -83,6 +83,9 @@ def check_sac_config(cfg: Config) -> None:
             raise ConfigError(f"config key '{key}': {name!r} is not available with algorithm: sac; choose one of "
                               f"{sorted(reg)}")
     check_dual_options(cfg)
+    if float(cfg.sac.get("fourier", 0.0)) > 0 and not cfg.sac.normalise:
+        raise ConfigError(f"config key 'sac.fourier': {cfg.sac.fourier} is a Fourier basis of the position mapped to "
+                          "[-1, 1], which needs sac.normalise=true; set sac.normalise=true or sac.fourier=0")
     if cfg.sac.loss not in SAC_LOSSES:
         raise ConfigError(f"config key 'sac.loss': {cfg.sac.loss!r} is not a SAC loss; choose one of "
                           f"{sorted(SAC_LOSSES)} (cirl_rl/continuous/sac_losses.py)")
@@ -159,7 +162,8 @@ def build_sac(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
     gen = torch.Generator().manual_seed(int(cfg.seed) + 1)
     low, high = env.action_spec.space.low[0, 0].clone(), env.action_spec.space.high[0, 0].clone()
     obs_dim = int(env.observation_spec["observation"].shape[-1])
-    obs_box, in_box = input_boxes(env.geometry.lo, env.geometry.hi, low, high) if s.normalise else (None, None)
+    obs_box, in_box = input_boxes(env.geometry.lo, env.geometry.hi, low, high, tuple(env.geometry.shape),
+                                  float(s.get("fourier", 0.0))) if s.normalise else (None, None)
     actor = make_actor(R, obs_dim, low, high, int(s.hidden), int(s.depth), gen, obs_box)
     alpha = float(s.alpha) if s.alpha is not None else float(cfg.beta)
     sac_loss = build_sac_loss(str(s.loss), actor, R, obs_dim, int(low.numel()), int(s.hidden), int(s.depth), alpha,

@@ -19,8 +19,8 @@ import torch
 from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictModuleBase
 from torch import nn
 
-__all__ = ["EnsembleLinear", "EnsembleMLP", "ModeEnvsActor", "input_boxes", "make_actor", "make_qvalue",
-           "select_run"]
+__all__ = ["EnsembleLinear", "EnsembleMLP", "ModeEnvsActor", "fourier_frequencies", "input_boxes", "make_actor",
+           "make_qvalue", "select_run"]
 
 
 class EnsembleLinear(nn.Module):
@@ -57,15 +57,32 @@ class EnsembleMLP(nn.Module):
     ``(x - centre) / scale`` (``sac.normalise``): positions in metres span the room (-0.5 to 5.5 m on the 6x6
     world) where the heading's cosine and sine span 2, and the angular rate 6 rad/s where the speed spans 1.5 m/s.
     They are buffers ``[R, 1, in]``, fixed, saved with the weights.
+
+    ``in_freq`` (``[in, F]``, optional, with the box only; ``sac.fourier``) appends a Fourier basis of the mapped
+    input ``z``: ``sin(z @ B)`` and ``cos(z @ B)``, ``2 F`` more inputs to the first layer (Konidaris, Osentoski and
+    Thomas 2011, "Value Function Approximation in Reinforcement Learning Using the Fourier Basis"; Tancik et al.
+    2020 on an MLP's spectral bias). :func:`input_boxes` puts axis frequencies ``pi k`` on the position up to the
+    grid's cell size, so the networks can draw a 0.2 m exit cell that the raw ``(x, y)`` barely moves. A buffer
+    ``[R, in, F]``, saved with the weights.
     """
 
     def __init__(self, runs: int, in_features: int, out_features: int, hidden: int = 128, depth: int = 2,
                  generator: torch.Generator | None = None, in_centre: torch.Tensor | None = None,
-                 in_scale: torch.Tensor | None = None):
+                 in_scale: torch.Tensor | None = None, in_freq: torch.Tensor | None = None):
         super().__init__()
-        sizes = [in_features] + [hidden] * depth + [out_features]
+        if in_freq is not None and in_centre is None:
+            raise ValueError("EnsembleMLP: in_freq (a Fourier basis of the mapped input) needs the input box "
+                             "in_centre, in_scale")
+        n_freq = 0 if in_freq is None else int(in_freq.shape[-1])
+        sizes = [in_features + 2 * n_freq] + [hidden] * depth + [out_features]
         self.layers = nn.ModuleList(EnsembleLinear(runs, a, b, generator) for a, b in zip(sizes[:-1], sizes[1:]))
         self.normalised = in_centre is not None
+        self.fourier = n_freq > 0
+        if self.fourier:
+            freq = torch.as_tensor(in_freq, dtype=torch.float32)
+            if freq.shape != (in_features, n_freq):
+                raise ValueError(f"EnsembleMLP: in_freq must be [{in_features}, F], got {tuple(freq.shape)}")
+            self.register_buffer("in_freq", freq.expand(runs, in_features, n_freq).clone())
         if self.normalised:
             scale = torch.ones(in_features) if in_scale is None else torch.as_tensor(in_scale, dtype=torch.float32)
             if scale.shape != (in_features,) or not bool((scale > 0).all()):
@@ -86,7 +103,11 @@ class EnsembleMLP(nn.Module):
         x = torch.cat(xs, -1) if len(xs) > 1 else xs[0]
         if self.normalised:
             lead = x.shape
-            x = ((x.reshape(lead[0], -1, lead[-1]) - self.in_centre) / self.in_scale).reshape(lead)
+            z = (x.reshape(lead[0], -1, lead[-1]) - self.in_centre) / self.in_scale
+            if self.fourier:
+                zb = torch.bmm(z, self.in_freq)
+                z = torch.cat([z, torch.sin(zb), torch.cos(zb)], -1)
+            x = z.reshape(*lead[:-1], z.shape[-1])
         last = len(self.layers) - 1
         for i, layer in enumerate(self.layers):
             x = layer(x, detach)
@@ -101,13 +122,13 @@ def make_actor(runs: int, obs_dim: int, action_low: torch.Tensor, action_high: t
 
     Returns a ``ProbabilisticActor`` reading ``"observation"`` ``[R, *, obs_dim]`` and writing ``"action"``
     (and ``"action_log_prob"``); its mode (``ExplorationType.DETERMINISTIC``) is the deterministic policy.
-    ``obs_box = (centre, scale)`` normalises the observation first (:class:`EnsembleMLP`).
+    ``obs_box = (centre, scale)`` or ``(centre, scale, freq)`` normalises the observation first (:class:`EnsembleMLP`).
     """
     from torchrl.modules import ProbabilisticActor, TanhNormal
 
     act_dim = int(action_low.numel())
-    centre, scale = obs_box if obs_box is not None else (None, None)
-    net = nn.Sequential(EnsembleMLP(runs, obs_dim, 2 * act_dim, hidden, depth, generator, centre, scale),
+    box = tuple(obs_box) if obs_box is not None else ()
+    net = nn.Sequential(EnsembleMLP(runs, obs_dim, 2 * act_dim, hidden, depth, generator, *box),
                         NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=1e-3))
     module = TensorDictModule(net, in_keys=["observation"], out_keys=["loc", "scale"])
     return ProbabilisticActor(module, in_keys=["loc", "scale"], out_keys=["action"], distribution_class=TanhNormal,
@@ -143,21 +164,45 @@ class ModeEnvsActor(TensorDictModuleBase):
 def make_qvalue(runs: int, obs_dim: int, act_dim: int, hidden: int = 128, depth: int = 2,
                 generator: torch.Generator | None = None, in_box: tuple | None = None):
     """``Q(s, a)`` as a ``ValueOperator`` reading ``("observation", "action")``, writing ``"state_action_value"``;
-    ``in_box = (centre, scale)`` of the ``obs_dim + act_dim`` inputs normalises them first."""
+    ``in_box = (centre, scale[, freq])`` of the ``obs_dim + act_dim`` inputs normalises them first."""
     from torchrl.modules import ValueOperator
 
-    centre, scale = in_box if in_box is not None else (None, None)
-    return ValueOperator(EnsembleMLP(runs, obs_dim + act_dim, 1, hidden, depth, generator, centre, scale),
+    box = tuple(in_box) if in_box is not None else ()
+    return ValueOperator(EnsembleMLP(runs, obs_dim + act_dim, 1, hidden, depth, generator, *box),
                          in_keys=["observation", "action"])
 
 
-def input_boxes(lo: torch.Tensor, hi: torch.Tensor, action_low: torch.Tensor, action_high: torch.Tensor):
+def fourier_frequencies(cells: tuple[int, int], fourier: float) -> torch.Tensor:
+    """``[2, F]`` axis frequencies of the position mapped to ``[-1, 1]`` (``sac.fourier``): ``pi k`` on ``x`` for
+    ``k = 1 .. ceil(fourier * nx / 2)`` and on ``y`` likewise, ``cells = (nx, ny)`` the grid's columns and rows.
+    ``fourier = 1`` reaches the grid's Nyquist frequency (a period of two cells), the finest pattern the cells'
+    reward can draw."""
+    cols = []
+    for axis, n in enumerate(cells):
+        for k in range(1, math.ceil(float(fourier) * int(n) / 2) + 1):
+            col = torch.zeros(2)
+            col[axis] = math.pi * k
+            cols.append(col)
+    return torch.stack(cols, dim=1) if cols else torch.zeros(2, 0)
+
+
+def input_boxes(lo: torch.Tensor, hi: torch.Tensor, action_low: torch.Tensor, action_high: torch.Tensor,
+                cells: tuple[int, int] | None = None, fourier: float = 0.0):
     """``(centre, scale)`` of the observation ``(x, y, cos, sin)`` in the room ``[lo, hi]`` and of
-    ``(observation, action)``: the boxes :class:`EnsembleMLP` maps to ``[-1, 1]``."""
+    ``(observation, action)``: the boxes :class:`EnsembleMLP` maps to ``[-1, 1]``. ``fourier > 0`` (with the
+    grid's ``cells = (nx, ny)``) adds each box's frequencies on the position, ``(centre, scale, freq)``
+    (:func:`fourier_frequencies`)."""
     lo, hi = lo.to(torch.float32).reshape(2), hi.to(torch.float32).reshape(2)
     obs = (torch.cat([(lo + hi) / 2, torch.zeros(2)]), torch.cat([(hi - lo) / 2, torch.ones(2)]))
     a_lo, a_hi = action_low.to(torch.float32), action_high.to(torch.float32)
     both = (torch.cat([obs[0], (a_lo + a_hi) / 2]), torch.cat([obs[1], (a_hi - a_lo) / 2]))
+    if fourier > 0:
+        if cells is None:
+            raise ValueError("input_boxes: fourier > 0 needs the grid's cells (nx, ny)")
+        f = fourier_frequencies(cells, fourier)
+        pad = torch.zeros(2, f.shape[1])
+        obs = (*obs, torch.cat([f, pad]))
+        both = (*both, torch.cat([f, pad, torch.zeros(int(a_lo.numel()), f.shape[1])]))
     return obs, both
 
 

@@ -33,8 +33,7 @@ class SACLossParts:
 
 def _ensemble(actor, runs: int, obs_dim: int, act_dim: int, hidden: int, depth: int, alpha: float, gamma: float,
               tau: float, generator: torch.Generator, in_box: tuple | None = None) -> SACLossParts:
-    centre, scale = in_box if in_box is not None else (None, None)
-    q = EnsembleMLP(2 * runs, obs_dim + act_dim, 1, hidden, depth, generator, centre, scale)
+    q = EnsembleMLP(2 * runs, obs_dim + act_dim, 1, hidden, depth, generator, *(in_box or ()))
     loss = EnsembleSACLoss(actor, q, alpha, gamma)
     return SACLossParts(loss, EnsembleSoftUpdate(loss, tau), list(q.parameters()), list(loss.policy_net.parameters()))
 
@@ -55,7 +54,8 @@ def _torchrl(actor, runs: int, obs_dim: int, act_dim: int, hidden: int, depth: i
 
 
 #: ``sac.loss`` name -> builder ``(actor, runs, obs_dim, act_dim, hidden, depth, alpha, gamma, tau, generator,
-#: in_box=None)``; ``in_box``: the critics' input normalisation (``networks.input_boxes``, ``sac.normalise``)
+#: in_box=None)``; ``in_box``: the critics' input map ``(centre, scale[, freq])`` (``networks.input_boxes``,
+#: ``sac.normalise``, ``sac.fourier``)
 SAC_LOSSES: dict[str, Callable[..., SACLossParts]] = {"ensemble": _ensemble, "torchrl": _torchrl}
 
 

@@ -208,6 +208,9 @@ class SAC:
                          "torchrl (TorchRL's SACLoss, the reference; slower)")
     normalise: bool = _bool(True, doc="map the networks' inputs (position, heading, action) to [-1, 1] by the room's "
                                       "and the action box's bounds")
+    fourier: float = _num(0.0, ge=0, doc="a Fourier basis of the mapped position for both networks: axis "
+                                         "frequencies up to fourier x the grid's Nyquist (1: a period of two "
+                                         "cells); 0: off. Needs normalise")
     hidden: int = _num(128, ge=1, integer=True)
     depth: int = _num(2, ge=1, integer=True)
     lr_actor: float = _num(3e-4, gt=0)
