@@ -298,3 +298,32 @@ def test_pid_reward_step_answers_the_error_at_once_and_resumes():
     for s, ww in ((step, w), (again, w2)):
         s(ww, torch.tensor([[0.5, 0.5]]), torch.tensor([[0.6, 0.4]]))
     torch.testing.assert_close(w, w2)
+
+
+@pytest.mark.parametrize("kind", ["projected_gradient", "pid"])
+def test_constraint_step_start_holds_xi_then_ascends_and_resumes(kind):
+    """``dual.constraint_kwargs.start``: xi stays put for the first ``start`` steps, then takes the plain step;
+    the count travels in the step's state, so a resumed run holds for the rest of the steps only."""
+    from cirl_rl.core.dual import DUAL_CONSTRAINT_STEPS
+
+    cls = DUAL_CONSTRAINT_STEPS[kind]
+    budget, c = torch.tensor([0.1]), torch.tensor([[0.3]])
+    held, ref = torch.zeros(1, 1), torch.zeros(1, 1)
+    s_held, s_ref = cls(0.5, start=3), cls(0.5)
+    for _ in range(3):
+        out = s_held(held, c, budget)
+        torch.testing.assert_close(out["constraint_slack"], budget - c)
+    assert held.item() == 0.0
+    resumed = cls(0.5, start=3)
+    resumed.load_state_dict(s_held.state_dict())
+    again = held.clone()
+    for s, x in ((s_held, held), (s_ref, ref), (resumed, again)):
+        s(x, c, budget)
+    assert held.item() == pytest.approx(0.5 * 0.2) and held.item() == ref.item() == again.item()
+    fresh = cls(0.5, start=3)
+    fresh.load_state_dict({})                                  # a checkpoint before the count: no hold left
+    x = torch.zeros(1, 1)
+    fresh(x, c, budget)
+    assert x.item() == pytest.approx(0.1)
+    with pytest.raises(ValueError, match="start"):
+        cls(0.5, start=-1)

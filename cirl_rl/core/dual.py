@@ -144,6 +144,10 @@ class ConstraintDualStep:
     so ``xi`` grows while a constraint is violated (``c_pi > budget``), with ``c_pi = Psi^T mu_pi``
     in the tabular case (the guide's units: ``Psi^T mu <= (1 - gamma) b``).
 
+    ``start`` (``dual.constraint_kwargs.start``, default 0) holds ``xi`` for the first ``start`` steps (one a
+    training iteration): the multiplier starts once the policy has something to constrain, so it does not wind up
+    on the cost of a policy that has not yet found the exits (issue #22). The count is part of the checkpoint.
+
     Examples:
         >>> import torch
         >>> xi = torch.zeros(1, 1)
@@ -152,14 +156,33 @@ class ConstraintDualStep:
         tensor([[0.4000]])
     """
 
-    def __init__(self, eta):
+    def __init__(self, eta, start: int = 0):
         self.eta = eta
+        if isinstance(start, bool) or not isinstance(start, int) or start < 0:
+            raise ValueError(f"dual.constraint_kwargs.start must be a whole number of steps >= 0, got {start!r}")
+        self.start, self.calls = int(start), 0
 
     def set_eta(self, eta) -> None:
         self.eta = eta
 
+    def state_dict(self) -> dict[str, Any]:
+        return {"calls": self.calls}
+
+    def load_state_dict(self, st: dict[str, Any]) -> None:
+        self.calls = int(st.get("calls", self.start))   # checkpoints before the count: past any hold
+
+    def _held(self) -> bool:
+        """Count this step; True while ``xi`` is held (the first ``start`` steps)."""
+        self.calls += 1
+        return self.calls <= self.start
+
     def __call__(self, xi: torch.Tensor, c_pi: torch.Tensor, budget: torch.Tensor) -> dict[str, Any]:
         """Update ``xi[R, K]`` in place; returns ``{"constraint_slack": budget - c_pi}``."""
+        if self._held():
+            return {"constraint_slack": budget - c_pi}
+        return self._ascend(xi, c_pi, budget)
+
+    def _ascend(self, xi: torch.Tensor, c_pi: torch.Tensor, budget: torch.Tensor) -> dict[str, Any]:
         if _fast(xi, c_pi, budget):
             x = xi.detach().numpy()
             slack = budget.numpy() - c_pi.numpy()
@@ -196,10 +219,15 @@ class _PIDState:
     prev: torch.Tensor | None = None
 
     def state_dict(self) -> dict[str, Any]:
-        return {k: None if v is None else v.clone() for k, v in (("integral", self.integral), ("prev", self.prev))}
+        st = {k: None if v is None else v.clone() for k, v in (("integral", self.integral), ("prev", self.prev))}
+        if hasattr(self, "calls"):                     # a constraint step's count of held steps
+            st["calls"] = self.calls
+        return st
 
     def load_state_dict(self, st: dict[str, Any]) -> None:
         self.integral, self.prev = (None if st.get(k) is None else st[k].clone() for k in ("integral", "prev"))
+        if hasattr(self, "calls"):
+            self.calls = int(st.get("calls", self.start))
 
 
 class PIDRewardStep(_PIDState, RewardDualStep):
@@ -257,11 +285,12 @@ class PIDConstraintStep(_PIDState, ConstraintDualStep):
     violation at once and drops as soon as the cost falls, so ``xi`` does not wind up while the policy is still
     finding its way (the integral alone keeps growing for as long as the cost is over the budget). The
     derivative term reacts only to rising cost. ``k_p = k_d = 0`` is :class:`ConstraintDualStep` exactly.
-    An upper bound ``xi_max`` (``dual.constraint_kwargs.xi_max``, default none) caps both ``I`` and ``xi``.
+    An upper bound ``xi_max`` (``dual.constraint_kwargs.xi_max``, default none) caps both ``I`` and ``xi``;
+    ``start`` holds all three terms for the first steps, as :class:`ConstraintDualStep`'s.
     """
 
-    def __init__(self, eta, kp: float = 0.0, kd: float = 0.0, xi_max: float | None = None):
-        super().__init__(eta)
+    def __init__(self, eta, kp: float = 0.0, kd: float = 0.0, xi_max: float | None = None, start: int = 0):
+        super().__init__(eta, start)
         self.kp, self.kd = _gain(kp, "dual.constraint_kwargs.kp"), _gain(kd, "dual.constraint_kwargs.kd")
         if xi_max is not None and not (isinstance(xi_max, (int, float)) and float(xi_max) > 0):
             raise ValueError(f"dual.constraint_kwargs.xi_max must be > 0 (or null), got {xi_max}")
@@ -270,11 +299,13 @@ class PIDConstraintStep(_PIDState, ConstraintDualStep):
         self.prev: torch.Tensor | None = None
 
     def __call__(self, xi: torch.Tensor, c_pi: torch.Tensor, budget: torch.Tensor) -> dict[str, Any]:
+        if self._held():
+            return {"constraint_slack": budget - c_pi}
         if self.integral is None:
             self.integral = xi.detach().clone()
         c = c_pi.to(xi.dtype)
         rise = (c - self.prev).clamp_min(0) if self.prev is not None else torch.zeros_like(c)
-        out = super().__call__(self.integral, c_pi, budget)               # I <- max(0, I + eta (c - b))
+        out = self._ascend(self.integral, c_pi, budget)                  # I <- max(0, I + eta (c - b))
         with torch.no_grad():
             if self.xi_max is not None:
                 self.integral.clamp_(max=self.xi_max)
