@@ -192,6 +192,43 @@ def test_fourier_basis_is_appended_to_the_mapped_input():
         EnsembleMLP(R, 6, 1, H, 2, None, in_box[0], in_box[1], freq[:4])
 
 
+def test_cell_embedding_adds_one_learned_row_per_grid_cell():
+    """``sac.cell_embedding``: zero at the start (the plain MLP), the env's cell of the raw position picks the row,
+    and a minibatch's gradient reaches the rows of its cells alone."""
+    import json
+
+    from learning_checks import TINY_ROOM
+
+    from cirl_rl.continuous.build import network_inputs
+    from cirl_rl.continuous.unicycle import UnicycleEnv, UnicycleParams
+    from cirl_rl.model.world import world_from_dict
+
+    env = UnicycleEnv(world_from_dict(json.loads(json.dumps(TINY_ROOM)), source="tiny"), UnicycleParams(), (1, 1))
+    g = env.geometry
+    obs_map, in_map = network_inputs(g, LOW, HIGH, True, 0.0, True)
+    assert "cells" in obs_map and "cells" in in_map
+    gen = torch.Generator().manual_seed(0)
+    emb = EnsembleMLP(R, 6, 1, H, 2, gen, **in_map)
+    plain = EnsembleMLP(R, 6, 1, H, 2, None, in_map["in_centre"], in_map["in_scale"])
+    plain.load_state_dict({k: v for k, v in emb.state_dict().items() if not k.startswith("cell_")})
+    S = int(g.shape[0] * g.shape[1])
+    assert emb.cell_embed.shape == (R, S, H) and not emb.cell_embed.any()
+    lo, hi = g.lo.to(torch.float32), g.hi.to(torch.float32)
+    xy = lo + (hi - lo) * torch.rand(R, 7, 2, generator=gen)
+    x = torch.cat([xy, torch.randn(R, 7, 4, generator=gen)], -1)
+    torch.testing.assert_close(emb(x), plain(x))
+    cells = emb.cell_of(xy)
+    assert torch.equal(cells, g.cell_index(xy))
+    emb(x).sum().backward()
+    touched = emb.cell_embed.grad.abs().sum(-1) > 0                      # [R, S]
+    for r in range(R):
+        assert set(touched[r].nonzero().flatten().tolist()) == set(cells[r].tolist())
+    with torch.no_grad():
+        emb.cell_embed[:, int(cells[0, 0])] += 1.0
+    moved = (emb(x) - plain(x)).abs().squeeze(-1) > 0
+    assert torch.equal(moved, cells == cells[0, 0])
+
+
 def test_fourier_without_the_box_is_a_config_error():
     from cirl_rl.app.registry import check_config
     from cirl_rl.core.config import ConfigError, load_config
@@ -214,14 +251,17 @@ def test_checkpoints_with_and_without_the_input_box_drive_as_trained(tmp_path):
     world = tmp_path / "tiny.json"
     world.write_text(json.dumps(TINY_ROOM))
     poses = torch.tensor([[0.1, 0.05, 0.3], [0.4, 0.2, -2.0]])
-    for flag, fourier in (("true", 0), ("false", 0), ("true", 1)):
-        out = tmp_path / f"out_{flag}_{fourier}"
-        tr, _ = sac_trainer(world, out, f"sac.normalise={flag}", f"sac.fourier={fourier}", "max_iter=30", "sac.init_random_frames=16",
+    for flag, fourier, emb in (("true", 0, "false"), ("false", 0, "false"), ("true", 1, "true"), ("false", 0, "true")):
+        out = tmp_path / f"out_{flag}_{fourier}_{emb}"
+        tr, _ = sac_trainer(world, out, f"sac.normalise={flag}", f"sac.fourier={fourier}",
+                            f"sac.cell_embedding={emb}", "max_iter=30", "sac.init_random_frames=16",
                             "sac.batch_size=16", "hooks.eval_every=1000", "hooks.checkpoint_every=0",
                             "output.figures=false", "env.final_eval_episodes=2")
         tr.run()
         net = tr.policy.module[0].module[0]
-        assert net.normalised == (flag == "true") and net.fourier == (fourier > 0)
+        assert net.normalised == (flag == "true") and net.fourier == (fourier > 0) and net.embedded == (emb == "true")
+        if net.embedded:
+            assert net.cell_embed.abs().sum() > 0                        # it trained
         pol = load_continuous_policy(out / "checkpoint.pt", run=1)
         obs = observation_from_pose(poses).expand(tr.R, 2, 4).contiguous()
         with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):

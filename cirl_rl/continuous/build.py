@@ -38,7 +38,7 @@ from .estimator import EpisodeExpectations, NoExpectations
 from .evaluation import ContinuousEvaluationHook
 from .expert import discounted_feature_expectation
 from .features import CONTINUOUS_FEATURES, ContinuousReward, PositionFeatures
-from .networks import ModeEnvsActor, input_boxes, make_actor
+from .networks import ModeEnvsActor, input_boxes, input_map, make_actor
 from .sac import ExpertTransitions, LagrangianRelabel, SACActorStep, SACCritic, TrueRewardRelabel
 from .sac_losses import SAC_LOSSES, build_sac_loss
 from .unicycle import UnicycleEnv, UnicycleParams
@@ -70,6 +70,18 @@ def env_params(cfg: Config) -> UnicycleParams:
         return UnicycleParams(**kw)
     except ValueError as err:
         raise ConfigError(f"config section 'env': {err}") from None
+
+
+def network_inputs(geometry, low: torch.Tensor, high: torch.Tensor, normalise: bool, fourier: float,
+                   cell_embedding: bool) -> tuple[dict, dict]:
+    """The actor's and the critics' input options (:func:`~.networks.input_map`): the box to ``[-1, 1]``
+    (``sac.normalise``) with its Fourier basis (``sac.fourier``), and the grid of ``sac.cell_embedding``."""
+    obs, both = ({}, {}) if not normalise else tuple(
+        input_map(b) for b in input_boxes(geometry.lo, geometry.hi, low, high, tuple(geometry.shape), fourier))
+    if cell_embedding:
+        cells = (geometry.origin, float(geometry.gridsize), tuple(int(n) for n in geometry.shape))
+        obs, both = {**obs, "cells": cells}, {**both, "cells": cells}
+    return obs, both
 
 
 def check_sac_config(cfg: Config) -> None:
@@ -162,8 +174,8 @@ def build_sac(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
     gen = torch.Generator().manual_seed(int(cfg.seed) + 1)
     low, high = env.action_spec.space.low[0, 0].clone(), env.action_spec.space.high[0, 0].clone()
     obs_dim = int(env.observation_spec["observation"].shape[-1])
-    obs_box, in_box = input_boxes(env.geometry.lo, env.geometry.hi, low, high, tuple(env.geometry.shape),
-                                  float(s.get("fourier", 0.0))) if s.normalise else (None, None)
+    obs_box, in_box = network_inputs(env.geometry, low, high, bool(s.normalise), float(s.get("fourier", 0.0)),
+                                     bool(s.get("cell_embedding", False)))
     actor = make_actor(R, obs_dim, low, high, int(s.hidden), int(s.depth), gen, obs_box)
     alpha = float(s.alpha) if s.alpha is not None else float(cfg.beta)
     sac_loss = build_sac_loss(str(s.loss), actor, R, obs_dim, int(low.numel()), int(s.hidden), int(s.depth), alpha,

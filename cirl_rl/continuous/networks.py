@@ -19,8 +19,8 @@ import torch
 from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictModuleBase
 from torch import nn
 
-__all__ = ["EnsembleLinear", "EnsembleMLP", "ModeEnvsActor", "fourier_frequencies", "input_boxes", "make_actor",
-           "make_qvalue", "select_run"]
+__all__ = ["EnsembleLinear", "EnsembleMLP", "ModeEnvsActor", "fourier_frequencies", "input_boxes", "input_map",
+           "make_actor", "make_qvalue", "select_run"]
 
 
 class EnsembleLinear(nn.Module):
@@ -64,11 +64,18 @@ class EnsembleMLP(nn.Module):
     2020 on an MLP's spectral bias). :func:`input_boxes` puts axis frequencies ``pi k`` on the position up to the
     grid's cell size, so the networks can draw a 0.2 m exit cell that the raw ``(x, y)`` barely moves. A buffer
     ``[R, in, F]``, saved with the weights.
+
+    ``cells = (origin, gridsize, (nx, ny))`` (optional; ``sac.cell_embedding``) adds a learned vector per grid cell
+    to the first layer's pre-activation, ``E[r, cell(x, y)]`` with the cell of the input's (raw) position as the
+    env computes it: one tiling aligned with the grid (tile coding, Sutton and Barto 2018, section 9.5.4), so a
+    cost or reward that is constant on each cell is one row away. ``E`` starts at zero (the plain MLP); the grid
+    is kept in buffers.
     """
 
     def __init__(self, runs: int, in_features: int, out_features: int, hidden: int = 128, depth: int = 2,
                  generator: torch.Generator | None = None, in_centre: torch.Tensor | None = None,
-                 in_scale: torch.Tensor | None = None, in_freq: torch.Tensor | None = None):
+                 in_scale: torch.Tensor | None = None, in_freq: torch.Tensor | None = None,
+                 cells: tuple | None = None):
         super().__init__()
         if in_freq is not None and in_centre is None:
             raise ValueError("EnsembleMLP: in_freq (a Fourier basis of the mapped input) needs the input box "
@@ -83,6 +90,13 @@ class EnsembleMLP(nn.Module):
             if freq.shape != (in_features, n_freq):
                 raise ValueError(f"EnsembleMLP: in_freq must be [{in_features}, F], got {tuple(freq.shape)}")
             self.register_buffer("in_freq", freq.expand(runs, in_features, n_freq).clone())
+        self.embedded = cells is not None
+        if self.embedded:
+            origin, gridsize, (nx, ny) = cells
+            grid = torch.tensor([*torch.as_tensor(origin, dtype=torch.float64).reshape(2).tolist(), float(gridsize),
+                                 float(nx), float(ny)], dtype=torch.float64)
+            self.register_buffer("cell_grid", grid.expand(runs, 5).clone())        # origin x, y, size, nx, ny
+            self.cell_embed = nn.Parameter(torch.zeros(runs, int(nx) * int(ny), sizes[1]))
         if self.normalised:
             scale = torch.ones(in_features) if in_scale is None else torch.as_tensor(in_scale, dtype=torch.float32)
             if scale.shape != (in_features,) or not bool((scale > 0).all()):
@@ -99,8 +113,23 @@ class EnsembleMLP(nn.Module):
         actor term through the critics)."""
         return self._run(xs, True)
 
+    def cell_of(self, xy: torch.Tensor) -> torch.Tensor:
+        """``[R, *, 2]`` metres -> ``[R, *]`` cell index, as :meth:`UnicycleGeometry.cell_index` (float64, clamped)."""
+        g = self.cell_grid[0]
+        ij = torch.floor((xy.to(torch.float64) - g[:2]) / g[2] + 0.5).long()
+        i = ij[..., 0].clamp(0, int(g[3]) - 1)
+        j = ij[..., 1].clamp(0, int(g[4]) - 1)
+        return i * int(g[4]) + j
+
     def _run(self, xs, detach: bool) -> torch.Tensor:
         x = torch.cat(xs, -1) if len(xs) > 1 else xs[0]
+        emb = None
+        if self.embedded:
+            lead = x.shape
+            cell = self.cell_of(x[..., :2]).reshape(lead[0], -1)                        # [R, n]
+            table = self.cell_embed.detach() if detach else self.cell_embed
+            emb = torch.gather(table, 1, cell.unsqueeze(-1).expand(-1, -1, table.shape[-1]))
+            emb = emb.reshape(*lead[:-1], table.shape[-1])
         if self.normalised:
             lead = x.shape
             z = (x.reshape(lead[0], -1, lead[-1]) - self.in_centre) / self.in_scale
@@ -111,6 +140,8 @@ class EnsembleMLP(nn.Module):
         last = len(self.layers) - 1
         for i, layer in enumerate(self.layers):
             x = layer(x, detach)
+            if i == 0 and emb is not None:
+                x = x + emb
             if i < last:
                 x = torch.relu(x)
         return x
@@ -122,13 +153,13 @@ def make_actor(runs: int, obs_dim: int, action_low: torch.Tensor, action_high: t
 
     Returns a ``ProbabilisticActor`` reading ``"observation"`` ``[R, *, obs_dim]`` and writing ``"action"``
     (and ``"action_log_prob"``); its mode (``ExplorationType.DETERMINISTIC``) is the deterministic policy.
-    ``obs_box = (centre, scale)`` or ``(centre, scale, freq)`` normalises the observation first (:class:`EnsembleMLP`).
+    ``obs_box = (centre, scale)`` or ``(centre, scale, freq)`` normalises the observation first (:class:`EnsembleMLP`;
+    or a dict of its input options, :func:`input_map`).
     """
     from torchrl.modules import ProbabilisticActor, TanhNormal
 
     act_dim = int(action_low.numel())
-    box = tuple(obs_box) if obs_box is not None else ()
-    net = nn.Sequential(EnsembleMLP(runs, obs_dim, 2 * act_dim, hidden, depth, generator, *box),
+    net = nn.Sequential(EnsembleMLP(runs, obs_dim, 2 * act_dim, hidden, depth, generator, **input_map(obs_box)),
                         NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=1e-3))
     module = TensorDictModule(net, in_keys=["observation"], out_keys=["loc", "scale"])
     return ProbabilisticActor(module, in_keys=["loc", "scale"], out_keys=["action"], distribution_class=TanhNormal,
@@ -164,12 +195,22 @@ class ModeEnvsActor(TensorDictModuleBase):
 def make_qvalue(runs: int, obs_dim: int, act_dim: int, hidden: int = 128, depth: int = 2,
                 generator: torch.Generator | None = None, in_box: tuple | None = None):
     """``Q(s, a)`` as a ``ValueOperator`` reading ``("observation", "action")``, writing ``"state_action_value"``;
-    ``in_box = (centre, scale[, freq])`` of the ``obs_dim + act_dim`` inputs normalises them first."""
+    ``in_box = (centre, scale[, freq])`` of the ``obs_dim + act_dim`` inputs normalises them first (or a dict,
+    :func:`input_map`)."""
     from torchrl.modules import ValueOperator
 
-    box = tuple(in_box) if in_box is not None else ()
-    return ValueOperator(EnsembleMLP(runs, obs_dim + act_dim, 1, hidden, depth, generator, *box),
+    return ValueOperator(EnsembleMLP(runs, obs_dim + act_dim, 1, hidden, depth, generator, **input_map(in_box)),
                          in_keys=["observation", "action"])
+
+
+def input_map(box) -> dict:
+    """:class:`EnsembleMLP`'s input options from ``box``: None (raw inputs), a tuple ``(centre, scale[, freq])``
+    (:func:`input_boxes`), or a dict of ``in_centre``, ``in_scale``, ``in_freq``, ``cells`` as they are."""
+    if box is None:
+        return {}
+    if isinstance(box, dict):
+        return dict(box)
+    return dict(zip(("in_centre", "in_scale", "in_freq"), box))
 
 
 def fourier_frequencies(cells: tuple[int, int], fourier: float) -> torch.Tensor:

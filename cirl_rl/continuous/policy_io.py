@@ -100,10 +100,16 @@ def load_continuous_policy(path: str | Path, world: World | None = None, run: in
     sac = cfg["sac"]
     low = torch.tensor([-params.v_max, -params.omega_max], dtype=torch.float32)
     # a normalised actor's input box travels with its weights (absent from checkpoints before sac.normalise)
-    box = (torch.zeros(4), torch.ones(4)) if any(k.endswith("in_centre") for k in st) else None
+    box: dict = {}
+    if any(k.endswith("in_centre") for k in st):
+        box = {"in_centre": torch.zeros(4), "in_scale": torch.ones(4)}
     freq = [v for k, v in st.items() if k.endswith("in_freq")]       # and its Fourier basis (sac.fourier)
-    if box is not None and freq:
-        box = (*box, torch.zeros(4, int(freq[0].shape[-1])))
+    if box and freq:
+        box["in_freq"] = torch.zeros(4, int(freq[0].shape[-1]))
+    grid = [v for k, v in st.items() if k.endswith("cell_grid")]     # the grid of sac.cell_embedding
+    if grid:
+        g = grid[0][0].tolist()
+        box["cells"] = (g[:2], g[2], (int(g[3]), int(g[4])))
     actor = make_actor(1, 4, low, -low, int(sac["hidden"]), int(sac["depth"]), obs_box=box)
     actor.load_state_dict(select_run(st, int(run)))
     actor.eval()

@@ -16,7 +16,7 @@ from typing import Any, Callable
 import torch
 
 from .ensemble_loss import EnsembleSACLoss, EnsembleSoftUpdate
-from .networks import EnsembleMLP, make_qvalue
+from .networks import EnsembleMLP, input_map, make_qvalue
 
 __all__ = ["SAC_LOSSES", "SACLossParts", "build_sac_loss"]
 
@@ -33,7 +33,7 @@ class SACLossParts:
 
 def _ensemble(actor, runs: int, obs_dim: int, act_dim: int, hidden: int, depth: int, alpha: float, gamma: float,
               tau: float, generator: torch.Generator, in_box: tuple | None = None) -> SACLossParts:
-    q = EnsembleMLP(2 * runs, obs_dim + act_dim, 1, hidden, depth, generator, *(in_box or ()))
+    q = EnsembleMLP(2 * runs, obs_dim + act_dim, 1, hidden, depth, generator, **input_map(in_box))
     loss = EnsembleSACLoss(actor, q, alpha, gamma)
     return SACLossParts(loss, EnsembleSoftUpdate(loss, tau), list(q.parameters()), list(loss.policy_net.parameters()))
 
@@ -54,8 +54,8 @@ def _torchrl(actor, runs: int, obs_dim: int, act_dim: int, hidden: int, depth: i
 
 
 #: ``sac.loss`` name -> builder ``(actor, runs, obs_dim, act_dim, hidden, depth, alpha, gamma, tau, generator,
-#: in_box=None)``; ``in_box``: the critics' input map ``(centre, scale[, freq])`` (``networks.input_boxes``,
-#: ``sac.normalise``, ``sac.fourier``)
+#: in_box=None)``; ``in_box``: the critics' input options (``networks.input_map``: ``sac.normalise``,
+#: ``sac.fourier``, ``sac.cell_embedding``)
 SAC_LOSSES: dict[str, Callable[..., SACLossParts]] = {"ensemble": _ensemble, "torchrl": _torchrl}
 
 

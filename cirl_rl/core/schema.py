@@ -211,6 +211,8 @@ class SAC:
     fourier: float = _num(0.0, ge=0, doc="a Fourier basis of the mapped position for both networks: axis "
                                          "frequencies up to fourier x the grid's Nyquist (1: a period of two "
                                          "cells); 0: off. Needs normalise")
+    cell_embedding: bool = _bool(False, doc="a learned vector per grid cell added to both networks' first layer "
+                                            "(one tiling aligned with the grid), zero at the start")
     hidden: int = _num(128, ge=1, integer=True)
     depth: int = _num(2, ge=1, integer=True)
     lr_actor: float = _num(3e-4, gt=0)
