@@ -109,7 +109,9 @@ def main(argv=None) -> int:
               f"{len(starts) - count['exit'] - count['stop:off_map'] - count['stop:constrained_cell']}, "
               f"entered a constrained cell {count['entered_constrained']}", flush=True)
     exits = [c["exit"] for _, c in table]
-    print(f"reached an exit: per run {exits} of {len(starts)}; worst run {min(exits)}")
+    worst = min(range(len(exits)), key=exits.__getitem__)
+    print(f"reached an exit: per run {exits} of {len(starts)}; the worst run reached {exits[worst]} "
+          f"(run {table[worst][0]})")
     if a.out is not None:
         a.out.mkdir(parents=True, exist_ok=True)
         (a.out / "summary.json").write_text(json.dumps({"checkpoint": str(a.checkpoint), "starts": starts,

@@ -326,7 +326,7 @@ def test_jetbot_bench_spreads_the_starts_and_drives_every_run(trained, tmp_path,
     _, _, out = trained
     bench.main([str(out / "checkpoint.pt"), "--cells", "2", "--max-steps", "40", "--out", str(tmp_path)])
     text = capsys.readouterr().out
-    assert "run 0: exit" in text and "run 1: exit" in text and "worst run" in text
+    assert "run 0: exit" in text and "run 1: exit" in text and "the worst run reached" in text
     got = json.loads((tmp_path / "summary.json").read_text())
     assert len(got["rollouts"]) == 4 and len(got["exits_per_run"]) == 2
     assert all(r["outcome"] for r in got["rollouts"])
