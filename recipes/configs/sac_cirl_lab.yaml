@@ -17,7 +17,5 @@ dual:
   constraint_kwargs:
     start: 15000             # xi held at 0 until the policy reaches exits (0.53 at 15 000 with xi = 0): from the
                              # start, xi wound up past 20 on a policy that had found no exit, and success fell to 0.05
-optim:
-  schedule_t0: 60000         # eta_w, eta_xi halve over the run (10 000, the 6x6 value, stalled w at 1/6 of eta_w)
 projection:
   radius: 5.0                # ||r_E||_1 of the lab maze (five exits of reward 1)
