@@ -2,6 +2,11 @@
 
     python bench/bench_sac_loss.py                       # 6x6 world, the recipe's sizes, 7 alternating blocks
     python bench/bench_sac_loss.py --blocks 9 --iters 300 --threads 2
+    python bench/bench_sac_loss.py --config sac_cirl_lab --variant "plain=sac.fourier=0 sac.cell_embedding=false" \
+        --variant "fourier=sac.fourier=1 sac.cell_embedding=false" --variant "lab=sac.fourier=1"   # the input maps
+
+``--variant NAME=OVERRIDES`` (repeatable) times any config variants the same way instead of the two losses; the
+ratios are against the first.
 
 Two trainers of ``recipes/sac_cirl.py``'s config (5 runs x 4 envs, two layers of 64, minibatch 256), one with
 ``sac.loss=ensemble`` (the default, :mod:`cirl_rl.continuous.ensemble_loss`), one with ``sac.loss=torchrl`` (TorchRL's
@@ -29,15 +34,16 @@ PARTS = (("collector", lambda tr: tr.collector, "next"), ("critic", lambda tr: t
          ("actor", lambda tr: tr.parts, "policy_update"))
 
 
-def _trainer(a, loss: str):
+def _trainer(a, overrides: list[str]):
     from cirl_rl.app.continuous_experiment import prepare_continuous
     from cirl_rl.app.registry import make_trainer
     from cirl_rl.core.config import load_config
 
-    cfg = load_config("sac_cirl", [f"world={a.world}", f"runs={a.runs}", f"sac.loss={loss}",
-                                   f"sac.init_random_frames={a.warmup}", f"sac.batch_size={a.batch}",
-                                   f"expert.n_trajectories={a.demos}", "hooks.tensorboard=false",
-                                   "hooks.progress=false", "hooks.checkpoint_every=0", "output.figures=false"])
+    world = [f"world={a.world}"] if a.world else []
+    cfg = load_config(a.config, world + [f"runs={a.runs}", f"sac.init_random_frames={a.warmup}",
+                                         f"sac.batch_size={a.batch}", f"expert.n_trajectories={a.demos}",
+                                         "hooks.tensorboard=false", "hooks.progress=false", "hooks.checkpoint_every=0",
+                                         "output.figures=false"] + overrides)
     cmdp, expert, demos, _ = prepare_continuous(cfg)
     return make_trainer(cfg, cmdp, expert, demos, "/tmp/bench_sac_loss")
 
@@ -58,7 +64,8 @@ def _timed(tr, clock: dict[str, float]) -> None:
 
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--world", default=str(ROOT / "envs" / "gridworld_6x6.json"))
+    p.add_argument("--config", default="sac_cirl", help="the config the variants start from")
+    p.add_argument("--world", default=None, help="default: the config's world")
     p.add_argument("--runs", type=int, default=5)
     p.add_argument("--warmup", type=int, default=400, help="random steps per run before learning")
     p.add_argument("--iters", type=int, default=200, help="iterations per timed block")
@@ -66,12 +73,23 @@ def main(argv=None) -> dict:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--batch", type=int, default=256, help="minibatch per run (sac.batch_size)")
     p.add_argument("--demos", type=int, default=200, help="tracking-expert episodes (expert.n_trajectories)")
+    p.add_argument("--variant", action="append", default=None, metavar="NAME=OVERRIDES",
+                   help="a named set of config overrides, space-separated (repeatable; default: the two sac.loss)")
     a = p.parse_args(argv)
     torch.set_num_threads(a.threads)
-    losses = ("ensemble", "torchrl")
+    specs = a.variant or ["ensemble=sac.loss=ensemble", "torchrl=sac.loss=torchrl"]
+    variants: dict[str, list[str]] = {}
+    for spec in specs:
+        name, sep, over = spec.partition("=")
+        if not sep or not name or name in variants:
+            p.error(f"--variant {spec!r}: give NAME=OVERRIDES with a new NAME, e.g. \"fourier=sac.fourier=1\"")
+        variants[name] = over.split()
+    losses = tuple(variants)
+    if len(losses) < 2:
+        p.error("give at least two --variant to compare")
     trainers, clocks = {}, {}
     for name in losses:
-        trainers[name] = _trainer(a, name)
+        trainers[name] = _trainer(a, variants[name])
         clocks[name] = defaultdict(float)
         _timed(trainers[name], clocks[name])
         for _ in range(a.warmup // 4 + 50):                            # past the random frames, into learning
@@ -91,14 +109,20 @@ def main(argv=None) -> dict:
     print(f"{a.runs} runs, {a.blocks} blocks x {a.iters} iterations each, alternating; {a.threads} thread(s); "
           "ms per iteration, medians over blocks")
     cols = ("total", "collector", "critic", "actor", "rest")
-    print(f"{'sac.loss':10s}" + "".join(f"{c:>11s}" for c in cols))
+    width = max(10, *(len(k) + 1 for k in losses))
+    print(f"{'variant' if a.variant else 'sac.loss':{width}s}" + "".join(f"{c:>11s}" for c in cols))
     med = {k: {c: 1e3 * statistics.median(rows[k][c]) for c in cols} for k in losses}
     for k in losses:
-        print(f"{k:10s}" + "".join(f"{med[k][c]:11.2f}" for c in cols))
-    ratio = med["torchrl"]["total"] / med["ensemble"]["total"]
-    upd = (med["torchrl"]["critic"] + med["torchrl"]["actor"]) / (med["ensemble"]["critic"] + med["ensemble"]["actor"])
-    print(f"torchrl / ensemble: {ratio:.2f}x an iteration, {upd:.2f}x the critic and actor steps")
-    return {"ms_per_iteration": {k: med[k]["total"] for k in losses}, "ratio": ratio, "update_ratio": upd}
+        print(f"{k:{width}s}" + "".join(f"{med[k][c]:11.2f}" for c in cols))
+    first = losses[0]
+    ratios, updates = {}, {}
+    for k in losses[1:]:
+        ratios[k] = med[k]["total"] / med[first]["total"]
+        updates[k] = (med[k]["critic"] + med[k]["actor"]) / (med[first]["critic"] + med[first]["actor"])
+        print(f"{k} / {first}: {ratios[k]:.2f}x an iteration, {updates[k]:.2f}x the critic and actor steps")
+    second = losses[1]
+    return {"ms_per_iteration": {k: med[k]["total"] for k in losses}, "ratio": ratios[second],
+            "update_ratio": updates[second], "ratios": ratios}
 
 
 if __name__ == "__main__":

@@ -5,6 +5,8 @@ import importlib.util
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -107,3 +109,13 @@ def test_bench_qcirl_identification_names_the_selection_that_loses_xi(capsys):
     xi_l1, epic_l1 = rows["least L1, uniform (s, a)"]
     assert abs(xi_l1 - 0.9722) < 1e-3 and epic_l1 < 1e-3
     assert "1-dimensional set; 1 of its directions move xi" in out
+
+
+def test_bench_sac_loss_times_named_config_variants(capsys):
+    res = _load("bench_sac_loss").main(["--runs", "1", "--batch", "16", "--warmup", "20", "--demos", "4",
+                                        "--iters", "3", "--blocks", "1", "--variant", "plain=sac.fourier=0",
+                                        "--variant", "cells=sac.fourier=1 sac.cell_embedding=true"])
+    out = capsys.readouterr().out
+    assert "cells / plain" in out and set(res["ms_per_iteration"]) == {"plain", "cells"} and res["ratio"] > 0
+    with pytest.raises(SystemExit):
+        _load("bench_sac_loss").main(["--variant", "only=sac.fourier=1"])

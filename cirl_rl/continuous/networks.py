@@ -96,6 +96,7 @@ class EnsembleMLP(nn.Module):
             grid = torch.tensor([*torch.as_tensor(origin, dtype=torch.float64).reshape(2).tolist(), float(gridsize),
                                  float(nx), float(ny)], dtype=torch.float64)
             self.register_buffer("cell_grid", grid.expand(runs, 5).clone())        # origin x, y, size, nx, ny
+            self._grid_shape = (int(nx), int(ny))                                  # the same, as ints (no sync)
             self.cell_embed = nn.Parameter(torch.zeros(runs, int(nx) * int(ny), sizes[1]))
         if self.normalised:
             scale = torch.ones(in_features) if in_scale is None else torch.as_tensor(in_scale, dtype=torch.float32)
@@ -115,11 +116,9 @@ class EnsembleMLP(nn.Module):
 
     def cell_of(self, xy: torch.Tensor) -> torch.Tensor:
         """``[R, *, 2]`` metres -> ``[R, *]`` cell index, as :meth:`UnicycleGeometry.cell_index` (float64, clamped)."""
-        g = self.cell_grid[0]
+        g, (nx, ny) = self.cell_grid[0], self._grid_shape
         ij = torch.floor((xy.to(torch.float64) - g[:2]) / g[2] + 0.5).long()
-        i = ij[..., 0].clamp(0, int(g[3]) - 1)
-        j = ij[..., 1].clamp(0, int(g[4]) - 1)
-        return i * int(g[4]) + j
+        return ij[..., 0].clamp(0, nx - 1) * ny + ij[..., 1].clamp(0, ny - 1)
 
     def _run(self, xs, detach: bool) -> torch.Tensor:
         x = torch.cat(xs, -1) if len(xs) > 1 else xs[0]
