@@ -203,16 +203,10 @@ class SAC:
     """SAC-CIRL's networks and losses (``algorithm: sac``)."""
 
     reward: str = _str("cirl", choices=("cirl", "env"), doc="cirl: the learned Lagrangian reward; env: plain SAC")
-    loss: str = _str("ensemble",
-                     doc="the SAC loss: ensemble (SAC's terms on the run ensembles, continuous/ensemble_loss.py) | "
-                         "torchrl (TorchRL's SACLoss, the reference; slower)")
-    normalise: bool = _bool(True, doc="map the networks' inputs (position, heading, action) to [-1, 1] by the room's "
-                                      "and the action box's bounds")
-    fourier: float = _num(0.0, ge=0, doc="a Fourier basis of the mapped position for both networks: axis "
-                                         "frequencies up to fourier x the grid's Nyquist (1: a period of two "
-                                         "cells); 0: off. Needs normalise")
-    cell_embedding: bool = _bool(False, doc="a learned vector per grid cell added to both networks' first layer "
-                                            "(one tiling aligned with the grid), zero at the start")
+    loss: str = _str("ensemble", doc="the SAC loss: ensemble (continuous/ensemble_loss.py) | torchrl (SACLoss)")
+    normalise: bool = _bool(True, doc="map the networks' inputs to [-1, 1] by the room's and the action box's bounds")
+    fourier: float = _num(0.0, ge=0, doc="Fourier basis of the position up to fourier x the grid's Nyquist; 0: off")
+    cell_embedding: bool = _bool(False, doc="a learned row per grid cell in both networks' first layer")
     hidden: int = _num(128, ge=1, integer=True)
     depth: int = _num(2, ge=1, integer=True)
     lr_actor: float = _num(3e-4, gt=0)
