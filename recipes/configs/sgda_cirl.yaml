@@ -81,7 +81,8 @@ config_name: sgda_cirl
 #   reward: projected_gradient # projected_gradient (eq. 2.21) | pid | iq_chi2 (IQ-Learn's objective for a reward head) | none
 #   constraint: projected_gradient  # projected_gradient (eq. 2.32) | pid (Stooke et al. 2020: no wind-up) | none
 #   reward_kwargs: {}          # options of the reward step by name (iq_chi2: alpha; pid: kp, kd)
-#   constraint_kwargs: {}      # options of the constraint step by name (pid: kp, kd, xi_max)
+#   constraint_kwargs: {}      # options of the constraint step by name (pid: kp, kd, xi_max; both: start, the
+                             # steps xi is held for)
 
 # hooks:
 #   eval_every: 500            # exact metrics every K iterations (§4.1.4)
@@ -130,6 +131,9 @@ config_name: sgda_cirl
 #   loss: ensemble             # the SAC loss (continuous/sac_losses.py): ensemble (SAC's terms on the run ensembles,
                              # 1.4x faster an iteration) | torchrl (TorchRL's SACLoss, the reference it is tested against)
 #   normalise: true            # map the networks' inputs to [-1, 1]: position by the room's bounds, the action by its box
+#   fourier: 0.0               # a Fourier basis of the mapped position, frequencies up to fourier x the grid's Nyquist
+                             # (1: a period of two cells; needs normalise); 0: off
+#   cell_embedding: false      # a learned row per grid cell added to both networks' first layer, zero at the start
 #   hidden: 128                # units per hidden layer (actor and critics; one network per run)
 #   depth: 2                   # hidden layers
 #   lr_actor: 0.0003
