@@ -219,15 +219,10 @@ class _PIDState:
     prev: torch.Tensor | None = None
 
     def state_dict(self) -> dict[str, Any]:
-        st = {k: None if v is None else v.clone() for k, v in (("integral", self.integral), ("prev", self.prev))}
-        if hasattr(self, "calls"):                     # a constraint step's count of held steps
-            st["calls"] = self.calls
-        return st
+        return {k: None if v is None else v.clone() for k, v in (("integral", self.integral), ("prev", self.prev))}
 
     def load_state_dict(self, st: dict[str, Any]) -> None:
         self.integral, self.prev = (None if st.get(k) is None else st[k].clone() for k in ("integral", "prev"))
-        if hasattr(self, "calls"):
-            self.calls = int(st.get("calls", self.start))
 
 
 class PIDRewardStep(_PIDState, RewardDualStep):
@@ -297,6 +292,14 @@ class PIDConstraintStep(_PIDState, ConstraintDualStep):
         self.xi_max = None if xi_max is None else float(xi_max)
         self.integral: torch.Tensor | None = None
         self.prev: torch.Tensor | None = None
+
+    def state_dict(self) -> dict[str, Any]:
+        """The PID terms' state and the held-step count."""
+        return {**_PIDState.state_dict(self), **ConstraintDualStep.state_dict(self)}
+
+    def load_state_dict(self, st: dict[str, Any]) -> None:
+        _PIDState.load_state_dict(self, st)
+        ConstraintDualStep.load_state_dict(self, st)
 
     def __call__(self, xi: torch.Tensor, c_pi: torch.Tensor, budget: torch.Tensor) -> dict[str, Any]:
         if self._held():
