@@ -11,7 +11,7 @@ env:
   max_steps: 200             # 40 s
 sac:
   fourier: 1.0               # a Fourier basis of the position up to the grid's Nyquist (8 + 16 frequencies): the
-                             # networks can draw a 0.2 m exit cell (plain SAC at 20 000: success 0.16 -> 0.62)
+                             # networks can draw a 0.2 m exit cell (plain SAC at 20 000: success 0.16 -> 0.60)
   cell_embedding: true       # a learned row per cell in the first layer: the walls' cost is constant on each cell
 dual:
   constraint_kwargs:
