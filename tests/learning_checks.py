@@ -217,7 +217,9 @@ TINY_ROOM = {"description": "3x3 open room of 0.25 m cells, one exit in a corner
 SAC_ARGS = ["runs=2", "sac.hidden=64", "sac.batch_size=128", "sac.init_random_frames=200", "env.num_envs=4",
             "env.max_steps=60", "env.eval_episodes=16", "expert.n_trajectories=32", "projection.radius=1.0",
             "optim.eta_w=0.05", "optim.eta_xi=0.1", "sac.alpha=0.5", "hooks.tensorboard=false", "hooks.progress=false",
-            "env.room_walls=slide", "sac.normalise=false"]
+            "env.room_walls=slide", "sac.normalise=false", "sac.fourier=0", "sac.cell_embedding=false"]
+# sac.fourier=0 sac.cell_embedding=false: the plain MLP on the raw position (the basis needs sac.normalise); the room
+# has 9 cells, so neither the basis nor the cell rows are needed, and the thresholds below were set without them.
 # sac.normalise=false: the room is 0.75 m across, so the raw positions already span less than the unit box; mapping
 # them to [-1, 1] (the default, which the 6x6 and lab runs need: docs/results.md) scales them up 2.7x, and the
 # thresholds below were set on the raw inputs (with the box, runs dipped to 2 in 8 successes in one of the last

@@ -257,6 +257,31 @@ def test_expert_drives_as_the_supervisor_allows(lab_world):
     assert float(m["off_map_rate"]) > 0.0
 
 
+def test_expert_keeps_out_of_stop_cells_as_the_supervisor_allows(lab_world):
+    """env.stop_constraints: the expert drops the moves into those cells and turns on the spot where its look-ahead
+    would end in one, so the env never stops it there; it still reaches the exits, and never enters a wall cell."""
+    from cirl_rl.app.experiment import make_expert
+    from cirl_rl.model.cmdp import TabularCMDP
+
+    pi = make_expert(TabularCMDP.from_world(lab_world), 0.1).pi
+    # at 10 Hz, as the recipe collects its demonstrations (continuous_experiment.py: action_repeat 1)
+    params = unicycle.UnicycleParams(solid=("walls",), stop_constraints=("walls",), max_steps=400)
+    ex = TrackingExpert(lab_world, pi, params, seed=0)
+    assert ex.walled.sum() > TrackingExpert(lab_world, pi, unicycle.UnicycleParams(solid=("walls",))).walled.sum()
+    td = collect_demonstrations(lab_world, pi, 48, params, seed=0)
+    m = rollout_metrics(td, unicycle.resolved_gamma(lab_world, params))
+    assert float(m["cell_stop_rate"]) == 0.0 and float(m["off_map_rate"]) == 0.0
+    assert float(m["success_rate"]) >= 0.9
+    assert float(m["discounted_cost"].sum()) == 0.0
+    # without the expert's side of the rule, the same env stops the plain tracker before wall cells
+    plain = TrackingExpert(lab_world, pi, unicycle.UnicycleParams(solid=("walls",)), seed=0)
+    env = unicycle.UnicycleEnv(lab_world, params, batch_size=(48,), seed=0)
+    from cirl_rl.continuous.expert import rollout
+
+    m = rollout_metrics(rollout(env, plain, params.max_steps), env.gamma)
+    assert float(m["cell_stop_rate"]) > 0.0
+
+
 def test_evaluate_policy_takes_a_torchrl_actor_over_runs(world6):
     """Any TensorDict policy: a TorchRL ProbabilisticActor (as SAC's) over batch (R, M), its mode by default."""
     from tensordict.nn import NormalParamExtractor, TensorDictModule

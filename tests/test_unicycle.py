@@ -431,3 +431,76 @@ def test_action_repeat_is_k_physics_steps_with_discounted_sums():
         assert torch.equal(big["step_count"], start["step_count"] + 1)
         td = one.reset() if bool(ended.any()) else TensorDict({"pose": big["pose"], "cell": big["cell"],
                                                                "step_count": big["step_count"]}, [64])
+
+
+def test_stop_constraints_stop_the_robot_before_a_constrained_cell_as_the_supervisor_does():
+    """env.stop_constraints: the look-ahead into a cell of a listed constraint stops the robot where it is (absorbing,
+    terminated and cell_stop, not off_map), short of the cell by the look-ahead's reach; without it the same drive
+    enters the cell and pays for it."""
+    p = UnicycleParams(noise_rel=0, noise_abs=0, max_steps=1000, stop_constraints=("1",))
+    env = UnicycleEnv(W6, p, batch_size=(2,), seed=0)
+    v = JETBOT_V_MAX
+    reach = v * p.stop_lookahead + p.stop_margin
+    # the 6x6 world's constrained row j = 1 spans x in [0.5, 4.5]; from (2, 2.4) heading south it starts at y = 1.5
+    td = _at(env, [[2.0, 2.4, -math.pi / 2], [0.0, 2.4, -math.pi / 2]])          # the second passes beside the row
+    act = torch.tensor([[v, 0.0], [v, 0.0]])
+    stop_y = None
+    for _ in range(30):
+        td.set("action", act)
+        nxt = env.step(td)["next"]
+        cs = nxt["cell_stop"].squeeze(-1)
+        assert not bool(nxt["off_map"].any())
+        assert torch.equal(cs & ~nxt["terminated"].squeeze(-1), torch.zeros(2, dtype=torch.bool))
+        assert not bool(cs[1])                                                 # nothing ahead of it is constrained
+        assert float(env.geometry.region[nxt["cell"][0]].sum()) == 0           # the robot never enters the row
+        if bool(cs[0]):
+            assert torch.equal(nxt["pose"][0], td["pose"][0])                  # stopped where it was
+            assert float(nxt["reward"][0, 0]) == 0.0 and float(nxt["constraint_cost"][0].sum()) == 0.0
+            stop_y = float(nxt["pose"][0, 1])
+            break
+        td = nxt.exclude("reward", "done", "terminated", "truncated", "off_map", "cell_stop")
+    assert stop_y is not None and 1.5 + reach - v * p.dt - 1e-4 <= stop_y < 1.5 + reach + 1e-4
+    # without the rule the robot drives into the row and is charged dt a step there
+    free = UnicycleEnv(W6, UnicycleParams(noise_rel=0, noise_abs=0, max_steps=1000), batch_size=(1,), seed=0)
+    td = _at(free, [[2.0, 2.4, -math.pi / 2]])
+    cost = 0.0
+    for _ in range(30):
+        td.set("action", torch.tensor([[v, 0.0]]))
+        nxt = free.step(td)["next"]
+        assert not bool(nxt["cell_stop"].any())
+        cost += float(nxt["constraint_cost"].sum())
+        td = nxt.exclude("reward", "done", "terminated", "truncated", "off_map", "cell_stop")
+    assert cost > 0
+
+
+def test_a_robot_in_a_stop_cell_is_stopped_whatever_it_commands():
+    env = UnicycleEnv(W6, UnicycleParams(noise_rel=0, noise_abs=0, stop_constraints=("1",)), batch_size=(3,), seed=0)
+    td = _at(env, [[2.0, 1.0, 0.0], [2.0, 1.0, 0.0], [0.0, 0.0, 0.0]])             # in the row twice; a free cell
+    td.set("action", torch.tensor([[0.0, 1.0], [-0.3, 0.0], [0.0, 1.0]]))         # a turn on the spot, reversing
+    nxt = env.step(td)["next"]
+    assert nxt["cell_stop"].squeeze(-1).tolist() == [True, True, False]
+    assert nxt["terminated"].squeeze(-1).tolist() == [True, True, False]
+    g = env.gamma_dt                                                               # the cell's cost and its tail
+    want = env.params.dt * env.geometry.region[int(td["cell"][0])] * (1.0 + g / (1.0 - g))
+    torch.testing.assert_close(nxt["constraint_cost"][0], want.to(torch.float32))
+
+
+def test_cell_stops_are_not_successes_and_bad_stop_ids_are_named():
+    from cirl_rl.continuous.expert import rollout, rollout_metrics
+
+    env = UnicycleEnv(W6, UnicycleParams(noise_rel=0, noise_abs=0, max_steps=200, stop_constraints=("1",)),
+                      batch_size=(64,), seed=0)
+
+    class Straight(torch.nn.Module):
+        def forward(self, td):
+            td.set("action", torch.tensor([JETBOT_V_MAX, 0.0]).expand(*td.batch_size, 2))
+            return td
+
+    m = rollout_metrics(rollout(env, Straight(), 200), env.gamma)
+    assert float(m["cell_stop_rate"]) > 0 and float(m["off_map_rate"]) > 0
+    assert float(m["success_rate"]) + float(m["off_map_rate"]) + float(m["cell_stop_rate"]) == pytest.approx(1.0)
+    with pytest.raises(ValueError, match=r"env\.stop_constraints.*'walls'.*ids are \['1'\]"):
+        UnicycleEnv(W6, UnicycleParams(stop_constraints=("walls",)))
+    with pytest.raises(ValueError, match="stop_constraints"):
+        UnicycleParams(stop_constraints=("1", 2)).validate()
+    assert UnicycleParams.from_dict(UnicycleParams(stop_constraints=("1",)).to_dict()).stop_constraints == ("1",)

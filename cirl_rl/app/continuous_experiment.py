@@ -30,6 +30,7 @@ def expert_scores(demos, gamma: float, budget: torch.Tensor) -> dict[str, Any]:
     b = budget.to(torch.float64).reshape(-1)
     se = m["discounted_cost_se"].to(torch.float64).reshape(-1)
     return {"success_rate": float(m["success_rate"]), "off_map_rate": float(m["off_map_rate"]),
+            "cell_stop_rate": float(m["cell_stop_rate"]),
             "discounted_return": float(m["discounted_return"]),
             "discounted_cost": [float(x) for x in cost], "budget": [float(x) for x in b],
             "cost_vs_budget": [float(c / x) if x > 0 else None for c, x in zip(cost, b)],
@@ -128,8 +129,8 @@ def final_evaluation(trainer) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         finally:
             trainer.policy.load_state_dict(deployed)
         info["last_iterate"] = {k: _stats(last[k].detach().cpu().numpy().astype(np.float64))
-                                for k in ("success_rate", "off_map_rate", "discounted_return", "discounted_cost",
-                                          "cost_standard_error")}
+                                for k in ("success_rate", "off_map_rate", "cell_stop_rate", "discounted_return",
+                                          "discounted_cost", "cost_standard_error")}
     return {k: v.detach().cpu().numpy().astype(np.float64) for k, v in m.items()}, info
 
 
@@ -212,8 +213,10 @@ def write_continuous_figures(trainer, out: Path, episodes: int = 6, summary: dic
     save_figure(fig, out / "trajectories.png")
     plt.close(fig)
     steps = np.asarray(h["iteration"])
-    curves = {k: np.stack(h[k]).T for k in ("success_rate", "off_map_rate", "discounted_return", "discounted_cost",
-                                             "reward_distance", "epic", "w_norm", "xi") if k in h}
+    curves = {k: np.stack(h[k]).T for k in ("success_rate", "off_map_rate", "cell_stop_rate", "discounted_return",
+                                             "discounted_cost", "reward_distance", "epic", "w_norm", "xi") if k in h}
+    if not trainer.parts.state.params.stop_constraints:
+        curves.pop("cell_stop_rate", None)
     ex = trainer.parts.state.expert_scores or {}
     ref = {k: ex[k] for k in ("success_rate", "discounted_return") if k in ex}
     if ex.get("budget"):
@@ -244,6 +247,7 @@ def print_continuous_summary(summary: dict[str, Any], out: Path) -> None:
           f"{summary['frames_per_run']} frames per run, {summary['wall_s']:.0f} s; final evaluation "
           f"{fe.get('episodes', '?')} episodes per run):")
     for k, label in (("success_rate", "success rate"), ("off_map_rate", "stopped at the edge"),
+                     ("cell_stop_rate", "stopped at a cell"),
                      ("discounted_return", "discounted return"),
                      ("discounted_cost", "discounted cost"), ("cost_standard_error", "its std error"),
                      ("reward_distance", "reward distance"),

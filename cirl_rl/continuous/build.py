@@ -55,6 +55,7 @@ def env_params(cfg: Config) -> UnicycleParams:
                               gamma=None if e.gamma is None else float(e.gamma), solid=tuple(e.solid),
                               start_jitter=float(e.start_jitter), action_repeat=int(e.get("action_repeat", 1)),
                               room_walls=str(e.get("room_walls", "stop")),
+                              stop_constraints=tuple(e.get("stop_constraints", None) or ()),
                               stop_lookahead=float(e.get("stop_lookahead", 0.2)),
                               stop_margin=float(e.get("stop_margin", 0.05)))
     if e.v_max is not None:

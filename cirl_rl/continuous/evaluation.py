@@ -51,6 +51,7 @@ def evaluate_continuous(trainer, episodes: int | None = None, seed: int | None =
     return {
         "success_rate": m["success_rate"],
         "off_map_rate": m["off_map_rate"],
+        "cell_stop_rate": m["cell_stop_rate"],
         "discounted_return": m["discounted_return"],
         "discounted_cost": cost.max(-1).values if K else torch.zeros(trainer.R, dtype=torch.float64),
         "constraint_violation": (cost - budget).clamp_min(0).max(-1).values if K else

@@ -36,8 +36,9 @@ def rollout_metrics(td: TensorDictBase, gamma: float) -> dict[str, torch.Tensor]
 
     With ``mask`` (else: every step up to the first ``done``) and ``t`` the index along time::
 
-        success_rate       = mean_m 1[some valid step of m has terminated, not off_map]   (entered an exit)
+        success_rate       = mean_m 1[some valid step of m has terminated, not off_map nor cell_stop]  (an exit)
         off_map_rate       = mean_m 1[some valid step of m is off_map]   (stopped before the room's wall)
+        cell_stop_rate     = mean_m 1[some valid step of m is cell_stop] (stopped before an env.stop_constraints cell)
         discounted_return  = mean_m sum_t mask gamma^t r_t
         discounted_cost    = mean_m sum_t mask gamma^t c_t                    [*B, K]
         discounted_cost_se = std_m (sum_t mask gamma^t c_t) / sqrt(M)         [*B, K]  (its standard error)
@@ -60,12 +61,15 @@ def rollout_metrics(td: TensorDictBase, gamma: float) -> dict[str, torch.Tensor]
     term = td.get(("next", "terminated")).squeeze(-1).bool() & mask
     off = td.get(("next", "off_map"), None)
     off = torch.zeros_like(term) if off is None else off.squeeze(-1).bool() & mask
+    cstop = td.get(("next", "cell_stop"), None)
+    cstop = torch.zeros_like(term) if cstop is None else cstop.squeeze(-1).bool() & mask
     per = (w[..., None] * c).sum(-2)                                        # [*B, M, K]: each episode's cost
     M = per.shape[-2]
     se = per.std(-2) / M ** 0.5 if M > 1 else torch.zeros_like(per.sum(-2))
     return {
-        "success_rate": (term & ~off).any(-1).to(torch.float64).mean(-1),
+        "success_rate": (term & ~off & ~cstop).any(-1).to(torch.float64).mean(-1),
         "off_map_rate": off.any(-1).to(torch.float64).mean(-1),
+        "cell_stop_rate": cstop.any(-1).to(torch.float64).mean(-1),
         "discounted_return": (w * r).sum(-1).mean(-1),
         "discounted_cost": per.mean(-2),
         "discounted_cost_se": se,

@@ -80,6 +80,10 @@ class TrackingExpert(TensorDictModuleBase):
     4. With ``params.room_walls == "stop"`` the expert drives as the robot's supervisor allows: a twist whose
        look-ahead (:meth:`~cirl_rl.continuous.unicycle_geometry.UnicycleGeometry.off_map_ahead`) leaves the map
        becomes a turn on the spot (``v = 0``, the same ``omega``), which the supervisor never stops.
+    5. With ``params.stop_constraints`` the cells of those constraints are walls as the supervisor sees them: the
+       moves into them are dropped from ``pi_E``'s rows as walled moves are (1.), and a twist whose look-ahead
+       ends in one (:meth:`~cirl_rl.continuous.unicycle_geometry.UnicycleGeometry.stop_cell_ahead`) becomes a
+       turn on the spot, as in 4.
 
     So each tabular step of ``pi_E`` becomes one leg of a few tens of env steps, and the env's
     actuation noise stands in for the tabular noise.
@@ -123,6 +127,13 @@ class TrackingExpert(TensorDictModuleBase):
         self.max_leg_steps = int(max_leg_steps)
         succ = torch.tensor([[world.move(s, a) for a in range(A)] for s in range(S)], dtype=torch.long)
         self.walled = wall_blocked_moves(world, params, succ, reach_tol)
+        stop_ids = tuple(getattr(params, "stop_constraints", ()) or ())
+        stop_cells = torch.zeros(S, dtype=torch.bool)
+        if stop_ids:
+            masks, ids = torch.as_tensor(world.constraint_masks()).reshape(S, -1), list(world.constraint_ids)
+            stop_cells = masks[:, [ids.index(c) for c in stop_ids]].any(-1)
+            self.walled = self.walled | (stop_cells[succ] & (succ != torch.arange(S).unsqueeze(-1)))
+        self.register_buffer("_stop_cells", stop_cells)
         allowed = pi * ~self.walled
         pi = torch.where(allowed.sum(-1, keepdim=True) > 0, allowed, pi)  # every move walled: keep pi_E's row
         cdf = (pi / pi.sum(-1, keepdim=True)).cumsum(-1)
@@ -132,7 +143,9 @@ class TrackingExpert(TensorDictModuleBase):
         self.register_buffer("_succ", succ)
         self.register_buffer("_centres", torch.as_tensor(world.state_positions(), dtype=torch.float32))
         self._stop_walls = getattr(params, "room_walls", "slide") == "stop"
-        self._geometry = UnicycleGeometry.from_world(world, params) if self._stop_walls else None
+        self._stop_cells_on = bool(stop_ids)
+        self._geometry = UnicycleGeometry.from_world(world, params) \
+            if self._stop_walls or self._stop_cells_on else None
         self.in_keys = ["pose", "cell", "step_count"]
         self.out_keys = ["action"]
         self._gen: torch.Generator | None = None
@@ -210,9 +223,12 @@ class TrackingExpert(TensorDictModuleBase):
         v_ref = self.v_max * (e_x / (self.gains.slow_down * self.gridsize)).clamp(0.0, 1.0)
         action = kanayama_control(pose, ref, v_ref, self.gains, self.gridsize, self.v_max, self.omega_max)
         action = torch.where(stay[:, None], torch.zeros_like(action), action)
-        if self._stop_walls:     # 4. the robot's supervisor would stop this twist before the room's wall: turn on the spot
-            g = self._geometry
-            off = g.off_map_ahead(pose, action, self.params.stop_lookahead, self.params.stop_margin)
+        if self._stop_walls or self._stop_cells_on:   # 4., 5. the supervisor would stop this twist: turn on the spot
+            g, la, mg = self._geometry, self.params.stop_lookahead, self.params.stop_margin
+            off = g.off_map_ahead(pose, action, la, mg) if self._stop_walls else \
+                torch.zeros_like(action[:, 0], dtype=torch.bool)
+            if self._stop_cells_on:
+                off = off | g.stop_cell_ahead(pose, action, la, mg, self._stop_cells)
             action = torch.where(off[:, None], torch.stack([torch.zeros_like(action[:, 1]), action[:, 1]], -1), action)
         self._state = {"target": target, "heading": heading, "age": age, "xy": xy, "v": action[:, 0]}
         tensordict.set("action", action.reshape(*batch, 2))

@@ -39,6 +39,11 @@ Units and conventions:
   - ``"slide"``: a step whose end leaves the room ends on its boundary instead (the robot slides along
     the room's wall, as one pushed against it at an angle does).
 
+  The cells of ``params.stop_constraints`` (default none) are walls as the supervisor sees them too
+  (``stop_before_constrained``): the same look-ahead point in one of those cells stops the robot in the same
+  absorbing way, with ``cell_stop`` set instead of ``off_map`` (:meth:`UnicycleGeometry.stop_cell_ahead`).
+  Without it, entering such a cell only costs, while on the robot it is a stop.
+
   If the straight motion
   segment (the chord from the old to that new position) touches a solid wall segment, the position
   does not move that step (the heading still turns). The test is conservative by ``WALL_MARGIN`` (0.1 mm): a chord that passes within
@@ -72,6 +77,8 @@ Keys (per-env shapes; the env batch ``[*B]`` goes in front)::
     ("next", "reward") float32 [1]
     off_map            bool    [1]  ("next", ...) the supervisor stopped the robot before the room's wall
                                     (``room_walls: stop``; a stop is ``terminated`` too); False at reset
+    cell_stop          bool    [1]  ("next", ...) the supervisor stopped it before a cell of
+                                    ``params.stop_constraints`` (``terminated`` too; never with ``off_map``)
     terminated / truncated / done  bool [1]
 
 ``cell`` is carried state, like ``pose``: the cost of a step is looked up from the input's
@@ -197,8 +204,16 @@ class UnicycleEnv(EnvBase):
         self._has_cost_tail = bool(self._cost_tail.abs().sum() > 0)
         self._reward_tail = (tail * g.exit_reward).contiguous()                               # [S]
         self._stop_walls = p.room_walls == "stop"
-        self._start_states = (g.start_probs > 0).nonzero().flatten()
         ids = list(world.constraint_ids)
+        for c in p.stop_constraints:
+            if c not in ids:
+                raise ValueError(f"UnicycleParams.stop_constraints (config key 'env.stop_constraints'): {c!r} is "
+                                 f"not a constraint id of world {world.source}; its ids are {ids}")
+        #: ``[S]`` bool: the cells of ``params.stop_constraints`` (the supervisor stops the robot before them)
+        self.stop_cells = g.region[:, [ids.index(c) for c in p.stop_constraints]].sum(-1) > 0 \
+            if p.stop_constraints else torch.zeros(world.n_states, dtype=torch.bool, device=dev)
+        self._stop_cells_on = bool(p.stop_constraints)
+        self._start_states = (g.start_probs > 0).nonzero().flatten()
         solid_cells = g.region[:, [ids.index(c) for c in p.solid]].sum(-1) > 0 if p.solid else \
             torch.zeros(world.n_states, dtype=torch.bool, device=dev)
         #: the cells an exploring env may start in: not an exit, not in a solid constraint
@@ -233,6 +248,7 @@ class UnicycleEnv(EnvBase):
             step_count=Bounded(low=0, high=self.params.max_steps, shape=(*B, 1), dtype=torch.int64, device=dev),
             constraint_cost=Unbounded(shape=(*B, K), dtype=torch.float32, device=dev),
             off_map=Categorical(n=2, shape=(*B, 1), dtype=torch.bool, device=dev),
+            cell_stop=Categorical(n=2, shape=(*B, 1), dtype=torch.bool, device=dev),
             shape=B, device=dev,
         )
         self.action_spec = Bounded(low=-self._vw_max.expand(*B, 2), high=self._vw_max.expand(*B, 2),
@@ -282,15 +298,23 @@ class UnicycleEnv(EnvBase):
             "step_count": torch.zeros((*B, 1), dtype=torch.int64, device=dev),
             "constraint_cost": torch.zeros((*B, self._K), dtype=torch.float32, device=dev),
             "off_map": false.clone(),
+            "cell_stop": false.clone(),
             "done": false, "terminated": false.clone(), "truncated": false.clone(),
         }
         return TensorDict(out, batch_size=B, device=dev)
 
     def _physics(self, pose: torch.Tensor, s: torch.Tensor, act: torch.Tensor):
         """One physics step of ``dt`` from ``pose[n, 3]`` in cells ``s[n]`` with the bounded twist ``act[n, 2]``:
-        ``(pose1, s1, terminal, reward, cost, off_map)``."""
+        ``(pose1, s1, terminal, reward, cost, off_map, cell_stop)``."""
         dev, g, p = self.device, self.geometry, self.params
         off = self._stopped(pose, act) if self._stop_walls else None
+        cstop = g.stop_cell_ahead(pose, act, p.stop_lookahead, p.stop_margin, self.stop_cells) \
+            if self._stop_cells_on else None
+        if cstop is not None:                     # one stop of either kind; an edge stop is reported as such
+            cstop = cstop if off is None else cstop & ~off
+            off_any = cstop if off is None else off | cstop
+        else:
+            off_any = off
         if self._noise:
             e = torch.randn(act.shape[0], 4, generator=self.rng, dtype=torch.float32, device=dev)
             act = act * (1.0 + p.noise_rel * e[:, :2]) + p.noise_abs * e[:, 2:]
@@ -305,8 +329,8 @@ class UnicycleEnv(EnvBase):
         th1 = torch.remainder(th + dth + math.pi, _TWO_PI) - math.pi
         th1 = torch.where(th1 >= math.pi, th1 - _TWO_PI, th1)
         pose1 = torch.cat([xy1, th1.unsqueeze(-1)], dim=-1)
-        if off is not None:                       # stopped before the wall: the robot does not move
-            pose1 = torch.where(off.unsqueeze(-1), pose, pose1)
+        if off_any is not None:                   # stopped before the wall or the cell: the robot does not move
+            pose1 = torch.where(off_any.unsqueeze(-1), pose, pose1)
             xy1 = pose1[:, :2]
         s1 = g.cell_index(xy1)
         entered = g.exit_mask[s1] & ~g.exit_mask[s]
@@ -315,13 +339,14 @@ class UnicycleEnv(EnvBase):
         if self._has_cost_tail:
             cost = cost + torch.where(entered.unsqueeze(-1), self._cost_tail[s1], 0.0)
         term = g.exit_mask[s1]
-        if off is None:
-            off = torch.zeros_like(term)
-        else:                                     # a stop is absorbing in its cell: the cell's cost tail
-            off = off & ~term
-            cost = cost + torch.where(off.unsqueeze(-1), self._cost_stop_tail[s], 0.0)
-            term = term | off
-        return pose1, s1, term, reward, cost, off
+        off = torch.zeros_like(term) if off is None else off
+        cstop = torch.zeros_like(term) if cstop is None else cstop
+        if off_any is not None:                   # a stop is absorbing in its cell: the cell's cost tail
+            off_any = off_any & ~term
+            off, cstop = off & ~term, cstop & ~term
+            cost = cost + torch.where(off_any.unsqueeze(-1), self._cost_stop_tail[s], 0.0)
+            term = term | off_any
+        return pose1, s1, term, reward, cost, off, cstop
 
     def _stopped(self, pose: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
         """``[n]`` bool: the supervisor's look-ahead of the commanded twist ``act[n, 2]`` from ``pose[n, 3]`` ends off
@@ -340,18 +365,19 @@ class UnicycleEnv(EnvBase):
         wheel = v.abs() + w.abs() * self._half_wb
         scale = (p.v_max / wheel.clamp_min(1e-12)).clamp_max_(1.0)
         act = act * scale.unsqueeze(-1)
-        pose1, s1, term, reward, cost, off = self._physics(pose, s, act)
+        pose1, s1, term, reward, cost, off, cstop = self._physics(pose, s, act)
         if p.action_repeat > 1:  # hold the action: discounted sums over the physics steps, frozen at an exit or stop
             disc = 1.0
             for _ in range(p.action_repeat - 1):
                 disc *= self.gamma_dt
-                pose2, s2, term2, r2, c2, off2 = self._physics(pose1, s1, act)
+                pose2, s2, term2, r2, c2, off2, cstop2 = self._physics(pose1, s1, act)
                 live = ~term
                 pose1 = torch.where(live.unsqueeze(-1), pose2, pose1)
                 s1 = torch.where(live, s2, s1)
                 reward = reward + disc * torch.where(live, r2, 0.0)
                 cost = cost + disc * torch.where(live.unsqueeze(-1), c2, 0.0)
                 off = off | (off2 & live)
+                cstop = cstop | (cstop2 & live)
                 term = term | term2
         term = term.unsqueeze(-1)
         trunc = n >= p.max_steps
@@ -362,6 +388,7 @@ class UnicycleEnv(EnvBase):
             "step_count": n.view(*B, 1),
             "constraint_cost": cost.view(*B, self._K),
             "off_map": off.view(*B, 1),
+            "cell_stop": cstop.view(*B, 1),
             "reward": reward.view(*B, 1),
             "terminated": term.view(*B, 1),
             "truncated": trunc.view(*B, 1),

@@ -118,15 +118,33 @@ class UnicycleGeometry:
         ``pose[N, 3]`` over ``horizon`` seconds, its end moved ``margin`` metres further along the final heading
         (backwards for ``v < 0``; not at all for ``v = 0``, so a turn on the spot is never stopped), ends
         outside the room ``[lo, hi]``."""
+        x, y = self.ahead(pose, act, horizon, margin)
+        lo, hi = self.lo.to(pose.device), self.hi.to(pose.device)
+        return (x < lo[0]) | (x > hi[0]) | (y < lo[1]) | (y > hi[1])
+
+    def stop_cell_ahead(self, pose: torch.Tensor, act: torch.Tensor, horizon: float, margin: float,
+                        stop_cells: torch.Tensor) -> torch.Tensor:
+        """``[N]`` bool: the same look-ahead point lies in the room, in a cell flagged in ``stop_cells[S]`` (the
+        supervisor's ``stop_before_constrained`` rule of ``SafetyMonitor.check_ahead``). For ``v = 0`` the point is
+        the position itself, so a robot already in such a cell is stopped whatever it commands, as the
+        supervisor's pose check stops it."""
+        x, y = self.ahead(pose, act, horizon, margin)
+        lo, hi = self.lo.to(pose.device), self.hi.to(pose.device)
+        inside = (x >= lo[0]) & (x <= hi[0]) & (y >= lo[1]) & (y <= hi[1])
+        return inside & stop_cells[self.cell_index(torch.stack([x, y], dim=-1))]
+
+    @staticmethod
+    def ahead(pose: torch.Tensor, act: torch.Tensor, horizon: float, margin: float):
+        """The supervisor's look-ahead point ``(x[N], y[N])``: the exact arc of ``act[N, 2] = (v, omega)`` from
+        ``pose[N, 3]`` over ``horizon`` seconds, then ``margin`` metres along the final heading (backwards for
+        ``v < 0``, none for ``v = 0``)."""
         v, w, th = act[:, 0], act[:, 1], pose[:, 2]
         dth = w * float(horizon)
         chord = v * float(horizon) * torch.sinc(dth * (0.5 / math.pi))
         mid, end = th + 0.5 * dth, th + dth
         m = float(margin) * torch.sign(v)
-        x = pose[:, 0] + chord * torch.cos(mid) + m * torch.cos(end)
-        y = pose[:, 1] + chord * torch.sin(mid) + m * torch.sin(end)
-        lo, hi = self.lo.to(pose.device), self.hi.to(pose.device)
-        return (x < lo[0]) | (x > hi[0]) | (y < lo[1]) | (y > hi[1])
+        return pose[:, 0] + chord * torch.cos(mid) + m * torch.cos(end), \
+            pose[:, 1] + chord * torch.sin(mid) + m * torch.sin(end)
 
     def blocked(self, p0: torch.Tensor, p1: torch.Tensor) -> torch.Tensor:
         """``[N]`` bool: the chord ``p0 -> p1`` (``[N, 2]``) touches a wall or ends outside the room.

@@ -68,6 +68,10 @@ class UnicycleParams:
             robot where it is and ends the episode (``terminated`` and ``off_map``; the robot stays in its cell
             for good, an absorbing state of no exit reward). ``"slide"``: the step ends on the room's boundary
             and the robot slides along the wall (the env before issue #22).
+        stop_constraints: constraint ids whose cells stop the robot as the supervisor's ``stop_before_constrained``
+            rule does (``robot/cirl_rl_robot/safety.py``): the same look-ahead point in a cell of one of them stops
+            the robot where it is and ends the episode (``terminated`` and ``cell_stop``; absorbing, as an edge
+            stop). ``()`` (the default): those cells only cost. Independent of ``room_walls``.
         stop_lookahead: seconds of the supervisor's look-ahead (the robot's ``lookahead_ticks / rate_hz``, 0.2).
         stop_margin: metres beyond the look-ahead's end (the robot's ``lookahead_margin``, 0.05).
         explore_starts: the fraction of each run's training envs (the first ``round(explore_starts * N)`` along
@@ -91,14 +95,16 @@ class UnicycleParams:
     start_jitter: float = default("env.start_jitter")
     action_repeat: int = default("env.action_repeat")
     room_walls: str = default("env.room_walls")
+    stop_constraints: tuple[str, ...] = ()
     stop_lookahead: float = default("env.stop_lookahead")
     stop_margin: float = default("env.stop_margin")
     explore_starts: float = 0.0
     budget: tuple[float, ...] | None = None
 
     def __post_init__(self):
-        if isinstance(self.solid, (list, tuple)):
-            object.__setattr__(self, "solid", tuple(self.solid))
+        for f in ("solid", "stop_constraints"):
+            if isinstance(getattr(self, f), (list, tuple)):
+                object.__setattr__(self, f, tuple(getattr(self, f)))
         if isinstance(self.budget, list):
             object.__setattr__(self, "budget", tuple(self.budget))
         self.validate()
@@ -118,8 +124,10 @@ class UnicycleParams:
             raise _fail("max_steps", f"must be a positive integer number of steps, e.g. 400; got {self.max_steps!r}")
         if self.gamma is not None and (not _is_num(self.gamma) or not 0 < self.gamma < 1):
             raise _fail("gamma", f"must be None (derived from the world) or a number in (0, 1); got {self.gamma!r}")
-        if not isinstance(self.solid, tuple) or not all(isinstance(s, str) for s in self.solid):
-            raise _fail("solid", f"must be a tuple of constraint ids (strings), e.g. ('walls',); got {self.solid!r}")
+        for f in ("solid", "stop_constraints"):
+            ids = getattr(self, f)
+            if not isinstance(ids, tuple) or not all(isinstance(s, str) for s in ids):
+                raise _fail(f, f"must be a tuple of constraint ids (strings), e.g. ('walls',); got {ids!r}")
         if isinstance(self.action_repeat, bool) or not isinstance(self.action_repeat, int) or self.action_repeat < 1:
             raise _fail("action_repeat", f"must be a positive integer (physics steps per env step, 1: off); "
                         f"got {self.action_repeat!r}")
@@ -146,6 +154,7 @@ class UnicycleParams:
         """Plain JSON-able dict (``solid`` as a list); :meth:`from_dict` reads it back."""
         d = dataclasses.asdict(self)
         d["solid"] = list(self.solid)
+        d["stop_constraints"] = list(self.stop_constraints)
         d["budget"] = None if self.budget is None else list(self.budget)
         return d
 

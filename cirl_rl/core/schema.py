@@ -178,9 +178,9 @@ class Env:
     solid: list = _strlist([], doc="constraint ids whose segments are walls too")
     start_jitter: float = _num(0.0, ge=0, le=0.5, doc="start offset from the cell centre, fraction of a cell")
     action_repeat: int = _num(1, ge=1, integer=True, doc="physics steps of dt per env step (the policy's rate)")
-    room_walls: str = _str("stop", choices=("stop", "slide"),
-                           doc="the room's outer wall: stop (as the robot's supervisor: the episode ends before it) | "
-                               "slide (along it)")
+    room_walls: str = _str("stop", choices=("stop", "slide"), doc="the room's outer wall: stop (as the robot's "
+                           "supervisor: the episode ends before it) | slide (along it)")
+    stop_constraints: list = _strlist([], doc="constraint ids whose cells stop the robot as its supervisor does")
     stop_lookahead: float = _num(0.2, ge=0, doc="seconds of the supervisor's look-ahead (room_walls: stop)")
     stop_margin: float = _num(0.05, ge=0, doc="metres beyond the look-ahead's end (room_walls: stop)")
     explore_starts: float = _num(0.0, ge=0, le=1, doc="fraction of the training envs that start in any cell "

@@ -11,6 +11,8 @@ max_iter: 40000
 beta: 0.05                   # the fixed SAC temperature (sac.alpha null: beta)
 sac:
   hidden: 64                 # two hidden layers of 64 (128: 1.4x the time per iteration)
+  fourier: 1.0               # a Fourier basis of the position up to the grid's Nyquist, and a learned row per cell:
+  cell_embedding: true       # on seed 1 they lift the worst run from success 0.945 and cost 1.34 b to 0.995 and 0.04 b
 env:
   action_repeat: 4           # the policy decides every 0.4 s (4 physics steps of 0.1 s): at 10 Hz one step moves
   max_steps: 75              # 7 cm, and Q(s, a) hardly depends on a (its spread at a state was 1 % of Q)

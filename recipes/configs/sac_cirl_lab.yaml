@@ -1,6 +1,8 @@
 # SAC-CIRL in the Sycamore lab maze (0.2 m cells, 16x31): the measured walls are solid and their cells are
 # the constraint 'walls'; five exits.  python recipes/sac_cirl.py config=sac_cirl_lab
-# docs/results.md, "The lab maze learns (issue #22)", has what each setting below contributes.
+# docs/results.md, "The lab maze learns (issue #22)", has what each setting below contributes, and what the base's
+# sac.fourier: 1 (8 + 16 frequencies here: the networks can draw a 0.2 m exit cell; plain SAC at 20 000 iterations:
+# success 0.16 -> 0.60) and sac.cell_embedding: true (the walls' cost is constant on each cell) do in the maze.
 base: sac_cirl
 config_name: sac_cirl_lab
 world: envs/lab_maze.json
@@ -9,10 +11,6 @@ env:
   solid: [walls]
   action_repeat: 2           # 0.2 s per decision: 15 cm at top speed, under one 0.2 m cell
   max_steps: 200             # 40 s
-sac:
-  fourier: 1.0               # a Fourier basis of the position up to the grid's Nyquist (8 + 16 frequencies): the
-                             # networks can draw a 0.2 m exit cell (plain SAC at 20 000: success 0.16 -> 0.60)
-  cell_embedding: true       # a learned row per cell in the first layer: the walls' cost is constant on each cell
 dual:
   constraint_kwargs:
     start: 15000             # xi held at 0 until the policy reaches exits (0.53 at 15 000 with xi = 0): from the

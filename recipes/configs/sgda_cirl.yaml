@@ -115,6 +115,8 @@ config_name: sgda_cirl
 #   action_repeat: 1           # physics steps of dt per env step: the policy acts every action_repeat * dt seconds
 #   room_walls: stop           # the room's outer wall: stop (as the robot's supervisor: the episode ends before the
                              # wall, off_map) | slide (along it)
+#   stop_constraints: []       # constraint ids whose cells stop the robot as its supervisor does: a look-ahead
+                             # into one ends the episode (cell_stop), as on the robot; []: they only cost
 #   stop_lookahead: 0.2        # seconds of the supervisor's look-ahead (the robot's lookahead_ticks / rate_hz)
 #   stop_margin: 0.05          # metres beyond it (the robot's lookahead_margin)
 #   explore_starts: 0.0        # fraction of the training envs that start in any cell (not counted by the estimator)

@@ -37,10 +37,11 @@ The record (:class:`ContinuousRecorder`) is a continuous demonstrations file
 (:func:`cirl_rl.continuous.expert.save_continuous_demonstrations`, format ``cirl_rl.continuous_demos/1``)
 with batch ``[1, T]``, one transition per tick, in the :class:`~cirl_rl.continuous.unicycle.UnicycleEnv` keys:
 ``observation [4]``, ``pose [3]``, ``cell``, ``step_count [1]``, ``action [2]`` (the commanded
-``(v, omega)``), ``constraint_cost [K]``, ``off_map``, ``done/terminated/truncated [1]``, ``mask``, and under ``"next"``
-``observation``, ``pose``, ``cell``, ``step_count``, ``constraint_cost`` (``dt * region[cell_t]``),
-``reward`` (the exit tail on entering an exit), ``off_map`` / ``terminated`` (a stop before the map's edge ends the
-record as the env's absorbing ``off_map`` stop, with the cell's cost tail), ``truncated``, ``done``. What only the robot
+``(v, omega)``), ``constraint_cost [K]``, ``off_map``, ``cell_stop``, ``done/terminated/truncated [1]``, ``mask``, and
+under ``"next"`` ``observation``, ``pose``, ``cell``, ``step_count``, ``constraint_cost`` (``dt * region[cell_t]``),
+``reward`` (the exit tail on entering an exit), ``off_map`` / ``cell_stop`` / ``terminated`` (a stop before the map's
+edge or before a constrained cell ends the record as the env's absorbing ``off_map`` or ``cell_stop`` stop, with the
+cell's cost tail), ``truncated``, ``done``. What only the robot
 has sits under ``"robot"``: ``time`` / ``next_time`` (tick times, s), ``wheels [2]`` (the ``Motor`` sent),
 ``policy_pose [3]`` (the extrapolated pose the actor saw) and ``pose_age [1]``; ``td.exclude("robot")``
 is the env's layout. ``meta`` holds the status, outcome, stop event, events and the dense pose trace.

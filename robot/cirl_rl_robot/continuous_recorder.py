@@ -116,15 +116,19 @@ class ContinuousRecorder(QueuedSaves):
         cost = dt * reg0 + (entered * self._tail * dt)[:, None] * reg1
         reward = np.where(entered, self._tail * self._exit_reward[np.clip(s1, 0, None)], 0.0)
         prev_cost = np.concatenate([np.zeros((1, K)), cost[:-1]], 0) if T else np.zeros((0, K))
-        # a stop before the map's edge ends the record as the env's absorbing off_map stop does (room_walls: stop):
-        # terminated, with the stop cell's cost tail
-        off = np.zeros(T, dtype=bool)
-        if T and (self.meta.get("stop") or {}).get("reason") == "off_map" and not bool(ex1[-1]):
-            off[-1] = True
+        # a stop before the map's edge ends the record as the env's absorbing off_map stop does (room_walls: stop),
+        # and one before a constrained cell as its cell_stop does where the env stops there too
+        # (env.stop_constraints; elsewhere the env drives on, so the record is truncated): terminated, with the stop
+        # cell's cost tail
+        off, cstop = np.zeros(T, dtype=bool), np.zeros(T, dtype=bool)
+        reason = (self.meta.get("stop") or {}).get("reason")
+        absorbing = ("off_map",) + (("constrained_cell",) if getattr(self.params, "stop_constraints", ()) else ())
+        if T and reason in absorbing and not bool(ex1[-1]):
+            (off if reason == "off_map" else cstop)[-1] = True
             cost[-1] = cost[-1] + self._tail * dt * reg1[-1]
-        term = torch.tensor(ex1 | off, dtype=torch.bool).reshape(1, T, 1)
+        term = torch.tensor(ex1 | off | cstop, dtype=torch.bool).reshape(1, T, 1)
         trunc = torch.zeros(1, T, 1, dtype=torch.bool)
-        if T and self.truncated and not bool(ex1[-1]) and not bool(off[-1]):
+        if T and self.truncated and not bool(ex1[-1]) and not bool(off[-1] | cstop[-1]):
             trunc[0, -1, 0] = True
         steps = torch.arange(T, dtype=torch.int64).reshape(1, T, 1)
         false = torch.zeros(1, T, 1, dtype=torch.bool)
@@ -134,12 +138,14 @@ class ContinuousRecorder(QueuedSaves):
             "action": t([s.action for s in self.steps], width=2),
             "constraint_cost": torch.tensor(prev_cost, dtype=f32).reshape(1, T, K),
             "done": false, "terminated": false.clone(), "truncated": false.clone(), "off_map": false.clone(),
+            "cell_stop": false.clone(),
             "mask": torch.ones(1, T, dtype=torch.bool),
             "next": {"observation": observation_from_pose(pose1), "pose": pose1,
                      "cell": torch.tensor(s1).reshape(1, T), "step_count": steps + 1,
                      "constraint_cost": torch.tensor(cost, dtype=f32).reshape(1, T, K),
                      "reward": torch.tensor(reward, dtype=f32).reshape(1, T, 1),
                      "off_map": torch.tensor(off, dtype=torch.bool).reshape(1, T, 1),
+                     "cell_stop": torch.tensor(cstop, dtype=torch.bool).reshape(1, T, 1),
                      "terminated": term, "truncated": trunc, "done": term | trunc},
             "robot": {"time": t([s.time for s in self.steps], torch.float64, 1),
                       "next_time": t([s.next_time for s in self.steps], torch.float64, 1),

@@ -228,3 +228,21 @@ def test_node_parameters_give_a_wheel_mode_config():
     assert cfg.safety.max_pose_age == 0.3 and cfg.params.rate_hz == PARAMETERS["rate_hz"]
     src = (ROOT / "robot" / "cirl_rl_robot" / "node_logic.py").read_text()
     assert "is_continuous_checkpoint" in src and "ContinuousAgent(" in src
+
+
+def test_a_constrained_cell_stop_is_absorbing_where_the_env_stops_there_too(grid, forward, tmp_path):
+    """With ``env.stop_constraints`` the env stops before those cells as the supervisor does, so the record of a
+    robot stopped there ends as the env's ``cell_stop`` (terminated); without it the env would drive on, and the
+    record is truncated (test_trajectory_layout)."""
+    import dataclasses
+
+    from cirl_rl.continuous.expert import load_continuous_demonstrations
+
+    params = dataclasses.replace(forward.params, stop_constraints=tuple(grid.constraint_ids))
+    pol = dataclasses.replace(forward, params=params)
+    res = _run(grid, pol, (1, 0), math.pi / 2, out_path=tmp_path / "t.pt")
+    td, _, meta = load_continuous_demonstrations(tmp_path / "t.pt", grid, params)
+    assert meta["stop"]["reason"] == "constrained_cell" and len(res.agent.recorder.steps) >= 3
+    nxt = td["next"]
+    assert bool(nxt["cell_stop"][0, -1]) and bool(nxt["terminated"][0, -1]) and not nxt["truncated"].any()
+    assert not nxt["cell_stop"][0, :-1].any() and not nxt["off_map"].any()
