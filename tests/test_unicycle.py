@@ -373,7 +373,7 @@ def test_gym_env_passes_sb3_check_env_and_sac_learns():
     assert env.unwrapped.params.solid == ("walls",)
     obs, info = env.reset(seed=3)
     assert obs.shape == (4,) and obs.dtype == np.float32 and env.observation_space.contains(obs)
-    assert set(info) == {"constraint_cost", "cost", "cell", "pose", "off_map"} and info["pose"].shape == (3,)
+    assert set(info) == {"constraint_cost", "cost", "cell", "pose", "off_map", "cell_stop"} and info["pose"].shape == (3,)
     first = [env.step(np.array([0.5, 1.0], dtype=np.float32))[0] for _ in range(5)]
     env.reset(seed=3)
     again = [env.step(np.array([0.5, 1.0], dtype=np.float32))[0] for _ in range(5)]
@@ -504,3 +504,21 @@ def test_cell_stops_are_not_successes_and_bad_stop_ids_are_named():
     with pytest.raises(ValueError, match="stop_constraints"):
         UnicycleParams(stop_constraints=("1", 2)).validate()
     assert UnicycleParams.from_dict(UnicycleParams(stop_constraints=("1",)).to_dict()).stop_constraints == ("1",)
+
+
+def test_gym_env_reports_a_cell_stop_as_termination():
+    """The gymnasium env passes env.stop_constraints through: full speed ahead from many starts, every episode ends
+    at an exit, the room's edge or before the constrained cells (info['cell_stop'], terminated, reward 0)."""
+    env = UnicycleGymEnv(ROOT / "envs" / "gridworld_6x6.json", max_steps=200, stop_constraints=("1",),
+                         noise_rel=0.0, noise_abs=0.0)
+    kinds = set()
+    for seed in range(24):
+        env.reset(seed=seed)
+        for _ in range(200):
+            _, r, term, trunc, info = env.step(np.array([JETBOT_V_MAX, 0.0], dtype=np.float32))
+            if info["cell_stop"]:
+                assert term and r == 0.0 and not info["off_map"] and info["cost"] == 0.0
+            if term or trunc:
+                kinds.add("cell" if info["cell_stop"] else "edge" if info["off_map"] else "exit" if term else "time")
+                break
+    assert "cell" in kinds and "time" not in kinds

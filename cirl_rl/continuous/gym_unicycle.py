@@ -12,8 +12,9 @@ One env, numpy I/O, the same dynamics: it holds a :class:`~cirl_rl.continuous.un
 * ``info``: ``"constraint_cost"`` ``np.ndarray[K]`` float64 (seconds in each region during the step,
   ``dt * region[s_t]``; zeros after reset), ``"cost"`` (their sum, a float, the safety-gym key),
   ``"cell"`` (int state index after the step), ``"pose"`` ``np.ndarray[3]`` float64
-  ``(x, y, theta)`` and ``"off_map"`` (the step was stopped before the room's wall, ``room_walls: stop``;
-  ``terminated`` with no exit reward).
+  ``(x, y, theta)``, ``"off_map"`` (the step was stopped before the room's wall, ``room_walls: stop``;
+  ``terminated`` with no exit reward) and ``"cell_stop"`` (stopped before a cell of ``params.stop_constraints``,
+  the same way).
 
 Randomness (start and actuation noise) comes from the wrapped env's ``torch.Generator``:
 ``reset(seed=s)`` reseeds it, so the same seed gives the same episode.
@@ -90,6 +91,7 @@ class UnicycleGymEnv(gym.Env):
         cost = td.get("constraint_cost").numpy().astype(np.float64)
         info = {"constraint_cost": cost, "cost": float(cost.sum()), "cell": int(td.get("cell")),
                 "off_map": bool(td.get("off_map", torch.zeros(1, dtype=torch.bool)).any()),
+                "cell_stop": bool(td.get("cell_stop", torch.zeros(1, dtype=torch.bool)).any()),
                 "pose": td.get("pose").numpy().astype(np.float64)}
         return td.get("observation").numpy().copy(), info
 

@@ -123,15 +123,25 @@ class UnicycleGeometry:
         return (x < lo[0]) | (x > hi[0]) | (y < lo[1]) | (y > hi[1])
 
     def stop_cell_ahead(self, pose: torch.Tensor, act: torch.Tensor, horizon: float, margin: float,
-                        stop_cells: torch.Tensor) -> torch.Tensor:
-        """``[N]`` bool: the same look-ahead point lies in the room, in a cell flagged in ``stop_cells[S]`` (the
-        supervisor's ``stop_before_constrained`` rule of ``SafetyMonitor.check_ahead``). For ``v = 0`` the point is
-        the position itself, so a robot already in such a cell is stopped whatever it commands, as the
-        supervisor's pose check stops it."""
-        x, y = self.ahead(pose, act, horizon, margin)
+                        stop_cells: torch.Tensor, points: int = 8) -> torch.Tensor:
+        """``[N]`` bool: the supervisor's ``stop_before_constrained`` rule (``SafetyMonitor.check_ahead`` on the points
+        of ``arc_points`` in ``robot/cirl_rl_robot/continuous.py``): a point of the look-ahead inside the room lies in
+        a cell flagged in ``stop_cells[S]``. The points are the arc's at ``horizon * k / points``, ``k = 1 ..
+        points`` (8: at most 1.9 cm apart at the Jetbot's top speed over 0.2 s, as the robot's 2 cm), and the end
+        moved ``margin`` along the final heading. For ``v = 0`` every point is the position itself, so a robot
+        already in such a cell is stopped whatever it commands, as the supervisor's pose check stops it."""
+        f = torch.arange(1, int(points) + 1, dtype=pose.dtype, device=pose.device) / int(points)
+        v, w, th = act[:, :1], act[:, 1:2], pose[:, 2:3]
+        dth = w * (float(horizon) * f)                                                   # [N, n]
+        chord = v * (float(horizon) * f) * torch.sinc(dth * (0.5 / math.pi))
+        mid = th + 0.5 * dth
+        x = pose[:, :1] + chord * torch.cos(mid)
+        y = pose[:, 1:2] + chord * torch.sin(mid)
+        xe, ye = self.ahead(pose, act, horizon, margin)
+        x, y = torch.cat([x, xe[:, None]], -1), torch.cat([y, ye[:, None]], -1)         # [N, n + 1]
         lo, hi = self.lo.to(pose.device), self.hi.to(pose.device)
         inside = (x >= lo[0]) & (x <= hi[0]) & (y >= lo[1]) & (y <= hi[1])
-        return inside & stop_cells[self.cell_index(torch.stack([x, y], dim=-1))]
+        return (inside & stop_cells[self.cell_index(torch.stack([x, y], dim=-1))]).any(-1)
 
     @staticmethod
     def ahead(pose: torch.Tensor, act: torch.Tensor, horizon: float, margin: float):

@@ -246,3 +246,39 @@ def test_a_constrained_cell_stop_is_absorbing_where_the_env_stops_there_too(grid
     nxt = td["next"]
     assert bool(nxt["cell_stop"][0, -1]) and bool(nxt["terminated"][0, -1]) and not nxt["truncated"].any()
     assert not nxt["cell_stop"][0, :-1].any() and not nxt["off_map"].any()
+
+
+def test_the_envs_cell_stop_is_the_supervisors_look_ahead():
+    """``UnicycleGeometry.stop_cell_ahead`` (with ``off_map_ahead``) stops the twists that the robot's supervisor
+    stops: the points of ``arc_points`` off the map or in a constrained cell, on random poses and twists in the lab."""
+    from cirl_rl_robot.continuous import arc_points
+    from cirl_rl_robot.safety import pose_to_cell
+
+    from cirl_rl.continuous.unicycle import JETBOT_V_MAX, UnicycleGeometry, UnicycleParams
+    from cirl_rl.model.world import load_world
+
+    lab = load_world(ROOT / "envs" / "lab_maze.json")
+    p = UnicycleParams(solid=("walls",), stop_constraints=("walls",))
+    geo = UnicycleGeometry.from_world(lab, p)
+    mask = torch.as_tensor(lab.constraint_masks()).reshape(lab.n_states, -1).any(-1)
+    g = torch.Generator().manual_seed(0)
+    n = 3000
+    x0, x1, y0, y1 = lab.bounds
+    pose = torch.stack([x0 + (x1 - x0) * torch.rand(n, generator=g, dtype=torch.float64),
+                        y0 + (y1 - y0) * torch.rand(n, generator=g, dtype=torch.float64),
+                        (2 * torch.rand(n, generator=g, dtype=torch.float64) - 1) * math.pi], -1)
+    free = ~mask[geo.cell_index(pose[:, :2])]
+    pose = pose[free]
+    act = torch.stack([(2 * torch.rand(len(pose), generator=g, dtype=torch.float64) - 1) * JETBOT_V_MAX,
+                       (2 * torch.rand(len(pose), generator=g, dtype=torch.float64) - 1) * 3.0], -1)
+    env = geo.off_map_ahead(pose, act, p.stop_lookahead, p.stop_margin) | \
+        geo.stop_cell_ahead(pose, act, p.stop_lookahead, p.stop_margin, mask)
+    robot = []
+    for q, a in zip(pose.tolist(), act.tolist()):
+        pts = arc_points(q[0], q[1], q[2], a[0], a[1], p.stop_lookahead, p.stop_margin)
+        cells = [pose_to_cell(lab, x, y) for x, y, _ in pts]
+        robot.append(any(c is None or bool(mask[lab.state_index(*c)]) for c in cells))
+    robot = torch.tensor(robot)
+    agree = (env == robot).double().mean()
+    assert 0.05 < float(robot.double().mean()) < 0.95      # the sample holds stops and free twists alike
+    assert float(agree) >= 0.999, f"the env and the supervisor agree on {float(agree):.4f} of the twists"
