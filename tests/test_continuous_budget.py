@@ -49,6 +49,17 @@ def test_a_constraint_the_expert_never_pays_keeps_the_cell_time_rule(world6, cmd
     assert info["derived"] == [False] and budget[0] == pytest.approx(info["cell_time_budget_seconds"][0])
 
 
+def test_the_stop_rule_leaves_the_budget_as_the_map_sets_it(world6, cmdp6, expert6):
+    """env.stop_constraints is the supervisor's layer: the budget is measured without it (a tracker kept out of the
+    cells would measure 0 s per cell-step, a budget of 0), so it equals the one without the rule."""
+    from cirl_rl.continuous.budget import tracker_budget
+    from cirl_rl.continuous.unicycle import UnicycleParams
+
+    plain, _ = tracker_budget(world6, cmdp6, expert6.pi, expert6.mu, UnicycleParams(), episodes=200, seed=5)
+    stop, info = tracker_budget(world6, cmdp6, expert6.pi, expert6.mu, UnicycleParams(stop_constraints=("1",)),
+                                episodes=200, seed=5)
+    assert stop == plain and stop[0] > 0 and info["derived"] == [True]
+
 def test_params_budget_validates_and_round_trips(world6):
     from cirl_rl.continuous.unicycle import UnicycleParams, continuous_budget
 

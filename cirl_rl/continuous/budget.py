@@ -21,6 +21,11 @@ pay nothing, a few pay a lot: its standard deviation is about 4-5 times its mean
 binding constraint should; the Monte Carlo standard error of ``C^track`` is reported as the budget's uncertainty.
 Where it is slack, the expert stays below by the tabular margin. A constraint the tabular expert never pays for
 (``c^tab = 0``) keeps the cell-time rule.
+
+``env.stop_constraints`` does not change the budget: the tracker measures the exchange rate without the stop rule,
+since a tracker that may not enter the cells spends no time in them and would measure ``kappa = 0``. The stop is the
+robot supervisor's layer on top of the CMDP; with it, the expert's and the learner's time in those cells is (nearly)
+0, and the map's budget holds with its whole margin.
 """
 
 from __future__ import annotations
@@ -51,7 +56,10 @@ def tracker_budget(world: World, cmdp: TabularCMDP, pi_E: torch.Tensor, mu_E: to
             ``[S, A]``. params: the env's parameters (the tracker runs one physics step per row, as the
             demonstrations). episodes: tracker episodes. seed: their seed.
     """
-    p = dataclasses.replace(params, action_repeat=1, max_steps=params.max_steps * params.action_repeat, budget=None)
+    # without env.stop_constraints: the exchange rate is that of the tabular expert's own moves, into the constrained
+    # cells as well (a tracker held out of them would measure none); the stop rule is the supervisor's, not the map's
+    p = dataclasses.replace(params, action_repeat=1, max_steps=params.max_steps * params.action_repeat, budget=None,
+                            stop_constraints=())
     g = resolved_gamma(world, p)
     chunks = []
     for i, start in enumerate(range(0, int(episodes), _CHUNK)):   # in chunks: 10 000 episodes of 300 steps at once
