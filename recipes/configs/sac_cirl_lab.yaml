@@ -9,6 +9,8 @@ world: envs/lab_maze.json
 max_iter: 60000
 env:
   solid: [walls]
+  stop_constraints: [walls]  # the supervisor's stop before a wall's cell, in the env too: worst run's success
+                             # 0.61 -> 0.69 (seed 0), 0.67 -> 0.71 (seed 1); Jetbot exits per run 5.6 -> 7.4 of 12
   action_repeat: 2           # 0.2 s per decision: 15 cm at top speed, under one 0.2 m cell
   max_steps: 200             # 40 s
 dual:

@@ -136,6 +136,7 @@ config_name: sgda_cirl
 #   fourier: 0.0               # a Fourier basis of the mapped position, frequencies up to fourier x the grid's Nyquist
                              # (1: a period of two cells; needs normalise); 0: off
 #   cell_embedding: false      # a learned row per grid cell added to both networks' first layer, zero at the start
+                             # (sac_cirl.yaml, and so the lab config, set fourier: 1 and cell_embedding: true)
 #   hidden: 128                # units per hidden layer (actor and critics; one network per run)
 #   depth: 2                   # hidden layers
 #   lr_actor: 0.0003
