@@ -522,3 +522,16 @@ def test_gym_env_reports_a_cell_stop_as_termination():
                 kinds.add("cell" if info["cell_stop"] else "edge" if info["off_map"] else "exit" if term else "time")
                 break
     assert "cell" in kinds and "time" not in kinds
+
+
+def test_the_lab_config_stops_before_wall_cells_and_old_configs_do_not():
+    """env.stop_constraints reaches the env's params from the config (the lab config lists its walls); a config
+    without the key (a checkpoint written before it) reads as no stop constraints."""
+    from cirl_rl.continuous.build import env_params
+    from cirl_rl.core.config import Config, load_config
+
+    assert env_params(load_config("sac_cirl_lab")).stop_constraints == ("walls",)
+    assert env_params(load_config("sac_cirl")).stop_constraints == ()
+    old = load_config("sac_cirl").to_dict()
+    del old["env"]["stop_constraints"]
+    assert env_params(Config.wrap(old)).stop_constraints == ()
