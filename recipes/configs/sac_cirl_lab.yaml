@@ -13,6 +13,12 @@ env:
                              # 0.61 -> 0.69 (seed 0), 0.67 -> 0.71 (seed 1); Jetbot exits per run 5.6 -> 7.4 of 12
   action_repeat: 2           # 0.2 s per decision: 15 cm at top speed, under one 0.2 m cell
   max_steps: 200             # 40 s
+optim:                       # w's step faster early and slower late (0.01 / (1 + t / 2500), against the base's
+  eta_w: 0.01                # 0.005 / (1 + t / 10000)): the learner outruns the tracker, so phi_pi > phi_E on
+  schedule_t0: 2500          # the exits and w's exit weights sink for as long as w moves; reward distance
+                             # 1.92 -> 1.39 (seed 0), 1.91 -> 1.36 (seed 1), worst run's success 0.69 -> 0.71, 0.70 -> 0.78
+hooks:
+  converge_min_iter: 45000   # w settles by 24 000-36 000 iterations, while the actor still improves
 dual:
   constraint_kwargs:
     start: 15000             # xi held at 0 until the policy reaches exits (0.53 at 15 000 with xi = 0): from the
