@@ -23,5 +23,6 @@ dual:
   constraint_kwargs:
     start: 15000             # xi held at 0 until the policy reaches exits (0.53 at 15 000 with xi = 0): from the
                              # start, xi wound up past 20 on a policy that had found no exit, and success fell to 0.05
+                             # (measured without the stop rule; with it the cost is 0 and xi stays at 0 anyway)
 projection:
   radius: 5.0                # ||r_E||_1 of the lab maze (five exits of reward 1)
