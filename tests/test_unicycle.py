@@ -373,7 +373,8 @@ def test_gym_env_passes_sb3_check_env_and_sac_learns():
     assert env.unwrapped.params.solid == ("walls",)
     obs, info = env.reset(seed=3)
     assert obs.shape == (4,) and obs.dtype == np.float32 and env.observation_space.contains(obs)
-    assert set(info) == {"constraint_cost", "cost", "cell", "pose", "off_map", "cell_stop"} and info["pose"].shape == (3,)
+    assert set(info) == {"constraint_cost", "cost", "cell", "pose", "off_map", "cell_stop"}
+    assert info["pose"].shape == (3,)
     first = [env.step(np.array([0.5, 1.0], dtype=np.float32))[0] for _ in range(5)]
     env.reset(seed=3)
     again = [env.step(np.array([0.5, 1.0], dtype=np.float32))[0] for _ in range(5)]

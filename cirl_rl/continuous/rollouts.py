@@ -93,7 +93,8 @@ def collect_demonstrations(world: World, pi_E: torch.Tensor, n_episodes: int, pa
     with torch.no_grad():
         td = rollout(env, expert, T)
     keep = ["observation", "action", "pose", "cell", "step_count", "mask"]
-    nxt = ["observation", "pose", "cell", "reward", "constraint_cost", "off_map", "cell_stop", "terminated", "truncated", "done"]
+    nxt = ["observation", "pose", "cell", "reward", "constraint_cost", "off_map", "cell_stop", "terminated",
+           "truncated", "done"]
     return td.select(*keep, *[("next", k) for k in nxt], strict=False)
 
 

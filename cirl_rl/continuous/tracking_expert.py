@@ -128,10 +128,13 @@ class TrackingExpert(TensorDictModuleBase):
         succ = torch.tensor([[world.move(s, a) for a in range(A)] for s in range(S)], dtype=torch.long)
         self.walled = wall_blocked_moves(world, params, succ, reach_tol)
         stop_ids = tuple(getattr(params, "stop_constraints", ()) or ())
-        stop_cells = torch.zeros(S, dtype=torch.bool)
+        self._stop_walls = getattr(params, "room_walls", "slide") == "stop"
+        self._stop_cells_on = bool(stop_ids)
+        self._geometry = UnicycleGeometry.from_world(world, params) \
+            if self._stop_walls or self._stop_cells_on else None
+        stop_cells = self._geometry.cells_of(stop_ids, "stop_constraints") if stop_ids else \
+            torch.zeros(S, dtype=torch.bool)
         if stop_ids:
-            masks, ids = torch.as_tensor(world.constraint_masks()).reshape(S, -1), list(world.constraint_ids)
-            stop_cells = masks[:, [ids.index(c) for c in stop_ids]].any(-1)
             self.walled = self.walled | (stop_cells[succ] & (succ != torch.arange(S).unsqueeze(-1)))
         self.register_buffer("_stop_cells", stop_cells)
         allowed = pi * ~self.walled
@@ -142,10 +145,6 @@ class TrackingExpert(TensorDictModuleBase):
         self.register_buffer("_greedy_action", pi.argmax(-1))
         self.register_buffer("_succ", succ)
         self.register_buffer("_centres", torch.as_tensor(world.state_positions(), dtype=torch.float32))
-        self._stop_walls = getattr(params, "room_walls", "slide") == "stop"
-        self._stop_cells_on = bool(stop_ids)
-        self._geometry = UnicycleGeometry.from_world(world, params) \
-            if self._stop_walls or self._stop_cells_on else None
         self.in_keys = ["pose", "cell", "step_count"]
         self.out_keys = ["action"]
         self._gen: torch.Generator | None = None

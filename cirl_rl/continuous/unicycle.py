@@ -204,18 +204,11 @@ class UnicycleEnv(EnvBase):
         self._has_cost_tail = bool(self._cost_tail.abs().sum() > 0)
         self._reward_tail = (tail * g.exit_reward).contiguous()                               # [S]
         self._stop_walls = p.room_walls == "stop"
-        ids = list(world.constraint_ids)
-        for c in p.stop_constraints:
-            if c not in ids:
-                raise ValueError(f"UnicycleParams.stop_constraints (config key 'env.stop_constraints'): {c!r} is "
-                                 f"not a constraint id of world {world.source}; its ids are {ids}")
         #: ``[S]`` bool: the cells of ``params.stop_constraints`` (the supervisor stops the robot before them)
-        self.stop_cells = g.region[:, [ids.index(c) for c in p.stop_constraints]].sum(-1) > 0 \
-            if p.stop_constraints else torch.zeros(world.n_states, dtype=torch.bool, device=dev)
+        self.stop_cells = g.cells_of(p.stop_constraints, "stop_constraints")
         self._stop_cells_on = bool(p.stop_constraints)
         self._start_states = (g.start_probs > 0).nonzero().flatten()
-        solid_cells = g.region[:, [ids.index(c) for c in p.solid]].sum(-1) > 0 if p.solid else \
-            torch.zeros(world.n_states, dtype=torch.bool, device=dev)
+        solid_cells = g.cells_of(p.solid, "solid")
         #: the cells an exploring env may start in: not an exit, not in a solid constraint
         self.explore_cells = (~g.exit_mask & ~solid_cells).nonzero().flatten()
         n_last = int(self.batch_size[-1]) if len(self.batch_size) else 1

@@ -29,11 +29,13 @@ class UnicycleGeometry:
         start_probs: ``[S]`` float64 ``world.nu0()``.
         centres: ``[S, 2]`` float32 cell centres, metres.
         shape: ``(nx, ny)``; gridsize: metres; origin: ``[2]`` float64 centre of cell ``(0, 0)``.
+        constraint_ids: the world's constraint ids, in ``region``'s column order (:meth:`cells_of`); source: its file.
     """
 
     def __init__(self, *, lo, hi, segments, region, exit_mask, exit_reward, start_probs, centres,
-                 shape, gridsize, origin):
+                 shape, gridsize, origin, constraint_ids=(), source=""):
         self.lo, self.hi, self.segments, self.region = lo, hi, segments, region
+        self.constraint_ids, self.source = tuple(constraint_ids), str(source)
         self.exit_mask, self.exit_reward, self.start_probs, self.centres = exit_mask, exit_reward, start_probs, centres
         self.shape, self.gridsize, self.origin = shape, gridsize, origin
         dev = lo.device
@@ -95,7 +97,22 @@ class UnicycleGeometry:
             centres=torch.as_tensor(world.state_positions(), **f32),
             shape=tuple(world.shape), gridsize=float(world.gridsize),
             origin=torch.tensor(world.origin, dtype=torch.float64, device=device),
+            constraint_ids=ids, source=world.source,
         )
+
+    def cells_of(self, ids, field: str) -> torch.Tensor:
+        """``[S]`` bool: the cells of any of the constraints ``ids`` (none for ``()``).
+
+        Raises:
+            ValueError: naming ``UnicycleParams.<field>`` and its config key, if an id is not one of the world's.
+        """
+        for c in ids:
+            if c not in self.constraint_ids:
+                raise ValueError(f"UnicycleParams.{field} (config key 'env.{field}'): {c!r} is not a constraint id of "
+                                 f"world {self.source}; its ids are {list(self.constraint_ids)}")
+        cols = [self.constraint_ids.index(c) for c in ids]
+        return self.region[:, cols].sum(-1) > 0 if cols else \
+            torch.zeros(self.region.shape[0], dtype=torch.bool, device=self.region.device)
 
     @property
     def device(self) -> torch.device:

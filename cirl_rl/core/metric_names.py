@@ -14,8 +14,8 @@ TABULAR_METRICS = ("reward_gap", "occupancy_l1", "occupancy_l1_empirical", "rewa
                    "constraint_violation", "w_norm", "xi")
 
 #: a continuous learner's rollout metrics (:func:`cirl_rl.continuous.evaluation.evaluate_continuous`)
-CONTINUOUS_METRICS = ("success_rate", "off_map_rate", "cell_stop_rate", "discounted_return", "discounted_cost", "constraint_violation",
-                      "cost_standard_error", "episode_length", "reward_distance", "epic", "w_norm", "xi")
+CONTINUOUS_METRICS = ("success_rate", "off_map_rate", "cell_stop_rate", "discounted_return", "discounted_cost",
+                      "constraint_violation", "cost_standard_error", "episode_length", "reward_distance", "epic", "w_norm", "xi")
 
 #: every name a built-in evaluation records (``hooks.early_stop_metric``'s choices)
 METRICS = tuple(dict.fromkeys(TABULAR_METRICS + CONTINUOUS_METRICS))
