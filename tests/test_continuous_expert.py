@@ -306,3 +306,54 @@ def test_collection_is_reproducible(world6, expert6):
     b = collect_demonstrations(world6, expert6[0], 8, params, seed=3, max_steps=30)
     c = collect_demonstrations(world6, expert6[0], 8, params, seed=4, max_steps=30)
     assert a.batch_size == (8, 30) and (a == b).all() and not torch.equal(a["pose"], c["pose"])
+
+
+def test_passing_expert_drives_through_the_centres(lab_world):
+    """expert.handoff: the tracker draws its next cell within ``handoff`` of the target's centre and drives on,
+    instead of halting at each centre: on the lab maze (48 episodes, common seeds) it reaches the exits as often,
+    still never stopped by the supervisor and never in a wall's cell, and much sooner (measured on seeds 0-2: return
+    1.29-1.44x, episodes 0.62-0.64x as long)."""
+    from cirl_rl.app.experiment import make_expert
+    from cirl_rl.model.cmdp import TabularCMDP
+
+    pi = make_expert(TabularCMDP.from_world(lab_world), 0.1).pi
+    params = unicycle.UnicycleParams(solid=("walls",), stop_constraints=("walls",), max_steps=400)
+    g = unicycle.resolved_gamma(lab_world, params)
+    halt = rollout_metrics(collect_demonstrations(lab_world, pi, 48, params, seed=0), g)
+    passing = rollout_metrics(collect_demonstrations(lab_world, pi, 48, params, seed=0, handoff=0.5), g)
+    assert float(passing["success_rate"]) >= 0.95
+    assert float(passing["cell_stop_rate"]) == 0.0 and float(passing["off_map_rate"]) == 0.0
+    assert float(passing["discounted_cost"].sum()) == 0.0
+    assert float(passing["discounted_return"]) >= 1.15 * float(halt["discounted_return"])
+    assert float(passing["episode_length"]) <= 0.8 * float(halt["episode_length"])
+
+
+def test_handoff_is_checked_and_reaches_the_tracker(world6, expert6, monkeypatch):
+    """A handoff inside the reach is refused, by the expert and by the config key; the config's keys become the
+    tracker's arguments, for the demonstrations and the budget alike."""
+    from cirl_rl.continuous import budget
+    from cirl_rl.continuous.build import tracker_kwargs
+    from cirl_rl.core.config import ConfigError, load_config
+    from cirl_rl.model.cmdp import TabularCMDP
+
+    with pytest.raises(InputError, match="handoff"):
+        TrackingExpert(world6, expert6[0], unicycle.UnicycleParams(), handoff=0.1)
+    with pytest.raises(ConfigError, match="expert.handoff"):
+        tracker_kwargs(load_config("sac_cirl", ["expert.handoff=0.1"]))
+    kw = tracker_kwargs(load_config("sac_cirl", ["expert.handoff=0.5", "expert.turn_threshold=0.6"]))
+    assert kw["handoff"] == 0.5 and kw["gains"] == TrackingGains(turn_threshold=0.6)
+    assert tracker_kwargs(load_config("sac_cirl"))["handoff"] is None
+    seen = []
+    real = budget.collect_demonstrations
+
+    def spy(*a, **k):
+        seen.append(k)
+        return real(*a, **k)
+
+    from cirl_rl.app.experiment import make_expert
+
+    cmdp = TabularCMDP.from_world(world6)
+    e = make_expert(cmdp, 0.1)
+    monkeypatch.setattr(budget, "collect_demonstrations", spy)
+    budget.tracker_budget(world6, cmdp, e.pi, e.mu, unicycle.UnicycleParams(), 8, seed=0, **kw)
+    assert seen and all(k["handoff"] == 0.5 and k["gains"].turn_threshold == 0.6 for k in seen)

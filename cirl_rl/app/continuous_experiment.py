@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..continuous.build import env_params
+from ..continuous.build import env_params, tracker_kwargs
 from ..continuous.expert import collect_demonstrations, load_continuous_demonstrations, rollout_metrics
 from ..core.config import Config
 from ..core.io import InputError, atomic_write_json, atomic_write_text
@@ -72,8 +72,10 @@ def prepare_continuous(cfg: Config):
         source = str(cfg.expert.demos)
     else:
         demos = collect_demonstrations(world, expert.pi, int(cfg.expert.n_trajectories), params,
-                                       seed=int(cfg.expert.seed))
+                                       seed=int(cfg.expert.seed), **tracker_kwargs(cfg))
         source = f"tracking expert: {int(cfg.expert.n_trajectories)} episodes, seed {int(cfg.expert.seed)}"
+        if cfg.expert.get("handoff") is not None:
+            source += f", passing through the centres (expert.handoff {cfg.expert.handoff})"
     probe = UnicycleEnv(world, params)                                 # scored per physics step
     scores = expert_scores(demos, float(probe.gamma), probe.budget)
     print(f"{world.source}: continuous {world.shape[0]}x{world.shape[1]} m/{world.gridsize} cells, dt {params.dt} s, "
@@ -98,7 +100,7 @@ def _set_budget(cfg: Config, world, cmdp, expert) -> dict[str, Any] | None:
     from ..continuous.budget import tracker_budget
 
     budget, info = tracker_budget(world, cmdp, expert.pi, expert.mu, env_params(cfg), int(cfg.env.budget_episodes),
-                                  seed=int(cfg.expert.seed) + 7919)
+                                  seed=int(cfg.expert.seed) + 7919, **tracker_kwargs(cfg))
     cfg.env.budget_seconds = list(budget)
     return info
 

@@ -48,13 +48,14 @@ _CHUNK = 2000
 
 
 def tracker_budget(world: World, cmdp: TabularCMDP, pi_E: torch.Tensor, mu_E: torch.Tensor, params: UnicycleParams,
-                   episodes: int, seed: int) -> tuple[tuple[float, ...], dict[str, Any]]:
+                   episodes: int, seed: int, **tracker: Any) -> tuple[tuple[float, ...], dict[str, Any]]:
     """``(budget, info)``: the thresholds in discounted seconds (module docstring) and how they were found.
 
     Args:
         world, cmdp: the world and its tabular CMDP. pi_E, mu_E: the tabular expert's policy and occupancy
             ``[S, A]``. params: the env's parameters (the tracker runs one physics step per row, as the
-            demonstrations). episodes: tracker episodes. seed: their seed.
+            demonstrations). episodes: tracker episodes. seed: their seed. tracker: the demonstrations' tracker
+            (:class:`~cirl_rl.continuous.tracking_expert.TrackingExpert` keyword arguments, ``tracker_kwargs``).
     """
     # without env.stop_constraints: the exchange rate is that of the tabular expert's own moves, into the constrained
     # cells as well (a tracker held out of them would measure none); the stop rule is the supervisor's, not the map's
@@ -64,7 +65,7 @@ def tracker_budget(world: World, cmdp: TabularCMDP, pi_E: torch.Tensor, mu_E: to
     chunks = []
     for i, start in enumerate(range(0, int(episodes), _CHUNK)):   # in chunks: 10 000 episodes of 300 steps at once
         n = min(_CHUNK, int(episodes) - start)                    # would hold a few GB
-        td = collect_demonstrations(world, pi_E, n, p, seed=int(seed) + i)
+        td = collect_demonstrations(world, pi_E, n, p, seed=int(seed) + i, **tracker)
         chunks.append(episode_costs(td, g)[0])
     per = torch.cat(chunks)                                                      # [episodes, K]
     C = per.mean(0)                                                              # [K] seconds

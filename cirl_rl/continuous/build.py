@@ -43,7 +43,7 @@ from .sac import ExpertTransitions, LagrangianRelabel, SACActorStep, SACCritic, 
 from .sac_losses import SAC_LOSSES, build_sac_loss
 from .unicycle import UnicycleEnv, UnicycleParams
 
-__all__ = ["ContinuousDemos", "SACState", "build_sac", "check_sac_config", "env_params"]
+__all__ = ["ContinuousDemos", "SACState", "build_sac", "check_sac_config", "env_params", "tracker_kwargs"]
 
 
 def env_params(cfg: Config) -> UnicycleParams:
@@ -71,6 +71,22 @@ def env_params(cfg: Config) -> UnicycleParams:
         return UnicycleParams(**kw)
     except ValueError as err:
         raise ConfigError(f"config section 'env': {err}") from None
+
+
+def tracker_kwargs(cfg: Config) -> dict[str, Any]:
+    """The config's tracking expert (``expert.handoff``, ``expert.turn_threshold``) as
+    :class:`~cirl_rl.continuous.tracking_expert.TrackingExpert` keyword arguments: the demonstrations' and the
+    budget's tracker are the same one."""
+    from .tracking import TrackingGains
+    from .tracking_expert import REACH_TOL
+
+    ex = cfg.expert
+    handoff = ex.get("handoff", None)
+    if handoff is not None and float(handoff) < REACH_TOL:
+        raise ConfigError(f"config key 'expert.handoff': {handoff!r} is inside the tracker's reach ({REACH_TOL} of a "
+                          f"cell), where it stops anyway; set it in [{REACH_TOL}, 1), or null to stop at each centre")
+    return {"handoff": None if handoff is None else float(handoff),
+            "gains": TrackingGains(turn_threshold=float(ex.get("turn_threshold", 0.3)))}
 
 
 def network_inputs(geometry, low: torch.Tensor, high: torch.Tensor, normalise: bool, fourier: float,

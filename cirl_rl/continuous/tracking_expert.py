@@ -21,7 +21,10 @@ from ..model.world import World
 from .tracking import TrackingGains, _wrap, kanayama_control
 from .unicycle_geometry import UnicycleGeometry
 
-__all__ = ["TrackingExpert", "wall_blocked_moves"]
+__all__ = ["REACH_TOL", "TrackingExpert", "wall_blocked_moves"]
+
+#: the default ``reach_tol``: a target is reached within this fraction of a cell of its centre
+REACH_TOL = 0.15
 
 
 def wall_blocked_moves(world: World, params: Any, succ: torch.Tensor, reach_tol: float) -> torch.Tensor:
@@ -85,6 +88,14 @@ class TrackingExpert(TensorDictModuleBase):
        ends in one (:meth:`~cirl_rl.continuous.unicycle_geometry.UnicycleGeometry.stop_cell_ahead`) becomes a
        turn on the spot, as in 4.
 
+    6. With ``handoff`` (``expert.handoff``) the expert passes through the centres instead of halting at each: within
+       ``handoff * gridsize`` of the target's centre it draws the next move from the *target's* row,
+       ``a ~ pi_E(. | g)``, and re-aims at ``move(g, a)`` while still moving, so a straight run of cells is driven at
+       ``v_max``; where the supervisor would stop a twist (4., 5.) it first halves ``v`` twice before turning on the
+       spot. On the lab maze this makes the demonstrations about 1.4x as fast in discounted return, with the same
+       success: the learner, which drives and turns at once, is no longer faster than the expert it is matched to
+       (``docs/results.md``, "A demonstrator that passes through the centres").
+
     So each tabular step of ``pi_E`` becomes one leg of a few tens of env steps, and the env's
     actuation noise stands in for the tabular noise.
 
@@ -99,11 +110,13 @@ class TrackingExpert(TensorDictModuleBase):
         seed: seed of the expert's own generator (the action draws).
         max_leg_steps: steps after which a leg is given up and a new action drawn (default: three
             times a leg's nominal time, a half turn plus one cell at ``v_max``).
+        handoff: pass through the centres (6.), drawing the next cell within this fraction of a cell of the target's
+            centre (in ``[reach_tol, 1)``); None: halt at each centre.
     """
 
-    def __init__(self, world: World, pi_E: torch.Tensor, params: Any, *, reach_tol: float = 0.15,
+    def __init__(self, world: World, pi_E: torch.Tensor, params: Any, *, reach_tol: float = REACH_TOL,
                  gains: TrackingGains = TrackingGains(), greedy: bool = False, seed: int = 0,
-                 max_leg_steps: int | None = None):
+                 max_leg_steps: int | None = None, handoff: float | None = None):
         super().__init__()
         pi = torch.as_tensor(pi_E, dtype=torch.float64)
         S, A = world.n_states, world.n_actions
@@ -116,6 +129,10 @@ class TrackingExpert(TensorDictModuleBase):
             raise InputError(f"TrackingExpert: reach_tol={fmt_num(reach_tol)}: expected a fraction of the cell "
                              f"side in (0, 0.5)")
         gains.validate()
+        if handoff is not None and not (float(reach_tol) <= float(handoff) < 1.0):
+            raise InputError(f"TrackingExpert: handoff={fmt_num(handoff)}: expected a fraction of the cell side in "
+                             f"[reach_tol, 1) (reach_tol={fmt_num(reach_tol)}), or None to stop at each centre")
+        self.handoff = None if handoff is None else float(handoff) * float(world.gridsize)
         self.world, self.params, self.gains = world, params, gains
         self.greedy, self.seed = bool(greedy), int(seed)
         self.gridsize = float(world.gridsize)
@@ -168,6 +185,15 @@ class TrackingExpert(TensorDictModuleBase):
         j = torch.floor((xy[..., 1] - oy) / self.gridsize + 0.5).long().clamp(0, ny - 1)
         return i * ny + j
 
+    def _stopped(self, pose: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """``[B]`` bool: the supervisor would stop ``action`` at ``pose`` (the map's edge or a stop cell ahead)."""
+        g, la, mg = self._geometry, self.params.stop_lookahead, self.params.stop_margin
+        off = g.off_map_ahead(pose, action, la, mg) if self._stop_walls else \
+            torch.zeros_like(action[:, 0], dtype=torch.bool)
+        if self._stop_cells_on:
+            off = off | g.stop_cell_ahead(pose, action, la, mg, self._stop_cells)
+        return off
+
     # ------------------------------------------------------------------ the policy
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         if "pose" in tensordict.keys():
@@ -197,13 +223,19 @@ class TrackingExpert(TensorDictModuleBase):
         # 1. new legs: episode start, target reached, leg too old, or stuck (drove and did not move: a wall)
         dist = (self._centres[target] - xy).norm(dim=-1)
         stuck = (st["v"] > 0.05 * self.v_max) & ((xy - st["xy"]).norm(dim=-1) < 1e-6)
-        new = start | (dist < self.reach) | (age >= self.max_leg_steps) | stuck
+        restart = start | (age >= self.max_leg_steps) | stuck
+        new = restart | (dist < self.reach)
+        row = cell
+        if self.handoff is not None:          # pass through: the next move is drawn from the target's row
+            passing = ~restart & (dist < self.handoff)
+            new = restart | passing
+            row = torch.where(passing, target, cell)
         if self.greedy:
-            a = self._greedy_action[cell]
+            a = self._greedy_action[row]
         else:
             u = torch.rand(B, generator=self._generator(dev), device=dev)
-            a = (u[:, None] >= self._cdf[cell]).sum(-1).clamp_max(self._cdf.shape[1] - 1)
-        target = torch.where(new, self._succ[cell, a], target)
+            a = (u[:, None] >= self._cdf[row]).sum(-1).clamp_max(self._cdf.shape[1] - 1)
+        target = torch.where(new, self._succ[row, a], target)
         c_g = self._centres[target]
         d = c_g - xy
         bearing = torch.atan2(d[:, 1], d[:, 0])
@@ -223,12 +255,10 @@ class TrackingExpert(TensorDictModuleBase):
         action = kanayama_control(pose, ref, v_ref, self.gains, self.gridsize, self.v_max, self.omega_max)
         action = torch.where(stay[:, None], torch.zeros_like(action), action)
         if self._stop_walls or self._stop_cells_on:   # 4., 5. the supervisor would stop this twist: turn on the spot
-            g, la, mg = self._geometry, self.params.stop_lookahead, self.params.stop_margin
-            off = g.off_map_ahead(pose, action, la, mg) if self._stop_walls else \
-                torch.zeros_like(action[:, 0], dtype=torch.bool)
-            if self._stop_cells_on:
-                off = off | g.stop_cell_ahead(pose, action, la, mg, self._stop_cells)
-            action = torch.where(off[:, None], torch.stack([torch.zeros_like(action[:, 1]), action[:, 1]], -1), action)
+            for scale in ((0.5, 0.25, 0.0) if self.handoff is not None else (0.0,)):   # passing: slow down first
+                off = self._stopped(pose, action)
+                slower = torch.stack([action[:, 0] * scale, action[:, 1]], -1)
+                action = torch.where(off[:, None], slower, action)
         self._state = {"target": target, "heading": heading, "age": age, "xy": xy, "v": action[:, 0]}
         tensordict.set("action", action.reshape(*batch, 2))
         return tensordict

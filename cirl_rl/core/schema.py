@@ -78,10 +78,10 @@ class Expert:
                           doc="budget: tilt the demonstrations so that the dual target costs b where they are within "
                               "calibrate_z standard errors of it (the expert's constraints bind; "
                               "model/calibration.py)")
-    calibrate_z: float = _num(3.0, gt=0, doc="the binding test: demonstrations' cost within this many standard errors "
-                                              "of b")
-    calibrate_tol: float = _num(0.01, gt=0, lt=1, doc="stop the tilt when the target's cost is within this fraction "
-                                                      "of b")
+    calibrate_z: float = _num(3.0, gt=0, doc="binding: demonstrations' cost within this many standard errors of b")
+    calibrate_tol: float = _num(0.01, gt=0, lt=1, doc="stop the tilt when the target's cost is this close to b")
+    handoff: float | None = _num(None, gt=0, lt=1, none=True, doc="continuous tracker: pass-through radius, cells")
+    turn_threshold: float = _num(0.3, gt=0, doc="continuous tracker: heading error (rad) it turns on the spot above")
     batch: int = _num(0, ge=0, integer=True, doc="expert trajectories per run and iteration for losses that read "
                                                   "expert transitions; 0: all demonstrations, each weighted")
 

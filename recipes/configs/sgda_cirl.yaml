@@ -36,6 +36,9 @@ config_name: sgda_cirl
 #   calibrate_tol: 0.01        # stop tilting when the target's cost is within this fraction of b
 #   batch: 0                   # losses that read expert transitions (Q-CIRL): trajectories per run and iteration,
                              # drawn per run from the demonstrations; 0: all of them every iteration, each weighted
+#   handoff: null              # continuous (algorithm: sac) tracking expert: within this fraction of a cell of the
+                             # target's centre it draws the next cell and drives on; null: it stops at each centre
+#   turn_threshold: 0.3        # continuous tracking expert: heading error (rad) above which it turns on the spot
 
 # collector:
 #   kind: tabular              # tabular: fused TabularCollector | torchrl: Collector over TabularEnv
