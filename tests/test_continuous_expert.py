@@ -75,6 +75,36 @@ def test_expert_targets_the_intended_neighbour_and_keeps_legs(world6):
     assert ex._state["target"][0] == world6.state_index(2, 2)              # half way: same target
 
 
+def test_passing_expert_hands_off_to_the_targets_row_without_slowing(world6):
+    """handoff: within handoff cells of the target's centre the next target is move(target, a), drawn from the
+    *target's* row, and the robot keeps driving: along a straight row of cells (noise-free kinematics) it holds top
+    speed from cell to cell, where the halting tracker slows at every centre."""
+    S, A = world6.n_states, world6.n_actions
+    pi = torch.zeros(S, A)
+    pi[:, 1] = 1.0  # always +x
+    params = unicycle.UnicycleParams()
+    speeds, targets = {}, {}
+    for handoff in (None, 0.5):
+        ex = TrackingExpert(world6, pi, params, greedy=True, handoff=handoff)
+        x, v, seen, t = 1.0, [], [], 0
+        while x < 4.0 and t < 200:
+            td = TensorDict(pose=torch.tensor([[x, 2.0, 0.0]]), cell=ex._cell_of(torch.tensor([[x, 2.0]])),
+                            step_count=torch.full((1, 1), t, dtype=torch.long), batch_size=[1])
+            a = ex(td)["action"][0]
+            assert abs(float(a[1])) < 1e-6                      # straight along the row
+            v.append(float(a[0]))
+            seen.append(int(ex._state["target"][0]))
+            x += float(a[0]) * params.dt
+            t += 1
+        speeds[handoff], targets[handoff] = v, seen
+    cells = [world6.state_index(i, 2) for i in (2, 3, 4, 5)]
+    for h in (None, 0.5):   # both follow the tabular chain of cells, in order
+        assert [c for i, c in enumerate(targets[h]) if i == 0 or c != targets[h][i - 1]] == cells[:len(set(targets[h]))]
+    accelerating = 3                                            # k_x e_x needs a few steps from rest
+    assert min(speeds[0.5][accelerating:]) >= 0.99 * params.v_max
+    assert min(speeds[None][accelerating:]) < 0.8 * params.v_max             # measured: 0.55 v_max at 1 m cells
+
+
 # ----------------------------------------------------------------------------- the expert in the env
 def test_expert_reaches_an_exit_and_keeps_near_the_tabular_cost(world6, demos6, expert6):
     td, params = demos6

@@ -17,11 +17,13 @@ optim:                       # w's step faster early and slower late (0.01 / (1 
   eta_w: 0.01                # 0.005 / (1 + t / 10000)): the learner outruns the tracker, so phi_pi > phi_E on
   schedule_t0: 2500          # the exits and w's exit weights sink for as long as w moves; reward distance
                              # 1.92 -> 1.39 (seed 0), 1.91 -> 1.36 (seed 1), worst run's success 0.69 -> 0.71, 0.70 -> 0.78
-expert:                      # the demonstrator as fast as the learner (docs/equations.md, "The demonstrator's speed"):
+expert:                      # docs/equations.md, "The demonstrator's speed and the demonstrations' count, per exit"
   handoff: 0.5               # the tracker passes through the cell centres instead of halting at each, and turns while
-  turn_threshold: 0.6        # driving up to 0.6 rad: return 6.29 -> 9.83 at the same success (0.99)
+  turn_threshold: 0.6        # driving up to 0.6 rad: return 6.29 -> 9.83 at the same success (0.99); worst run's
+                             # success 0.71 -> 0.80, reward distance 1.39 -> 1.16 (seed 0, 200 demonstrations)
   n_trajectories: 2000       # phi_E per exit: 200 demonstrations put 7.5 % of their starts in the bottom corridor
-                             # (1000: 15-18 %), and the learner learned that exit's weight near 0.2 and timed out there
+                             # (1000: 15-18 %), and the learner learned that exit's weight near 0.2 and timed out
+                             # there; with 2000: worst run's success 0.80 -> 0.96, reward distance 1.16 -> 0.55
 hooks:
   converge_min_iter: 45000   # w settles by 24 000-36 000 iterations, while the actor still improves
 dual:
