@@ -118,6 +118,7 @@ def check_sac_config(cfg: Config) -> None:
     if cfg.sac.loss not in SAC_LOSSES:
         raise ConfigError(f"config key 'sac.loss': {cfg.sac.loss!r} is not a SAC loss; choose one of "
                           f"{sorted(SAC_LOSSES)} (cirl_rl/continuous/sac_losses.py)")
+    tracker_kwargs(cfg)                                          # expert.handoff, before the demonstrations
     if cfg.expert.calibrate != "none":
         raise ConfigError(f"config key 'expert.calibrate': {cfg.expert.calibrate!r} tilts a tabular dual target; "
                           "SAC-CIRL reads its phi_E from the demonstrations as they are: set expert.calibrate=none")

@@ -93,8 +93,8 @@ class TrackingExpert(TensorDictModuleBase):
        ``a ~ pi_E(. | g)``, and re-aims at ``move(g, a)`` while still moving, so a straight run of cells is driven at
        ``v_max``; where the supervisor would stop a twist (4., 5.) it first halves ``v`` twice before turning on the
        spot. On the lab maze this makes the demonstrations about 1.4x as fast in discounted return, with the same
-       success: the learner, which drives and turns at once, is no longer faster than the expert it is matched to
-       (``docs/results.md``, "A demonstrator that passes through the centres").
+       success, so the learner no longer outruns its demonstrator while ``w`` still moves fast
+       (``docs/equations.md``, "The demonstrator's speed and the demonstrations' count, per exit").
 
     So each tabular step of ``pi_E`` becomes one leg of a few tens of env steps, and the env's
     actuation noise stands in for the tabular noise.
@@ -257,6 +257,8 @@ class TrackingExpert(TensorDictModuleBase):
         if self._stop_walls or self._stop_cells_on:   # 4., 5. the supervisor would stop this twist: turn on the spot
             for scale in ((0.5, 0.25, 0.0) if self.handoff is not None else (0.0,)):   # passing: slow down first
                 off = self._stopped(pose, action)
+                if not bool(off.any()):
+                    break
                 slower = torch.stack([action[:, 0] * scale, action[:, 1]], -1)
                 action = torch.where(off[:, None], slower, action)
         self._state = {"target": target, "heading": heading, "age": age, "xy": xy, "v": action[:, 0]}
