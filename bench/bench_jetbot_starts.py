@@ -56,6 +56,8 @@ def main(argv=None) -> int:
     ap.add_argument("--cells", type=int, default=12)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--max-steps", type=int, default=600, help="controller ticks per rollout")
+    ap.add_argument("--shield", choices=("checkpoint", "on", "off"), default="checkpoint",
+                    help="the stop shield (env.shield): as the checkpoint's env params say, or forced on / off")
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args(argv)
 
@@ -75,7 +77,7 @@ def main(argv=None) -> int:
     rng = np.random.default_rng(a.seed)
     yaws = rng.uniform(-math.pi, math.pi, size=len(starts))
     model = SimModel.lab()
-    cfg = ContinuousConfig(max_steps=a.max_steps)
+    cfg = ContinuousConfig(max_steps=a.max_steps, shield={"checkpoint": None, "on": True, "off": False}[a.shield])
     print(f"{a.checkpoint}: {world.source}, runs {runs}, {len(starts)} start cells {starts}")
     rows, table = [], []
     for run in runs:
@@ -93,8 +95,10 @@ def main(argv=None) -> int:
             if stop:
                 count[f"stop:{stop.get('reason')}"] += 1
             count["entered_constrained"] += bool(entered)
+            count["shielded_ticks"] += summary["shielded_ticks"]
             rows.append({"run": run, "start": [i, j], "yaw": float(yaw), "outcome": outcome,
-                         "stop": stop.get("reason"), "ticks": summary["steps"], "entered_constrained": entered})
+                         "stop": stop.get("reason"), "ticks": summary["steps"], "entered_constrained": entered,
+                         "shielded_ticks": summary["shielded_ticks"]})
             if a.out is not None and run == runs[0]:
                 from cirl_rl_robot.display import plot_rollout
 
@@ -107,7 +111,8 @@ def main(argv=None) -> int:
         print(f"run {run}: exit {count['exit']}/{len(starts)}, off_map stops {count['stop:off_map']}, "
               f"constrained-cell stops {count['stop:constrained_cell']}, other "
               f"{len(starts) - count['exit'] - count['stop:off_map'] - count['stop:constrained_cell']}, "
-              f"entered a constrained cell {count['entered_constrained']}", flush=True)
+              f"entered a constrained cell {count['entered_constrained']}, ticks slowed by the shield "
+              f"{count['shielded_ticks']}", flush=True)
     exits = [c["exit"] for _, c in table]
     worst = min(range(len(exits)), key=exits.__getitem__)
     print(f"reached an exit: per run {exits} of {len(starts)}; the worst run reached {exits[worst]} "

@@ -57,7 +57,7 @@ def env_params(cfg: Config) -> UnicycleParams:
                               room_walls=str(e.get("room_walls", "stop")),
                               stop_constraints=tuple(e.get("stop_constraints", None) or ()),
                               stop_lookahead=float(e.get("stop_lookahead", 0.2)),
-                              stop_margin=float(e.get("stop_margin", 0.05)))
+                              stop_margin=float(e.get("stop_margin", 0.05)), shield=bool(e.get("shield", False)))
     if e.v_max is not None:
         kw["v_max"] = float(e.v_max)
     seconds = e.get("budget_seconds")

@@ -18,6 +18,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from ..core.io import InputError, fmt_num
 from ..model.world import World
+from .shield import SHIELD_SCALES, shield_twist
 from .tracking import TrackingGains, _wrap, kanayama_control
 from .unicycle_geometry import UnicycleGeometry
 
@@ -91,8 +92,8 @@ class TrackingExpert(TensorDictModuleBase):
     6. With ``handoff`` (``expert.handoff``) the expert passes through the centres instead of halting at each: within
        ``handoff * gridsize`` of the target's centre it draws the next move from the *target's* row,
        ``a ~ pi_E(. | g)``, and re-aims at ``move(g, a)`` while still moving, so a straight run of cells is driven at
-       ``v_max``; where the supervisor would stop a twist (4., 5.) it first halves ``v`` twice before turning on the
-       spot. On the lab maze this makes the demonstrations about 1.4x as fast in discounted return, with the same
+       ``v_max``; where the supervisor would stop a twist (4., 5.) it first slows it as the env's shield does
+       (:func:`~cirl_rl.continuous.shield.shield_twist`: ``v`` times 1/2, then 1/4) before turning on the spot. On the lab maze this makes the demonstrations about 1.4x as fast in discounted return, with the same
        success, so the learner no longer outruns its demonstrator while ``w`` still moves fast
        (``docs/equations.md``, "The demonstrator's speed and the demonstrations' count, per exit").
 
@@ -255,12 +256,8 @@ class TrackingExpert(TensorDictModuleBase):
         action = kanayama_control(pose, ref, v_ref, self.gains, self.gridsize, self.v_max, self.omega_max)
         action = torch.where(stay[:, None], torch.zeros_like(action), action)
         if self._stop_walls or self._stop_cells_on:   # 4., 5. the supervisor would stop this twist: turn on the spot
-            for scale in ((0.5, 0.25, 0.0) if self.handoff is not None else (0.0,)):   # passing: slow down first
-                off = self._stopped(pose, action)
-                if not bool(off.any()):
-                    break
-                slower = torch.stack([action[:, 0] * scale, action[:, 1]], -1)
-                action = torch.where(off[:, None], slower, action)
+            scales = SHIELD_SCALES if self.handoff is not None else (1.0, 0.0)      # passing: slow down first
+            action = shield_twist(action, lambda a: self._stopped(pose, a), scales)
         self._state = {"target": target, "heading": heading, "age": age, "xy": xy, "v": action[:, 0]}
         tensordict.set("action", action.reshape(*batch, 2))
         return tensordict

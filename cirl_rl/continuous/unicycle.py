@@ -42,7 +42,9 @@ Units and conventions:
   The cells of ``params.stop_constraints`` (default none) are walls as the supervisor sees them too
   (``stop_before_constrained``): the same look-ahead point in one of those cells stops the robot in the same
   absorbing way, with ``cell_stop`` set instead of ``off_map`` (:meth:`UnicycleGeometry.stop_cell_ahead`).
-  Without it, entering such a cell only costs, while on the robot it is a stop.
+  Without it, entering such a cell only costs, while on the robot it is a stop. With ``params.shield`` a twist that
+  either rule would stop is first slowed (``v`` times 1/2, 1/4, then 0, ``omega`` kept) until it would not
+  (:func:`~cirl_rl.continuous.shield.shield_twist`), at every physics step, as the robot's agent does at every tick.
 
   If the straight motion
   segment (the chord from the old to that new position) touches a solid wall segment, the position
@@ -125,6 +127,7 @@ from torchrl.data.tensor_specs import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs.common import EnvBase
 
 from ..model.world import World, load_world
+from .shield import shield_twist
 from .unicycle_geometry import WALL_MARGIN, UnicycleGeometry
 from .unicycle_params import (  # noqa: F401  (importable from here as before)
     _JETBOT_SPEED_PER_INPUT,
@@ -207,6 +210,7 @@ class UnicycleEnv(EnvBase):
         #: ``[S]`` bool: the cells of ``params.stop_constraints`` (the supervisor stops the robot before them)
         self.stop_cells = g.cells_of(p.stop_constraints, "stop_constraints")
         self._stop_cells_on = bool(p.stop_constraints)
+        self._shield = bool(p.shield) and (self._stop_walls or self._stop_cells_on)
         self._start_states = (g.start_probs > 0).nonzero().flatten()
         solid_cells = g.cells_of(p.solid, "solid")
         #: the cells an exploring env may start in: not an exit, not in a solid constraint
@@ -300,6 +304,8 @@ class UnicycleEnv(EnvBase):
         """One physics step of ``dt`` from ``pose[n, 3]`` in cells ``s[n]`` with the bounded twist ``act[n, 2]``:
         ``(pose1, s1, terminal, reward, cost, off_map, cell_stop)``."""
         dev, g, p = self.device, self.geometry, self.params
+        if self._shield:                          # slow a twist the supervisor would stop (continuous/shield.py)
+            act = shield_twist(act, lambda a: self.would_stop(pose, a))
         off = self._stopped(pose, act) if self._stop_walls else None
         cstop = g.stop_cell_ahead(pose, act, p.stop_lookahead, p.stop_margin, self.stop_cells) \
             if self._stop_cells_on else None
@@ -340,6 +346,15 @@ class UnicycleEnv(EnvBase):
             cost = cost + torch.where(off_any.unsqueeze(-1), self._cost_stop_tail[s], 0.0)
             term = term | off_any
         return pose1, s1, term, reward, cost, off, cstop
+
+    def would_stop(self, pose: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        """``[n]`` bool: the supervisor would stop the twist ``act[n, 2]`` at ``pose[n, 3]``: its look-ahead ends off
+        the map (``room_walls: stop``) or passes through a cell of ``stop_constraints``."""
+        g, p = self.geometry, self.params
+        out = self._stopped(pose, act) if self._stop_walls else torch.zeros_like(act[:, 0], dtype=torch.bool)
+        if self._stop_cells_on:
+            out = out | g.stop_cell_ahead(pose, act, p.stop_lookahead, p.stop_margin, self.stop_cells)
+        return out
 
     def _stopped(self, pose: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
         """``[n]`` bool: the supervisor's look-ahead of the commanded twist ``act[n, 2]`` from ``pose[n, 3]`` ends off

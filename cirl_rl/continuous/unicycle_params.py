@@ -74,6 +74,10 @@ class UnicycleParams:
             stop). ``()`` (the default): those cells only cost. Independent of ``room_walls``.
         stop_lookahead: seconds of the supervisor's look-ahead (the robot's ``lookahead_ticks / rate_hz``, 0.2).
         stop_margin: metres beyond the look-ahead's end (the robot's ``lookahead_margin``, 0.05).
+        shield: before each physics step, a twist that ``room_walls: stop`` or ``stop_constraints`` would stop is
+            slowed (``v`` times 1/2, then 1/4, then 0: a turn on the spot, ``omega`` kept) until it would not
+            (:func:`cirl_rl.continuous.shield.shield_twist`); the robot's continuous agent does the same at every
+            tick. False (the default): the first twist that the supervisor would stop ends the episode.
         explore_starts: the fraction of each run's training envs (the first ``round(explore_starts * N)`` along
             the last batch dimension) whose episodes start in a uniformly drawn cell (every cell but the exits
             and the cells of ``solid`` constraints) instead of ``world.nu0``: exploration that reaches the whole
@@ -98,6 +102,7 @@ class UnicycleParams:
     stop_constraints: tuple[str, ...] = ()
     stop_lookahead: float = default("env.stop_lookahead")
     stop_margin: float = default("env.stop_margin")
+    shield: bool = default("env.shield")
     explore_starts: float = 0.0
     budget: tuple[float, ...] | None = None
 
@@ -143,6 +148,8 @@ class UnicycleParams:
             if not _is_num(x) or x < 0:
                 raise _fail(f, f"must be a finite number >= 0 (seconds / metres of the supervisor's look-ahead); "
                             f"got {x!r}")
+        if not isinstance(self.shield, bool):
+            raise _fail("shield", f"must be true or false; got {self.shield!r}")
         if not _is_num(self.explore_starts) or not 0 <= self.explore_starts <= 1:
             raise _fail("explore_starts", f"must be a fraction in [0, 1] of the training envs; got "
                         f"{self.explore_starts!r}")

@@ -27,7 +27,8 @@ Per tick (:meth:`ContinuousAgent.tick`)::
     7. look-ahead (SafetyMonitor.check_ahead): the arcs of the commanded twist and of the twist the
        wheels will make of it (saturation, dead-zone lift), ``lookahead_ticks`` ticks plus
        ``lookahead_margin`` metres ahead; a point in a constrained cell (or off the map) -> stop
-       BEFORE entering (reason constrained_cell / off_map)
+       BEFORE entering (reason constrained_cell / off_map). With the shield (the checkpoint's
+       ``env.shield``) a stopped twist is first slowed, v x 1/2, 1/4, 0, as the env does
     8. send wheels_from_twist(v, omega) and publish the predicted pose as the reference
 
 Every ending (exit, limit, stop, interrupt) sends ``Motor(0, 0)`` and keeps sending it at
@@ -61,12 +62,13 @@ from typing import Any
 
 import numpy as np
 
+from cirl_rl.continuous.shield import SHIELD_SCALES
 from cirl_rl.model.world import World
 
 from .agent import SupervisedAgent
 from .continuous_recorder import ContinuousRecorder, _Step
 from .continuous_sim import run_sim_continuous
-from .controller import RobotParams, twist_from_wheels, wheels_from_twist
+from .controller import RobotParams, spin_wheels, twist_from_wheels, wheels_from_twist
 from .geometry import pose_to_cell, wrap_angle
 from .messages import Motor, Pose2D
 from .safety import SafetyConfig, SafetyState, StopEvent, StopReason
@@ -90,6 +92,8 @@ class ContinuousConfig:
         params: the wheel mapping's robot parameters (``rate_hz`` is the tick rate).
         stop_guard_hz, stop_guard_margin: the zero-``Motor`` guard after an ending.
         save_every: rewrite the trajectory file every so many transitions (and at the end).
+        shield: slow a twist the look-ahead would stop (``v`` times 1/2, 1/4, 0) before the supervisor stops it, as
+            the env's ``shield`` does; None (the default): as the checkpoint's env params (``params.shield``) say.
     """
 
     max_steps: int = 600
@@ -103,6 +107,7 @@ class ContinuousConfig:
     stop_guard_hz: float = 100.0
     stop_guard_margin: float = 0.5
     save_every: int = 10
+    shield: bool | None = None
 
     def __post_init__(self):
         if not (isinstance(self.max_steps, int) and self.max_steps >= 1):
@@ -133,7 +138,7 @@ class ContinuousConfig:
                 "lookahead_ticks": self.lookahead_ticks, "lookahead_margin": self.lookahead_margin,
                 "predict": self.predict, "deterministic": self.deterministic, "safety": dict(self.safety.__dict__),
                 "params": dict(self.params.__dict__), "stop_guard_hz": self.stop_guard_hz,
-                "stop_guard_margin": self.stop_guard_margin, "save_every": self.save_every}
+                "stop_guard_margin": self.stop_guard_margin, "save_every": self.save_every, "shield": self.shield}
 
 
 def continuous_config_from_parameters(P: dict[str, Any]) -> ContinuousConfig:
@@ -234,6 +239,9 @@ class ContinuousAgent(SupervisedAgent):
         # (the supervisor still checks every tick)
         self._repeat = int(getattr(params, "action_repeat", 1) or 1)
         self._held: np.ndarray | None = None
+        # the stop shield (env.shield): slow a twist the supervisor would stop; ContinuousConfig.shield overrides
+        self._shield = bool(getattr(params, "shield", False) if config.shield is None else config.shield)
+        self.shielded_ticks = 0   # ticks whose twist the shield slowed
         self._held_ticks = 0
         self.phase = ContinuousPhase.WAIT_START
         self.t_first: float | None = None
@@ -307,12 +315,7 @@ class ContinuousAgent(SupervisedAgent):
             return
         v = float(np.clip(a[0], -self._box[0], self._box[0]))
         w = float(np.clip(a[1], -self._box[1], self._box[1]))
-        motor = wheels_from_twist(v, w, self.config.params)
-        made = twist_from_wheels(motor, self.config.params)
-        horizon = self.config.lookahead_ticks / self.config.params.rate_hz
-        ahead = []
-        for tv, tw in ((v, w), made):
-            ahead += arc_points(*ppose, tv, tw, horizon, self.config.lookahead_margin)
+        v, motor, made, ahead = self._shielded(ppose, v, w)
         ev = self.safety.check_ahead([(p[0], p[1]) for p in ahead], now, what=f"the actor's twist "
                                      f"(v {v:.3f} m/s, omega {w:.3f} rad/s) from ({ppose[0]:.3f}, {ppose[1]:.3f})")
         if ev is not None:
@@ -325,6 +328,32 @@ class ContinuousAgent(SupervisedAgent):
         self._port(now, "Motor", self.actuator.send_wheels, motor)
         end = ahead[-1] if ahead else ppose
         self._port(now, "reference", self.actuator.publish_reference, Pose2D(end[0], end[1], wrap_angle(end[2])))
+
+    def _look_ahead(self, ppose, v: float, w: float, spin: bool = False):
+        """The wheels for ``(v, w)`` (``spin``: :func:`spin_wheels`, a turn on the spot), the twist they make of it and
+        the look-ahead points of both (step 7)."""
+        motor = spin_wheels(w, self.config.params) if spin else wheels_from_twist(v, w, self.config.params)
+        made = twist_from_wheels(motor, self.config.params)
+        horizon = self.config.lookahead_ticks / self.config.params.rate_hz
+        ahead = []
+        for tv, tw in ((v, w), made):
+            ahead += arc_points(*ppose, tv, tw, horizon, self.config.lookahead_margin)
+        return motor, made, ahead
+
+    def _shielded(self, ppose, v: float, w: float):
+        """``(v, motor, made, ahead)``: with the shield (``env.shield``, :mod:`cirl_rl.continuous.shield`) ``v`` is
+        scaled by the first of ``SHIELD_SCALES`` whose look-ahead the supervisor allows, as the env does; without it,
+        or when no scale is allowed, the twist as commanded (the supervisor then stops it). Its turn on the spot
+        (scale 0) is :func:`spin_wheels`' (equal and opposite wheels), which does not creep as the dead zones would."""
+        first = None
+        for s in SHIELD_SCALES if self._shield else (1.0,):
+            out = (v * s, *self._look_ahead(ppose, v * s, w, spin=s == 0.0))
+            first = first or out
+            if self.safety.blocked([(p[0], p[1]) for p in out[3]]) is None:
+                if s != 1.0:
+                    self.shielded_ticks += 1
+                return out
+        return first
 
     def _close_pending(self, now: float) -> None:
         """Record the pending transition with the newest pose as its next pose (if one came since)."""
@@ -364,5 +393,5 @@ class ContinuousAgent(SupervisedAgent):
                 "last_action": None if last is None else list(last.action),
                 "poses_received": self.poses_received, "out_of_order_poses": self.stale_messages,
                 "save_errors": rec.save_errors, "file": None if rec.path is None or not rec.saves else str(rec.path),
-                "guard_zeros": self.guard_zeros, "overrides": self.overrides,
+                "guard_zeros": self.guard_zeros, "overrides": self.overrides, "shielded_ticks": self.shielded_ticks,
                 "clock_offset": self.safety.clock_offset}

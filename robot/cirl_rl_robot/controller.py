@@ -36,7 +36,7 @@ from .geometry import angle_diff, reference_at, wrap_angle
 from .messages import ControlGoal, Motor, Pose2D
 
 __all__ = ["LAB_DEADZONES", "LAB_F_COEFS", "RobotParams", "TrackingController", "TrackingGains", "deadzone",
-           "twist_from_wheels", "wheels_from_twist"]
+           "spin_wheels", "twist_from_wheels", "wheels_from_twist"]
 
 
 LAB_F_COEFS = (40.63955132219712, 40.44475559695126)  # right, left: rim speed = f * d / 2 * input
@@ -115,6 +115,22 @@ def wheels_from_twist(v: float, omega: float, params: RobotParams) -> Motor:
     if m > params.input_limit:
         ur, ul = ur * params.input_limit / m, ul * params.input_limit / m
     return Motor(right=float(ur), left=float(ul))
+
+
+def spin_wheels(omega: float, params: RobotParams) -> Motor:
+    """A turn on the spot at about ``omega`` (rad/s) that the wheels really make: equal and opposite inputs, so
+    :func:`twist_from_wheels` gives ``v = 0``. ``wheels_from_twist(0, omega)`` lifts each wheel to its own dead zone,
+    and with the lab's unequal ones (right +0.10, left -0.14) a slow turn pivots about one wheel and creeps at
+    -0.02 m/s, which the supervisor's look-ahead (plus its margin) may stop next to a wall. Here both inputs are at
+    least the larger dead zone of the direction they turn in, however slow the request (a request below a quarter of
+    it, which ``wheels_from_twist`` leaves in the dead zone, would not turn the robot at all, and the shield's robot
+    would wait for good), and within ``input_limit``; ``omega = 0`` stays 0. The stop shield's last resort on the
+    robot, so it turns faster than asked (at least 2.6-3.4 rad/s with the lab's dead zones) and then re-decides."""
+    u = omega * (params.wheel_base / 2.0) / params.speed_per_input        # the right wheel's input; the left's is -u
+    dz_rp, dz_lp, dz_rn, dz_ln = params.deadzones
+    need = max(dz_rp, -dz_ln) if u > 0 else max(-dz_rn, dz_lp)           # right forward + left back, or the reverse
+    a = math.copysign(min(max(abs(u), need), params.input_limit), u) if u != 0.0 else 0.0
+    return Motor(right=float(a), left=float(-a))
 
 
 def twist_from_wheels(motor: Motor, params: RobotParams) -> tuple[float, float]:

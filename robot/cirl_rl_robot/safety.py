@@ -288,13 +288,23 @@ class SafetyMonitor:
         with ``stop_before_constrained``, in a stop cell (the robot is stopped before it gets there)."""
         if self.stopped:
             return None
+        hit = self.blocked(points)
+        if hit is None:
+            return None
+        reason, cell, x, y = hit
+        if reason is StopReason.OFF_MAP:
+            return self.trip(reason, f"{what} would leave the map at ({x:.3f}, {y:.3f}) m; stopped before it", now)
+        return self.trip(reason, f"{what} would enter cell {cell} of constraint(s) "
+                         f"{[c for c in self.constraints_at(cell) if c in self._stop_ids]} at "
+                         f"({x:.3f}, {y:.3f}) m; stopped before it", now)
+
+    def blocked(self, points) -> tuple[StopReason, tuple[int, int] | None, float, float] | None:
+        """The first point ``(x, y)`` of ``points`` that :meth:`check_ahead` would stop for, as ``(reason, cell, x,
+        y)`` (``cell`` None off the map), or None; it changes nothing (the shield asks it before it slows a twist)."""
         for x, y in points:
             cell = pose_to_cell(self.world, x, y)
             if cell is None:
-                return self.trip(StopReason.OFF_MAP, f"{what} would leave the map at ({x:.3f}, {y:.3f}) m; "
-                                 f"stopped before it", now)
+                return StopReason.OFF_MAP, None, x, y
             if self.config.stop_before_constrained and self.is_stop_cell(cell):
-                return self.trip(StopReason.CONSTRAINED_CELL, f"{what} would enter cell {cell} of constraint(s) "
-                                 f"{[c for c in self.constraints_at(cell) if c in self._stop_ids]} at "
-                                 f"({x:.3f}, {y:.3f}) m; stopped before it", now)
+                return StopReason.CONSTRAINED_CELL, cell, x, y
         return None

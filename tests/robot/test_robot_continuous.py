@@ -282,3 +282,46 @@ def test_the_envs_cell_stop_is_the_supervisors_look_ahead():
     agree = (env == robot).double().mean()
     assert 0.05 < float(robot.double().mean()) < 0.95      # the sample holds stops and free twists alike
     assert float(agree) >= 0.999, f"the env and the supervisor agree on {float(agree):.4f} of the twists"
+
+
+def test_spin_wheels_turn_on_the_spot_where_the_dead_zones_would_pivot():
+    """The shield's last resort on the robot: equal and opposite inputs beyond both wheels' dead zones, so the
+    supervisor's look-ahead sees v = 0; wheels_from_twist(0, omega) with the lab's unequal dead zones creeps."""
+    from cirl_rl_robot.controller import RobotParams, spin_wheels, twist_from_wheels, wheels_from_twist
+
+    p = RobotParams()
+    assert twist_from_wheels(wheels_from_twist(0.0, 1.0, p), p)[0] != 0.0           # the pivot it replaces
+    for w in (3.0, 1.0, 0.05, -0.05, -1.0, -3.0):
+        m = spin_wheels(w, p)
+        v, om = twist_from_wheels(m, p)
+        assert m.right == -m.left and v == 0.0 and math.copysign(1.0, om) == math.copysign(1.0, w)
+        need = max(p.deadzones[0], -p.deadzones[3]) if w > 0 else max(-p.deadzones[2], p.deadzones[1])
+        assert need - 1e-12 <= abs(m.right) <= p.input_limit
+    assert spin_wheels(0.0, p) == spin_wheels(-0.0, p) and spin_wheels(0.0, p).right == 0.0
+
+
+@pytest.mark.parametrize("shield", [False, True])
+def test_the_shield_slows_the_twist_the_supervisor_would_stop(grid, forward, shield):
+    """env.shield in the checkpoint's env params: the forward actor aimed at a constrained cell is slowed and halts
+    short of it instead of being stopped, as the shielded env does; ContinuousConfig.shield overrides it."""
+    import dataclasses
+
+    from cirl_rl_robot.continuous import ContinuousConfig
+
+    params = dataclasses.replace(forward.params, stop_constraints=tuple(grid.constraint_ids), shield=shield)
+    pol = dataclasses.replace(forward, params=params)
+    res = _run(grid, pol, (1, 0), math.pi / 2, config=ContinuousConfig(max_steps=40), env_params=params)
+    ag = res.agent
+    assert res.extras["entered_constrained_cells"] == []
+    if not shield:
+        assert ag.stop_event.reason.value == "constrained_cell" and ag.shielded_ticks == 0
+    else:
+        assert ag.stop_event is None and ag.outcome == "step_limit" and ag.summary()["shielded_ticks"] > 10
+        assert grid.metres_to_cell(res.robot.x, res.robot.y) == (1, 0) and res.robot.y > 0.15
+        assert ag.recorder.steps[-1].action[0] < 0.25 * forward.params.v_max      # slowed, at most a quarter
+        assert ag.safety.state.value != "stopped"
+    # the override: the same shielded checkpoint with ContinuousConfig(shield=False) is stopped again
+    if shield:
+        res = _run(grid, pol, (1, 0), math.pi / 2, config=ContinuousConfig(max_steps=40, shield=False),
+                   env_params=params)
+        assert res.agent.stop_event.reason.value == "constrained_cell"
