@@ -430,3 +430,20 @@ def test_feasible_selection_deploys_each_runs_best_feasible_iterate():
     keep = FeasibleSelection("last", z=1.0, budget=torch.tensor([1.0]))
     keep.consider(tr)
     assert keep.deploy(tr)["iteration"] == [40, 40, 40] and keep.last is None
+
+
+def test_shield_deploy_reaches_the_evaluations_and_the_checkpoint_not_the_training_env(trained, tiny_world, tmp_path):
+    """env.shield: deploy slows stopped twists in the evaluations and on the robot (the checkpoint's env params), while
+    the training env runs without it; all puts it in the training env too."""
+    from cirl_rl.continuous.policy_io import load_continuous_policy
+    from cirl_rl.core.io import torch_load
+
+    for value, train in (("deploy", False), ("all", True)):
+        tr, _ = _trainer(tiny_world, tmp_path / value, f"env.shield={value}", "max_iter=1", "output.figures=false")
+        assert tr.parts.state.env.params.shield is train and tr.parts.state.params.shield is True
+    _, _, out = trained
+    data = torch_load(out / "checkpoint.pt", "training checkpoint")
+    assert load_continuous_policy(out / "checkpoint.pt").params.shield is False          # written without the key
+    data["config"]["env"]["shield"] = "deploy"
+    torch.save(data, tmp_path / "shielded.pt")
+    assert load_continuous_policy(tmp_path / "shielded.pt").params.shield is True

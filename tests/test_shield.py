@@ -98,11 +98,17 @@ def test_the_shield_is_off_without_a_stop_rule_and_keeps_the_edge():
 
 
 def test_shield_is_a_config_key_and_a_checked_field():
-    from cirl_rl.continuous.build import env_params
-    from cirl_rl.core.config import load_config
+    from cirl_rl.continuous.build import env_params, training_env_params
+    from cirl_rl.core.config import ConfigError, load_config
 
-    assert env_params(load_config("sac_cirl_lab")).shield is True
     assert env_params(load_config("sac_cirl")).shield is False
+    for value, evaluation, training in (("deploy", True, False), ("all", True, True)):
+        cfg = load_config("sac_cirl", [f"env.shield={value}"])
+        assert env_params(cfg).shield is evaluation
+        assert training_env_params(cfg).shield is training
+    assert load_config("sac_cirl_lab").env.shield == "deploy"
+    with pytest.raises(ConfigError, match="env.shield"):
+        load_config("sac_cirl", ["env.shield=yes"])
     with pytest.raises(ValueError, match="shield"):
         UnicycleParams(shield="yes")
     assert UnicycleParams.from_dict(UnicycleParams(shield=True).to_dict()).shield is True

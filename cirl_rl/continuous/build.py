@@ -43,12 +43,22 @@ from .sac import ExpertTransitions, LagrangianRelabel, SACActorStep, SACCritic, 
 from .sac_losses import SAC_LOSSES, build_sac_loss
 from .unicycle import UnicycleEnv, UnicycleParams
 
-__all__ = ["ContinuousDemos", "SACState", "build_sac", "check_sac_config", "env_params", "tracker_kwargs"]
+__all__ = ["ContinuousDemos", "SACState", "build_sac", "check_sac_config", "env_params", "tracker_kwargs",
+           "training_env_params"]
+
+
+def training_env_params(cfg: Config) -> UnicycleParams:
+    """:func:`env_params` for the training env: with ``env.explore_starts``, and the shield only for ``env.shield:
+    all`` (``deploy`` keeps it to the evaluations and the robot)."""
+    return dataclasses.replace(env_params(cfg), explore_starts=float(cfg.env.get("explore_starts", 0.0)),
+                               shield=cfg.env.get("shield") == "all")
 
 
 def env_params(cfg: Config) -> UnicycleParams:
     """The config's ``env`` section as :class:`~cirl_rl.continuous.unicycle.UnicycleParams`: the env that the expert,
-    the evaluations and the robot see (``explore_starts`` 0; :func:`build_sac` sets it on the training env alone)."""
+    the evaluations and the robot see (``explore_starts`` 0; :func:`build_sac` sets it on the training env alone; the
+    stop shield on with ``env.shield`` ``all`` or ``deploy``, and :func:`build_sac` keeps it off the training env for
+    ``deploy``)."""
     e = cfg.env
     kw: dict[str, Any] = dict(dt=float(e.dt), omega_max=float(e.omega_max), noise_rel=float(e.noise_rel),
                               noise_abs=float(e.noise_abs), max_steps=int(e.max_steps),
@@ -57,7 +67,7 @@ def env_params(cfg: Config) -> UnicycleParams:
                               room_walls=str(e.get("room_walls", "stop")),
                               stop_constraints=tuple(e.get("stop_constraints", None) or ()),
                               stop_lookahead=float(e.get("stop_lookahead", 0.2)),
-                              stop_margin=float(e.get("stop_margin", 0.05)), shield=bool(e.get("shield", False)))
+                              stop_margin=float(e.get("stop_margin", 0.05)), shield=e.get("shield") in ("all", "deploy"))
     if e.v_max is not None:
         kw["v_max"] = float(e.v_max)
     seconds = e.get("budget_seconds")
@@ -175,14 +185,13 @@ def build_sac(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
     R, N, s = int(cfg.runs), int(cfg.env.num_envs), cfg.sac
     params = env_params(cfg)
     torch.manual_seed(int(cfg.seed))                       # replay sampling and the actor's draws
-    explore = float(cfg.env.get("explore_starts", 0.0))
-    env = UnicycleEnv(world, dataclasses.replace(params, explore_starts=explore), batch_size=(R, N), seed=int(cfg.seed))
+    env = UnicycleEnv(world, training_env_params(cfg), batch_size=(R, N), seed=int(cfg.seed))
     # the first n_explore envs of each run start anywhere, the last n_mode act with the mode, the rest sample from nu0
     exploring = env.explore_envs.cpu()
     n_mode, n_explore = int(s.get("mode_envs", 0)), int(exploring.reshape(-1, N)[0].sum())
     if n_explore + n_mode >= N:
-        raise ConfigError(f"config keys 'env.explore_starts' ({explore}: {n_explore} envs) and 'sac.mode_envs' "
-                          f"({n_mode}) leave none of the {N} training envs per run sampling the actor from the "
+        raise ConfigError(f"config keys 'env.explore_starts' ({env.params.explore_starts}: {n_explore} envs) and "
+                          f"'sac.mode_envs' ({n_mode}) leave none of the {N} training envs per run sampling the actor from the "
                           "world's nu0 (the feature estimate needs one); lower them or raise env.num_envs")
     mode_mask = (torch.arange(N) >= N - n_mode).expand(R, N).clone()       # the last n_mode envs of each run
     gamma, gamma_dt, k = float(env.gamma), float(env.gamma_dt), int(params.action_repeat)   # per env step, per dt

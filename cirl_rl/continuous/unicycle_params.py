@@ -77,7 +77,8 @@ class UnicycleParams:
         shield: before each physics step, a twist that ``room_walls: stop`` or ``stop_constraints`` would stop is
             slowed (``v`` times 1/2, then 1/4, then 0: a turn on the spot, ``omega`` kept) until it would not
             (:func:`cirl_rl.continuous.shield.shield_twist`); the robot's continuous agent does the same at every
-            tick. False (the default): the first twist that the supervisor would stop ends the episode.
+            tick. False (the default): the first twist that the supervisor would stop ends the episode. The config's
+            ``env.shield`` (``all``, ``deploy`` or null) says which envs get it (``cirl_rl.continuous.build``).
         explore_starts: the fraction of each run's training envs (the first ``round(explore_starts * N)`` along
             the last batch dimension) whose episodes start in a uniformly drawn cell (every cell but the exits
             and the cells of ``solid`` constraints) instead of ``world.nu0``: exploration that reaches the whole
@@ -102,7 +103,7 @@ class UnicycleParams:
     stop_constraints: tuple[str, ...] = ()
     stop_lookahead: float = default("env.stop_lookahead")
     stop_margin: float = default("env.stop_margin")
-    shield: bool = default("env.shield")
+    shield: bool = False
     explore_starts: float = 0.0
     budget: tuple[float, ...] | None = None
 

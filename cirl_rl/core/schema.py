@@ -183,7 +183,7 @@ class Env:
     stop_constraints: list = _strlist([], doc="constraint ids whose cells stop the robot as its supervisor does")
     stop_lookahead: float = _num(0.2, ge=0, doc="seconds of the supervisor's look-ahead (room_walls: stop)")
     stop_margin: float = _num(0.05, ge=0, doc="metres beyond the look-ahead's end (room_walls: stop)")
-    shield: bool = _bool(False, doc="slow a twist the supervisor would stop (v x 1/2, 1/4, 0) before it stops")
+    shield: str | None = _str(None, choices=("all", "deploy"), none=True, doc="stop shield: all | deploy | null")
     explore_starts: float = _num(0.0, ge=0, le=1, doc="fraction of the training envs that start in any cell "
                                                       "(exploration; not counted by the estimator)")
     budget: str = _str("tracker", choices=("tracker", "cell_time"),

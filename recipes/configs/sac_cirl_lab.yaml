@@ -11,8 +11,9 @@ env:
   solid: [walls]
   stop_constraints: [walls]  # the supervisor's stop before a wall's cell, in the env too: worst run's success
                              # 0.61 -> 0.69 (seed 0), 0.67 -> 0.71 (seed 1); Jetbot exits per run 5.6 -> 7.4 of 12
-  shield: true               # a twist the supervisor would stop is slowed first (v x 1/2, 1/4, then a turn on the
-                             # spot), here and on the robot (continuous/shield.py): see docs/results.md (issue #22)
+  shield: deploy             # the evaluations and the robot slow a twist the supervisor would stop (v x 1/2, 1/4,
+                             # then a turn on the spot; continuous/shield.py): Jetbot 9-12 -> 11-12 of 12 per run.
+                             # Trained with it too (all): success 0.99 but reward distance 0.5-0.95 -> 1.3-1.5
   action_repeat: 2           # 0.2 s per decision: 15 cm at top speed, under one 0.2 m cell
   max_steps: 200             # 40 s
 optim:                       # w's step faster early and slower late (0.01 / (1 + t / 2500), against the base's

@@ -122,8 +122,9 @@ config_name: sgda_cirl
                              # into one ends the episode (cell_stop), as on the robot; []: they only cost
 #   stop_lookahead: 0.2        # seconds of the supervisor's look-ahead (the robot's lookahead_ticks / rate_hz)
 #   stop_margin: 0.05          # metres beyond it (the robot's lookahead_margin)
-#   shield: false              # slow a twist the supervisor would stop (v x 1/2, x 1/4, then a turn on the spot)
-                             # until it would not, in the env and on the robot; false: that twist ends the episode
+#   shield: null               # the stop shield: slow a twist the supervisor would stop (v x 1/2, x 1/4, then a turn
+                             # on the spot) until it would not. all: every env, training too | deploy: the
+                             # evaluations, the summary and the robot, not the training env | null: none
 #   explore_starts: 0.0        # fraction of the training envs that start in any cell (not counted by the estimator)
 #   budget: tracker            # the thresholds in discounted seconds: tracker (b times the tracking expert's seconds
                              # per tabular cell-step; continuous/budget.py) | cell_time (b * gridsize / v_max)
