@@ -38,7 +38,8 @@ def test_shield_takes_the_first_allowed_scale_of_the_given_speed():
     assert len(calls) == 3                                                 # the last scale is not asked
     # nothing stopped: the action itself, after one question
     calls.clear()
-    assert torch.equal(shield_twist(act, lambda a: torch.zeros(5, dtype=torch.bool)), act) and len(calls) == 0
+    limit = torch.full((5,), 1.0)
+    assert torch.equal(shield_twist(act, stopped), act) and len(calls) == 1
     # reversing is slowed the same way
     out = shield_twist(torch.tensor([[-0.6, 0.0]]), lambda a: a[:, 0] < -0.2)
     torch.testing.assert_close(out, torch.tensor([[-0.15, 0.0]]))
@@ -107,8 +108,9 @@ def test_shield_is_a_config_key_and_a_checked_field():
         assert env_params(cfg).shield is evaluation
         assert training_env_params(cfg).shield is training
     assert load_config("sac_cirl_lab").env.shield == "deploy"
-    with pytest.raises(ConfigError, match="env.shield"):
-        load_config("sac_cirl", ["env.shield=yes"])
+    for bad in ("yes", "train"):        # yes reads as a YAML bool
+        with pytest.raises(ConfigError, match=r"env\.shield.*\['all', 'deploy'\]"):
+            load_config("sac_cirl", [f"env.shield={bad}"])
     with pytest.raises(ValueError, match="shield"):
         UnicycleParams(shield="yes")
     assert UnicycleParams.from_dict(UnicycleParams(shield=True).to_dict()).shield is True

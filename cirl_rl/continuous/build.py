@@ -67,7 +67,8 @@ def env_params(cfg: Config) -> UnicycleParams:
                               room_walls=str(e.get("room_walls", "stop")),
                               stop_constraints=tuple(e.get("stop_constraints", None) or ()),
                               stop_lookahead=float(e.get("stop_lookahead", 0.2)),
-                              stop_margin=float(e.get("stop_margin", 0.05)), shield=e.get("shield") in ("all", "deploy"))
+                              stop_margin=float(e.get("stop_margin", 0.05)),
+                              shield=e.get("shield") in ("all", "deploy"))
     if e.v_max is not None:
         kw["v_max"] = float(e.v_max)
     seconds = e.get("budget_seconds")
@@ -191,8 +192,8 @@ def build_sac(cfg: Config, cmdp: TabularCMDP, demos) -> Parts:
     n_mode, n_explore = int(s.get("mode_envs", 0)), int(exploring.reshape(-1, N)[0].sum())
     if n_explore + n_mode >= N:
         raise ConfigError(f"config keys 'env.explore_starts' ({env.params.explore_starts}: {n_explore} envs) and "
-                          f"'sac.mode_envs' ({n_mode}) leave none of the {N} training envs per run sampling the actor from the "
-                          "world's nu0 (the feature estimate needs one); lower them or raise env.num_envs")
+                          f"'sac.mode_envs' ({n_mode}) leave none of the {N} training envs per run sampling the actor "
+                          "from the world's nu0 (the feature estimate needs one); lower them or raise env.num_envs")
     mode_mask = (torch.arange(N) >= N - n_mode).expand(R, N).clone()       # the last n_mode envs of each run
     gamma, gamma_dt, k = float(env.gamma), float(env.gamma_dt), int(params.action_repeat)   # per env step, per dt
     features = PositionFeatures(cfg.reward.features, cmdp, env.geometry)

@@ -34,16 +34,13 @@ def shield_twist(action: torch.Tensor, stopped: Callable[[torch.Tensor], torch.T
     every scale leaves stopped gets the last scale. The scales are factors of the *given* ``v``; a row that is not
     stopped at ``scales[0]`` is returned as it is.
     """
-    v0, out = action[:, 0], action
+    out, todo = action, None
     for k, s in enumerate(scales):
-        trial = action if s == 1.0 else torch.stack([v0 * s, action[:, 1]], dim=-1)
-        if k == 0:
-            out = trial
-            todo = stopped(trial)
-        else:
-            out = torch.where(todo.unsqueeze(-1), trial, out)
-            if k < len(scales) - 1:
-                todo = todo & stopped(out)
+        trial = action if s == 1.0 else torch.stack([action[:, 0] * s, action[:, 1]], dim=-1)
+        out = trial if todo is None else torch.where(todo.unsqueeze(-1), trial, out)
+        if k == len(scales) - 1:                  # the last scale is taken as it is
+            break
+        todo = stopped(out) if todo is None else todo & stopped(out)
         if not bool(todo.any()):
             break
     return out

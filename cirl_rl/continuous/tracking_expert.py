@@ -93,8 +93,9 @@ class TrackingExpert(TensorDictModuleBase):
        ``handoff * gridsize`` of the target's centre it draws the next move from the *target's* row,
        ``a ~ pi_E(. | g)``, and re-aims at ``move(g, a)`` while still moving, so a straight run of cells is driven at
        ``v_max``; where the supervisor would stop a twist (4., 5.) it first slows it as the env's shield does
-       (:func:`~cirl_rl.continuous.shield.shield_twist`: ``v`` times 1/2, then 1/4) before turning on the spot. On the lab maze this makes the demonstrations about 1.4x as fast in discounted return, with the same
-       success, so the learner no longer outruns its demonstrator while ``w`` still moves fast
+       (:func:`~cirl_rl.continuous.shield.shield_twist`: ``v`` times 1/2, then 1/4) before turning on the spot. On
+       the lab maze this makes the demonstrations about 1.4x as fast in discounted return, with the same success,
+       so the learner no longer outruns its demonstrator while ``w`` still moves fast
        (``docs/equations.md``, "The demonstrator's speed and the demonstrations' count, per exit").
 
     So each tabular step of ``pi_E`` becomes one leg of a few tens of env steps, and the env's

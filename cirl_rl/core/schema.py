@@ -361,11 +361,11 @@ def _check_value(key: str, v: Any, meta: dict) -> Any:
             raise ConfigError(f"config key '{key}' expects true/false, got {v!r}")
         return v
     if kind == "str":
+        one_of = f" (one of {list(meta['choices'])})" if meta.get("choices") else ""
         if not isinstance(v, str):
-            raise ConfigError(f"config key '{key}' expects a string, got {v!r}")
+            raise ConfigError(f"config key '{key}' expects a string{one_of}, got {v!r}")
         if not v.strip():
-            raise ConfigError(f"config key '{key}' is empty; give a value" +
-                              (f" (one of {list(meta['choices'])})" if meta.get("choices") else ""))
+            raise ConfigError(f"config key '{key}' is empty; give a value{one_of}")
         choices = meta.get("choices")
         if choices and v not in choices:
             close = difflib.get_close_matches(v, list(choices), n=1)
